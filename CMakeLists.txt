@@ -1,0 +1,116 @@
+cmake_minimum_required(VERSION 3.25)
+project(nemo VERSION 0.1.0 DESCRIPTION "C++ inference engine for NeMO (Neural Memory Objects)"
+        LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG")
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+option(NEMO_WITH_OPENCV "Build geometry/ (pose, detection, reconstruction); needs OpenCV" ON)
+option(NEMO_BUILD_TESTS "Build the test suite" ON)
+option(NEMO_BUILD_BENCH "Build nemo_microbench (needs Google Benchmark)" ON)
+option(NEMO_BUILD_CLI "Build the nemo command line tool" ON)
+option(NEMO_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+
+if(NEMO_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+add_compile_options(-Wall -Wextra)
+
+find_package(OpenMP REQUIRED)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3.2 REQUIRED)
+find_path(STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb REQUIRED)
+
+# --- the library: core, kernels, weights, nets, and geometry when OpenCV is on ----------
+file(GLOB NEMO_SOURCES CONFIGURE_DEPENDS
+     core/*.cpp kernels/*.cpp weights/*.cpp nets/*.cpp)
+
+# SIMD microkernels: the portable build compiles each ISA's file with its own flags and
+# kernels/dispatch.cpp picks one at run time from the CPU; generic code needs no flags.
+set(NEMO_ISA_DEFS)
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
+  file(GLOB NEMO_AVX512_SOURCES CONFIGURE_DEPENDS kernels/x86/*_avx512.cpp)
+  file(GLOB NEMO_AVX2_SOURCES CONFIGURE_DEPENDS kernels/x86/*_avx2.cpp)
+  set_source_files_properties(${NEMO_AVX512_SOURCES} PROPERTIES COMPILE_OPTIONS
+      "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx2;-mfma;-mf16c")
+  set_source_files_properties(${NEMO_AVX2_SOURCES} PROPERTIES COMPILE_OPTIONS
+      "-mavx2;-mfma;-mf16c")
+  list(APPEND NEMO_SOURCES ${NEMO_AVX512_SOURCES} ${NEMO_AVX2_SOURCES})
+  list(APPEND NEMO_ISA_DEFS NEMO_X86=1)
+elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "aarch64|arm64")
+  file(GLOB NEMO_NEON_SOURCES CONFIGURE_DEPENDS kernels/arm/*_neon.cpp)
+  list(APPEND NEMO_SOURCES ${NEMO_NEON_SOURCES})
+  list(APPEND NEMO_ISA_DEFS NEMO_ARM=1)
+endif()
+
+if(NEMO_WITH_OPENCV)
+  find_package(OpenCV REQUIRED COMPONENTS core calib3d imgproc)
+  file(GLOB NEMO_GEOMETRY_SOURCES CONFIGURE_DEPENDS geometry/*.cpp)
+  list(APPEND NEMO_SOURCES ${NEMO_GEOMETRY_SOURCES})
+endif()
+
+add_library(nemo STATIC ${NEMO_SOURCES})
+add_library(nemo::nemo ALIAS nemo)
+target_include_directories(nemo PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}>
+  $<INSTALL_INTERFACE:include/nemo>)
+target_include_directories(nemo PRIVATE ${STB_INCLUDE_DIR})
+target_compile_definitions(nemo PRIVATE ${NEMO_ISA_DEFS})
+target_link_libraries(nemo PUBLIC OpenMP::OpenMP_CXX
+  PRIVATE $<BUILD_INTERFACE:Eigen3::Eigen> $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>)
+if(NEMO_WITH_OPENCV)
+  target_link_libraries(nemo PUBLIC ${OpenCV_LIBS})
+  target_include_directories(nemo SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(nemo PUBLIC NEMO_WITH_OPENCV=1)
+endif()
+
+# --- install + exported package: find_package(nemo CONFIG) -> nemo::nemo --------------
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+install(TARGETS nemo EXPORT nemoTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+foreach(dir core kernels weights nets geometry)
+  install(DIRECTORY ${dir}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nemo/${dir}
+          FILES_MATCHING PATTERN "*.hpp")
+endforeach()
+install(EXPORT nemoTargets NAMESPACE nemo:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)
+configure_package_config_file(cmake/nemoConfig.cmake.in
+  ${CMAKE_CURRENT_BINARY_DIR}/nemoConfig.cmake
+  INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)
+write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/nemoConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/nemoConfig.cmake
+              ${CMAKE_CURRENT_BINARY_DIR}/nemoConfigVersion.cmake
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)
+
+# --- tools, benchmarks, tests ---------------------------------------------------------
+if(NEMO_BUILD_CLI)
+  file(GLOB NEMO_CLI_SOURCES CONFIGURE_DEPENDS cli/*.cpp)
+  if(NEMO_CLI_SOURCES)
+    add_executable(nemo_cli ${NEMO_CLI_SOURCES})
+    set_target_properties(nemo_cli PROPERTIES OUTPUT_NAME nemo)
+    target_include_directories(nemo_cli PRIVATE ${STB_INCLUDE_DIR})
+    target_link_libraries(nemo_cli PRIVATE nemo nlohmann_json::nlohmann_json)
+    install(TARGETS nemo_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+  endif()
+endif()
+
+if(NEMO_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+  file(GLOB NEMO_BENCH_SOURCES CONFIGURE_DEPENDS bench/*.cpp)
+  if(NEMO_BENCH_SOURCES)
+    add_executable(nemo_microbench ${NEMO_BENCH_SOURCES})
+    target_link_libraries(nemo_microbench PRIVATE nemo benchmark::benchmark)
+  endif()
+endif()
+
+if(NEMO_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,146 @@
+#include "core/tensor.hpp"
+
+#include <cstdlib>
+#include <cstring>
+#include <new>
+
+#include "core/error.hpp"
+
+namespace nemo {
+namespace {
+
+std::shared_ptr<float[]> allocate(int64_t n) {
+    // Round the byte count up to the alignment, as aligned_alloc requires; never 0.
+    size_t bytes = std::max<size_t>(size_t(n) * sizeof(float), 1);
+    bytes = (bytes + Tensor::kAlignment - 1) / Tensor::kAlignment * Tensor::kAlignment;
+    void* p = std::aligned_alloc(Tensor::kAlignment, bytes);
+    if (!p) fail("out of memory allocating a tensor of ", n, " floats (", bytes >> 20, " MiB)");
+    return std::shared_ptr<float[]>(static_cast<float*>(p), [](float* q) { std::free(q); });
+}
+
+}  // namespace
+
+void Tensor::set_shape(std::span<const int64_t> shape) {
+    NEMO_CHECK(shape.size() <= size_t(kMaxDims), "tensor shape ", nemo::shape_str(shape),
+               " has more than ", kMaxDims, " dims");
+    int64_t n = 1;
+    for (int64_t d : shape) {
+        NEMO_CHECK(d >= 0, "tensor shape ", nemo::shape_str(shape), " has a negative dim");
+        NEMO_CHECK(d == 0 || n <= INT64_MAX / d, "tensor shape ", nemo::shape_str(shape),
+                   " overflows");
+        n *= d;
+    }
+    ndim_ = int(shape.size());
+    shape_ = {};
+    for (int i = 0; i < ndim_; ++i) shape_[i] = shape[i];
+    numel_ = n;
+}
+
+Tensor::Tensor(std::span<const int64_t> shape) {
+    set_shape(shape);
+    storage_ = allocate(numel_);
+    std::memset(storage_.get(), 0, size_t(numel_) * sizeof(float));
+}
+
+Tensor Tensor::empty(std::span<const int64_t> shape) {
+    Tensor t;
+    t.set_shape(shape);
+    t.storage_ = allocate(t.numel_);
+    return t;
+}
+
+Tensor Tensor::from(const std::vector<int64_t>& shape, std::span<const float> values) {
+    Tensor t = empty(shape);
+    NEMO_CHECK(size_t(t.numel()) == values.size(), "Tensor::from: shape ", t.shape_str(),
+               " needs ", t.numel(), " values, got ", values.size());
+    std::memcpy(t.data(), values.data(), values.size() * sizeof(float));
+    return t;
+}
+
+Tensor Tensor::from(std::initializer_list<int64_t> shape, std::span<const float> values) {
+    return from(std::vector<int64_t>(shape), values);
+}
+
+int64_t Tensor::size(int i) const {
+    int j = i < 0 ? i + ndim_ : i;
+    NEMO_CHECK(j >= 0 && j < ndim_, "dim ", i, " out of range for tensor of shape ", shape_str());
+    return shape_[j];
+}
+
+std::string Tensor::shape_str() const { return nemo::shape_str(shape_span()); }
+
+Tensor Tensor::operator[](int64_t i) const {
+    NEMO_CHECK(ndim_ >= 1, "cannot index a 0-dim tensor");
+    NEMO_CHECK(i >= 0 && i < shape_[0], "index ", i, " out of range for tensor of shape ",
+               shape_str());
+    Tensor t = *this;
+    t.set_shape(shape_span().subspan(1));
+    t.offset_ = offset_ + i * t.numel_;
+    return t;
+}
+
+Tensor Tensor::slice(int64_t begin, int64_t end) const {
+    NEMO_CHECK(ndim_ >= 1, "cannot slice a 0-dim tensor");
+    NEMO_CHECK(0 <= begin && begin <= end && end <= shape_[0], "slice [", begin, ", ", end,
+               ") out of range for tensor of shape ", shape_str());
+    const int64_t row = shape_[0] ? numel_ / shape_[0] : 0;
+    Tensor t = *this;
+    std::array<int64_t, kMaxDims> s = shape_;
+    s[0] = end - begin;
+    t.set_shape(std::span<const int64_t>(s.data(), size_t(ndim_)));
+    t.offset_ = offset_ + begin * row;
+    return t;
+}
+
+Tensor Tensor::reshape(std::span<const int64_t> shape) const {
+    std::vector<int64_t> s(shape.begin(), shape.end());
+    int infer = -1;
+    int64_t known = 1;
+    for (size_t i = 0; i < s.size(); ++i) {
+        if (s[i] == -1) {
+            NEMO_CHECK(infer < 0, "reshape ", nemo::shape_str(s), ": more than one -1");
+            infer = int(i);
+        } else {
+            known *= s[i];
+        }
+    }
+    if (infer >= 0) {
+        NEMO_CHECK(known > 0 && numel_ % known == 0, "cannot reshape ", shape_str(), " to ",
+                   nemo::shape_str(s));
+        s[infer] = numel_ / known;
+    }
+    Tensor t = *this;
+    t.set_shape(s);
+    NEMO_CHECK(t.numel_ == numel_, "cannot reshape ", shape_str(), " to ", nemo::shape_str(s));
+    return t;
+}
+
+Tensor Tensor::clone() const {
+    if (!defined()) return {};
+    Tensor t = empty(shape_span());
+    std::memcpy(t.data(), data(), size_t(numel_) * sizeof(float));
+    return t;
+}
+
+Tensor cat0(std::span<const Tensor> parts) {
+    NEMO_CHECK(!parts.empty(), "cat0: nothing to concatenate");
+    std::vector<int64_t> s = parts[0].shape();
+    NEMO_CHECK(!s.empty(), "cat0: cannot concatenate 0-dim tensors");
+    int64_t rows = 0;
+    for (const Tensor& p : parts) {
+        std::vector<int64_t> q = p.shape();
+        NEMO_CHECK(q.size() == s.size() && std::equal(q.begin() + 1, q.end(), s.begin() + 1),
+                   "cat0: shapes ", parts[0].shape_str(), " and ", p.shape_str(), " differ");
+        rows += q[0];
+    }
+    s[0] = rows;
+    Tensor out = Tensor::empty(s);
+    float* dst = out.data();
+    for (const Tensor& p : parts) {
+        std::memcpy(dst, p.data(), size_t(p.numel()) * sizeof(float));
+        dst += p.numel();
+    }
+    return out;
+}
+
+}  // namespace nemo

@@ -1,0 +1,84 @@
+#pragma once
+// A float32 tensor: up to 5 dims, contiguous, row-major, 64-byte aligned storage.
+// A Tensor is a handle: copies and views share storage (like torch.Tensor);
+// clone() makes a deep copy. Views along the first axis (operator[], slice) and
+// reshape() are free.
+#include <array>
+#include <cstdint>
+#include <initializer_list>
+#include <memory>
+#include <span>
+#include <string>
+#include <vector>
+
+namespace nemo {
+
+class Tensor {
+public:
+    static constexpr int kMaxDims = 5;
+    static constexpr size_t kAlignment = 64;
+
+    Tensor() = default;
+    // Zero-filled tensor of the given shape.
+    explicit Tensor(std::span<const int64_t> shape);
+    Tensor(std::initializer_list<int64_t> shape)
+        : Tensor(std::span<const int64_t>(shape.begin(), shape.size())) {}
+    explicit Tensor(const std::vector<int64_t>& shape)
+        : Tensor(std::span<const int64_t>(shape.data(), shape.size())) {}
+
+    // Uninitialised storage, for outputs that a kernel overwrites entirely.
+    static Tensor empty(std::span<const int64_t> shape);
+    static Tensor empty(std::initializer_list<int64_t> shape) {
+        return empty(std::span<const int64_t>(shape.begin(), shape.size()));
+    }
+    static Tensor empty(const std::vector<int64_t>& shape) {
+        return empty(std::span<const int64_t>(shape.data(), shape.size()));
+    }
+    // A tensor holding a copy of `values` (size must match the shape).
+    static Tensor from(std::initializer_list<int64_t> shape, std::span<const float> values);
+    static Tensor from(const std::vector<int64_t>& shape, std::span<const float> values);
+
+    bool defined() const { return storage_ != nullptr; }
+    int dim() const { return ndim_; }
+    // size(i) accepts negative i counting from the last axis.
+    int64_t size(int i) const;
+    std::vector<int64_t> shape() const { return {shape_.begin(), shape_.begin() + ndim_}; }
+    std::span<const int64_t> shape_span() const { return {shape_.data(), size_t(ndim_)}; }
+    int64_t numel() const { return numel_; }
+    std::string shape_str() const;
+
+    float* data() { return storage_.get() + offset_; }
+    const float* data() const { return storage_.get() + offset_; }
+    std::span<float> values() { return {data(), size_t(numel_)}; }
+    std::span<const float> values() const { return {data(), size_t(numel_)}; }
+
+    // View of row i along the first axis (drops that axis).
+    Tensor operator[](int64_t i) const;
+    // View of rows [begin, end) along the first axis (keeps the axis).
+    Tensor slice(int64_t begin, int64_t end) const;
+    // View with a new shape of the same element count; one entry may be -1.
+    Tensor reshape(std::span<const int64_t> shape) const;
+    Tensor reshape(std::initializer_list<int64_t> shape) const {
+        return reshape(std::span<const int64_t>(shape.begin(), shape.size()));
+    }
+    Tensor reshape(const std::vector<int64_t>& shape) const {
+        return reshape(std::span<const int64_t>(shape.data(), shape.size()));
+    }
+    Tensor clone() const;
+    // Shares storage with `other` (same tensor handle or a view of it).
+    bool shares_storage(const Tensor& other) const { return storage_ == other.storage_; }
+
+private:
+    std::shared_ptr<float[]> storage_;
+    int64_t offset_ = 0;
+    int64_t numel_ = 0;
+    std::array<int64_t, kMaxDims> shape_{};
+    int ndim_ = 0;
+
+    void set_shape(std::span<const int64_t> shape);
+};
+
+// Concatenates tensors along the first axis (all other dims must match).
+Tensor cat0(std::span<const Tensor> parts);
+
+}  // namespace nemo

@@ -1,0 +1,49 @@
+#pragma once
+// Matrix products. Row-major everywhere; ld* are row strides in elements.
+//
+//   linear():  Y[m,n] = epilogue(X[m,k] W[n,k]^T + b[n]) (+ R[m,n])
+//              with W packed once at load time (PyTorch Linear/conv layout).
+//   gemm():    C = alpha * op(A) op(B) + beta * C, packs on the fly; for the
+//              backward passes and anything whose right operand changes per call.
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+namespace nemo::kernels {
+
+enum class Epilogue {
+    none,
+    relu,
+    gelu,        // exact erf GELU, as torch.nn.functional.gelu
+    leaky_relu,  // slope 0.01 (torch default), used by backbone_out
+};
+
+// W [n, k] row-major, rearranged once into the layout the microkernel streams.
+class PackedWeights {
+public:
+    PackedWeights() = default;
+    static PackedWeights pack(const float* w, int64_t n, int64_t k);
+    int64_t n() const { return n_; }
+    int64_t k() const { return k_; }
+    bool empty() const { return n_ == 0; }
+    const float* data() const { return data_.get(); }
+
+private:
+    int64_t n_ = 0, k_ = 0;
+    std::shared_ptr<float[]> data_;
+    friend struct PackedAccess;
+};
+
+// Y = epilogue(X W^T + bias) + residual. bias and residual may be null.
+// residual may alias y (in-place residual add); x must not alias y.
+void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, const float* bias,
+            float* y, int64_t ldy, Epilogue ep = Epilogue::none, const float* residual = nullptr,
+            int64_t ldr = 0);
+
+// C[m,n] = alpha * op(A) op(B) + beta * C, op(A) is [m,k], op(B) is [k,n].
+// beta == 0 overwrites C without reading it.
+void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,
+          const float* a, int64_t lda, const float* b, int64_t ldb, float beta, float* c,
+          int64_t ldc);
+
+}  // namespace nemo::kernels

@@ -1,0 +1,42 @@
+# Every tests/unit/test_*.cpp and tests/golden/test_*.cpp is its own executable (so one
+# area's build break does not hide another's results); Catch2 test cases become CTest
+# tests. Golden test cases are named "golden ..." (see docs/architecture.md).
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+
+add_library(nemo_catch_main OBJECT catch_main.cpp)
+target_link_libraries(nemo_catch_main PUBLIC Catch2::Catch2)
+
+file(GLOB NEMO_TEST_SOURCES CONFIGURE_DEPENDS unit/test_*.cpp golden/test_*.cpp)
+foreach(src ${NEMO_TEST_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src} $<TARGET_OBJECTS:nemo_catch_main>)
+  target_link_libraries(${name} PRIVATE nemo Catch2::Catch2 nlohmann_json::nlohmann_json)
+  target_compile_definitions(${name} PRIVATE
+    NEMO_TESTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
+    NEMO_BUILD_DIR="${CMAKE_BINARY_DIR}")
+  catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST)
+endforeach()
+
+# Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
+if(TARGET nemo_cli)
+  file(GLOB NEMO_CLI_TESTS CONFIGURE_DEPENDS cli/test_*.sh)
+  foreach(script ${NEMO_CLI_TESTS})
+    get_filename_component(name ${script} NAME_WE)
+    add_test(NAME cli_${name} COMMAND bash ${script} $<TARGET_FILE:nemo_cli> ${CMAKE_SOURCE_DIR})
+  endforeach()
+endif()
+
+# The PyTorch reference's own tests, when Debian's python3-torch is installed.
+execute_process(COMMAND /usr/bin/python3 -c "import torch, numpy"
+                RESULT_VARIABLE NEMO_HAVE_TORCH OUTPUT_QUIET ERROR_QUIET)
+if(NEMO_HAVE_TORCH EQUAL 0)
+  file(GLOB NEMO_PY_TESTS CONFIGURE_DEPENDS reference/test_*.py)
+  foreach(script ${NEMO_PY_TESTS})
+    get_filename_component(name ${script} NAME_WE)
+    add_test(NAME reference_${name} COMMAND /usr/bin/python3 ${script}
+             WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+  endforeach()
+else()
+  message(STATUS "python3-torch not found: the PyTorch reference tests are skipped")
+endif()

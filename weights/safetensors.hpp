@@ -1,0 +1,75 @@
+#pragma once
+// safetensors files (https://huggingface.co/docs/safetensors): an 8-byte little-endian
+// header length, a JSON header {name: {dtype, shape, data_offsets}, "__metadata__": {..}},
+// then the data. Read through mmap, validated in full before any tensor is handed out.
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "core/tensor.hpp"
+
+namespace nemo::weights {
+
+enum class DType { F32, F16, BF16 };
+const char* dtype_name(DType d);
+size_t dtype_size(DType d);
+
+struct TensorInfo {
+    std::string name;
+    DType dtype;
+    std::vector<int64_t> shape;
+    uint64_t begin = 0, end = 0;  // byte range inside the data area
+};
+
+class SafeTensorsFile {
+public:
+    // Maps and validates the file; throws nemo::Error naming the file and the problem.
+    static SafeTensorsFile open(const std::string& path);
+
+    const std::string& path() const;
+    bool contains(const std::string& name) const;
+    // Throws naming the file and the tensor when absent.
+    const TensorInfo& info(const std::string& name) const;
+    // Tensor names ordered by their position in the data area.
+    std::vector<std::string> names() const;
+    // The tensor converted to float32 (F16/BF16 widened exactly).
+    Tensor load(const std::string& name) const;
+    // As load(), and checks the shape (-1 in `shape` matches any size).
+    Tensor load(const std::string& name, std::span<const int64_t> shape) const;
+    Tensor load(const std::string& name, std::initializer_list<int64_t> shape) const {
+        return load(name, std::span<const int64_t>(shape.begin(), shape.size()));
+    }
+    const std::map<std::string, std::string>& metadata() const;
+    std::optional<std::string> metadata(const std::string& key) const;
+    // Raw bytes of the data area (for fingerprints).
+    std::span<const uint8_t> data_area() const;
+
+    struct Impl;
+
+private:
+    std::shared_ptr<const Impl> impl_;
+};
+
+// Collects tensors and metadata, then writes them to a temporary file next to
+// the target and renames it into place, so a failure never leaves a half file.
+class SafeTensorsWriter {
+public:
+    void add(const std::string& name, const Tensor& t, DType dtype = DType::F32);
+    void set_metadata(const std::string& key, const std::string& value);
+    void write(const std::string& path) const;
+
+private:
+    struct Entry {
+        std::string name;
+        Tensor tensor;
+        DType dtype;
+    };
+    std::vector<Entry> entries_;
+    std::map<std::string, std::string> metadata_;
+};
+
+}  // namespace nemo::weights
