@@ -1,0 +1,25 @@
+#pragma once
+// Multi-head scaled dot-product attention, non-causal, as torch.nn.MultiheadAttention
+// computes it after the input projections. Token-major layout: row i of Q holds all heads,
+// head h at columns [h*head_dim, (h+1)*head_dim). ld* are row strides, so Q/K/V can be
+// column blocks of one packed projection output.
+#include <cstdint>
+
+namespace nemo::kernels {
+
+// O = softmax(scale * Q K^T) V per head, with online softmax over tiles of K/V (scores
+// are never materialised beyond a tile). If lse != null it receives the per-row
+// log-sum-exp of the scaled scores, [heads, nq], which attention_backward needs.
+void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
+               int64_t ldv, int64_t nq, int64_t nk, int heads, int head_dim, float scale,
+               float* o, int64_t ldo, float* lse = nullptr);
+
+// Vector-Jacobian product of attention(): given dO, writes dQ, and dK/dV when non-null
+// (overwritten, not accumulated). o and lse are the forward's outputs.
+void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk,
+                        const float* v, int64_t ldv, const float* o, int64_t ldo,
+                        const float* lse, const float* d_o, int64_t ld_do, int64_t nq,
+                        int64_t nk, int heads, int head_dim, float scale, float* dq,
+                        int64_t ld_dq, float* dk, int64_t ld_dk, float* dv, int64_t ld_dv);
+
+}  // namespace nemo::kernels

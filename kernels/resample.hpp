@@ -1,0 +1,26 @@
+#pragma once
+// Resampling on [h, w, c] float images/maps (channels last; loop over a batch outside).
+#include <cstdint>
+
+namespace nemo::kernels {
+
+// torch interpolate(scale_factor=2, mode="bilinear", align_corners=True): [2h, 2w, c].
+void upsample_bilinear2x_align_corners(const float* x, int64_t h, int64_t w, int64_t c,
+                                       float* y);
+
+// torch interpolate(mode="bicubic", align_corners=False, antialias=False) called with a
+// scale factor: src = (dst + 0.5) / scale - 0.5, cubic A = -0.75, border indices clamped.
+// Output [out_h, out_w, c] (the caller computes floor(in * scale)).
+void resize_bicubic_scale(const float* x, int64_t h, int64_t w, int64_t c, double scale_h,
+                          double scale_w, int64_t out_h, int64_t out_w, float* y);
+
+// torchvision Resize(BICUBIC, antialias=True) on a float tensor: PIL-compatible cubic
+// (a = -0.5), support widened by the downscale factor, no rounding or clamping.
+void resize_bicubic_antialias(const float* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
+                              int64_t out_w, float* y);
+
+// torch interpolate(mode="nearest"): src = floor(dst * in / out).
+void resize_nearest(const float* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
+                    int64_t out_w, float* y);
+
+}  // namespace nemo::kernels
