@@ -1,0 +1,57 @@
+#pragma once
+// Exact rewrites of DPT operator pairs that do less work than running them one by one
+// (issue 9). All maps NHWC. Each equals its unfused composition up to float rounding.
+#include <array>
+#include <cstdint>
+#include <vector>
+
+#include "kernels/conv.hpp"
+#include "kernels/gemm.hpp"
+
+namespace nemo::kernels {
+
+// y = conv3x3_p1(conv_transpose_k=s(x)): ConvTranspose2d(cin -> cmid, kernel = stride
+// = s, bias) followed by Conv2d(cmid -> cout, 3x3, stride 1, zero padding 1, optional
+// bias). An output pixel (s*i + py, s*j + px) of the transposed conv depends on input
+// pixel (i, j) alone, so the 3x3 conv at output phase (py, px) reads input pixels
+// (i + di, j + dj) with di, dj in {-1, 0, 1}, at most 2 x 2 of them. Per neighbour
+// offset the phases that read it get one combined weight [cout, cin] and bias (the
+// transposed conv's bias seen through the taps that land on that neighbour); a
+// neighbour outside the input is the conv's zero padding, so neither its weight nor
+// its bias term contributes. Per input pixel this costs (s+2)^2 * cin * cout
+// multiply-adds instead of s^2 * cin * cmid + 9 * s^2 * cmid * cout.
+class FusedUpConv3x3 {
+public:
+    FusedUpConv3x3() = default;
+    // wt_iohw [cin, cmid, s, s], bt [cmid] or null; w3_oihw [cout, cmid, 3, 3], b3 [cout]
+    // or null (torch layouts).
+    static FusedUpConv3x3 pack(const float* wt_iohw, const float* bt, int64_t cin,
+                               int64_t cmid, int s, const float* w3_oihw, const float* b3,
+                               int64_t cout);
+    int64_t cin() const { return cin_; }
+    int64_t cout() const { return cout_; }
+    int stride() const { return s_; }
+    // x [n, h, w, cin] -> y [n, s*h, s*w, cout].
+    void forward(const float* x, int64_t n, int64_t h, int64_t w, float* y) const;
+    // Multiply-adds * 2 of forward (the scatter adds included).
+    double flops(int64_t n, int64_t h, int64_t w) const;
+
+private:
+    // Neighbour offset (di, dj) -> index (di + 1) * 3 + (dj + 1). Row block r of
+    // weights[o] (cout rows each) belongs to phase phases[o][r] = py * s + px.
+    std::array<PackedWeights, 9> weights_;
+    std::array<std::vector<float>, 9> bias_;
+    std::array<std::vector<int>, 9> phases_;
+    std::vector<float> out_bias_;  // b3, or zeros
+    int64_t cin_ = 0, cout_ = 0;
+    int s_ = 0;
+};
+
+// y = conv1x1(upsample_bilinear2x_align_corners(x)), computed as the upsample of the
+// 1x1 conv: bilinear weights sum to one, so the two commute exactly (bias included)
+// and the conv runs at a quarter of the pixels. x [n, h, w, cin] -> y [n, 2h, 2w, cout];
+// tmp holds n*h*w*cout floats.
+void conv1x1_upsample2x(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& conv,
+                        float* tmp, float* y);
+
+}  // namespace nemo::kernels
