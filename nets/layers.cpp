@@ -1,0 +1,81 @@
+#include "nets/layers.hpp"
+
+#include "core/error.hpp"
+#include "kernels/norm.hpp"
+
+namespace nemo::nets {
+
+int64_t rows_of(const Tensor& x, int64_t cols, const char* what) {
+    NEMO_CHECK(x.defined() && x.dim() >= 1 && x.size(-1) == cols, what, ": expected a tensor [..., ",
+               cols, "], got ", x.defined() ? x.shape_str() : std::string("(undefined)"));
+    return x.numel() / cols;
+}
+
+Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp) {
+    Linear l;
+    l.out = w.size(0);
+    l.in = w.size(1);
+    l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in);
+    l.bias = b;
+    if (vjp) l.weight = w;
+    return l;
+}
+
+Linear Linear::load(weights::Loader& loader, const std::string& prefix, int64_t out, int64_t in,
+                    bool vjp) {
+    const Tensor w = loader.take(prefix + ".weight", {out, in});
+    const Tensor b = loader.take(prefix + ".bias", {w.size(0)});
+    return from(w, b, vjp);
+}
+
+void Linear::forward(const float* x, int64_t m, int64_t ldx, float* y, int64_t ldy,
+                     kernels::Epilogue ep, const float* residual, int64_t ldr) const {
+    kernels::linear(x, m, ldx, packed, bias.data(), y, ldy, ep, residual, ldr);
+}
+
+Tensor Linear::forward(const Tensor& x, kernels::Epilogue ep) const {
+    const int64_t m = rows_of(x, in, "Linear input");
+    std::vector<int64_t> shape = x.shape();
+    shape.back() = out;
+    Tensor y = Tensor::empty(shape);
+    forward(x.data(), m, in, y.data(), out, ep);
+    return y;
+}
+
+void Linear::backward(const float* dy, int64_t m, int64_t lddy, float* dx, int64_t lddx,
+                      float beta) const {
+    NEMO_CHECK(weight.defined(), "Linear::backward: weights were loaded without vjp=true");
+    // y = x W^T  =>  dx = dy W   ([m,out] x [out,in])
+    kernels::gemm(false, false, m, in, out, 1.0f, dy, lddy, weight.data(), in, beta, dx, lddx);
+}
+
+LayerNorm LayerNorm::load(weights::Loader& loader, const std::string& prefix, float eps,
+                          int64_t dim) {
+    LayerNorm n;
+    n.gamma = loader.take(prefix + ".weight", {dim});
+    n.beta = loader.take(prefix + ".bias", {n.gamma.size(0)});
+    n.eps = eps;
+    n.dim = n.gamma.size(0);
+    return n;
+}
+
+void LayerNorm::forward(const float* x, int64_t ldx, int64_t rows, float* y, int64_t ldy,
+                        float* mean, float* rstd) const {
+    kernels::layernorm(x, ldx, rows, dim, gamma.data(), beta.data(), eps, y, ldy, mean, rstd);
+}
+
+Tensor LayerNorm::forward(const Tensor& x) const {
+    const int64_t rows = rows_of(x, dim, "LayerNorm input");
+    Tensor y = Tensor::empty(x.shape());
+    forward(x.data(), dim, rows, y.data(), dim);
+    return y;
+}
+
+void LayerNorm::backward(const float* x, int64_t ldx, int64_t rows, const float* mean,
+                         const float* rstd, const float* dy, int64_t lddy, float* dx,
+                         int64_t lddx) const {
+    kernels::layernorm_backward(x, ldx, rows, dim, gamma.data(), mean, rstd, dy, lddy, dx,
+                                lddx);
+}
+
+}  // namespace nemo::nets
