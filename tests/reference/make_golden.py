@@ -44,14 +44,14 @@ MODELS = {
                     num_cam_emb=32, backbone_type="vits14"),
         seed=1, templates=3, template_hw=(70, 81), queries=2, query_hw=(30, 23), points=150),
     "prenorm_bnout": dict(
-        arch=R.Arch(img_size=42, patch=7, vit_dim=128, vit_depth=2, pos_grid=4, d=32,
+        arch=R.Arch(img_size=28, patch=7, vit_dim=128, vit_depth=2, pos_grid=3, d=32,
                     backbone_out_hidden=48, pos_enc_length=0, point_hidden=32, udf_hidden=64,
                     encoder_layers=1, lifting_decoder_layers=2, lifting_cross_attention_layers=0,
                     lifting_self_attention_layers=1, decoder_layers=1, cross_attention_layers=2,
                     self_attention_layers=2, norm_first=True, dpt_features=32, dpt_last_dim=16,
                     depth_mode=("square", -INF, INF), conf_mode=("exp", 1.0, INF),
                     num_cam_emb=32, backbone_type="vits14"),
-        seed=2, templates=2, template_hw=(100, 130), queries=2, query_hw=(60, 42), points=96),
+        seed=2, templates=2, template_hw=(100, 130), queries=2, query_hw=(40, 28), points=96),
 }
 
 
@@ -130,12 +130,48 @@ def round_bf16(model):
                 t.copy_(t.to(torch.bfloat16).to(torch.float32))
 
 
+def make_inputs(spec, gen):
+    S = spec["arch"].img_size
+    timg = torch.rand((spec["templates"],) + tuple(spec["template_hw"]) + (3,), generator=gen)
+    qimg = torch.rand((spec["queries"],) + tuple(spec["query_hw"]) + (3,), generator=gen)
+    pts = torch.rand((spec["points"], 3), generator=gen) * 2 - 1
+    return {"template_images": timg, "templates": R.preprocess(timg, S).permute(0, 2, 3, 1),
+            "sample_points": pts, "query_images": qimg,
+            "queries": R.preprocess(qimg, S).permute(0, 2, 3, 1)}
+
+
+def standardize(linear, rows, x, mean=0.0, std=1.0):
+    """Rescale rows of `linear` so that its output x[..., rows] (computed with the current
+    weights) gets the given mean and std: keeps the UDF and DPT outputs off their rails."""
+    with torch.no_grad():
+        xm, xs = x.mean(), x.std()
+        k = std / float(xs)
+        linear.weight[rows] *= k
+        linear.bias[rows] = (linear.bias[rows] - xm) * k + mean
+
+
+def calibrate(model, inp):
+    enc = model.encode(inp["template_images"], inp["sample_points"])
+    udf_out = model.nemo.nudf.skip_mlp.output_layer
+    pre = torch.atanh((enc["distances"] / 2 - 1).clamp(-1 + 1e-6, 1 - 1e-6))
+    standardize(udf_out, slice(None), pre, 0.0, 0.7)
+    dec = model.decode(inp["query_images"], enc["features_3d_updated"])
+    pl = model.dense_xyz_mapping.regression_head.dpt.patch_linear
+    C, PP = model.arch.out_channels, model.arch.patch ** 2
+    for c in range(C):
+        standardize(pl, slice(c * PP, (c + 1) * PP), dec["dpt.raw"][..., c], 0.0, 1.0)
+
+
 def build(spec):
+    """Deterministic model + inputs of one spec; weights bf16-exact."""
     gen = torch.Generator().manual_seed(spec["seed"])
     model = R.Model(spec["arch"]).eval()
     init_weights(model, gen)
+    inp = make_inputs(spec, gen)
     round_bf16(model)
-    return model, gen
+    calibrate(model, inp)
+    round_bf16(model)
+    return model, inp
 
 
 def model_tensors(model):
@@ -146,18 +182,76 @@ def model_tensors(model):
     return tensors, dtypes
 
 
+ENCODER_SKIP = ("preprocessed", "sample_points")
+DECODER_SKIP = ("preprocessed", "backbone.pos_embed")
+
+
+def generate(spec, outdir, name):
+    os.makedirs(outdir, exist_ok=True)
+    model, inp = build(spec)
+    write_keys(model, os.path.join(outdir, "keys.txt"))
+    tensors, dtypes = model_tensors(model)
+    st.save(os.path.join(outdir, "model.safetensors"), tensors, dtypes=dtypes,
+            metadata={"format": "nemo-model", "config": config_json(spec["arch"].config())})
+    meta = {"format": "nemo-golden", "model": name}
+    st.save(os.path.join(outdir, "inputs.safetensors"), inp, metadata=meta)
+    enc = model.encode(inp["template_images"], inp["sample_points"])
+    st.save(os.path.join(outdir, "encoder.safetensors"),
+            [(k, v) for k, v in enc.items() if k not in ENCODER_SKIP], metadata=meta)
+    dec = model.decode(inp["query_images"], enc["features_3d_updated"])
+    st.save(os.path.join(outdir, "decoder.safetensors"),
+            [(k, v) for k, v in dec.items() if k not in DECODER_SKIP], metadata=meta)
+    return model, inp, enc, dec
+
+
+FILES = ("keys.txt", "model.safetensors", "inputs.safetensors", "encoder.safetensors", "decoder.safetensors")
+
+
+def check():
+    bad = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, spec in MODELS.items():
+            generate(spec, os.path.join(tmp, name), name)
+            for f in FILES:
+                a, b = os.path.join(tmp, name, f), os.path.join(GOLDEN, name, f)
+                if not os.path.exists(b) or not filecmp.cmp(a, b, shallow=False):
+                    bad.append(f"{name}/{f}")
+    if bad:
+        print("golden files differ from a fresh run: " + ", ".join(bad), file=sys.stderr)
+        return 1
+    print("golden files reproduce bit-for-bit")
+    return 0
+
+
+# The published widths (vitb14, d = 768, 224 px, 1500 points). The published layer counts
+# are not in DLR-RM/NeMO's repository (its checkpoint holds the config); these are our choice.
+FULL = dict(
+    arch=R.Arch(img_size=224, patch=14, vit_dim=768, vit_depth=12, pos_grid=37, d=768,
+                pos_enc_length=36, encoder_layers=1, lifting_decoder_layers=2,
+                lifting_cross_attention_layers=1, lifting_self_attention_layers=1,
+                decoder_layers=2, cross_attention_layers=1, self_attention_layers=1,
+                norm_first=False, backbone_type="vitb14"),
+    seed=3, templates=4, template_hw=(300, 400), queries=2, query_hw=(240, 320), points=1500)
+
+
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--check", action="store_true")
-    ap.add_argument("--keys-only", action="store_true")
-    ap.add_argument("--out", default=GOLDEN)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--check", action="store_true", help="compare a fresh run with the committed files")
+    ap.add_argument("--full", metavar="DIR", help="write the vitb14-size model and its tensors to DIR")
     args = ap.parse_args()
+    if args.check:
+        torch.set_num_threads(1)
+        return check()
+    if args.full:
+        generate(FULL, args.full, "full_vitb14")
+        print(f"wrote {args.full}")
+        return 0
+    torch.set_num_threads(1)  # summation order independent of the machine's core count
     for name, spec in MODELS.items():
-        d = os.path.join(args.out, name)
-        os.makedirs(d, exist_ok=True)
-        model, gen = build(spec)
-        write_keys(model, os.path.join(d, "keys.txt"))
+        generate(spec, os.path.join(GOLDEN, name), name)
+    print(f"wrote {', '.join(MODELS)} under {os.path.normpath(GOLDEN)}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -60,6 +60,9 @@ def save(path, tensors, metadata=None, dtypes=None):
             f.write(hb)
             for b in blobs:
                 f.write(b)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
