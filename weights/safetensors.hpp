@@ -29,6 +29,9 @@ class SafeTensorsFile {
 public:
     // Maps and validates the file; throws nemo::Error naming the file and the problem.
     static SafeTensorsFile open(const std::string& path);
+    // The same checks on a file's bytes held in memory (tests, fuzzing); `name` stands
+    // for the path in errors.
+    static SafeTensorsFile from_bytes(std::vector<uint8_t> bytes, const std::string& name);
 
     const std::string& path() const;
     bool contains(const std::string& name) const;
@@ -47,6 +50,13 @@ public:
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
     std::span<const uint8_t> data_area() const;
+    // 16 lowercase hex digits identifying the file's content: a 64-bit hash (our own,
+    // "nemo-fp1": four interleaved multiply-rotate lanes over 8-byte little-endian words,
+    // then the tail and the lengths, then a final avalanche; see safetensors.cpp) of the
+    // header bytes followed by the data area. The same bytes give the same digest on every
+    // run and machine; any changed tensor value, dtype, name or metadata changes it. Not
+    // cryptographic. Computed once per file (one pass over the data), then cached.
+    std::string fingerprint() const;
 
     struct Impl;
 

@@ -1,0 +1,141 @@
+#include "core/image.hpp"
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <climits>
+#include <cstring>
+#include <fstream>
+
+#include "core/error.hpp"
+
+// stb's own ceiling, below its default of 2^24, so that even a format whose header we
+// do not inspect cannot ask for more.
+#define STBI_MAX_DIMENSIONS 16384
+#define STB_IMAGE_IMPLEMENTATION
+#define STB_IMAGE_WRITE_IMPLEMENTATION
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmissing-field-initializers"
+#pragma GCC diagnostic ignored "-Wunused-but-set-variable"
+#pragma GCC diagnostic ignored "-Wsign-compare"
+#include <stb_image.h>
+#include <stb_image_write.h>
+#pragma GCC diagnostic pop
+
+namespace nemo {
+
+static_assert(STBI_MAX_DIMENSIONS == kMaxImageSide);
+
+RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source) {
+    NEMO_CHECK(!bytes.empty(), "image ", source, ": file is empty");
+    NEMO_CHECK(bytes.size() <= size_t(INT_MAX), "image ", source, ": file too large (",
+               bytes.size(), " bytes)");
+    const int len = int(bytes.size());
+    int w = 0, h = 0, c = 0;
+    // The header first: refuse absurd sizes before the decoder allocates for them.
+    if (!stbi_info_from_memory(bytes.data(), len, &w, &h, &c))
+        fail("image ", source, ": not a readable image (", stbi_failure_reason(), ")");
+    NEMO_CHECK(w > 0 && h > 0, "image ", source, ": zero size (", w, " x ", h, ")");
+    NEMO_CHECK(w <= kMaxImageSide && h <= kMaxImageSide && int64_t(w) * h <= kMaxImagePixels,
+               "image ", source, ": ", w, " x ", h, " pixels exceeds the limit (", kMaxImageSide,
+               " per side, ", kMaxImagePixels, " pixels)");
+    stbi_uc* px = stbi_load_from_memory(bytes.data(), len, &w, &h, &c, 3);
+    if (!px) fail("image ", source, ": cannot decode (", stbi_failure_reason(), ")");
+    RgbImage img;
+    img.width = w;
+    img.height = h;
+    img.pixels.assign(px, px + size_t(w) * size_t(h) * 3);
+    stbi_image_free(px);
+    return img;
+}
+
+RgbImage load_image(const std::string& path) {
+    struct stat st {};
+    NEMO_CHECK(::stat(path.c_str(), &st) == 0, "image ", path, ": cannot open (",
+               std::strerror(errno), ")");
+    NEMO_CHECK(S_ISREG(st.st_mode), "image ", path, ": not a regular file");
+    std::ifstream in(path, std::ios::binary);
+    NEMO_CHECK(in, "image ", path, ": cannot open (", std::strerror(errno), ")");
+    std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)),
+                               std::istreambuf_iterator<char>());
+    NEMO_CHECK(!in.bad(), "image ", path, ": read error");
+    return decode_image(bytes, path);
+}
+
+Tensor image_to_tensor(const RgbImage& image) {
+    NEMO_CHECK(image.width > 0 && image.height > 0 &&
+                   image.pixels.size() == size_t(image.width) * size_t(image.height) * 3,
+               "image_to_tensor: ", image.width, " x ", image.height, " image holds ",
+               image.pixels.size(), " bytes, expected width * height * 3");
+    Tensor t = Tensor::empty({image.height, image.width, 3});
+    float* dst = t.data();
+    for (size_t i = 0; i < image.pixels.size(); ++i) dst[i] = float(image.pixels[i]) / 255.0f;
+    return t;
+}
+
+void write_png(const std::string& path, int width, int height, int channels,
+               const uint8_t* data) {
+    NEMO_CHECK(width > 0 && height > 0 && channels >= 1 && channels <= 4 && data,
+               "write_png ", path, ": bad image ", width, " x ", height, " x ", channels);
+    std::vector<uint8_t> encoded;
+    auto append = [](void* ctx, void* bytes, int n) {
+        auto* out = static_cast<std::vector<uint8_t>*>(ctx);
+        out->insert(out->end(), static_cast<uint8_t*>(bytes), static_cast<uint8_t*>(bytes) + n);
+    };
+    if (!stbi_write_png_to_func(append, &encoded, width, height, channels, data,
+                                width * channels))
+        fail("write_png ", path, ": PNG encoding failed");
+    AtomicFile file(path);
+    file.write(encoded.data(), encoded.size());
+    file.commit();
+}
+
+AtomicFile::AtomicFile(const std::string& path)
+    : path_(path), tmp_(path + ".tmp." + std::to_string(::getpid())) {
+    fd_ = ::open(tmp_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    NEMO_CHECK(fd_ >= 0, "cannot write ", path, ": cannot create ", tmp_, " (",
+               std::strerror(errno), "; does the directory exist and is it writable?)");
+}
+
+AtomicFile::~AtomicFile() {
+    if (committed_) return;
+    if (fd_ >= 0) ::close(fd_);
+    ::unlink(tmp_.c_str());
+}
+
+void AtomicFile::write(const void* data, size_t bytes) {
+    NEMO_CHECK(fd_ >= 0 && !committed_, "cannot write ", path_, ": file already committed");
+    const char* p = static_cast<const char*>(data);
+    while (bytes > 0) {
+        const ssize_t n = ::write(fd_, p, bytes);
+        if (n < 0 && errno == EINTR) continue;
+        NEMO_CHECK(n > 0, "cannot write ", path_, ": writing ", tmp_, " failed (",
+                   n < 0 ? std::strerror(errno) : "no progress", ")");
+        p += n;
+        bytes -= size_t(n);
+    }
+}
+
+void AtomicFile::commit() {
+    NEMO_CHECK(fd_ >= 0 && !committed_, "cannot write ", path_, ": file already committed");
+    NEMO_CHECK(::fsync(fd_) == 0, "cannot write ", path_, ": fsync failed (",
+               std::strerror(errno), ")");
+    const int rc = ::close(fd_);
+    fd_ = -1;
+    NEMO_CHECK(rc == 0, "cannot write ", path_, ": close failed (", std::strerror(errno), ")");
+    NEMO_CHECK(::rename(tmp_.c_str(), path_.c_str()) == 0, "cannot write ", path_,
+               ": rename from ", tmp_, " failed (", std::strerror(errno), ")");
+    committed_ = true;
+    // Make the rename itself durable; a failure here leaves a complete file, so ignore it.
+    const size_t slash = path_.rfind('/');
+    const std::string dir = slash == std::string::npos ? "." : path_.substr(0, slash + 1);
+    const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (dfd >= 0) {
+        ::fsync(dfd);
+        ::close(dfd);
+    }
+}
+
+}  // namespace nemo

@@ -1,0 +1,58 @@
+#pragma once
+// Images in and out (stb_image / stb_image_write underneath), and the atomic file
+// writer that every file the engine produces goes through.
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "core/tensor.hpp"
+
+namespace nemo {
+
+// 8-bit RGB, row-major HWC: pixel (x, y) channel c is pixels[(y * width + x) * 3 + c].
+struct RgbImage {
+    int width = 0, height = 0;
+    std::vector<uint8_t> pixels;
+};
+
+// Decoder limits against decompression bombs: a small file may declare a huge image.
+inline constexpr int kMaxImageSide = 16384;
+inline constexpr int64_t kMaxImagePixels = 100'000'000;
+
+// Loads any format stb_image reads (PNG, JPEG, BMP, TGA, GIF (first frame), PSD, HDR,
+// PIC, PNM) as RGB; grey and alpha are converted (alpha dropped). Throws naming the file.
+RgbImage load_image(const std::string& path);
+// As load_image, from encoded bytes in memory; `source` names them in errors.
+RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source);
+
+// [H, W, 3] float tensor with values v / 255 in [0, 1].
+Tensor image_to_tensor(const RgbImage& image);
+
+// Writes an 8-bit PNG (channels 1..4, rows packed: stride width * channels) atomically.
+void write_png(const std::string& path, int width, int height, int channels,
+               const uint8_t* data);
+
+// A file written under `<path>.tmp.<pid>` in the target's directory, then fsync'ed and
+// renamed onto `path` by commit(), so readers never see a half-written file. Destroying
+// it without commit() (e.g. on an exception) removes the temporary file. Errors throw
+// nemo::Error naming the path.
+class AtomicFile {
+public:
+    explicit AtomicFile(const std::string& path);
+    ~AtomicFile();
+    AtomicFile(const AtomicFile&) = delete;
+    AtomicFile& operator=(const AtomicFile&) = delete;
+
+    void write(const void* data, size_t bytes);
+    void commit();
+    const std::string& path() const { return path_; }
+
+private:
+    std::string path_, tmp_;
+    int fd_ = -1;
+    bool committed_ = false;
+};
+
+}  // namespace nemo

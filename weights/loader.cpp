@@ -1,0 +1,84 @@
+#include "weights/loader.hpp"
+
+#include "core/error.hpp"
+
+namespace nemo::weights {
+
+namespace {
+
+bool shape_matches(const std::vector<int64_t>& found, const std::vector<int64_t>& expected) {
+    if (found.size() != expected.size()) return false;
+    for (size_t i = 0; i < found.size(); ++i)
+        if (expected[i] != -1 && expected[i] != found[i]) return false;
+    return true;
+}
+
+Tensor placeholder(std::vector<int64_t> shape) {
+    for (int64_t& d : shape)
+        if (d == -1) d = 1;
+    return Tensor(shape);
+}
+
+}  // namespace
+
+Tensor Loader::take(const std::string& name, std::vector<int64_t> shape) {
+    if (!file_.contains(name)) {
+        problems_.push_back("missing tensor " + name + " (expected shape " + shape_str(shape) +
+                            ")");
+        return placeholder(std::move(shape));
+    }
+    used_.insert(name);
+    const TensorInfo& info = file_.info(name);
+    if (!shape_matches(info.shape, shape)) {
+        problems_.push_back("tensor " + name + " has shape " + shape_str(info.shape) +
+                            ", expected " + shape_str(shape));
+        return placeholder(std::move(shape));
+    }
+    try {
+        return file_.load(name);
+    } catch (const Error& e) {
+        problems_.push_back(e.what());
+        return placeholder(std::move(shape));
+    }
+}
+
+Tensor Loader::take_optional(const std::string& name, std::vector<int64_t> shape) {
+    if (!file_.contains(name)) return {};
+    return take(name, std::move(shape));
+}
+
+bool Loader::has_prefix(const std::string& prefix) const {
+    for (const std::string& n : file_.names())
+        if (n.compare(0, prefix.size(), prefix) == 0) return true;
+    return false;
+}
+
+int Loader::count_indexed(const std::string& prefix) const {
+    int i = 0;
+    while (has_prefix(prefix + std::to_string(i) + ".")) ++i;
+    return i;
+}
+
+// Ignored tensors count as used, which is all finish() needs to know about them.
+void Loader::ignore(const std::string& name) { used_.insert(name); }
+
+void Loader::finish() const {
+    std::vector<std::string> all = problems_;
+    for (const std::string& n : file_.names()) {
+        if (used_.count(n)) continue;
+        all.push_back("unexpected tensor " + n + " (shape " + shape_str(file_.info(n).shape) +
+                      "): nothing in the architecture uses it");
+    }
+    if (all.empty()) return;
+    // A wholly wrong file can produce thousands of lines; the first ones tell the story.
+    constexpr size_t kMaxListed = 100;
+    std::string msg = "weights file " + file_.path() + " does not match the model (" +
+                      std::to_string(all.size()) + " problem" + (all.size() > 1 ? "s" : "") +
+                      "):";
+    for (size_t i = 0; i < all.size() && i < kMaxListed; ++i) msg += "\n  " + all[i];
+    if (all.size() > kMaxListed)
+        msg += "\n  ... and " + std::to_string(all.size() - kMaxListed) + " more";
+    throw Error(msg);
+}
+
+}  // namespace nemo::weights

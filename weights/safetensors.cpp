@@ -1,0 +1,468 @@
+#include "weights/safetensors.hpp"
+
+#include <fcntl.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <bit>
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <set>
+
+#include "core/error.hpp"
+#include "core/image.hpp"
+
+namespace nemo::weights {
+
+// safetensors stores little-endian data; we memcpy it straight into floats.
+static_assert(std::endian::native == std::endian::little, "big-endian hosts are not supported");
+
+namespace {
+
+using json = nlohmann::json;
+
+constexpr uint64_t kMaxHeaderBytes = 100ull << 20;
+
+float f16_to_f32(uint16_t h) {
+    const uint32_t sign = uint32_t(h >> 15) << 31;
+    const uint32_t exp = (h >> 10) & 0x1f;
+    const uint32_t mant = h & 0x3ff;
+    uint32_t bits;
+    if (exp == 0) {
+        // Zero or subnormal: mant * 2^-24 is exact in float32.
+        const float v = std::ldexp(float(mant), -24);
+        return sign ? -v : v;
+    } else if (exp == 31) {
+        bits = sign | 0x7f800000u | (mant << 13);  // inf, or NaN keeping its payload
+    } else {
+        bits = sign | ((exp + 127 - 15) << 23) | (mant << 13);
+    }
+    return std::bit_cast<float>(bits);
+}
+
+uint16_t f32_to_f16(float f) {
+    const uint32_t x = std::bit_cast<uint32_t>(f);
+    const uint16_t sign = uint16_t((x >> 16) & 0x8000);
+    const uint32_t a = x & 0x7fffffffu;
+    if (a >= 0x7f800000u) {  // inf stays inf; NaN stays a (quiet) NaN
+        return a == 0x7f800000u ? uint16_t(sign | 0x7c00) : uint16_t(sign | 0x7e00 | ((a >> 13) & 0x3ff));
+    }
+    if (a >= 0x477ff000u) return uint16_t(sign | 0x7c00);  // >= 65520 rounds to inf
+    if (a < 0x38800000u) {
+        // Below the smallest normal half: a multiple of 2^-24, rounded half to even by
+        // nearbyint (default rounding mode); 1024 correctly becomes the smallest normal.
+        const float scaled = std::bit_cast<float>(a) * 16777216.0f;  // exact: times 2^24
+        return uint16_t(sign | uint16_t(std::nearbyint(scaled)));
+    }
+    uint32_t h = (a >> 13) - ((127u - 15u) << 10);
+    const uint32_t rest = a & 0x1fffu;
+    if (rest > 0x1000u || (rest == 0x1000u && (h & 1u))) ++h;  // carries into the exponent
+    return uint16_t(sign | h);
+}
+
+float bf16_to_f32(uint16_t b) { return std::bit_cast<float>(uint32_t(b) << 16); }
+
+uint16_t f32_to_bf16(float f) {
+    const uint32_t x = std::bit_cast<uint32_t>(f);
+    if ((x & 0x7fffffffu) > 0x7f800000u) return uint16_t((x >> 16) | 0x40);  // quiet NaN
+    return uint16_t((x + 0x7fffu + ((x >> 16) & 1u)) >> 16);
+}
+
+// "nemo-fp1", see SafeTensorsFile::fingerprint(). Lanes make it run at memory speed
+// on a model-sized data area; the rotations mix high bits back into low ones.
+constexpr uint64_t kP1 = 0x9E3779B185EBCA87ull, kP2 = 0xC2B2AE3D27D4EB4Full;
+
+uint64_t hash64(std::span<const uint8_t> bytes, uint64_t seed) {
+    uint64_t v[4] = {seed + kP1, seed + 2 * kP1, seed + 3 * kP1, seed + 4 * kP1};
+    const uint8_t* p = bytes.data();
+    size_t n = bytes.size();
+    for (; n >= 32; n -= 32, p += 32) {
+        for (int i = 0; i < 4; ++i) {
+            uint64_t w;
+            std::memcpy(&w, p + 8 * i, 8);
+            v[i] = std::rotl(v[i] + w * kP2, 31) * kP1;
+        }
+    }
+    uint64_t h = std::rotl(v[0], 1) + std::rotl(v[1], 7) + std::rotl(v[2], 12) + std::rotl(v[3], 18);
+    for (; n > 0; --n, ++p) h = (h ^ *p) * kP1;
+    h ^= uint64_t(bytes.size());
+    h ^= h >> 33;
+    h *= kP2;
+    h ^= h >> 29;
+    h *= kP1;
+    h ^= h >> 32;
+    return h;
+}
+
+bool parse_dtype(const std::string& s, DType* d) {
+    if (s == "F32") *d = DType::F32;
+    else if (s == "F16") *d = DType::F16;
+    else if (s == "BF16") *d = DType::BF16;
+    else return false;
+    return true;
+}
+
+}  // namespace
+
+const char* dtype_name(DType d) {
+    switch (d) {
+        case DType::F32: return "F32";
+        case DType::F16: return "F16";
+        case DType::BF16: return "BF16";
+    }
+    return "?";
+}
+
+size_t dtype_size(DType d) { return d == DType::F32 ? 4 : 2; }
+
+struct SafeTensorsFile::Impl {
+    std::string path;
+    std::vector<uint8_t> owned;  // from_bytes
+    void* map = nullptr;         // open: the whole file, mmap'ed read-only
+    size_t map_len = 0;
+    const uint8_t* bytes = nullptr;
+    uint64_t size = 0;
+    uint64_t header_len = 0;
+    std::map<std::string, TensorInfo> tensors;
+    std::vector<std::string> order;  // by position in the data area
+    std::map<std::string, std::string> metadata;
+    mutable std::once_flag fingerprint_once;
+    mutable std::string fingerprint;
+
+    Impl() = default;
+    Impl(const Impl&) = delete;
+    Impl& operator=(const Impl&) = delete;
+    ~Impl() {
+        if (map) ::munmap(map, map_len);
+    }
+
+    const uint8_t* data() const { return bytes + 8 + header_len; }
+    uint64_t data_size() const { return size - 8 - header_len; }
+
+    void parse();
+    void parse_entry(const std::string& name, const json& v);
+};
+
+namespace {
+
+// Finds repeated keys at any depth, which JSON parsers silently resolve (nlohmann keeps
+// one); a repeated tensor name or field would make the file ambiguous.
+struct DuplicateKeys {
+    std::vector<std::set<std::string>> open;
+    std::string first;
+    bool top_level = false;
+
+    bool operator()(int depth, json::parse_event_t ev, json& parsed) {
+        if (ev == json::parse_event_t::object_start) {
+            open.emplace_back();
+        } else if (ev == json::parse_event_t::object_end) {
+            open.pop_back();
+        } else if (ev == json::parse_event_t::key && first.empty() && !open.empty()) {
+            const std::string k = parsed.get<std::string>();
+            if (!open.back().insert(k).second) {
+                first = k;
+                top_level = depth == 1;
+            }
+        }
+        return true;
+    }
+};
+
+}  // namespace
+
+void SafeTensorsFile::Impl::parse() {
+    const std::string& P = path;
+    NEMO_CHECK(size >= 8, "safetensors file ", P, ": ", size,
+               " bytes, too small for the 8-byte header length");
+    uint64_t n;
+    std::memcpy(&n, bytes, 8);
+    NEMO_CHECK(n >= 2, "safetensors file ", P, ": header length ", n, " is too small");
+    NEMO_CHECK(n <= kMaxHeaderBytes, "safetensors file ", P, ": header length ", n,
+               " exceeds the limit of ", kMaxHeaderBytes, " bytes");
+    NEMO_CHECK(n <= size - 8, "safetensors file ", P, ": header length ", n,
+               " runs past the end of the file (", size, " bytes)");
+    header_len = n;
+
+    json j;
+    DuplicateKeys dup;
+    try {
+        j = json::parse(bytes + 8, bytes + 8 + n, std::ref(dup));
+    } catch (const json::exception& e) {
+        fail("safetensors file ", P, ": header is not valid JSON (", e.what(), ")");
+    }
+    if (!dup.first.empty()) {
+        if (dup.top_level) fail("safetensors file ", P, ": duplicate tensor name ", dup.first);
+        fail("safetensors file ", P, ": header repeats the key \"", dup.first, "\"");
+    }
+    NEMO_CHECK(j.is_object(), "safetensors file ", P, ": header is JSON ", j.type_name(),
+               ", not an object");
+
+    for (const auto& [name, v] : j.items()) {
+        if (name != "__metadata__") {
+            parse_entry(name, v);
+            continue;
+        }
+        NEMO_CHECK(v.is_object(), "safetensors file ", P, ": __metadata__ is ", v.type_name(),
+                   ", not an object");
+        for (const auto& [k, s] : v.items()) {
+            NEMO_CHECK(s.is_string(), "safetensors file ", P, ": __metadata__ value of \"", k,
+                       "\" is ", s.type_name(), ", not a string");
+            metadata[k] = s.get<std::string>();
+        }
+    }
+
+    // The ranges, sorted, must tile the data area exactly: no overlap, no unexplained bytes.
+    std::vector<const TensorInfo*> sorted;
+    for (const auto& [name, t] : tensors) sorted.push_back(&t);
+    std::sort(sorted.begin(), sorted.end(), [](const TensorInfo* a, const TensorInfo* b) {
+        return std::tie(a->begin, a->end, a->name) < std::tie(b->begin, b->end, b->name);
+    });
+    uint64_t pos = 0;
+    const TensorInfo* prev = nullptr;
+    for (const TensorInfo* t : sorted) {
+        if (t->begin < pos)
+            fail("safetensors file ", P, ": tensor ", t->name, " (bytes [", t->begin, ", ",
+                 t->end, ")) overlaps tensor ", prev->name, " (bytes [", prev->begin, ", ",
+                 prev->end, "))");
+        if (t->begin > pos)
+            fail("safetensors file ", P, ": bytes [", pos, ", ", t->begin,
+                 ") of the data area belong to no tensor (gap before tensor ", t->name, ")");
+        pos = t->end;
+        prev = t;
+        order.push_back(t->name);
+    }
+    NEMO_CHECK(pos == data_size(), "safetensors file ", P, ": bytes [", pos, ", ", data_size(),
+               ") at the end of the data area belong to no tensor");
+}
+
+void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) {
+    const std::string& P = path;
+    NEMO_CHECK(v.is_object(), "safetensors file ", P, ": entry of tensor ", name, " is ",
+               v.type_name(), ", not an object");
+    for (const char* key : {"dtype", "shape", "data_offsets"})
+        NEMO_CHECK(v.contains(key), "safetensors file ", P, ": tensor ", name, " has no ", key);
+    TensorInfo t;
+    t.name = name;
+
+    const json& dt = v["dtype"];
+    NEMO_CHECK(dt.is_string(), "safetensors file ", P, ": tensor ", name, ": dtype is ",
+               dt.type_name(), ", not a string");
+    NEMO_CHECK(parse_dtype(dt.get<std::string>(), &t.dtype), "safetensors file ", P,
+               ": tensor ", name, " has unsupported dtype ", dt.get<std::string>(),
+               " (supported: F32, F16, BF16)");
+
+    const json& sh = v["shape"];
+    NEMO_CHECK(sh.is_array(), "safetensors file ", P, ": tensor ", name, ": shape is ",
+               sh.type_name(), ", not a list");
+    for (const json& d : sh) {
+        NEMO_CHECK(d.is_number_unsigned() && d.get<uint64_t>() <= uint64_t(INT64_MAX),
+                   "safetensors file ", P, ": tensor ", name, ": shape ", sh.dump(),
+                   " has an entry that is not a non-negative integer");
+        t.shape.push_back(int64_t(d.get<uint64_t>()));
+    }
+
+    const json& off = v["data_offsets"];
+    NEMO_CHECK(off.is_array() && off.size() == 2 && off[0].is_number_unsigned() &&
+                   off[1].is_number_unsigned(),
+               "safetensors file ", P, ": tensor ", name, ": data_offsets ", off.dump(),
+               " is not a list [begin, end] of two non-negative integers");
+    t.begin = off[0].get<uint64_t>();
+    t.end = off[1].get<uint64_t>();
+    const std::string what = std::string(dtype_name(t.dtype)) + ", shape " + shape_str(t.shape);
+    NEMO_CHECK(t.begin <= t.end, "safetensors file ", P, ": tensor ", name, " (", what,
+               "): data_offsets [", t.begin, ", ", t.end, "] end before they begin");
+    NEMO_CHECK(t.end <= data_size(), "safetensors file ", P, ": tensor ", name, " (", what,
+               "): data_offsets [", t.begin, ", ", t.end, "] run past the end of the data area (",
+               data_size(), " bytes)");
+
+    // Element count times dtype size, refusing overflow (a zero dim makes it 0 regardless).
+    uint64_t need = dtype_size(t.dtype);
+    const bool empty = std::find(t.shape.begin(), t.shape.end(), 0) != t.shape.end();
+    for (int64_t d : t.shape) {
+        if (empty) break;
+        NEMO_CHECK(need <= UINT64_MAX / uint64_t(d), "safetensors file ", P, ": tensor ", name,
+                   " (", what, "): the shape's byte size overflows 64 bits");
+        need *= uint64_t(d);
+    }
+    if (empty) need = 0;
+    NEMO_CHECK(need == t.end - t.begin, "safetensors file ", P, ": tensor ", name, " (", what,
+               "): data_offsets [", t.begin, ", ", t.end, "] hold ", t.end - t.begin,
+               " bytes but the shape needs ", need);
+    tensors.emplace(name, std::move(t));
+}
+
+SafeTensorsFile SafeTensorsFile::open(const std::string& path) {
+    auto impl = std::make_shared<Impl>();
+    impl->path = path;
+    const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+    NEMO_CHECK(fd >= 0, "safetensors file ", path, ": cannot open (", std::strerror(errno), ")");
+    struct stat st {};
+    if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+        ::close(fd);
+        fail("safetensors file ", path, ": not a regular file");
+    }
+    impl->size = uint64_t(st.st_size);
+    if (impl->size >= 8) {  // smaller files fail in parse(); mmap cannot map 0 bytes
+        void* m = ::mmap(nullptr, size_t(impl->size), PROT_READ, MAP_PRIVATE, fd, 0);
+        const int err = errno;
+        ::close(fd);
+        NEMO_CHECK(m != MAP_FAILED, "safetensors file ", path, ": mmap failed (",
+                   std::strerror(err), ")");
+        impl->map = m;
+        impl->map_len = size_t(impl->size);
+        impl->bytes = static_cast<const uint8_t*>(m);
+    } else {
+        ::close(fd);
+    }
+    impl->parse();
+    SafeTensorsFile f;
+    f.impl_ = std::move(impl);
+    return f;
+}
+
+SafeTensorsFile SafeTensorsFile::from_bytes(std::vector<uint8_t> bytes, const std::string& name) {
+    auto impl = std::make_shared<Impl>();
+    impl->path = name;
+    impl->owned = std::move(bytes);
+    impl->bytes = impl->owned.data();
+    impl->size = impl->owned.size();
+    impl->parse();
+    SafeTensorsFile f;
+    f.impl_ = std::move(impl);
+    return f;
+}
+
+const std::string& SafeTensorsFile::path() const { return impl_->path; }
+
+bool SafeTensorsFile::contains(const std::string& name) const {
+    return impl_->tensors.count(name) != 0;
+}
+
+const TensorInfo& SafeTensorsFile::info(const std::string& name) const {
+    auto it = impl_->tensors.find(name);
+    NEMO_CHECK(it != impl_->tensors.end(), "safetensors file ", impl_->path, ": no tensor ",
+               name);
+    return it->second;
+}
+
+std::vector<std::string> SafeTensorsFile::names() const { return impl_->order; }
+
+Tensor SafeTensorsFile::load(const std::string& name) const {
+    const TensorInfo& t = info(name);
+    NEMO_CHECK(t.shape.size() <= size_t(Tensor::kMaxDims), "safetensors file ", impl_->path,
+               ": tensor ", name, " has shape ", shape_str(t.shape), ", more than ",
+               Tensor::kMaxDims, " dims");
+    Tensor out = Tensor::empty(t.shape);
+    const uint8_t* src = impl_->data() + t.begin;
+    float* dst = out.data();
+    const size_t n = size_t(out.numel());
+    if (t.end == t.begin) return out;  // nothing stored (a zero dim)
+    // The data area need not be aligned: read through memcpy.
+    if (t.dtype == DType::F32) {
+        std::memcpy(dst, src, n * 4);
+    } else {
+        const bool bf16 = t.dtype == DType::BF16;
+        for (size_t i = 0; i < n; ++i) {
+            uint16_t h;
+            std::memcpy(&h, src + 2 * i, 2);
+            dst[i] = bf16 ? bf16_to_f32(h) : f16_to_f32(h);
+        }
+    }
+    return out;
+}
+
+Tensor SafeTensorsFile::load(const std::string& name, std::span<const int64_t> shape) const {
+    const TensorInfo& t = info(name);
+    bool ok = t.shape.size() == shape.size();
+    for (size_t i = 0; ok && i < shape.size(); ++i) ok = shape[i] == -1 || shape[i] == t.shape[i];
+    NEMO_CHECK(ok, "safetensors file ", impl_->path, ": tensor ", name, " has shape ",
+               shape_str(t.shape), ", expected ", shape_str(shape));
+    return load(name);
+}
+
+const std::map<std::string, std::string>& SafeTensorsFile::metadata() const {
+    return impl_->metadata;
+}
+
+std::optional<std::string> SafeTensorsFile::metadata(const std::string& key) const {
+    auto it = impl_->metadata.find(key);
+    if (it == impl_->metadata.end()) return std::nullopt;
+    return it->second;
+}
+
+std::span<const uint8_t> SafeTensorsFile::data_area() const {
+    return {impl_->data(), size_t(impl_->data_size())};
+}
+
+std::string SafeTensorsFile::fingerprint() const {
+    std::call_once(impl_->fingerprint_once, [&] {
+        const uint64_t h = hash64({impl_->bytes + 8, size_t(impl_->header_len)}, 0);
+        const uint64_t d = hash64(data_area(), h);
+        char buf[17];
+        std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(d));
+        impl_->fingerprint = buf;
+    });
+    return impl_->fingerprint;
+}
+
+void SafeTensorsWriter::add(const std::string& name, const Tensor& t, DType dtype) {
+    NEMO_CHECK(t.defined(), "SafeTensorsWriter: tensor ", name, " is undefined");
+    NEMO_CHECK(name != "__metadata__", "SafeTensorsWriter: __metadata__ is not a tensor name");
+    for (const Entry& e : entries_)
+        NEMO_CHECK(e.name != name, "SafeTensorsWriter: duplicate tensor name ", name);
+    entries_.push_back({name, t, dtype});
+}
+
+void SafeTensorsWriter::set_metadata(const std::string& key, const std::string& value) {
+    metadata_[key] = value;
+}
+
+void SafeTensorsWriter::write(const std::string& path) const {
+    nlohmann::ordered_json header = nlohmann::ordered_json::object();
+    if (!metadata_.empty()) header["__metadata__"] = metadata_;
+    uint64_t offset = 0;
+    for (const Entry& e : entries_) {
+        const uint64_t bytes = uint64_t(e.tensor.numel()) * dtype_size(e.dtype);
+        header[e.name] = {{"dtype", dtype_name(e.dtype)},
+                          {"shape", e.tensor.shape()},
+                          {"data_offsets", {offset, offset + bytes}}};
+        offset += bytes;
+    }
+    std::string text;
+    try {
+        text = header.dump();
+    } catch (const nlohmann::json::exception& e) {
+        fail("cannot write ", path, ": a tensor name or metadata string is not UTF-8 (",
+             e.what(), ")");
+    }
+    text.append((8 - text.size() % 8) % 8, ' ');  // the data area starts 8-byte aligned
+    const uint64_t len = text.size();
+
+    AtomicFile file(path);
+    file.write(&len, 8);
+    file.write(text.data(), text.size());
+    std::vector<uint16_t> buf;
+    for (const Entry& e : entries_) {
+        const std::span<const float> v = e.tensor.values();
+        if (e.dtype == DType::F32) {
+            file.write(v.data(), v.size_bytes());
+            continue;
+        }
+        constexpr size_t kChunk = 1 << 16;  // bounded extra memory for any tensor size
+        for (size_t i = 0; i < v.size(); i += kChunk) {
+            const size_t m = std::min(kChunk, v.size() - i);
+            buf.resize(m);
+            for (size_t k = 0; k < m; ++k)
+                buf[k] = e.dtype == DType::BF16 ? f32_to_bf16(v[i + k]) : f32_to_f16(v[i + k]);
+            file.write(buf.data(), m * 2);
+        }
+    }
+    file.commit();
+}
+
+}  // namespace nemo::weights
