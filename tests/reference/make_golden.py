@@ -11,7 +11,6 @@ reference computes in float32 with those values, so the BF16 model files are exa
 """
 import argparse
 import filecmp
-import json
 import math
 import os
 import sys
@@ -22,6 +21,9 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import nemo_ref as R  # noqa: E402
 import safetensors_io as st  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "weights"))
+from convert_checkpoint import config_json  # noqa: E402  (the one JSON form of a config)
 
 GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "golden")
 INF = float("inf")
@@ -53,19 +55,6 @@ MODELS = {
                     num_cam_emb=32, backbone_type="vits14"),
         seed=2, templates=2, template_hw=(100, 130), queries=2, query_hw=(40, 28), points=96),
 }
-
-
-def config_json(cfg):
-    """JSON text of the config; non-finite floats become the strings "inf", "-inf", "nan"."""
-    def fix(v):
-        if isinstance(v, dict):
-            return {k: fix(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [fix(x) for x in v]
-        if isinstance(v, float) and not math.isfinite(v):
-            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
-        return v
-    return json.dumps(fix(cfg), sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
 def write_keys(model, path):

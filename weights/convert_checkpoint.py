@@ -1,0 +1,292 @@
+#!/usr/bin/python3
+"""Convert published NeMO files into nemo.cpp's safetensors formats.
+
+  convert_checkpoint.py IN.pth OUT.safetensors [--dtype f32|f16|bf16]
+      a PyTorch Lightning checkpoint (dict with `state_dict`, every key prefixed `model.`,
+      and `hyper_parameters.config`, an OmegaConf DictConfig) -> weights file
+      (format nemo-model; tensor names without `model.`; config as JSON metadata).
+  convert_checkpoint.py NeMO.pt OUT.nemo [--fingerprint HEX] [--num-templates N] [--image-size S]
+      a published NeMO dict (surface_points, features_3d, features_3d_updated, sample_points,
+      distances, gradients [, scale_factor]) -> NeMO object file (format nemo-object).
+
+Runs with Debian's python3-torch and python3-omegaconf. Anything unexpected ends the
+program with one line on stderr and exit status 1. The output is written to a temporary
+file next to OUT and renamed into place.
+"""
+import argparse
+import json
+import math
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests", "reference"))
+import safetensors_io  # noqa: E402  (the project's pure-Python safetensors reader/writer)
+
+
+class ConvertError(Exception):
+    pass
+
+
+def fail(msg):
+    raise ConvertError(msg)
+
+
+NEMO_KEYS = ("surface_points", "features_3d", "features_3d_updated", "sample_points", "distances", "gradients")
+TOP_PREFIXES = ("backbone.", "backbone_out.", "point_encoder.", "nemo.", "dense_xyz_mapping.")
+# Config fields the engine reads (reference-model.md section 1) and their types.
+CONFIG_FIELDS = {
+    ("dataset", "img_size"): int,
+    ("model", "backbone_name"): str, ("model", "backbone_type"): str,
+    ("model", "backbone_out_dim"): int, ("model", "pos_enc_length"): int,
+    ("model", "encoder_layers"): int, ("model", "lifting_decoder_layers"): int,
+    ("model", "lifting_cross_attention_layers"): int, ("model", "lifting_self_attention_layers"): int,
+    ("model", "norm_first"): bool, ("model", "use_flash_attn"): bool,
+    ("model", "decoder_layers"): int, ("model", "cross_attention_layers"): int,
+    ("model", "self_attention_layers"): int, ("model", "head_type"): str,
+    ("model", "dpt_output_channel"): int, ("model", "dpt_depth_mode"): list,
+    ("model", "dpt_conf_mode"): list, ("model", "patch_size"): int,
+}
+
+
+def config_json(cfg):
+    """JSON text of a config dict; non-finite floats become the strings "inf", "-inf", "nan"."""
+    def fix(v):
+        if isinstance(v, dict):
+            return {str(k): fix(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [fix(x) for x in v]
+        if isinstance(v, float) and not math.isfinite(v):
+            return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+        if v is None or isinstance(v, (bool, int, float, str)):
+            return v
+        fail(f"config value of unsupported type {type(v).__name__}: {v!r}")
+    return json.dumps(fix(cfg), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def plain_config(cfg):
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+    except ImportError:
+        DictConfig = ListConfig = None
+    if DictConfig is not None and isinstance(cfg, (DictConfig, ListConfig)):
+        cfg = OmegaConf.to_container(cfg, resolve=True)
+    if not isinstance(cfg, dict):
+        fail(f"hyper_parameters.config is a {type(cfg).__name__}, expected a DictConfig or dict")
+    return cfg
+
+
+def check_config(cfg):
+    for (sec, key), typ in CONFIG_FIELDS.items():
+        if not isinstance(cfg.get(sec), dict) or key not in cfg[sec]:
+            fail(f"config lacks {sec}.{key}")
+        v = cfg[sec][key]
+        ok = isinstance(v, typ) and not (typ is int and isinstance(v, bool))
+        if not ok:
+            fail(f"config {sec}.{key} = {v!r} is not of type {typ.__name__}")
+    m = cfg["model"]
+    if m["backbone_name"] != "dinov2":
+        fail(f"config model.backbone_name = {m['backbone_name']!r}, only 'dinov2' exists")
+    if m["backbone_type"] not in ("vits14", "vitb14", "vitl14", "vitg14"):
+        fail(f"config model.backbone_type = {m['backbone_type']!r} is not a DINOv2 hub variant")
+    if m["use_flash_attn"]:
+        fail("config model.use_flash_attn = true: the published code cannot build that model")
+    if m["head_type"] not in ("dpt", "linear"):
+        fail(f"config model.head_type = {m['head_type']!r}, expected dpt or linear")
+    if m["pos_enc_length"] < 0 or m["pos_enc_length"] % 6:
+        fail(f"config model.pos_enc_length = {m['pos_enc_length']} is not a multiple of 6")
+    for k in ("dpt_depth_mode", "dpt_conf_mode"):
+        mode = m[k]
+        if len(mode) != 3 or not isinstance(mode[0], str):
+            fail(f"config model.{k} = {mode!r} is not [name, vmin, vmax]")
+        for b in mode[1:]:
+            try:
+                float(b)
+            except (TypeError, ValueError):
+                fail(f"config model.{k} bound {b!r} is not a number")
+
+
+def fmt(shape):
+    return "[" + ",".join(str(int(s)) for s in shape) + "]"
+
+
+def shape_of(sd, name):
+    if name not in sd:
+        fail(f"checkpoint lacks tensor {name}")
+    return tuple(sd[name].shape)
+
+
+def check_tensors(sd, cfg):
+    import torch
+    m = cfg["model"]
+    for k, v in sd.items():
+        if not isinstance(v, torch.Tensor):
+            fail(f"state_dict entry {k} is a {type(v).__name__}, not a tensor")
+        if not k.startswith(TOP_PREFIXES):
+            fail(f"unexpected tensor {k} (not part of the NeMO model)")
+        if v.is_floating_point():
+            if v.dtype not in (torch.float32, torch.float16, torch.bfloat16, torch.float64):
+                fail(f"tensor {k} has unsupported dtype {v.dtype}")
+            if not bool(torch.isfinite(v).all()):
+                fail(f"tensor {k} holds non-finite values")
+        elif not k.endswith("num_batches_tracked"):
+            fail(f"tensor {k} has non-floating dtype {v.dtype}")
+    for k, v in sd.items():
+        if k.startswith("point_encoder."):
+            twin = "nemo." + k
+            if twin not in sd or tuple(sd[twin].shape) != tuple(v.shape) or not torch.equal(sd[twin], v):
+                fail(f"tensor {twin} missing or different from {k} (the point encoder is shared)")
+    P = m["patch_size"]
+    pe = shape_of(sd, "backbone.patch_embed.proj.weight")
+    if len(pe) != 4 or pe[1:] != (3, P, P):
+        fail(f"backbone.patch_embed.proj.weight has shape {fmt(pe)}, expected [D,3,{P},{P}] (patch_size)")
+    D = pe[0]
+    pos = shape_of(sd, "backbone.pos_embed")
+    M = int(round(math.sqrt(max(pos[1] - 1, 0)))) if len(pos) == 3 else -1
+    if len(pos) != 3 or pos[0] != 1 or pos[2] != D or M * M + 1 != pos[1]:
+        fail(f"backbone.pos_embed has shape {fmt(pos)}, expected [1,1+M*M,{D}]")
+    d = m["backbone_out_dim"]
+    has_bo = "backbone_out.out_conv.0.weight" in sd
+    if has_bo != (D != d):
+        fail(f"backbone width {D} vs backbone_out_dim {d}: backbone_out block "
+             f"{'present' if has_bo else 'absent'}, expected {'absent' if D == d else 'present'}")
+    udf = shape_of(sd, "nemo.nudf.skip_mlp.input_layer.weight")
+    if udf[1] != d:
+        fail(f"nemo.nudf.skip_mlp.input_layer.weight has shape {fmt(udf)}, expected input width {d}")
+    pin = shape_of(sd, "point_encoder.skip_mlp.input_layer.weight")[1]
+    if pin != (m["pos_enc_length"] or 3):
+        fail(f"point encoder input width {pin} does not match pos_enc_length {m['pos_enc_length']}")
+    if m["head_type"] == "dpt":
+        C = m["dpt_output_channel"]
+        hd = shape_of(sd, "dense_xyz_mapping.regression_head.dpt.head.4.weight")
+        if hd[0] != C:
+            fail(f"DPT head outputs {hd[0]} channels, config dpt_output_channel = {C}")
+        pl = shape_of(sd, "dense_xyz_mapping.regression_head.dpt.patch_linear.weight")
+        if pl != (C * P * P, C * 256):
+            fail(f"dense_xyz_mapping.regression_head.dpt.patch_linear.weight has shape {fmt(pl)}, "
+                 f"expected [{C * P * P},{C * 256}]")
+    for prefix, key in (("nemo.cross_view_encoder.transformers_self.", "encoder_layers"),
+                        ("nemo.lifting.decoder_layer.", "lifting_decoder_layers"),
+                        ("nemo.lifting.cross_attention_layer.", "lifting_cross_attention_layers"),
+                        ("nemo.lifting.self_attention_layer.", "lifting_self_attention_layers"),
+                        ("dense_xyz_mapping.decoder.", "decoder_layers"),
+                        ("dense_xyz_mapping.cross_attention.", "cross_attention_layers"),
+                        ("dense_xyz_mapping.self_attention.", "self_attention_layers")):
+        n = len({k[len(prefix):].split(".")[0] for k in sd if k.startswith(prefix)})
+        if n != m[key]:
+            fail(f"checkpoint has {n} layers {prefix}*, config {key} = {m[key]}")
+
+
+DTYPES = {"f32": "F32", "f16": "F16", "bf16": "BF16"}
+
+
+def convert_checkpoint(ckpt, out, dtype):
+    import torch
+    if "hyper_parameters" not in ckpt or not isinstance(ckpt["hyper_parameters"], dict) \
+            or "config" not in ckpt["hyper_parameters"]:
+        fail("checkpoint lacks hyper_parameters.config")
+    sd_in = ckpt["state_dict"]
+    if not isinstance(sd_in, dict) or not sd_in:
+        fail("checkpoint state_dict is empty or not a dict")
+    sd = {}
+    for k, v in sd_in.items():
+        if not isinstance(k, str) or not k.startswith("model."):
+            fail(f"state_dict key {k!r} lacks the 'model.' prefix")
+        sd[k[len("model."):]] = v
+    cfg = plain_config(ckpt["hyper_parameters"]["config"])
+    check_config(cfg)
+    check_tensors(sd, cfg)
+    target = DTYPES[dtype]
+    tensors, dts = [], {}
+    for k, v in sd.items():
+        v = v.detach().cpu()
+        if v.is_floating_point():
+            if target == "F16" and float(v.abs().max()) > 65504.0:
+                fail(f"tensor {k} has values beyond the f16 range; use --dtype f32 or bf16")
+            dts[k] = target
+        else:
+            dts[k] = "F32"  # num_batches_tracked: a count, unused at inference
+        tensors.append((k, v.to(torch.float32)))
+    safetensors_io.save(out, tensors, dtypes=dts,
+                        metadata={"format": "nemo-model", "config": config_json(cfg)})
+    return len(tensors)
+
+
+def convert_nemo(obj, out, fingerprint, num_templates, image_size):
+    import torch
+    extra = set(obj) - set(NEMO_KEYS) - {"scale_factor"}
+    if extra:
+        fail(f"NeMO dict has unexpected entries {sorted(extra)}")
+    for k in NEMO_KEYS:
+        if k not in obj:
+            fail(f"NeMO dict lacks {k}")
+        if not isinstance(obj[k], torch.Tensor) or not obj[k].is_floating_point():
+            fail(f"NeMO entry {k} is not a floating-point tensor")
+    ts = {}
+    for k in NEMO_KEYS:
+        v = obj[k].detach().cpu().to(torch.float32)
+        if v.dim() == 3:
+            if v.shape[0] != 1:
+                fail(f"NeMO entry {k} holds a batch of {v.shape[0]} NeMOs; convert one at a time")
+            v = v[0]
+        if v.dim() != 2:
+            fail(f"NeMO entry {k} has shape {fmt(obj[k].shape)}, expected [1,n,c] or [n,c]")
+        if not bool(torch.isfinite(v).all()):
+            fail(f"NeMO entry {k} holds non-finite values")
+        ts[k] = v
+    n = ts["sample_points"].shape[0]
+    d = ts["features_3d"].shape[1]
+    want = {"surface_points": 3, "features_3d": d, "features_3d_updated": d, "sample_points": 3,
+            "distances": 1, "gradients": 3}
+    for k, c in want.items():
+        if tuple(ts[k].shape) != (n, c):
+            fail(f"NeMO entry {k} has shape {fmt(ts[k].shape)}, expected [{n},{c}]")
+    meta = {"format": "nemo-object", "version": "1", "model_fingerprint": fingerprint,
+            "num_templates": str(num_templates), "image_size": str(image_size)}
+    sf = obj.get("scale_factor")
+    if sf is not None:
+        try:
+            meta["scale_factor"] = repr(float(sf))
+        except (TypeError, ValueError):
+            fail(f"NeMO scale_factor {sf!r} is not a number")
+    safetensors_io.save(out, [(k, ts[k]) for k in NEMO_KEYS], metadata=meta)
+    return n
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("input")
+    ap.add_argument("output")
+    ap.add_argument("--dtype", choices=sorted(DTYPES), default="f32", help="weights: dtype of floating tensors")
+    ap.add_argument("--fingerprint", default="unknown", help="NeMO: fingerprint of the model that encoded it")
+    ap.add_argument("--num-templates", type=int, default=0, help="NeMO: templates it was encoded from (0: unknown)")
+    ap.add_argument("--image-size", type=int, default=224, help="NeMO: image side S used to encode it")
+    args = ap.parse_args(argv)
+    try:
+        import torch
+        try:
+            obj = torch.load(args.input, map_location="cpu")
+        except ModuleNotFoundError as e:
+            fail(f"cannot unpickle {args.input}: needs module {e.name} (python3-omegaconf?)")
+        except Exception as e:  # torch.load raises many kinds for a non-checkpoint file
+            fail(f"cannot read {args.input} as a PyTorch file: {type(e).__name__}: {e}")
+        if not isinstance(obj, dict):
+            fail(f"{args.input} holds a {type(obj).__name__}, expected a checkpoint or NeMO dict")
+        if "state_dict" in obj:
+            n = convert_checkpoint(obj, args.output, args.dtype)
+            print(f"wrote {args.output}: {n} tensors ({args.dtype})")
+        elif any(k in obj for k in NEMO_KEYS):
+            n = convert_nemo(obj, args.output, args.fingerprint, args.num_templates, args.image_size)
+            print(f"wrote {args.output}: NeMO with {n} points")
+        else:
+            fail(f"{args.input} is neither a Lightning checkpoint (no state_dict) nor a NeMO dict")
+    except ConvertError as e:
+        print(f"convert_checkpoint: {args.input}: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:
+        print(f"convert_checkpoint: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
