@@ -1,7 +1,6 @@
 #pragma once
 // Exact rewrites of DPT operator pairs that do less work than running them one by one
 // (issue 9). All maps NHWC. Each equals its unfused composition up to float rounding.
-#include <array>
 #include <cstdint>
 #include <vector>
 
@@ -37,11 +36,14 @@ public:
     double flops(int64_t n, int64_t h, int64_t w) const;
 
 private:
-    // Neighbour offset (di, dj) -> index (di + 1) * 3 + (dj + 1). Row block r of
-    // weights[o] (cout rows each) belongs to phase phases[o][r] = py * s + px.
-    std::array<PackedWeights, 9> weights_;
-    std::array<std::vector<float>, 9> bias_;
-    std::array<std::vector<int>, 9> phases_;
+    // One (neighbour offset, output phase) pair: output pixel (s*i + py, s*j + px)
+    // receives input pixel (i + di, j + dj) through weights rows [b*cout, (b+1)*cout).
+    struct Block {
+        int di, dj, py, px;
+    };
+    std::vector<Block> blocks_;
+    PackedWeights weights_;        // [blocks * cout, cin], all blocks in one GEMM
+    std::vector<float> bias_;      // [blocks * cout]: transposed-conv bias through the taps
     std::vector<float> out_bias_;  // b3, or zeros
     int64_t cin_ = 0, cout_ = 0;
     int s_ = 0;

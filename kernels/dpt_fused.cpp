@@ -1,0 +1,160 @@
+// Exact fused DPT operators; see dpt_fused.hpp for the algebra.
+#include "kernels/dpt_fused.hpp"
+
+#include <algorithm>
+#include <cstring>
+#include <map>
+#include <tuple>
+
+#include "core/error.hpp"
+#include "kernels/resample.hpp"
+
+namespace nemo::kernels {
+
+namespace {
+
+// Tap k (0..2) of the 3x3 conv at output phase p reads transposed-conv output
+// s*i + p + k - 1, i.e. input pixel i + off at source phase sp.
+struct TapSource {
+    int off, sp;
+};
+TapSource tap_source(int p, int k, int s) {
+    const int src = p + k - 1;  // in [-1, s]
+    const int off = src < 0 ? -1 : (src >= s ? 1 : 0);
+    return {off, src - off * s};
+}
+
+float* scratch(int64_t floats) {
+    thread_local std::vector<float> buf;
+    if (int64_t(buf.size()) < floats) buf.resize(size_t(floats));
+    return buf.data();
+}
+
+}  // namespace
+
+FusedUpConv3x3 FusedUpConv3x3::pack(const float* wt_iohw, const float* bt, int64_t cin,
+                                    int64_t cmid, int s, const float* w3_oihw, const float* b3,
+                                    int64_t cout) {
+    NEMO_CHECK(cin > 0 && cmid > 0 && cout > 0 && s > 0, "FusedUpConv3x3::pack: bad shape cin ",
+               cin, ", cmid ", cmid, ", cout ", cout, ", stride ", s);
+    FusedUpConv3x3 f;
+    f.cin_ = cin;
+    f.cout_ = cout;
+    f.s_ = s;
+
+    // Enumerate the blocks: every (output phase, neighbour offset) that some tap reaches.
+    std::map<std::tuple<int, int, int, int>, int> index;  // (py, px, di, dj) -> block
+    for (int py = 0; py < s; ++py)
+        for (int px = 0; px < s; ++px)
+            for (int ky = 0; ky < 3; ++ky)
+                for (int kx = 0; kx < 3; ++kx) {
+                    const TapSource r = tap_source(py, ky, s), c = tap_source(px, kx, s);
+                    const auto key = std::make_tuple(py, px, r.off, c.off);
+                    if (index.emplace(key, int(f.blocks_.size())).second)
+                        f.blocks_.push_back({r.off, c.off, py, px});
+                }
+    const int64_t nb = int64_t(f.blocks_.size());
+
+    // Transposed-conv weights as [cmid, (sp, ci)] so one GEMM per tap covers all phases.
+    const int64_t ss = int64_t(s) * s;
+    std::vector<float> wt(size_t(cmid * ss * cin));
+    for (int64_t ci = 0; ci < cin; ++ci)
+        for (int64_t co = 0; co < cmid; ++co)
+            for (int64_t sp = 0; sp < ss; ++sp)
+                wt[size_t((co * ss + sp) * cin + ci)] = wt_iohw[(ci * cmid + co) * ss + sp];
+
+    std::vector<float> w(size_t(nb * cout * cin), 0.0f);
+    f.bias_.assign(size_t(nb * cout), 0.0f);
+    std::vector<float> kt(size_t(cout * cmid));       // 3x3 tap weights [cout, cmid]
+    std::vector<float> prod(size_t(cout * ss * cin));  // kt * wt: [cout, (sp, ci)]
+    for (int ky = 0; ky < 3; ++ky)
+        for (int kx = 0; kx < 3; ++kx) {
+            for (int64_t o = 0; o < cout; ++o)
+                for (int64_t co = 0; co < cmid; ++co)
+                    kt[size_t(o * cmid + co)] = w3_oihw[((o * cmid + co) * 3 + ky) * 3 + kx];
+            gemm(false, false, cout, ss * cin, cmid, 1.0f, kt.data(), cmid, wt.data(), ss * cin,
+                 0.0f, prod.data(), ss * cin);
+            // The tap's share of the transposed-conv bias: kt * bt.
+            std::vector<double> kb(size_t(cout), 0.0);
+            if (bt)
+                for (int64_t o = 0; o < cout; ++o)
+                    for (int64_t co = 0; co < cmid; ++co)
+                        kb[size_t(o)] += double(kt[size_t(o * cmid + co)]) * bt[co];
+            // Each (tap, source phase) belongs to exactly one (output phase, offset).
+            for (int py = 0; py < s; ++py)
+                for (int px = 0; px < s; ++px) {
+                    const TapSource r = tap_source(py, ky, s), c = tap_source(px, kx, s);
+                    const int64_t b = index.at(std::make_tuple(py, px, r.off, c.off));
+                    const int64_t sp = int64_t(r.sp) * s + c.sp;
+                    for (int64_t o = 0; o < cout; ++o) {
+                        float* dst = w.data() + (b * cout + o) * cin;
+                        const float* src = prod.data() + (o * ss + sp) * cin;
+                        for (int64_t ci = 0; ci < cin; ++ci) dst[ci] += src[ci];
+                        f.bias_[size_t(b * cout + o)] += float(kb[size_t(o)]);
+                    }
+                }
+        }
+    f.weights_ = PackedWeights::pack(w.data(), nb * cout, cin);
+    f.out_bias_.assign(size_t(cout), 0.0f);
+    if (b3) std::copy(b3, b3 + cout, f.out_bias_.begin());
+    return f;
+}
+
+void FusedUpConv3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float* y) const {
+    NEMO_CHECK(cout_ > 0, "FusedUpConv3x3: weights not packed");
+    NEMO_CHECK(n > 0 && h > 0 && w > 0, "FusedUpConv3x3: empty input [", n, ", ", h, ", ", w,
+               ", ", cin_, "]");
+    const int64_t s = s_, nb = int64_t(blocks_.size()), cout = cout_;
+    const int64_t ho = h * s, wo = w * s, row = nb * cout;
+    float* t = scratch(h * w * row);
+    for (int64_t b = 0; b < n; ++b) {
+        const float* xb = x + b * h * w * cin_;
+        float* yb = y + b * ho * wo * cout;
+        // t[pixel, block, :] = x[pixel] * M_block^T + bias_block, for every input pixel.
+        linear(xb, h * w, cin_, weights_, bias_.data(), t, row);
+#pragma omp parallel for schedule(static)
+        for (int64_t oy = 0; oy < ho; ++oy) {
+            const int64_t i = oy / s;
+            const int py = int(oy % s);
+            for (int64_t ox = 0; ox < wo; ++ox) {
+                float* dst = yb + (oy * wo + ox) * cout;
+                std::memcpy(dst, out_bias_.data(), size_t(cout) * sizeof(float));
+            }
+            for (int64_t k = 0; k < nb; ++k) {
+                const Block& bl = blocks_[size_t(k)];
+                const int64_t si = i + bl.di;
+                if (bl.py != py || si < 0 || si >= h) continue;  // padding row: no term
+                for (int64_t j = 0; j < w; ++j) {
+                    const int64_t sj = j + bl.dj;
+                    if (sj < 0 || sj >= w) continue;
+                    const float* src = t + (si * w + sj) * row + k * cout;
+                    float* dst = yb + (oy * wo + j * s + bl.px) * cout;
+                    for (int64_t c = 0; c < cout; ++c) dst[c] += src[c];
+                }
+            }
+        }
+    }
+}
+
+double FusedUpConv3x3::flops(int64_t n, int64_t h, int64_t w) const {
+    double adds = 0;
+    for (const Block& bl : blocks_)
+        adds += double(std::max<int64_t>(0, h - std::abs(bl.di))) *
+                double(std::max<int64_t>(0, w - std::abs(bl.dj)));
+    const double gemm = 2.0 * double(h * w) * double(blocks_.size()) * double(cout_) *
+                        double(cin_);
+    return double(n) * (gemm + adds * double(cout_));
+}
+
+void conv1x1_upsample2x(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& conv,
+                        float* tmp, float* y) {
+    NEMO_CHECK(conv.kh() == 1 && conv.kw() == 1, "conv1x1_upsample2x: kernel ", conv.kh(), "x",
+               conv.kw(), " is not 1x1");
+    const int64_t cout = conv.cout();
+    conv2d(x, n, h, w, conv, 1, 0, tmp);
+    for (int64_t b = 0; b < n; ++b)
+        upsample_bilinear2x_align_corners(tmp + b * h * w * cout, h, w, cout,
+                                          y + b * 4 * h * w * cout);
+}
+
+}  // namespace nemo::kernels
