@@ -542,6 +542,14 @@ class Model(nn.Module):
         rec[prefix + "backbone_out"] = f
         return f
 
+    def udf(self, q, memory, rec=None):
+        """Points q [n,3], template tokens [t*g*g,d] -> (distances [n,1], features_3d [n,d])."""
+        pe = self.point_encoder(q)
+        if rec is not None:
+            rec["point_encoder.output"] = pe
+        feats = self.nemo.lifting(pe[None], memory[None], rec)[0]
+        return 2.0 * (1.0 + torch.tanh(self.nemo.nudf(feats))), feats
+
     @torch.no_grad()
     def encode(self, images, sample_points):
         """images [t,H,W,3] raw, sample_points [n,3] -> dict of every stage (batch dims dropped)."""
@@ -551,10 +559,7 @@ class Model(nn.Module):
         rec["cross_view.output"] = mem
         with torch.enable_grad():
             q = sample_points.detach().clone().requires_grad_(True)
-            pe = self.point_encoder(q)
-            rec["point_encoder.output"] = pe
-            feats = self.nemo.lifting(pe[None], mem[None], rec)[0]
-            dist = 2.0 * (1.0 + torch.tanh(self.nemo.nudf(feats)))
+            dist, feats = self.udf(q, mem, rec)
             (G,) = torch.autograd.grad(dist.sum(), q)
         ghat = G / G.norm(dim=-1, keepdim=True).clamp(min=1e-12)
         surf = sample_points - dist.detach() * ghat
