@@ -82,10 +82,12 @@ std::vector<Tensor> TokenDecoder::forward(const Tensor& tokens,
         NEMO_CHECK(m && m->layers.size() == memory_layers,
                    "decoder: a NeMO memory was not projected by this decoder");
 
-    // Per memory layer, the K/V each block attends to.
-    std::vector<const MultiheadAttention::Memory*> kv(memories.size());
+    // Per memory layer, the K/V each block attends to: always one pointer per block, since
+    // the layers take the block count from the number of memories.
+    std::vector<const MultiheadAttention::Memory*> kv(static_cast<size_t>(B));
     auto layer_memories = [&](size_t layer) {
-        for (size_t b = 0; b < memories.size(); ++b) kv[b] = &memories[b]->layers[layer];
+        for (size_t b = 0; b < kv.size(); ++b)
+            kv[b] = &memories[memories.size() == 1 ? 0 : b]->layers[layer];
         return std::span<const MultiheadAttention::Memory* const>(kv);
     };
 
