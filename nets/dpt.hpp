@@ -70,14 +70,13 @@ private:
         ResidualUnit unit1, unit2;
         kernels::PackedConv out_conv;  // 1x1, applied before the upsample (exact)
     };
-    // Unfused weights kept only for the trace (act_1 / act_2 outputs).
     struct Prescale {
-        kernels::PackedConv proj;           // conv1x1 d -> d
-        kernels::PackedConvTranspose up;    // act_1, act_2: k = s (4, 2)
-        kernels::PackedConv down;           // act_4: conv3x3 s2 p1
+        kernels::PackedConv proj;         // conv1x1 d -> d
+        kernels::PackedConvTranspose up;  // act_1, act_2 (k = s = 4, 2): only for the trace
+        kernels::PackedConv down;         // act_4: conv3x3 s2 p1
     };
     std::array<Prescale, 4> prescale_;
-    std::array<kernels::PackedConv, 4> layer_rn_;  // 3x3 p1, no bias
+    std::array<kernels::PackedConv, 4> layer_rn_;  // 3x3 p1, no bias; [0], [1] empty (in fused_up_)
     // act_1 / act_2: conv1x1 + ConvTranspose + layerK_rn as one exact operator.
     std::array<kernels::FusedUpConv3x3, 2> fused_up_;
     std::array<Fusion, 4> refinenet_;

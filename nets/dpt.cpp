@@ -1,0 +1,448 @@
+// DPT head, linear head and postprocess (reference-model.md 7.3-7.5), NHWC throughout.
+// Two exact rewrites make the head cheaper than the published order (issue 9):
+//   act_1 / act_2: conv1x1, then ConvTranspose(k=s) + scratch.layerK_rn as one
+//                  kernels::FusedUpConv3x3 (the transposed conv's output never exists);
+//   refinenetK:    out_conv before the bilinear x2 (they commute), a quarter of the pixels.
+#include "nets/dpt.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "core/error.hpp"
+#include "kernels/activations.hpp"
+#include "kernels/resample.hpp"
+
+namespace nemo::nets {
+
+namespace {
+
+using kernels::Epilogue;
+using kernels::PackedConv;
+
+// Largest intermediate map of one forward chunk, in floats (bounds memory for big batches).
+constexpr int64_t kChunkFloats = int64_t(1) << 24;  // 64 MB
+
+PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, int64_t cin,
+                     int k, bool bias) {
+    const Tensor w = l.take(name + ".weight", {cout, cin, k, k});
+    const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
+    return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k);
+}
+
+// Output width of a conv weight [cout, cin, k, k] in the file, or 1 if it is missing or
+// malformed (then take() records the problem and later shapes simply mismatch too).
+int64_t file_dim(const weights::Loader& l, const std::string& name, int axis) {
+    if (!l.file().contains(name)) return 1;
+    const auto& shape = l.file().info(name).shape;
+    return int64_t(shape.size()) > axis ? shape[size_t(axis)] : 1;
+}
+
+void check_mode(const weights::OutputMode& m, bool depth, const std::string& source) {
+    const bool ok = depth ? (m.name == "tanh" || m.name == "linear" || m.name == "square" ||
+                             m.name == "exp")
+                          : (m.name == "tanh" || m.name == "exp" || m.name == "sigmoid");
+    NEMO_CHECK(ok, source, ": unknown ", depth ? "dpt_depth_mode" : "dpt_conf_mode", " '",
+               m.name, "' (expected ",
+               depth ? "tanh, linear, square or exp" : "tanh, exp or sigmoid", ")");
+}
+
+Tensor conv(const Tensor& x, const PackedConv& c, int stride, int pad,
+            Epilogue ep = Epilogue::none, const Tensor* residual = nullptr) {
+    const int64_t n = x.size(0), h = x.size(1), w = x.size(2);
+    NEMO_CHECK(x.size(3) == c.cin(), "DPT conv: input ", x.shape_str(), " has ", x.size(3),
+               " channels, the weights expect ", c.cin());
+    Tensor y = Tensor::empty({n, kernels::conv_out_size(h, c.kh(), stride, pad),
+                              kernels::conv_out_size(w, c.kw(), stride, pad), c.cout()});
+    kernels::conv2d(x.data(), n, h, w, c, stride, pad, y.data(), ep,
+                    residual ? residual->data() : nullptr);
+    return y;
+}
+
+double conv_flops(const PackedConv& c, int64_t n, int64_t h, int64_t w, int stride, int pad) {
+    const int64_t ho = kernels::conv_out_size(h, c.kh(), stride, pad);
+    const int64_t wo = kernels::conv_out_size(w, c.kw(), stride, pad);
+    return 2.0 * double(n * ho * wo) * double(c.cout()) * double(c.cin() * c.kh() * c.kw());
+}
+
+Tensor relu_copy(const Tensor& x) {
+    Tensor y = Tensor::empty(x.shape_span());
+    kernels::relu(x.data(), y.data(), x.numel());
+    return y;
+}
+
+Tensor add(const Tensor& a, const Tensor& b) {
+    NEMO_CHECK(a.numel() == b.numel(), "DPT fusion: maps ", a.shape_str(), " and ",
+               b.shape_str(), " differ");
+    Tensor y = Tensor::empty(a.shape_span());
+    const float* pa = a.data();
+    const float* pb = b.data();
+    float* py = y.data();
+    for (int64_t i = 0; i < a.numel(); ++i) py[i] = pa[i] + pb[i];
+    return y;
+}
+
+// Copies a chunk's map [n, ...] into rows [b0, b0 + n) of a trace tensor.
+void store(Tensor& dst, const std::vector<int64_t>& full_shape, int64_t b0, const Tensor& src) {
+    if (!dst.defined()) dst = Tensor::empty(full_shape);
+    std::memcpy(dst.data() + b0 * (dst.numel() / dst.size(0)), src.data(),
+                size_t(src.numel()) * sizeof(float));
+}
+
+std::vector<int64_t> with_batch(const Tensor& t, int64_t batch) {
+    std::vector<int64_t> s = t.shape();
+    s[0] = batch;
+    return s;
+}
+
+// Re-tiles [n, g*P, g*P, C] from blocks: out[b, P*bi + py, P*bj + px, c] =
+// blocks[(b*g + bi)*g + bj, (py*P + px)*C + c] (the pixel shuffle / fold of the head).
+void place_blocks(const float* blocks, int64_t n, int64_t g, int64_t p, int64_t c, float* out) {
+    const int64_t s = g * p, run = p * c;
+    for (int64_t b = 0; b < n; ++b)
+        for (int64_t bi = 0; bi < g; ++bi)
+            for (int64_t bj = 0; bj < g; ++bj) {
+                const float* src = blocks + ((b * g + bi) * g + bj) * p * run;
+                for (int64_t py = 0; py < p; ++py)
+                    std::memcpy(out + ((b * s + bi * p + py) * s + bj * p) * c, src + py * run,
+                                size_t(run) * sizeof(float));
+            }
+}
+
+void check_tokens(std::span<const Tensor> token_maps, size_t need, int64_t g, int64_t dim,
+                  const char* head) {
+    NEMO_CHECK(token_maps.size() >= need, head, ": needs ", need, " token maps, got ",
+               token_maps.size());
+    NEMO_CHECK(g > 0, head, ": token grid side ", g);
+    for (size_t k = 0; k < token_maps.size(); ++k) {
+        const Tensor& t = token_maps[k];
+        NEMO_CHECK(t.defined() && t.dim() == 3 && t.size(1) == g * g && t.size(2) == dim &&
+                       t.size(0) == token_maps[0].size(0),
+                   head, ": token map ", k, " has shape ", t.defined() ? t.shape_str() : "[]",
+                   ", expected [", token_maps[0].size(0), ", ", g * g, ", ", dim, "]");
+    }
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------
+// Postprocess (channel k is used only when the head has more than k channels).
+
+DecodedMaps postprocess(const Tensor& raw, const weights::OutputMode& depth_mode,
+                        const weights::OutputMode& conf_mode) {
+    NEMO_CHECK(raw.defined() && raw.dim() == 4 && raw.size(3) >= 3,
+               "postprocess: raw map must be [B, H, W, C >= 3], got ",
+               raw.defined() ? raw.shape_str() : "[]");
+    check_mode(depth_mode, true, "postprocess");
+    check_mode(conf_mode, false, "postprocess");
+    const int64_t b = raw.size(0), h = raw.size(1), w = raw.size(2), c = raw.size(3);
+    const int64_t pixels = b * h * w;
+    const double inf = std::numeric_limits<double>::infinity();
+
+    DecodedMaps m;
+    m.pts3d = Tensor::empty({b, h, w, 3});
+    const float* x = raw.data();
+    {
+        const std::string& mode = depth_mode.name;
+        const double lo = depth_mode.vmin, hi = depth_mode.vmax;
+        const bool clip = !(lo == -inf && hi == inf);
+        float* out = m.pts3d.data();
+        for (int64_t p = 0; p < pixels; ++p) {
+            const float* v = x + p * c;
+            float* o = out + p * 3;
+            if (mode == "tanh" || mode == "linear") {
+                for (int i = 0; i < 3; ++i) {
+                    double t = mode == "tanh" ? std::tanh(double(v[i])) : double(v[i]);
+                    if (clip) t = std::min(std::max(t, lo), hi);
+                    o[i] = float(t);
+                }
+            } else {
+                // Direction times a function of the norm; the norm is clamped only as divisor.
+                const double d = std::sqrt(double(v[0]) * v[0] + double(v[1]) * v[1] +
+                                           double(v[2]) * v[2]);
+                const double f = (mode == "square" ? d * d : std::expm1(d)) / std::max(d, 1e-8);
+                for (int i = 0; i < 3; ++i) o[i] = float(double(v[i]) * f);
+            }
+        }
+    }
+    auto channel = [&](int k, auto f) {
+        Tensor t = Tensor::empty({b, h, w});
+        float* o = t.data();
+        for (int64_t p = 0; p < pixels; ++p) o[p] = float(f(double(x[p * c + k])));
+        return t;
+    };
+    const double cmin = conf_mode.vmin, cmax = conf_mode.vmax;
+    auto conf = [&](double v) {
+        if (conf_mode.name == "tanh") return std::min(cmin + 0.5 * (1.0 + std::tanh(v)), cmax);
+        if (conf_mode.name == "exp") return cmin + std::min(std::exp(v), cmax - cmin);
+        return (cmax - cmin) / (1.0 + std::exp(-v)) + cmin;  // sigmoid
+    };
+    auto sigmoid = [](double v) { return 1.0 / (1.0 + std::exp(-v)); };
+    // torch softplus (threshold 20), clamped to [0, 3].
+    auto depth_scaled = [](double v) {
+        return std::min(std::max(v > 20.0 ? v : std::log1p(std::exp(v)), 0.0), 3.0);
+    };
+    if (c > 3) m.conf = channel(3, conf);
+    if (c > 4) m.depth_scaled = channel(4, depth_scaled);
+    if (c > 5) m.depth_scaled_conf = channel(5, conf);
+    if (c > 6) m.mask = channel(6, sigmoid);
+    if (c > 7) m.mask_full = channel(7, sigmoid);
+    return m;
+}
+
+// ---------------------------------------------------------------------------------------
+// DPT head
+
+DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
+                      const weights::ModelConfig& config) {
+    const std::string p = prefix + "dpt.";
+    check_mode(config.dpt_depth_mode, true, "model config");
+    check_mode(config.dpt_conf_mode, false, "model config");
+    DptHead h;
+    h.depth_mode_ = config.dpt_depth_mode;
+    h.conf_mode_ = config.dpt_conf_mode;
+    // Widths from the tensors: d (token width), F (features), head widths, C.
+    const int64_t d = file_dim(l, p + "act_1_prescale.0.weight", 0);
+    const int64_t f = file_dim(l, p + "scratch.layer1_rn.weight", 0);
+    h.dim_ = d;
+    h.features_ = f;
+
+    h.prescale_[0].proj = take_conv(l, p + "act_1_prescale.0", d, d, 1, true);
+    h.prescale_[1].proj = take_conv(l, p + "act_2_prescale.0", d, d, 1, true);
+    h.prescale_[2].proj = take_conv(l, p + "act_3_prescale.0", d, d, 1, true);
+    h.prescale_[3].proj = take_conv(l, p + "act_4_prescale.0", d, d, 1, true);
+    h.prescale_[3].down = take_conv(l, p + "act_4_prescale.1", d, d, 3, true);
+    const int strides[2] = {4, 2};
+    std::array<Tensor, 4> rn_w;
+    for (int k = 0; k < 4; ++k) {
+        rn_w[size_t(k)] =
+            l.take(p + "scratch.layer" + std::to_string(k + 1) + "_rn.weight", {f, d, 3, 3});
+        if (k >= 2)  // layer1_rn / layer2_rn are folded into fused_up_ below
+            h.layer_rn_[size_t(k)] =
+                PackedConv::pack(rn_w[size_t(k)].data(), nullptr, f, d, 3, 3);
+    }
+    for (int k = 0; k < 2; ++k) {
+        const int s = strides[k];
+        const std::string name = p + "act_" + std::to_string(k + 1) + "_prescale.1";
+        const Tensor w = l.take(name + ".weight", {d, d, s, s});
+        const Tensor b = l.take(name + ".bias", {d});
+        h.prescale_[size_t(k)].up =
+            kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s);
+        h.fused_up_[size_t(k)] = kernels::FusedUpConv3x3::pack(
+            w.data(), b.data(), d, d, s, rn_w[size_t(k)].data(), nullptr, f);
+    }
+    for (int k = 0; k < 4; ++k) {
+        const std::string rn = p + "scratch.refinenet" + std::to_string(k + 1) + ".";
+        Fusion& fu = h.refinenet_[size_t(k)];
+        fu.has_unit1 = k != 3;  // refinenet4 has no resConfUnit1
+        if (fu.has_unit1) {
+            fu.unit1.conv1 = take_conv(l, rn + "resConfUnit1.conv1", f, f, 3, true);
+            fu.unit1.conv2 = take_conv(l, rn + "resConfUnit1.conv2", f, f, 3, true);
+        }
+        fu.unit2.conv1 = take_conv(l, rn + "resConfUnit2.conv1", f, f, 3, true);
+        fu.unit2.conv2 = take_conv(l, rn + "resConfUnit2.conv2", f, f, 3, true);
+        fu.out_conv = take_conv(l, rn + "out_conv", f, f, 1, true);
+    }
+    h.head0_ = take_conv(l, p + "head.0", -1, f, 3, true);
+    h.head2_ = take_conv(l, p + "head.2", -1, h.head0_.cout(), 3, true);
+    h.head4_ = take_conv(l, p + "head.4", -1, h.head2_.cout(), 1, true);
+    const int64_t c = h.head4_.cout();
+    h.channels_ = c;
+
+    const Tensor pw = l.take(p + "patch_linear.weight", {-1, c * 256});
+    const int64_t rows = pw.size(0);
+    const int64_t ps = config.patch_size;
+    NEMO_CHECK(ps > 0 && rows == c * ps * ps, p, "patch_linear.weight has ", rows,
+               " rows, expected C * P * P = ", c, " * ", ps, " * ", ps, " (C from head.4, P = ",
+               "patch_size of the config)");
+    h.patch_ = ps;
+    const Tensor pb = l.take(p + "patch_linear.bias", {rows});
+    // Permute to channels-last order on both sides: input (row, col, c) of the 16 x 16
+    // block, output (py, px, c) of the P x P block, so gather and scatter copy whole runs.
+    std::vector<float> wperm(size_t(rows * c * 256));
+    h.patch_linear_bias_.resize(size_t(rows));
+    for (int64_t oc = 0; oc < c; ++oc)
+        for (int64_t q = 0; q < ps * ps; ++q) {
+            const int64_t src_row = oc * ps * ps + q, dst_row = q * c + oc;
+            h.patch_linear_bias_[size_t(dst_row)] = pb.data()[src_row];
+            for (int64_t ic = 0; ic < c; ++ic)
+                for (int64_t r = 0; r < 256; ++r)
+                    wperm[size_t(dst_row * c * 256 + r * c + ic)] =
+                        pw.data()[src_row * c * 256 + ic * 256 + r];
+        }
+    h.patch_linear_ = kernels::PackedWeights::pack(wperm.data(), rows, c * 256);
+    return h;
+}
+
+Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
+                            DptTrace* trace) const {
+    check_tokens(token_maps, 4, g, dim_, "DptHead");
+    NEMO_CHECK(g % 2 == 0, "DptHead: token grid side ", g,
+               " must be even (act_4 halves it and refinenet4 doubles it back)");
+    const int64_t batch = token_maps[0].size(0), s = g * patch_, c = channels_;
+    const int64_t big = 256 * g * g * std::max(head0_.cout(), features_);
+    const int64_t chunk = std::clamp<int64_t>(kChunkFloats / big, 1, batch);
+    Tensor raw = Tensor::empty({batch, s, s, c});
+
+    // u(x) = conv2(relu(conv1(relu(x)))) + residual (residual = x unless given).
+    auto unit = [](const ResidualUnit& u, const Tensor& x, const Tensor& residual) {
+        const Tensor t = conv(relu_copy(x), u.conv1, 1, 1, Epilogue::relu);
+        return conv(t, u.conv2, 1, 1, Epilogue::none, &residual);
+    };
+    // refinenet: out_conv(up2(u2(p + u1(s)))), out_conv applied before the upsample.
+    auto fusion = [&](const Fusion& fu, const Tensor* prev, const Tensor& skip) {
+        Tensor r = fu.has_unit1 ? unit(fu.unit1, skip, add(*prev, skip)) : skip;
+        r = unit(fu.unit2, r, r);
+        const int64_t n = r.size(0), h = r.size(1), w = r.size(2);
+        Tensor tmp = Tensor::empty({n, h, w, fu.out_conv.cout()});
+        Tensor y = Tensor::empty({n, 2 * h, 2 * w, fu.out_conv.cout()});
+        kernels::conv1x1_upsample2x(r.data(), n, h, w, fu.out_conv, tmp.data(), y.data());
+        return y;
+    };
+
+    for (int64_t b0 = 0; b0 < batch; b0 += chunk) {
+        const int64_t n = std::min(chunk, batch - b0);
+        std::array<Tensor, 4> x, act, rn;
+        for (size_t k = 0; k < 4; ++k)
+            x[k] = token_maps[k].slice(b0, b0 + n).reshape({n, g, g, dim_});
+        for (size_t k = 0; k < 2; ++k) {
+            const int st = fused_up_[k].stride();
+            const Tensor z = conv(x[k], prescale_[k].proj, 1, 0);
+            rn[k] = Tensor::empty({n, st * g, st * g, features_});
+            fused_up_[k].forward(z.data(), n, g, g, rn[k].data());
+            if (trace) {  // the fused operator never forms act_k; the trace computes it
+                act[k] = Tensor::empty({n, st * g, st * g, dim_});
+                kernels::conv_transpose(z.data(), n, g, g, prescale_[k].up, act[k].data());
+            }
+        }
+        act[2] = conv(x[2], prescale_[2].proj, 1, 0);
+        rn[2] = conv(act[2], layer_rn_[2], 1, 1);
+        act[3] = conv(conv(x[3], prescale_[3].proj, 1, 0), prescale_[3].down, 2, 1);
+        rn[3] = conv(act[3], layer_rn_[3], 1, 1);
+
+        std::array<Tensor, 4> path;
+        path[3] = fusion(refinenet_[3], nullptr, rn[3]);
+        for (int k = 2; k >= 0; --k)
+            path[size_t(k)] = fusion(refinenet_[size_t(k)], &path[size_t(k + 1)], rn[size_t(k)]);
+
+        const Tensor h0 = conv(path[0], head0_, 1, 1);
+        Tensor up = Tensor::empty({n, 2 * h0.size(1), 2 * h0.size(2), h0.size(3)});
+        for (int64_t b = 0; b < n; ++b)
+            kernels::upsample_bilinear2x_align_corners(
+                h0[b].data(), h0.size(1), h0.size(2), h0.size(3), up[b].data());
+        const Tensor head = conv(conv(up, head2_, 1, 1, Epilogue::relu), head4_, 1, 0);
+
+        // patch_linear over the g x g blocks of 16 x 16 pixels.
+        const int64_t hs = head.size(1), run = 16 * c;
+        Tensor blocks = Tensor::empty({n * g * g, 256 * c});
+        for (int64_t b = 0; b < n; ++b)
+            for (int64_t bi = 0; bi < g; ++bi)
+                for (int64_t bj = 0; bj < g; ++bj) {
+                    float* dst = blocks.data() + ((b * g + bi) * g + bj) * 256 * c;
+                    for (int64_t r = 0; r < 16; ++r)
+                        std::memcpy(dst + r * run,
+                                    head.data() + ((b * hs + bi * 16 + r) * hs + bj * 16) * c,
+                                    size_t(run) * sizeof(float));
+                }
+        Tensor out = Tensor::empty({n * g * g, patch_linear_.n()});
+        kernels::linear(blocks.data(), n * g * g, 256 * c, patch_linear_,
+                        patch_linear_bias_.data(), out.data(), patch_linear_.n());
+        place_blocks(out.data(), n, g, patch_, c, raw.data() + b0 * s * s * c);
+
+        if (trace) {
+            for (size_t k = 0; k < 4; ++k) {
+                store(trace->act[k], with_batch(act[k], batch), b0, act[k]);
+                store(trace->layer_rn[k], with_batch(rn[k], batch), b0, rn[k]);
+                store(trace->path[k], with_batch(path[k], batch), b0, path[k]);
+            }
+            store(trace->head, with_batch(head, batch), b0, head);
+        }
+    }
+    return raw;
+}
+
+DecodedMaps DptHead::forward(std::span<const Tensor> token_maps, int64_t g) const {
+    return postprocess(forward_raw(token_maps, g), depth_mode_, conf_mode_);
+}
+
+double DptHead::flops(int64_t batch, int64_t g) const {
+    const int64_t n = batch, g2 = g / 2 + g % 2;
+    double total = 0;
+    for (size_t k = 0; k < 2; ++k)
+        total += conv_flops(prescale_[k].proj, n, g, g, 1, 0) + fused_up_[k].flops(n, g, g);
+    total += conv_flops(prescale_[2].proj, n, g, g, 1, 0) + conv_flops(layer_rn_[2], n, g, g, 1, 1);
+    total += conv_flops(prescale_[3].proj, n, g, g, 1, 0) +
+             conv_flops(prescale_[3].down, n, g, g, 2, 1) +
+             conv_flops(layer_rn_[3], n, g2, g2, 1, 1);
+    // refinenetK runs at side g2 * 2^(3-K) (refinenet4 at g2) and doubles it.
+    const double f = double(features_);
+    for (int k = 3; k >= 0; --k) {
+        const Fusion& fu = refinenet_[size_t(k)];
+        const int64_t side = g2 << (3 - k);
+        const double px = double(n * side * side);
+        const int units = fu.has_unit1 ? 2 : 1;
+        total += units * (conv_flops(fu.unit2.conv1, n, side, side, 1, 1) +
+                          conv_flops(fu.unit2.conv2, n, side, side, 1, 1) + 2 * px * f);
+        if (fu.has_unit1) total += px * f;                       // p + s
+        total += conv_flops(fu.out_conv, n, side, side, 1, 0);  // before the upsample
+        total += 4 * px * f * 6;                                 // bilinear: 3 lerps
+    }
+    const int64_t s1 = 8 * g;  // path_1 side
+    total += conv_flops(head0_, n, s1, s1, 1, 1) + 4.0 * n * s1 * s1 * head0_.cout() * 6;
+    total += conv_flops(head2_, n, 2 * s1, 2 * s1, 1, 1) +
+             conv_flops(head4_, n, 2 * s1, 2 * s1, 1, 0);
+    total += 2.0 * double(n * g * g) * double(patch_linear_.n()) * double(patch_linear_.k());
+    return total;
+}
+
+// ---------------------------------------------------------------------------------------
+// Linear head
+
+LinearHead LinearHead::load(weights::Loader& l, const std::string& prefix,
+                            const weights::ModelConfig& config) {
+    LinearHead h;
+    h.patch_ = config.patch_size;
+    NEMO_CHECK(h.patch_ > 0, "model config: patch_size ", h.patch_);
+    const Tensor w = l.take(prefix + "proj.weight", {-1, -1});
+    const int64_t rows = w.size(0), pp = h.patch_ * h.patch_;
+    NEMO_CHECK(rows % pp == 0 && rows / pp >= 3, prefix, "proj.weight has ", rows,
+               " rows, expected (3 or 4) * P * P with P = ", h.patch_);
+    h.dim_ = w.size(1);
+    h.channels_ = rows / pp;
+    const Tensor b = l.take(prefix + "proj.bias", {rows});
+    // Rows (c, py, px) -> (py, px, c) so each P x P block is written channels last.
+    std::vector<float> wperm(size_t(rows * h.dim_));
+    h.bias_.resize(size_t(rows));
+    for (int64_t c = 0; c < h.channels_; ++c)
+        for (int64_t q = 0; q < pp; ++q) {
+            const int64_t src = c * pp + q, dst = q * h.channels_ + c;
+            h.bias_[size_t(dst)] = b.data()[src];
+            std::memcpy(wperm.data() + dst * h.dim_, w.data() + src * h.dim_,
+                        size_t(h.dim_) * sizeof(float));
+        }
+    h.proj_ = kernels::PackedWeights::pack(wperm.data(), rows, h.dim_);
+    return h;
+}
+
+Tensor LinearHead::forward_raw(std::span<const Tensor> token_maps, int64_t g) const {
+    check_tokens(token_maps, 1, g, dim_, "LinearHead");
+    const Tensor& t = token_maps.back();
+    const int64_t batch = t.size(0), s = g * patch_;
+    Tensor out = Tensor::empty({batch * g * g, proj_.n()});
+    kernels::linear(t.data(), batch * g * g, dim_, proj_, bias_.data(), out.data(), proj_.n());
+    Tensor raw = Tensor::empty({batch, s, s, channels_});
+    place_blocks(out.data(), batch, g, patch_, channels_, raw.data());
+    return raw;
+}
+
+DecodedMaps LinearHead::forward(std::span<const Tensor> token_maps, int64_t g) const {
+    // The published linear head fixes its modes whatever the config says.
+    return postprocess(forward_raw(token_maps, g), {"tanh", -1.0, 1.0}, {"tanh", 1.0, 2.0});
+}
+
+double LinearHead::flops(int64_t batch, int64_t g) const {
+    return 2.0 * double(batch * g * g) * double(proj_.n()) * double(proj_.k());
+}
+
+}  // namespace nemo::nets
