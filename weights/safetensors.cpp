@@ -154,7 +154,7 @@ namespace {
 // one); a repeated tensor name or field would make the file ambiguous.
 struct DuplicateKeys {
     std::vector<std::set<std::string>> open;
-    std::string first;
+    std::string first, entry;  // the first repeated key; the tensor entry it is in
     bool top_level = false;
 
     bool operator()(int depth, json::parse_event_t ev, json& parsed) {
@@ -167,6 +167,8 @@ struct DuplicateKeys {
             if (!open.back().insert(k).second) {
                 first = k;
                 top_level = depth == 1;
+            } else if (depth == 1) {
+                entry = k;
             }
         }
         return true;
@@ -197,7 +199,8 @@ void SafeTensorsFile::Impl::parse() {
     }
     if (!dup.first.empty()) {
         if (dup.top_level) fail("safetensors file ", P, ": duplicate tensor name ", dup.first);
-        fail("safetensors file ", P, ": header repeats the key \"", dup.first, "\"");
+        fail("safetensors file ", P, ": entry of tensor ", dup.entry, " repeats the key \"",
+             dup.first, "\"");
     }
     NEMO_CHECK(j.is_object(), "safetensors file ", P, ": header is JSON ", j.type_name(),
                ", not an object");
