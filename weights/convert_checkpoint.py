@@ -69,7 +69,10 @@ def plain_config(cfg):
     except ImportError:
         DictConfig = ListConfig = None
     if DictConfig is not None and isinstance(cfg, (DictConfig, ListConfig)):
-        cfg = OmegaConf.to_container(cfg, resolve=True)
+        try:
+            cfg = OmegaConf.to_container(cfg, resolve=True)
+        except Exception as e:  # unresolvable interpolations and the like
+            fail(f"cannot resolve hyper_parameters.config: {type(e).__name__}: {e}")
     if not isinstance(cfg, dict):
         fail(f"hyper_parameters.config is a {type(cfg).__name__}, expected a DictConfig or dict")
     return cfg
@@ -280,10 +283,14 @@ def main(argv=None):
         else:
             fail(f"{args.input} is neither a Lightning checkpoint (no state_dict) nor a NeMO dict")
     except ConvertError as e:
-        print(f"convert_checkpoint: {args.input}: {e}", file=sys.stderr)
+        print(f"convert_checkpoint: {args.input}: {' '.join(str(e).split())}", file=sys.stderr)
         return 1
     except OSError as e:
         print(f"convert_checkpoint: {e}", file=sys.stderr)
+        return 1
+    except Exception as e:  # a structure none of the checks foresaw: still one line
+        msg = " ".join(str(e).split())
+        print(f"convert_checkpoint: {args.input}: unexpected content ({type(e).__name__}: {msg})", file=sys.stderr)
         return 1
     return 0
 
