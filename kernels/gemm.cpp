@@ -1,59 +1,208 @@
-// Straightforward correct implementation; the tuned SIMD path replaces it (issue 3).
+// Cache-blocked, OpenMP-parallel GEMM over the active ISA's register tile
+// (kernels/microkernels.hpp). B is packed into 32-column panels (PackedWeights once at
+// load, gemm() per call); A is packed per thread, one mc x kc block at a time.
 #include "kernels/gemm.hpp"
 
-#include <cmath>
+#include <algorithm>
 #include <cstring>
+#include <vector>
 
 #include "core/error.hpp"
+#include "kernels/microkernels.hpp"
 
 namespace nemo::kernels {
+namespace {
 
-PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k) {
-    PackedWeights p;
-    p.n_ = n;
-    p.k_ = k;
-    p.data_ = std::shared_ptr<float[]>(new float[size_t(n * k)]);
-    std::memcpy(p.data_.get(), w, size_t(n * k) * sizeof(float));
-    return p;
+using detail::IsaKernels;
+using detail::kPanel;
+using detail::TileArgs;
+
+// K block: an A block (mc x kc) and one B panel (kc x 32) stay in L2 while the tiles
+// stream them.
+constexpr int64_t kKc = 384;
+// Rows and columns of one thread's output tile (rows rounded to the ISA's mr).
+constexpr int64_t kMcTarget = 112;
+constexpr int64_t kNc = 8 * kPanel;
+
+int64_t div_up(int64_t a, int64_t b) { return (a + b - 1) / b; }
+
+}  // namespace
+
+void detail::pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float alpha,
+                    float* dst) {
+    const int64_t panels = div_up(n, kPanel);
+#pragma omp parallel for schedule(static)
+    for (int64_t q = 0; q < panels; ++q) {
+        float* d = dst + q * k * kPanel;
+        const int64_t j0 = q * kPanel, w = std::min<int64_t>(kPanel, n - j0);
+        if (sj == 1) {
+            for (int64_t p = 0; p < k; ++p) {
+                for (int64_t c = 0; c < w; ++c) d[p * kPanel + c] = alpha * b[p * sp + j0 + c];
+                std::fill(d + p * kPanel + w, d + (p + 1) * kPanel, 0.0f);
+            }
+        } else {
+            for (int64_t c = 0; c < kPanel; ++c)
+                for (int64_t p = 0; p < k; ++p)
+                    d[p * kPanel + c] = c < w ? alpha * b[p * sp + (j0 + c) * sj] : 0.0f;
+        }
+    }
 }
 
-static float apply(Epilogue ep, float v) {
-    switch (ep) {
-        case Epilogue::none: return v;
-        case Epilogue::relu: return v > 0 ? v : 0;
-        case Epilogue::gelu: return 0.5f * v * (1.0f + std::erf(v * 0.70710678118654752f));
-        case Epilogue::leaky_relu: return v > 0 ? v : 0.01f * v;
+namespace {
+
+// alpha * op(A)[i0 : i0 + mc, p0 : p0 + kc] as mr-row panels, element (p, r) of panel t
+// at dst[t * mr * kc + p * mr + r]; rows past mc are not read by the tile kernels.
+void pack_a(const float* a, int64_t si, int64_t sp, float alpha, int64_t i0, int64_t mc,
+            int64_t p0, int64_t kc, int mr, float* dst) {
+    for (int64_t t = 0; t * mr < mc; ++t) {
+        float* d = dst + t * mr * kc;
+        const int64_t rows = std::min<int64_t>(mr, mc - t * mr);
+        for (int64_t r = 0; r < rows; ++r) {
+            const float* src = a + (i0 + t * mr + r) * si + p0 * sp;
+            if (sp == 1)
+                for (int64_t p = 0; p < kc; ++p) d[p * mr + r] = alpha * src[p];
+            else
+                for (int64_t p = 0; p < kc; ++p) d[p * mr + r] = alpha * src[p * sp];
+        }
     }
-    return v;
+}
+
+struct Epi {
+    const float* bias = nullptr;
+    Epilogue act = Epilogue::none;
+    const float* residual = nullptr;
+    int64_t ldr = 0;
+};
+
+// C[m, n] (+)= alpha op(A) B with the epilogue applied once, after the last K block.
+// accumulate: add to the existing C instead of overwriting it.
+void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t a_sp,
+         float alpha, const float* bpack, float* c, int64_t ldc, bool accumulate,
+         const Epi& epi) {
+    const IsaKernels& K = detail::active_kernels();
+    const int mr = K.mr;
+    // Even row blocks, so threads get similar work.
+    const int64_t blocks_m = div_up(m, kMcTarget);
+    const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
+    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
+    const int64_t kc_max = std::min(kKc, std::max<int64_t>(k, 1));
+
+#pragma omp parallel
+    {
+        std::vector<float> abuf(size_t(mc * kc_max));
+#pragma omp for collapse(2) schedule(dynamic, 1)
+        for (int64_t ti = 0; ti < tiles_m; ++ti)
+            for (int64_t tj = 0; tj < tiles_n; ++tj) {
+                const int64_t i0 = ti * mc, rows = std::min(mc, m - i0);
+                const int64_t j0 = tj * kNc, cols = std::min(kNc, n - j0);
+                for (int64_t p0 = 0;; p0 += kKc) {
+                    const int64_t kc = std::min(kKc, k - p0);
+                    const bool last = p0 + kc >= k;
+                    pack_a(a, a_si, a_sp, alpha, i0, rows, p0, kc, mr, abuf.data());
+                    for (int64_t jj = 0; jj < cols; jj += kPanel) {
+                        const int64_t j = j0 + jj;
+                        TileArgs t;
+                        t.kc = kc;
+                        t.a_stride = mr;
+                        t.b = bpack + (j / kPanel) * k * kPanel + p0 * kPanel;
+                        t.n = int(std::min<int64_t>(kPanel, n - j));
+                        t.accumulate = accumulate || p0 > 0;
+                        if (last) {
+                            t.bias = epi.bias ? epi.bias + j : nullptr;
+                            t.act = epi.act;
+                        }
+                        for (int64_t ii = 0; ii < rows; ii += mr) {
+                            const int64_t i = i0 + ii;
+                            t.a = abuf.data() + ii * kc;
+                            t.c = c + i * ldc + j;
+                            t.ldc = ldc;
+                            t.m = int(std::min<int64_t>(mr, rows - ii));
+                            if (last && epi.residual) {
+                                t.residual = epi.residual + i * epi.ldr + j;
+                                t.ldr = epi.ldr;
+                            }
+                            K.tile(t);
+                        }
+                    }
+                    if (last) break;
+                }
+            }
+    }
+}
+
+}  // namespace
+
+struct PackedAccess {
+    static PackedWeights make(int64_t n, int64_t k) {
+        PackedWeights p;
+        p.n_ = n;
+        p.k_ = k;
+        p.data_ = std::shared_ptr<float[]>(new float[size_t(div_up(n, kPanel) * kPanel * k)]);
+        return p;
+    }
+    static float* data(PackedWeights& p) { return p.data_.get(); }
+};
+
+PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k) {
+    NEMO_CHECK(n > 0 && k >= 0, "PackedWeights::pack: bad weight shape [", n, ", ", k, "]");
+    PackedWeights p = PackedAccess::make(n, k);
+    detail::pack_b(w, 1, k, k, n, 1.0f, PackedAccess::data(p));  // B = W^T: B(p, j) = w[j * k + p]
+    return p;
 }
 
 void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, const float* bias,
             float* y, int64_t ldy, Epilogue ep, const float* residual, int64_t ldr) {
+    NEMO_CHECK(!w.empty(), "linear: weights are not packed");
     const int64_t n = w.n(), k = w.k();
-#pragma omp parallel for
-    for (int64_t i = 0; i < m; ++i)
-        for (int64_t j = 0; j < n; ++j) {
-            float s = bias ? bias[j] : 0.0f;
-            const float* wr = w.data() + j * k;
-            for (int64_t p = 0; p < k; ++p) s += x[i * ldx + p] * wr[p];
-            s = apply(ep, s);
-            if (residual) s += residual[i * ldr + j];
-            y[i * ldy + j] = s;
+    NEMO_CHECK(m >= 0 && ldx >= k && ldy >= n && (!residual || ldr >= n),
+               "linear: bad strides for x [", m, ", ", k, "] (ldx ", ldx, "), y [", m, ", ", n,
+               "] (ldy ", ldy, "), ldr ", ldr);
+    if (m == 0) return;
+    Epi epi{bias, ep, residual, ldr};
+    bool accumulate = false;
+    std::vector<float> res_copy;
+    if (residual == y && ldr == ldy && ep == Epilogue::none) {
+        // In place, no activation: y already holds the residual, so accumulate onto it.
+        accumulate = true;
+        epi.residual = nullptr;
+    } else if (residual && k > kKc) {
+        // Later K blocks would read a residual that earlier blocks overwrote if it
+        // overlaps y; a copy is cheap next to the product.
+        const float* r_end = residual + (m - 1) * ldr + n;
+        const float* y_end = y + (m - 1) * ldy + n;
+        if (residual < y_end && y < r_end) {
+            res_copy.resize(size_t(m * n));
+            for (int64_t i = 0; i < m; ++i)
+                std::memcpy(res_copy.data() + i * n, residual + i * ldr, size_t(n) * sizeof(float));
+            epi.residual = res_copy.data();
+            epi.ldr = n;
         }
+    }
+    run(m, n, k, x, ldx, 1, 1.0f, w.data(), y, ldy, accumulate, epi);
 }
 
 void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,
           const float* a, int64_t lda, const float* b, int64_t ldb, float beta, float* c,
           int64_t ldc) {
-#pragma omp parallel for
-    for (int64_t i = 0; i < m; ++i)
-        for (int64_t j = 0; j < n; ++j) {
-            float s = 0;
-            for (int64_t p = 0; p < k; ++p)
-                s += (trans_a ? a[p * lda + i] : a[i * lda + p]) *
-                     (trans_b ? b[j * ldb + p] : b[p * ldb + j]);
-            c[i * ldc + j] = alpha * s + (beta == 0.0f ? 0.0f : beta * c[i * ldc + j]);
-        }
+    NEMO_CHECK(m >= 0 && n >= 0 && k >= 0, "gemm: negative size m=", m, " n=", n, " k=", k);
+    NEMO_CHECK(lda >= (trans_a ? m : k) && ldb >= (trans_b ? k : n) && ldc >= n,
+               "gemm: leading dimension too small (lda ", lda, ", ldb ", ldb, ", ldc ", ldc,
+               ") for m=", m, " n=", n, " k=", k);
+    if (m == 0 || n == 0) return;
+    if (beta != 0.0f && beta != 1.0f) {
+#pragma omp parallel for schedule(static)
+        for (int64_t i = 0; i < m; ++i)
+            for (int64_t j = 0; j < n; ++j) c[i * ldc + j] *= beta;
+    }
+    if (k == 0 || alpha == 0.0f) {
+        if (beta == 0.0f)
+            for (int64_t i = 0; i < m; ++i) std::fill(c + i * ldc, c + i * ldc + n, 0.0f);
+        return;
+    }
+    std::vector<float> bpack(size_t(div_up(n, kPanel) * kPanel * k));
+    detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, 1.0f, bpack.data());
+    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, alpha, bpack.data(), c, ldc,
+        beta != 0.0f, Epi{});
 }
 
 }  // namespace nemo::kernels

@@ -1,0 +1,194 @@
+// ISA selection and the generic (portable C++) kernel table, which every build has.
+#include "kernels/dispatch.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <limits>
+#include <string>
+
+#include "core/error.hpp"
+#include "kernels/microkernels.hpp"
+
+namespace nemo::kernels {
+namespace detail {
+namespace {
+
+constexpr int kGenericMr = 4;
+
+template <size_t N>
+float horner(const float (&c)[N], float x) {
+    float p = c[N - 1];
+    for (size_t i = N - 1; i-- > 0;) p = p * x + c[i];
+    return p;
+}
+
+float exp2_poly(float y) {
+    y = std::min(std::max(y, kExp2Min), kExp2Max);
+    const float n = std::nearbyint(y);
+    return std::ldexp(horner(kExp2, y - n), int(n));
+}
+
+float erf_poly(float x) {
+    const float ax = std::fabs(x);
+    if (ax < 1.0f) return x * horner(kErfP, x * x);
+    const float a = std::min(ax, 4.0f);  // erf(4) rounds to 1 in float
+    const float x2 = a * a;
+    const float x2_err = std::fma(a, a, -x2);  // a^2 = x2 + x2_err exactly
+    const float e = exp2_poly(-x2 * kLog2e) * (1.0f - x2_err);
+    return std::copysign(1.0f - e * horner(kErfcQ, 1.0f / (1.0f + 0.5f * a)), x);
+}
+
+float activate(Epilogue act, float v) {
+    switch (act) {
+        case Epilogue::none: return v;
+        case Epilogue::relu: return v > 0.0f ? v : 0.0f;
+        case Epilogue::gelu: return 0.5f * v * (1.0f + erf_poly(v * 0.70710678118654752f));
+        case Epilogue::leaky_relu: return v > 0.0f ? v : 0.01f * v;
+    }
+    return v;
+}
+
+// Plain loops over a kGenericMr x kPanel accumulator; the column loop vectorises with
+// whatever SIMD the baseline target has.
+void generic_tile(const TileArgs& t) {
+    float acc[kGenericMr][kPanel] = {};
+    for (int64_t p = 0; p < t.kc; ++p) {
+        const float* a = t.a + p * t.a_stride;
+        const float* b = t.b + p * kPanel;
+        for (int r = 0; r < t.m; ++r) {
+            const float ar = a[r];
+#pragma omp simd
+            for (int j = 0; j < kPanel; ++j) acc[r][j] += ar * b[j];
+        }
+    }
+    for (int r = 0; r < t.m; ++r) {
+        float* c = t.c + r * t.ldc;
+        const float scale = t.row_scale ? t.row_scale[r] : 1.0f;
+        for (int j = 0; j < t.n; ++j) {
+            float v = acc[r][j];
+            if (t.accumulate) v += c[j] * scale;
+            if (t.bias) v += t.bias[j];
+            v = activate(t.act, v);
+            if (t.residual) v += t.residual[r * t.ldr + j];
+            c[j] = v;
+        }
+    }
+}
+
+void generic_erf(const float* x, float* y, int64_t n) {
+#pragma omp simd
+    for (int64_t i = 0; i < n; ++i) y[i] = erf_poly(x[i]);
+}
+
+void generic_softmax_cols(float* s, int64_t ld, int rows, int cols, float* m, float* l,
+                          float* corr) {
+    for (int c = 0; c < cols; ++c) {
+        float mx = m[c];
+        for (int r = 0; r < rows; ++r) mx = std::max(mx, s[r * ld + c]);
+        float sum = 0.0f;
+        for (int r = 0; r < rows; ++r) {
+            const float e = exp2_poly(s[r * ld + c] - mx);
+            s[r * ld + c] = e;
+            sum += e;
+        }
+        corr[c] = exp2_poly(m[c] - mx);
+        l[c] = l[c] * corr[c] + sum;
+        m[c] = mx;
+    }
+}
+
+std::atomic<const IsaKernels*> g_active{nullptr};
+
+bool cpu_supports(Isa isa) {
+    switch (isa) {
+        case Isa::generic: return true;
+#if NEMO_X86
+        case Isa::avx2:
+            return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+        case Isa::avx512:
+            return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+                   __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") &&
+                   __builtin_cpu_supports("fma");
+#endif
+#if NEMO_ARM
+        case Isa::neon: return true;  // AArch64 always has Advanced SIMD
+#endif
+        default: return false;
+    }
+}
+
+const IsaKernels& table_for(Isa isa) {
+    switch (isa) {
+#if NEMO_X86
+        case Isa::avx2: return avx2_kernels();
+        case Isa::avx512: return avx512_kernels();
+#endif
+#if NEMO_ARM
+        case Isa::neon: return neon_kernels();
+#endif
+        default: return generic_kernels();
+    }
+}
+
+// The best available ISA, or the one NEMO_ISA names.
+const IsaKernels& choose() {
+    const std::vector<Isa> isas = available_isas();
+    if (const char* env = std::getenv("NEMO_ISA"); env && *env) {
+        for (Isa isa : isas)
+            if (std::strcmp(env, isa_name(isa)) == 0) return table_for(isa);
+        std::string names;
+        for (Isa isa : isas) names += std::string(names.empty() ? "" : ", ") + isa_name(isa);
+        fail("NEMO_ISA=", env, " is not available on this build/CPU (available: ", names, ")");
+    }
+    return table_for(isas.back());
+}
+
+}  // namespace
+
+const IsaKernels& generic_kernels() {
+    static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, generic_erf,
+                              generic_softmax_cols};
+    return k;
+}
+
+const IsaKernels& active_kernels() {
+    const IsaKernels* k = g_active.load(std::memory_order_acquire);
+    if (!k) {
+        k = &choose();
+        g_active.store(k, std::memory_order_release);
+    }
+    return *k;
+}
+
+}  // namespace detail
+
+const char* isa_name(Isa isa) {
+    switch (isa) {
+        case Isa::generic: return "generic";
+        case Isa::avx2: return "avx2";
+        case Isa::avx512: return "avx512";
+        case Isa::neon: return "neon";
+    }
+    return "unknown";
+}
+
+// Ordered from least to most capable.
+std::vector<Isa> available_isas() {
+    std::vector<Isa> out;
+    for (Isa isa : {Isa::generic, Isa::avx2, Isa::avx512, Isa::neon})
+        if (detail::cpu_supports(isa)) out.push_back(isa);
+    return out;
+}
+
+Isa active_isa() { return detail::active_kernels().isa; }
+
+void set_isa(Isa isa) {
+    NEMO_CHECK(detail::cpu_supports(isa), "set_isa: ISA ", isa_name(isa),
+               " is not available on this build/CPU");
+    detail::g_active.store(&detail::table_for(isa), std::memory_order_release);
+}
+
+}  // namespace nemo::kernels

@@ -1,0 +1,87 @@
+#pragma once
+// Private to kernels/: the per-ISA function table that dispatch.cpp fills once and the
+// ISA-free drivers (gemm.cpp, attention.cpp) call. Nothing above this table sees an
+// intrinsic; each ISA's .cpp only implements the few entries below.
+#include <cstdint>
+
+#include "kernels/dispatch.hpp"
+#include "kernels/gemm.hpp"
+
+namespace nemo::kernels::detail {
+
+// Width of a packed B panel (PackedWeights and the on-the-fly packing): B element
+// (p, j) of the panel lives at b[p * kPanel + j]. Fixed for every ISA so weights packed
+// once stay valid when set_isa() switches kernels; narrower ISAs split a panel.
+inline constexpr int kPanel = 32;
+
+// One register tile: C[m, n] (+)= A[m, kc] B[kc, n], m <= mr, n <= kPanel.
+// A element (p, r) is a[p * a_stride + r] (packed panels: a_stride == mr).
+struct TileArgs {
+    int64_t kc = 0;
+    const float* a = nullptr;
+    int64_t a_stride = 0;
+    const float* b = nullptr;
+    float* c = nullptr;
+    int64_t ldc = 0;
+    int m = 0, n = 0;
+    // accumulate: C = C * row_scale[r] (1 when null) + AB; otherwise C = AB.
+    bool accumulate = false;
+    const float* row_scale = nullptr;
+    // Applied after the accumulation, in this order; bias is indexed by column,
+    // residual is [m, n] with row stride ldr (it may alias c).
+    const float* bias = nullptr;
+    Epilogue act = Epilogue::none;
+    const float* residual = nullptr;
+    int64_t ldr = 0;
+};
+
+struct IsaKernels {
+    Isa isa;
+    int mr;  // rows of the register tile
+    void (*tile)(const TileArgs& t);
+    // y = erf(x) over n floats (y may alias x); within ~1e-6 relative of std::erf.
+    void (*erf)(const float* x, float* y, int64_t n);
+    // Online-softmax step over the columns of s[rows, cols] (row stride ld), in the
+    // base-2 domain: per column c, m_new = max(m[c], max_r s[r, c]); s = 2^(s - m_new);
+    // corr[c] = 2^(m[c] - m_new); l[c] = l[c] * corr[c] + sum_r s[r, c]; m[c] = m_new.
+    void (*softmax_cols)(float* s, int64_t ld, int rows, int cols, float* m, float* l,
+                         float* corr);
+};
+
+// Packs alpha * op(B)[k, n], element (p, j) = b[p * sp + j * sj], into ceil(n / 32)
+// panels of k x kPanel floats at dst (panel q at dst + q * k * kPanel), zero past n.
+// OpenMP-parallel over panels (serial when called inside a parallel region).
+void pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float alpha,
+            float* dst);
+
+// The table of the active ISA (set by set_isa or chosen from the CPU at first use).
+const IsaKernels& active_kernels();
+
+const IsaKernels& generic_kernels();
+#if NEMO_X86
+const IsaKernels& avx2_kernels();
+const IsaKernels& avx512_kernels();
+#endif
+#if NEMO_ARM
+const IsaKernels& neon_kernels();
+#endif
+
+// Polynomials shared by every ISA's math, fitted by relative-weighted least squares in
+// double on Chebyshev nodes (numpy), lowest power first; errors measured in float Horner.
+// erf: |x| < 1:       erf(x) = x * P(x^2)                          (P rel. err 1.5e-7)
+//      1 <= |x| < 4:  erf(|x|) = 1 - exp(-x^2) * Q(1 / (1 + |x|/2))  (Q rel. err 2.7e-7)
+//      |x| >= 4:      erf = +-1 (erfc(4) = 1.5e-8 is below half an ulp of 1).
+inline constexpr float kErfP[] = {1.128379147e+00f, -3.761239068e-01f, 1.128057888e-01f,
+                                  -2.672089360e-02f, 4.927419853e-03f, -5.667995187e-04f};
+inline constexpr float kErfcQ[] = {5.148069708e-04f, 2.747943767e-01f, 3.246230794e-01f,
+                                   1.185874309e-01f, 3.770227134e-01f, -3.545183475e-02f,
+                                   -6.090002513e-02f};
+// 2^f for f in [-0.5, 0.5] (rel. err 1.0e-7); exp2(y) = 2^round(y) * 2^(y - round(y)).
+inline constexpr float kExp2[] = {1.000000001e+00f, 6.931472056e-01f, 2.402264661e-01f,
+                                  5.550328998e-02f, 9.618519534e-03f, 1.339986036e-03f,
+                                  1.533757682e-04f};
+inline constexpr float kLog2e = 1.44269504088896341f;
+// exp2 arguments are clamped here so 2^n stays a normal float (softmax scores may be -inf).
+inline constexpr float kExp2Min = -126.0f, kExp2Max = 127.0f;
+
+}  // namespace nemo::kernels::detail

@@ -1,0 +1,171 @@
+#pragma once
+// The x86 kernels written once over a vector-ops struct V (Avx512 or Avx2) and
+// instantiated by kernels/x86/gemm_avx512.cpp and gemm_avx2.cpp, each compiled with its
+// own -m flags. Everything here has internal linkage: the two instantiations must never
+// be merged by the linker, or AVX-512 code could run on an AVX2-only CPU.
+#include <immintrin.h>
+
+#include <algorithm>
+#include <array>
+#include <utility>
+
+#include "kernels/microkernels.hpp"
+
+namespace nemo::kernels::detail {
+namespace {
+
+template <class V, size_t N>
+inline typename V::reg horner(const float (&c)[N], typename V::reg x) {
+    typename V::reg p = V::set1(c[N - 1]);
+    for (size_t i = N - 1; i-- > 0;) p = V::fmadd(p, x, V::set1(c[i]));
+    return p;
+}
+
+template <class V>
+inline typename V::reg exp2v(typename V::reg y) {
+    y = V::min(V::max(y, V::set1(kExp2Min)), V::set1(kExp2Max));
+    const typename V::reg n = V::round(y);
+    return V::scale_pow2(horner<V>(kExp2, V::sub(y, n)), n);
+}
+
+// Same algorithm as the generic erf_poly (kernels/dispatch.cpp).
+template <class V>
+inline typename V::reg erfv(typename V::reg x) {
+    using R = typename V::reg;
+    const R one = V::set1(1.0f);
+    const R ax = V::abs(x);
+    const R small = V::mul(x, horner<V>(kErfP, V::mul(x, x)));
+    const R a = V::min(V::set1(4.0f), ax);  // keeps NaN; erf(4) rounds to 1
+    const R x2 = V::mul(a, a);
+    const R x2_err = V::fmsub(a, a, x2);
+    const R e = V::mul(exp2v<V>(V::mul(x2, V::set1(-kLog2e))), V::sub(one, x2_err));
+    const R u = V::div(one, V::fmadd(a, V::set1(0.5f), one));
+    const R large = V::copysign(V::fnmadd(e, horner<V>(kErfcQ, u), one), x);
+    return V::select_lt(ax, one, small, large);
+}
+
+template <class V>
+inline typename V::reg activate(Epilogue act, typename V::reg v) {
+    switch (act) {
+        case Epilogue::none: return v;
+        case Epilogue::relu: return V::max(v, V::zero());
+        case Epilogue::gelu: {
+            const auto half_v = V::mul(v, V::set1(0.5f));
+            return V::fmadd(half_v, erfv<V>(V::mul(v, V::set1(0.70710678118654752f))), half_v);
+        }
+        case Epilogue::leaky_relu:
+            return V::select_lt(v, V::zero(), V::mul(v, V::set1(0.01f)), v);
+    }
+    return v;
+}
+
+// M rows x NV vectors of the register tile. Columns beyond t.n are computed on the
+// zero padding of the panel and not stored.
+template <class V, int M, int NV>
+void tile_m(const TileArgs& t) {
+    using R = typename V::reg;
+    R acc[M][NV];
+#pragma GCC unroll 16
+    for (int r = 0; r < M; ++r)
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v) acc[r][v] = V::zero();
+
+    const float* a = t.a;
+    const float* b = t.b;
+    for (int64_t p = 0; p < t.kc; ++p) {
+        R bv[NV];
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v) bv[v] = V::load(b + v * V::W);
+#pragma GCC unroll 16
+        for (int r = 0; r < M; ++r) {
+            const R ar = V::set1(a[r]);
+#pragma GCC unroll 4
+            for (int v = 0; v < NV; ++v) acc[r][v] = V::fmadd(ar, bv[v], acc[r][v]);
+        }
+        a += t.a_stride;
+        b += kPanel;
+    }
+
+    int nv_cols[NV];
+    for (int v = 0; v < NV; ++v) nv_cols[v] = std::clamp(t.n - v * V::W, 0, V::W);
+    R bias[NV];
+    for (int v = 0; v < NV; ++v)
+        bias[v] = t.bias && nv_cols[v] ? V::load_n(t.bias + v * V::W, nv_cols[v]) : V::zero();
+#pragma GCC unroll 16
+    for (int r = 0; r < M; ++r) {
+        float* c = t.c + r * t.ldc;
+        for (int v = 0; v < NV; ++v) {
+            const int n = nv_cols[v];
+            if (!n) continue;
+            R x = acc[r][v];
+            if (t.accumulate) {
+                const R old = V::load_n(c + v * V::W, n);
+                x = t.row_scale ? V::fmadd(old, V::set1(t.row_scale[r]), x) : V::add(old, x);
+            }
+            if (t.bias) x = V::add(x, bias[v]);
+            x = activate<V>(t.act, x);
+            if (t.residual) x = V::add(x, V::load_n(t.residual + r * t.ldr + v * V::W, n));
+            V::store_n(c + v * V::W, x, n);
+        }
+    }
+}
+
+// tile() for m = 1..MR rows, picked by a table so a tail row block runs no padding rows.
+template <class V, int MR, int NV, size_t... I>
+constexpr auto make_tiles(std::index_sequence<I...>) {
+    return std::array<void (*)(const TileArgs&), MR>{&tile_m<V, int(I) + 1, NV>...};
+}
+
+template <class V, int MR, int NV>
+void tile(const TileArgs& t) {
+    static constexpr auto tiles = make_tiles<V, MR, NV>(std::make_index_sequence<MR>());
+    constexpr int width = NV * V::W;
+    if constexpr (width == kPanel) {
+        tiles[t.m - 1](t);
+    } else {  // a narrower tile walks the panel in column slices
+        for (int j0 = 0; j0 < t.n; j0 += width) {
+            TileArgs s = t;
+            s.b += j0;
+            s.c += j0;
+            if (s.bias) s.bias += j0;
+            if (s.residual) s.residual += j0;
+            s.n = std::min(width, t.n - j0);
+            tiles[t.m - 1](s);
+        }
+    }
+}
+
+template <class V>
+void erf_n(const float* x, float* y, int64_t n) {
+    int64_t i = 0;
+    for (; i + V::W <= n; i += V::W) V::store(y + i, erfv<V>(V::load(x + i)));
+    if (i < n) {
+        const int rest = int(n - i);
+        V::store_n(y + i, erfv<V>(V::load_n(x + i, rest)), rest);
+    }
+}
+
+template <class V>
+void softmax_cols(float* s, int64_t ld, int rows, int cols, float* m, float* l, float* corr) {
+    using R = typename V::reg;
+    for (int c0 = 0; c0 < cols; c0 += V::W) {
+        const int n = std::min(V::W, cols - c0);
+        const R m_old = V::load_n(m + c0, n);
+        R mx = m_old;
+        for (int r = 0; r < rows; ++r) mx = V::max(mx, V::load_n(s + r * ld + c0, n));
+        R sum = V::zero();
+        for (int r = 0; r < rows; ++r) {
+            float* row = s + r * ld + c0;
+            const R e = exp2v<V>(V::sub(V::load_n(row, n), mx));
+            V::store_n(row, e, n);
+            sum = V::add(sum, e);
+        }
+        const R cr = exp2v<V>(V::sub(m_old, mx));
+        V::store_n(corr + c0, cr, n);
+        V::store_n(l + c0, V::fmadd(V::load_n(l + c0, n), cr, sum), n);
+        V::store_n(m + c0, mx, n);
+    }
+}
+
+}  // namespace
+}  // namespace nemo::kernels::detail

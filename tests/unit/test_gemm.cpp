@@ -1,0 +1,216 @@
+// linear() and gemm() against naive double-precision products, on every ISA this CPU has.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "kernels/dispatch.hpp"
+#include "kernels/gemm.hpp"
+#include "kernels/microkernels.hpp"
+
+using namespace nemo::kernels;
+
+namespace {
+
+std::vector<float> random_vec(size_t n, std::mt19937& rng, float lo = -1.0f, float hi = 1.0f) {
+    std::uniform_real_distribution<float> dist(lo, hi);
+    std::vector<float> v(n);
+    for (float& x : v) x = dist(rng);
+    return v;
+}
+
+double act_ref(Epilogue ep, double x) {
+    switch (ep) {
+        case Epilogue::none: return x;
+        case Epilogue::relu: return x > 0 ? x : 0;
+        case Epilogue::gelu: return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0)));
+        case Epilogue::leaky_relu: return x > 0 ? x : 0.01 * x;
+    }
+    return x;
+}
+
+// Each reference entry carries the magnitude of what was summed into it (sum |a b| +
+// |bias| + |residual| ...): float accumulation errs by about u sqrt(k) of that magnitude
+// (random-walk rounding, u = 6e-8), so the error is measured against it, not against
+// |ref|, which cancellation can make arbitrarily small.
+struct Ref {
+    std::vector<double> val, mag;
+    explicit Ref(size_t n) : val(n), mag(n) {}
+};
+
+double rel_err(const Ref& ref, const float* got, int64_t m, int64_t n, int64_t ld) {
+    double num = 0, den = 0;
+    for (int64_t i = 0; i < m; ++i)
+        for (int64_t j = 0; j < n; ++j) {
+            const size_t e = size_t(i * n + j);
+            const double d = got[i * ld + j] - ref.val[e];
+            num += d * d;
+            den += ref.mag[e] * ref.mag[e];
+        }
+    return den > 0 ? std::sqrt(num / den) : std::sqrt(num);
+}
+
+// 4 u sqrt(k) for the sums, plus 1e-6 for the erf of the GELU epilogue.
+double tolerance(int64_t k) { return 4 * 6e-8 * std::sqrt(double(k) + 1.0) + 1e-6; }
+
+const int64_t kSizes[] = {1, 3, 17, 33, 65};
+
+}  // namespace
+
+TEST_CASE("linear matches a double reference for every epilogue, size and ISA", "[gemm]") {
+    std::mt19937 rng(7);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        for (int64_t m : kSizes)
+            for (int64_t n : kSizes)
+                for (int64_t k : {int64_t(1), int64_t(17), int64_t(65), int64_t(400), int64_t(801)})
+                    for (Epilogue ep : {Epilogue::none, Epilogue::relu, Epilogue::gelu,
+                                        Epilogue::leaky_relu})
+                        for (bool with_bias : {false, true})
+                            for (bool with_res : {false, true}) {
+                                INFO("isa " << isa_name(isa) << " m " << m << " n " << n
+                                            << " k " << k << " ep " << int(ep) << " bias "
+                                            << with_bias << " res " << with_res);
+                                const int64_t ldx = k + 3, ldy = n + 5, ldr = n + 2;
+                                auto x = random_vec(size_t(m * ldx), rng);
+                                auto w = random_vec(size_t(n * k), rng);
+                                auto b = random_vec(size_t(n), rng);
+                                auto r = random_vec(size_t(m * ldr), rng);
+                                std::vector<float> y(size_t(m * ldy), 123.0f);
+                                const PackedWeights pw = PackedWeights::pack(w.data(), n, k);
+                                linear(x.data(), m, ldx, pw, with_bias ? b.data() : nullptr,
+                                       y.data(), ldy, ep, with_res ? r.data() : nullptr, ldr);
+                                Ref ref(size_t(m * n));
+                                for (int64_t i = 0; i < m; ++i)
+                                    for (int64_t j = 0; j < n; ++j) {
+                                        double s = with_bias ? b[j] : 0.0, g = std::fabs(s);
+                                        for (int64_t p = 0; p < k; ++p) {
+                                            s += double(x[i * ldx + p]) * w[j * k + p];
+                                            g += std::fabs(double(x[i * ldx + p]) * w[j * k + p]);
+                                        }
+                                        s = act_ref(ep, s);
+                                        if (with_res) {
+                                            s += r[i * ldr + j];
+                                            g += std::fabs(r[i * ldr + j]);
+                                        }
+                                        ref.val[size_t(i * n + j)] = s;
+                                        ref.mag[size_t(i * n + j)] = g;
+                                    }
+                                CHECK(rel_err(ref, y.data(), m, n, ldy) <= tolerance(k));
+                                // Padding columns between n and ldy stay untouched.
+                                for (int64_t i = 0; i < m; ++i)
+                                    for (int64_t j = n; j < ldy; ++j)
+                                        REQUIRE(y[i * ldy + j] == 123.0f);
+                            }
+    }
+}
+
+TEST_CASE("linear adds an in-place residual (residual == y)", "[gemm]") {
+    std::mt19937 rng(11);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        for (int64_t k : {int64_t(5), int64_t(300), int64_t(1000)})
+            for (Epilogue ep : {Epilogue::none, Epilogue::gelu}) {
+                INFO("isa " << isa_name(isa) << " k " << k << " ep " << int(ep));
+                const int64_t m = 37, n = 70, ld = 75;
+                auto x = random_vec(size_t(m * k), rng);
+                auto w = random_vec(size_t(n * k), rng);
+                auto b = random_vec(size_t(n), rng);
+                auto y = random_vec(size_t(m * ld), rng);
+                const std::vector<float> y0 = y;
+                const PackedWeights pw = PackedWeights::pack(w.data(), n, k);
+                linear(x.data(), m, k, pw, b.data(), y.data(), ld, ep, y.data(), ld);
+                Ref ref(size_t(m * n));
+                for (int64_t i = 0; i < m; ++i)
+                    for (int64_t j = 0; j < n; ++j) {
+                        double s = b[j], g = std::fabs(b[j]) + std::fabs(y0[i * ld + j]);
+                        for (int64_t p = 0; p < k; ++p) {
+                            s += double(x[i * k + p]) * w[j * k + p];
+                            g += std::fabs(double(x[i * k + p]) * w[j * k + p]);
+                        }
+                        ref.val[size_t(i * n + j)] = act_ref(ep, s) + y0[i * ld + j];
+                        ref.mag[size_t(i * n + j)] = g;
+                    }
+                CHECK(rel_err(ref, y.data(), m, n, ld) <= tolerance(k));
+            }
+    }
+}
+
+TEST_CASE("gemm matches a double reference for transposes, strides, alpha and beta",
+          "[gemm]") {
+    std::mt19937 rng(3);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        for (bool ta : {false, true})
+            for (bool tb : {false, true})
+                for (int64_t m : kSizes)
+                    for (int64_t n : kSizes)
+                        for (int64_t k : {int64_t(1), int64_t(33), int64_t(500)})
+                            for (float beta : {0.0f, 1.0f, -0.5f}) {
+                                INFO("isa " << isa_name(isa) << " ta " << ta << " tb " << tb
+                                            << " m " << m << " n " << n << " k " << k
+                                            << " beta " << beta);
+                                const float alpha = 0.75f;
+                                const int64_t lda = (ta ? m : k) + 2, ldb = (tb ? k : n) + 3,
+                                              ldc = n + 4;
+                                auto a = random_vec(size_t((ta ? k : m) * lda), rng);
+                                auto b = random_vec(size_t((tb ? n : k) * ldb), rng);
+                                auto c = random_vec(size_t(m * ldc), rng);
+                                if (beta == 0.0f)  // must not be read: NaN would show
+                                    std::fill(c.begin(), c.end(), std::nanf(""));
+                                const std::vector<float> c0 = c;
+                                gemm(ta, tb, m, n, k, alpha, a.data(), lda, b.data(), ldb, beta,
+                                     c.data(), ldc);
+                                Ref ref(size_t(m * n));
+                                for (int64_t i = 0; i < m; ++i)
+                                    for (int64_t j = 0; j < n; ++j) {
+                                        double s = 0, g = 0;
+                                        for (int64_t p = 0; p < k; ++p) {
+                                            const double t =
+                                                double(ta ? a[p * lda + i] : a[i * lda + p]) *
+                                                (tb ? b[j * ldb + p] : b[p * ldb + j]);
+                                            s += t;
+                                            g += std::fabs(t);
+                                        }
+                                        const double cb =
+                                            beta == 0.0f ? 0.0 : beta * double(c0[i * ldc + j]);
+                                        ref.val[size_t(i * n + j)] = alpha * s + cb;
+                                        ref.mag[size_t(i * n + j)] = alpha * g + std::fabs(cb);
+                                    }
+                                CHECK(rel_err(ref, c.data(), m, n, ldc) <= tolerance(k));
+                            }
+    }
+}
+
+TEST_CASE("gemm with k == 0 scales C by beta", "[gemm]") {
+    std::vector<float> c = {1, 2, 3, 4};
+    gemm(false, false, 2, 2, 0, 1.0f, nullptr, 1, nullptr, 2, 0.5f, c.data(), 2);
+    CHECK(c == std::vector<float>{0.5f, 1.0f, 1.5f, 2.0f});
+    gemm(false, false, 2, 2, 0, 1.0f, nullptr, 1, nullptr, 2, 0.0f, c.data(), 2);
+    CHECK(c == std::vector<float>{0, 0, 0, 0});
+}
+
+TEST_CASE("vectorised erf matches std::erf to 1e-6 relative on every ISA", "[gemm][erf]") {
+    std::vector<float> x;
+    for (float v = -6.0f; v <= 6.0f; v += 1.0f / 4096.0f) x.push_back(v);
+    for (float v : {1e-30f, -1e-20f, 1e-8f, 0.0f, -0.0f, 3.999f, 4.0f, 4.001f, 50.0f, -1e30f})
+        x.push_back(v);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        std::vector<float> y(x.size());
+        // Odd length exercises the masked tail.
+        nemo::kernels::detail::active_kernels().erf(x.data(), y.data(), int64_t(x.size()));
+        double worst = 0;
+        for (size_t i = 0; i < x.size(); ++i) {
+            const double ref = std::erf(double(x[i]));
+            const double err = ref == 0 ? std::fabs(double(y[i])) : std::fabs(y[i] - ref) / std::fabs(ref);
+            worst = std::max(worst, err);
+        }
+        INFO("isa " << isa_name(isa) << " worst relative error " << worst);
+        CHECK(worst <= 1e-6);
+        float nan_in = std::nanf(""), nan_out = 0;
+        nemo::kernels::detail::active_kernels().erf(&nan_in, &nan_out, 1);
+        CHECK(std::isnan(nan_out));
+    }
+}
