@@ -11,9 +11,6 @@
 
 #include "core/error.hpp"
 
-// stb's own ceiling, below its default of 2^24, so that even a format whose header we
-// do not inspect cannot ask for more.
-#define STBI_MAX_DIMENSIONS 16384
 #define STB_IMAGE_IMPLEMENTATION
 #define STB_IMAGE_WRITE_IMPLEMENTATION
 #pragma GCC diagnostic push
@@ -25,8 +22,6 @@
 #pragma GCC diagnostic pop
 
 namespace nemo {
-
-static_assert(STBI_MAX_DIMENSIONS == kMaxImageSide);
 
 RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source) {
     NEMO_CHECK(!bytes.empty(), "image ", source, ": file is empty");
