@@ -1,0 +1,279 @@
+// attention() and attention_backward() against naive double-precision versions, and the
+// backward against finite differences of the forward, on every ISA this CPU has.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "kernels/attention.hpp"
+#include "kernels/dispatch.hpp"
+
+using namespace nemo::kernels;
+
+namespace {
+
+std::vector<float> random_vec(size_t n, std::mt19937& rng, float amp) {
+    std::uniform_real_distribution<float> dist(-amp, amp);
+    std::vector<float> v(n);
+    for (float& x : v) x = dist(rng);
+    return v;
+}
+
+struct Problem {
+    int64_t nq, nk;
+    int heads, d;
+    int64_t ldq, ldk, ldv, ldo;
+    float scale;
+    std::vector<float> q, k, v;
+};
+
+Problem make(int64_t nq, int64_t nk, int heads, int d, float amp, std::mt19937& rng) {
+    Problem p{nq, nk, heads, d, 0, 0, 0, 0, 1.0f / std::sqrt(float(d)), {}, {}, {}};
+    const int64_t w = int64_t(heads) * d;
+    p.ldq = w + 3;  // row strides wider than the heads, as column blocks of a packed QKV
+    p.ldk = w + 1;
+    p.ldv = w + 5;
+    p.ldo = w + 2;
+    p.q = random_vec(size_t(nq * p.ldq), rng, amp);
+    p.k = random_vec(size_t(nk * p.ldk), rng, amp);
+    p.v = random_vec(size_t(nk * p.ldv), rng, 1.0f);
+    return p;
+}
+
+// Softmax probabilities of one head in double: P[nq, nk], and lse[nq].
+void probs_ref(const Problem& p, int h, std::vector<double>& P, std::vector<double>& lse) {
+    P.assign(size_t(p.nq * p.nk), 0.0);
+    lse.assign(size_t(p.nq), 0.0);
+    for (int64_t i = 0; i < p.nq; ++i) {
+        double mx = -INFINITY;
+        for (int64_t j = 0; j < p.nk; ++j) {
+            double s = 0;
+            for (int c = 0; c < p.d; ++c)
+                s += double(p.q[i * p.ldq + h * p.d + c]) * p.k[j * p.ldk + h * p.d + c];
+            s *= p.scale;
+            P[size_t(i * p.nk + j)] = s;
+            mx = std::max(mx, s);
+        }
+        double sum = 0;
+        for (int64_t j = 0; j < p.nk; ++j) sum += std::exp(P[size_t(i * p.nk + j)] - mx);
+        for (int64_t j = 0; j < p.nk; ++j)
+            P[size_t(i * p.nk + j)] = std::exp(P[size_t(i * p.nk + j)] - mx) / sum;
+        lse[size_t(i)] = mx + std::log(sum);
+    }
+}
+
+// Output rows are convex combinations of V rows (|v| <= 1), so the float error is about
+// u * (number of accumulated terms)^(1/2) of 1, plus the softmax exp error (~1e-7).
+double out_tol(int64_t nk, int d) { return 1e-6 + 4 * 6e-8 * std::sqrt(double(nk + d)); }
+
+}  // namespace
+
+TEST_CASE("attention forward matches a double reference", "[attention]") {
+    std::mt19937 rng(5);
+    struct Case { int64_t nq, nk; int heads, d; float amp; };
+    const Case cases[] = {
+        {1, 1, 1, 64, 1.0f},    {1, 300, 2, 96, 1.0f},  {17, 1, 3, 64, 1.0f},
+        {33, 129, 2, 96, 1.0f}, {65, 200, 1, 17, 1.0f}, {70, 131, 2, 5, 1.0f},
+        {3, 257, 2, 1, 1.0f},   {100, 77, 1, 130, 1.0f},
+        {40, 150, 2, 64, 30.0f},  // scores of several hundred: softmax must stay stable
+    };
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        for (const Case& cs : cases) {
+            INFO("isa " << isa_name(isa) << " nq " << cs.nq << " nk " << cs.nk << " heads "
+                        << cs.heads << " d " << cs.d << " amp " << cs.amp);
+            Problem p = make(cs.nq, cs.nk, cs.heads, cs.d, cs.amp, rng);
+            std::vector<float> o(size_t(p.nq * p.ldo), 77.0f), lse(size_t(p.heads * p.nq));
+            attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk,
+                      p.heads, p.d, p.scale, o.data(), p.ldo, lse.data());
+            double worst = 0, worst_lse = 0;
+            for (int h = 0; h < p.heads; ++h) {
+                std::vector<double> P, L;
+                probs_ref(p, h, P, L);
+                for (int64_t i = 0; i < p.nq; ++i) {
+                    for (int c = 0; c < p.d; ++c) {
+                        double r = 0;
+                        for (int64_t j = 0; j < p.nk; ++j)
+                            r += P[size_t(i * p.nk + j)] * p.v[j * p.ldv + h * p.d + c];
+                        worst = std::max(worst, std::fabs(o[i * p.ldo + h * p.d + c] - r));
+                    }
+                    // lse is a sum of |scores|-sized terms: relative to max(1, |lse|).
+                    worst_lse = std::max(worst_lse, std::fabs(lse[h * p.nq + i] - L[size_t(i)]) /
+                                                        std::max(1.0, std::fabs(L[size_t(i)])));
+                }
+            }
+            // Scores of magnitude S carry float error ~u*S into the exponent.
+            const double amp_factor = double(cs.amp) * cs.amp * std::sqrt(double(cs.d)) * p.scale;
+            CHECK(worst <= out_tol(p.nk, p.d) * std::max(1.0, amp_factor));
+            CHECK(worst_lse <= 2e-6);
+            for (int64_t i = 0; i < p.nq; ++i)  // padding columns untouched
+                for (int64_t c = int64_t(p.heads) * p.d; c < p.ldo; ++c)
+                    REQUIRE(o[i * p.ldo + c] == 77.0f);
+        }
+    }
+}
+
+TEST_CASE("attention forward without lse output", "[attention]") {
+    std::mt19937 rng(9);
+    Problem p = make(20, 40, 2, 64, 1.0f, rng);
+    std::vector<float> o1(size_t(p.nq * p.ldo)), o2(size_t(p.nq * p.ldo)),
+        lse(size_t(p.heads * p.nq));
+    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
+              p.d, p.scale, o1.data(), p.ldo, lse.data());
+    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
+              p.d, p.scale, o2.data(), p.ldo);
+    CHECK(o1 == o2);
+}
+
+namespace {
+
+struct Grads {
+    std::vector<float> dq, dk, dv;
+};
+
+// Runs forward + backward with dO = g and leading dimensions of the gradients wider than
+// the heads.
+Grads run_backward(const Problem& p, const std::vector<float>& g, int64_t ldg) {
+    std::vector<float> o(size_t(p.nq * p.ldo)), lse(size_t(p.heads * p.nq));
+    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
+              p.d, p.scale, o.data(), p.ldo, lse.data());
+    Grads r;
+    r.dq.assign(size_t(p.nq * p.ldq), 55.0f);
+    r.dk.assign(size_t(p.nk * p.ldk), 55.0f);
+    r.dv.assign(size_t(p.nk * p.ldv), 55.0f);
+    attention_backward(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, o.data(),
+                       p.ldo, lse.data(), g.data(), ldg, p.nq, p.nk, p.heads, p.d, p.scale,
+                       r.dq.data(), p.ldq, r.dk.data(), p.ldk, r.dv.data(), p.ldv);
+    return r;
+}
+
+}  // namespace
+
+TEST_CASE("attention backward matches a double reference", "[attention]") {
+    std::mt19937 rng(13);
+    struct Case { int64_t nq, nk; int heads, d; };
+    const Case cases[] = {{1, 1, 1, 8}, {1, 70, 2, 96}, {33, 1, 1, 64},
+                          {65, 300, 2, 17}, {70, 260, 3, 64}};
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        for (const Case& cs : cases) {
+            INFO("isa " << isa_name(isa) << " nq " << cs.nq << " nk " << cs.nk << " heads "
+                        << cs.heads << " d " << cs.d);
+            Problem p = make(cs.nq, cs.nk, cs.heads, cs.d, 1.0f, rng);
+            const int64_t ldg = int64_t(p.heads) * p.d + 4;
+            const auto g = random_vec(size_t(p.nq * ldg), rng, 1.0f);
+            const Grads got = run_backward(p, g, ldg);
+            double err_q = 0, err_k = 0, err_v = 0, mag = 0;
+            for (int h = 0; h < p.heads; ++h) {
+                std::vector<double> P, L;
+                probs_ref(p, h, P, L);
+                const int64_t nq = p.nq, nk = p.nk;
+                const int d = p.d;
+                auto Q = [&](int64_t i, int c) { return double(p.q[i * p.ldq + h * d + c]); };
+                auto Kk = [&](int64_t j, int c) { return double(p.k[j * p.ldk + h * d + c]); };
+                auto V = [&](int64_t j, int c) { return double(p.v[j * p.ldv + h * d + c]); };
+                auto G = [&](int64_t i, int c) { return double(g[i * ldg + h * d + c]); };
+                // dP = G V^T, dS = P (dP - rowsum(P dP)), dQ = s dS K, dK = s dS^T Q, dV = P^T G
+                std::vector<double> dS(size_t(nq * nk));
+                for (int64_t i = 0; i < nq; ++i) {
+                    double dsum = 0;
+                    for (int64_t j = 0; j < nk; ++j) {
+                        double dp = 0;
+                        for (int c = 0; c < d; ++c) dp += G(i, c) * V(j, c);
+                        dS[size_t(i * nk + j)] = dp;
+                        dsum += P[size_t(i * nk + j)] * dp;
+                    }
+                    for (int64_t j = 0; j < nk; ++j)
+                        dS[size_t(i * nk + j)] = P[size_t(i * nk + j)] * (dS[size_t(i * nk + j)] - dsum);
+                }
+                for (int c = 0; c < d; ++c) {
+                    for (int64_t i = 0; i < nq; ++i) {
+                        double r = 0;
+                        for (int64_t j = 0; j < nk; ++j) r += dS[size_t(i * nk + j)] * Kk(j, c);
+                        r *= p.scale;
+                        err_q = std::max(err_q, std::fabs(got.dq[i * p.ldq + h * d + c] - r));
+                        mag = std::max(mag, std::fabs(r));
+                    }
+                    for (int64_t j = 0; j < nk; ++j) {
+                        double rk = 0, rv = 0;
+                        for (int64_t i = 0; i < nq; ++i) {
+                            rk += dS[size_t(i * nk + j)] * Q(i, c);
+                            rv += P[size_t(i * nk + j)] * G(i, c);
+                        }
+                        rk *= p.scale;
+                        err_k = std::max(err_k, std::fabs(got.dk[j * p.ldk + h * d + c] - rk));
+                        err_v = std::max(err_v, std::fabs(got.dv[j * p.ldv + h * d + c] - rv));
+                        mag = std::max({mag, std::fabs(rk), std::fabs(rv)});
+                    }
+                }
+            }
+            // Sums of up to max(nq, nk) * d float products of O(1) terms.
+            const double tol = 1e-6 + 8 * 6e-8 * std::sqrt(double(std::max(p.nq, p.nk) * p.d));
+            CHECK(err_q <= tol * std::max(1.0, mag));
+            CHECK(err_k <= tol * std::max(1.0, mag));
+            CHECK(err_v <= tol * std::max(1.0, mag));
+            // Columns past the heads are left alone.
+            for (int64_t i = 0; i < p.nq; ++i)
+                for (int64_t c = int64_t(p.heads) * p.d; c < p.ldq; ++c)
+                    REQUIRE(got.dq[i * p.ldq + c] == 55.0f);
+        }
+    }
+}
+
+TEST_CASE("attention backward agrees with finite differences of the forward",
+          "[attention]") {
+    std::mt19937 rng(17);
+    Problem p = make(3, 5, 2, 4, 1.0f, rng);
+    const int64_t ldg = int64_t(p.heads) * p.d;
+    const auto g = random_vec(size_t(p.nq * ldg), rng, 1.0f);
+    // L = sum(g * O), evaluated in float by the kernel itself.
+    auto loss = [&](const Problem& pp) {
+        std::vector<float> o(size_t(pp.nq * pp.ldo));
+        attention(pp.q.data(), pp.ldq, pp.k.data(), pp.ldk, pp.v.data(), pp.ldv, pp.nq, pp.nk,
+                  pp.heads, pp.d, pp.scale, o.data(), pp.ldo);
+        double s = 0;
+        for (int64_t i = 0; i < pp.nq; ++i)
+            for (int64_t c = 0; c < ldg; ++c) s += double(g[i * ldg + c]) * o[i * pp.ldo + c];
+        return s;
+    };
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        INFO("isa " << isa_name(isa));
+        const Grads got = run_backward(p, g, ldg);
+        // Central differences with h = 1e-2: truncation error O(h^2) ~ 1e-4, float
+        // rounding in L ~ 1e-7 / h = 1e-5.
+        const float h = 1e-2f;
+        auto check = [&](std::vector<float> Problem::*field, const std::vector<float>& grad,
+                         int64_t rows, int64_t ld) {
+            for (int64_t i = 0; i < rows; ++i)
+                for (int64_t c = 0; c < ldg; ++c) {
+                    Problem pp = p, pm = p;
+                    (pp.*field)[i * ld + c] += h;
+                    (pm.*field)[i * ld + c] -= h;
+                    const double fd = (loss(pp) - loss(pm)) / (2.0 * h);
+                    INFO("row " << i << " col " << c);
+                    CHECK(std::fabs(grad[i * ld + c] - fd) <= 5e-4);
+                }
+        };
+        check(&Problem::q, got.dq, p.nq, p.ldq);
+        check(&Problem::k, got.dk, p.nk, p.ldk);
+        check(&Problem::v, got.dv, p.nk, p.ldv);
+    }
+}
+
+TEST_CASE("attention backward with dK and dV omitted", "[attention]") {
+    std::mt19937 rng(19);
+    Problem p = make(9, 11, 1, 8, 1.0f, rng);
+    const int64_t ldg = p.d;
+    const auto g = random_vec(size_t(p.nq * ldg), rng, 1.0f);
+    const Grads full = run_backward(p, g, ldg);
+    std::vector<float> o(size_t(p.nq * p.ldo)), lse(size_t(p.nq));
+    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads, p.d,
+              p.scale, o.data(), p.ldo, lse.data());
+    std::vector<float> dq(size_t(p.nq * p.ldq), 55.0f);
+    attention_backward(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, o.data(), p.ldo,
+                       lse.data(), g.data(), ldg, p.nq, p.nk, p.heads, p.d, p.scale, dq.data(),
+                       p.ldq, nullptr, 0, nullptr, 0);
+    CHECK(dq == full.dq);
+}
