@@ -13,14 +13,6 @@ constexpr float kStd[3] = {0.229f, 0.224f, 0.225f};
 
 }  // namespace
 
-Tensor rgb8_to_float(const uint8_t* rgb, int64_t h, int64_t w) {
-    NEMO_CHECK(h > 0 && w > 0, "rgb8_to_float: empty image ", h, "x", w);
-    Tensor out = Tensor::empty({h, w, 3});
-    float* o = out.data();
-    for (int64_t i = 0; i < h * w * 3; ++i) o[i] = float(rgb[i]) / 255.0f;
-    return out;
-}
-
 std::pair<int64_t, int64_t> resized_size(int64_t h, int64_t w, int64_t side) {
     NEMO_CHECK(h > 0 && w > 0 && side > 0, "resized_size: bad sizes ", h, "x", w, " -> ", side);
     // torchvision: int(side * long / short), the division in double (exact for these ints).
@@ -36,7 +28,7 @@ int64_t center_crop_offset(int64_t n, int64_t side) {
     return half % 2 == 0 ? half : half + 1;  // x.5 rounds to the even neighbour
 }
 
-Tensor preprocess_image(const Tensor& rgb, int64_t side) {
+Tensor resize_and_crop(const Tensor& rgb, int64_t side) {
     NEMO_CHECK(rgb.dim() == 3 && rgb.size(2) == 3, "preprocess: image must be [h, w, 3], got ",
                rgb.shape_str());
     const int64_t h = rgb.size(0), w = rgb.size(1);
@@ -48,13 +40,17 @@ Tensor preprocess_image(const Tensor& rgb, int64_t side) {
     }
     const int64_t top = center_crop_offset(rh, side), left = center_crop_offset(rw, side);
     Tensor out = Tensor::empty({side, side, 3});
-    float* o = out.data();
-    const float* r = resized.data();
     for (int64_t y = 0; y < side; ++y)
-        for (int64_t x = 0; x < side; ++x)
-            for (int c = 0; c < 3; ++c)
-                o[(y * side + x) * 3 + c] =
-                    (r[((y + top) * rw + x + left) * 3 + c] - kMean[c]) / kStd[c];
+        std::memcpy(out.data() + y * side * 3, resized.data() + ((y + top) * rw + left) * 3,
+                    size_t(side) * 3 * sizeof(float));
+    return out;
+}
+
+Tensor preprocess_image(const Tensor& rgb, int64_t side) {
+    Tensor out = resize_and_crop(rgb, side);
+    float* o = out.data();
+    for (int64_t i = 0; i < side * side; ++i)
+        for (int c = 0; c < 3; ++c) o[i * 3 + c] = (o[i * 3 + c] - kMean[c]) / kStd[c];
     return out;
 }
 

@@ -1,7 +1,8 @@
 #pragma once
 // Image preprocessing shared by encoder and decoder (reference-model.md section 2):
 // torchvision Resize(S, BICUBIC, antialias=True) -> CenterCrop(S) -> Normalize, on a
-// float RGB image. Images are channels last: [h, w, 3], values in [0, 1].
+// float RGB image. Images are channels last: [h, w, 3], values in [0, 1] (8-bit images:
+// nemo::image_to_tensor in core/image.hpp, v / 255 as torchvision's ToTensor).
 #include <cstdint>
 #include <span>
 #include <utility>
@@ -10,15 +11,16 @@
 
 namespace nemo {
 
-// 8-bit RGB, rows of w*3 bytes -> [h, w, 3] floats v / 255 (torchvision ToTensor).
-Tensor rgb8_to_float(const uint8_t* rgb, int64_t h, int64_t w);
-
 // Size after the resize: shorter side -> side, longer -> floor(side * long / short).
 std::pair<int64_t, int64_t> resized_size(int64_t h, int64_t w, int64_t side);
 
 // Offset of a centred crop of `side` inside `n` >= side: round((n - side) / 2) with
 // Python's rounding (halves to even), as torchvision's CenterCrop.
 int64_t center_crop_offset(int64_t n, int64_t side);
+
+// Resize + center crop, not normalized: [h, w, 3] -> [side, side, 3] in [0, 1] (the crop
+// the model sees, e.g. for pictures).
+Tensor resize_and_crop(const Tensor& rgb, int64_t side);
 
 // One image [h, w, 3] in [0, 1] -> normalized [side, side, 3].
 Tensor preprocess_image(const Tensor& rgb, int64_t side);

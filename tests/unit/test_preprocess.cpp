@@ -47,13 +47,6 @@ TEST_CASE("preprocess: centre crop offsets round halves to even", "[preprocess]"
     CHECK_THROWS_AS(nemo::center_crop_offset(223, 224), nemo::Error);
 }
 
-TEST_CASE("preprocess: 8-bit RGB becomes v / 255", "[preprocess]") {
-    const uint8_t px[6] = {0, 1, 127, 128, 254, 255};
-    const Tensor t = nemo::rgb8_to_float(px, 1, 2);
-    REQUIRE(t.shape() == std::vector<int64_t>{1, 2, 3});
-    for (int i = 0; i < 6; ++i) CHECK(t.data()[i] == float(px[i]) / 255.0f);
-}
-
 TEST_CASE("preprocess: an S x S input is only normalized", "[preprocess]") {
     const int64_t S = 21;
     const Tensor img = random_image(S, S, 7);

@@ -1,0 +1,218 @@
+#include "nets/model.hpp"
+
+#include <cstring>
+#include <optional>
+#include <vector>
+
+#include "core/error.hpp"
+#include "nets/preprocess.hpp"
+#include "weights/loader.hpp"
+#include "weights/safetensors.hpp"
+
+namespace nemo {
+
+struct Model::Impl {
+    weights::SafeTensorsFile file;
+    weights::ModelConfig config;
+    std::string fingerprint;
+    nets::Backbone backbone;
+    nets::Encoder encoder;
+    nets::TokenDecoder decoder;
+    std::optional<nets::DptHead> dpt;        // head_type dpt
+    std::optional<nets::LinearHead> linear;  // head_type linear
+    int64_t grid = 0;
+
+    DecodedMaps head(std::span<const Tensor> kept) const {
+        return dpt ? dpt->forward(kept, grid) : linear->forward(kept, grid);
+    }
+};
+
+namespace {
+
+constexpr const char* kModelFormat = "nemo-model";
+const std::string kDense = "dense_xyz_mapping.";
+
+}  // namespace
+
+Model Model::load(const std::string& weights_path) {
+    auto file = weights::SafeTensorsFile::open(weights_path);
+    const auto format = file.metadata("format");
+    NEMO_CHECK(format && *format == kModelFormat, weights_path, ": not a nemo model file (metadata "
+               "format is ", format ? "\"" + *format + "\"" : std::string("missing"),
+               ", expected \"", kModelFormat, "\")");
+    const auto config_json = file.metadata("config");
+    NEMO_CHECK(config_json.has_value(), weights_path, ": metadata has no \"config\"");
+
+    auto impl = std::make_shared<Impl>(Impl{file, weights::ModelConfig::from_json(*config_json,
+                                                                                  weights_path),
+                                            file.fingerprint(), {}, {}, {}, {}, {}, 0});
+    const weights::ModelConfig& cfg = impl->config;
+    NEMO_CHECK(cfg.backbone_name == "dinov2", weights_path, ": backbone_name \"",
+               cfg.backbone_name, "\" is unsupported (only dinov2)");
+    NEMO_CHECK(cfg.head_type == "dpt" || cfg.head_type == "linear", weights_path,
+               ": head_type \"", cfg.head_type, "\" is unsupported (dpt or linear)");
+
+    // Build every module, collecting what goes wrong, so one error lists it all.
+    weights::Loader loader(impl->file);
+    std::vector<std::string> problems;
+    auto build = [&](const char* what, auto&& fn) {
+        try {
+            fn();
+        } catch (const Error& e) {
+            problems.push_back(std::string(what) + ": " + e.what());
+        }
+    };
+    build("backbone", [&] {
+        impl->backbone = nets::Backbone::load(loader, cfg.backbone_out_dim, cfg.img_size);
+    });
+    build("encoder", [&] { impl->encoder = nets::Encoder::load(loader, cfg); });
+    build("decoder", [&] { impl->decoder = nets::TokenDecoder::load(loader, kDense, cfg); });
+    build("head", [&] {
+        if (cfg.head_type == "dpt")
+            impl->dpt = nets::DptHead::load(loader, kDense + "regression_head.", cfg);
+        else
+            impl->linear = nets::LinearHead::load(loader, kDense + "regression_head.", cfg);
+    });
+    if (problems.empty()) {
+        // Widths that must agree across modules (the published code fixes them by config).
+        const auto& bb = impl->backbone;
+        if (bb.patch_size() != cfg.patch_size)
+            problems.push_back("backbone.patch_embed.proj.weight has patch " +
+                               std::to_string(bb.patch_size()) + " but the config says patch_size " +
+                               std::to_string(cfg.patch_size));
+        if (bb.out_dim() != impl->encoder.d || bb.out_dim() != impl->decoder.width())
+            problems.push_back("widths disagree: backbone_out " + std::to_string(bb.out_dim()) +
+                               ", point encoder " + std::to_string(impl->encoder.d) +
+                               ", decoder " + std::to_string(impl->decoder.width()));
+        if (impl->dpt && impl->decoder.kept_maps() < 4)
+            problems.push_back("the DPT head needs 4 token maps, the decoder keeps " +
+                               std::to_string(impl->decoder.kept_maps()));
+    }
+    try {
+        loader.finish();
+    } catch (const Error& e) {
+        problems.push_back(e.what());
+    }
+    if (!problems.empty()) {
+        std::string msg = weights_path + ": cannot build the model:";
+        for (const auto& p : problems) msg += "\n" + p;
+        throw Error(msg);
+    }
+    impl->grid = cfg.img_size / impl->backbone.patch_size();
+    Model m;
+    m.impl_ = std::move(impl);
+    return m;
+}
+
+const std::string& Model::path() const { return impl_->file.path(); }
+const weights::ModelConfig& Model::config() const { return impl_->config; }
+const std::string& Model::fingerprint() const { return impl_->fingerprint; }
+int64_t Model::image_size() const { return impl_->config.img_size; }
+int64_t Model::token_grid() const { return impl_->grid; }
+int64_t Model::width() const { return impl_->encoder.d; }
+const nets::Backbone& Model::backbone() const { return impl_->backbone; }
+const nets::Encoder& Model::encoder() const { return impl_->encoder; }
+const nets::TokenDecoder& Model::token_decoder() const { return impl_->decoder; }
+
+NemoObject Model::encode_preprocessed(const Tensor& templates, const Tensor& sample_points) const {
+    NEMO_CHECK(templates.dim() == 4 && templates.size(1) == image_size() &&
+                   templates.size(2) == image_size() && templates.size(3) == 3,
+               "encode: templates must be [t, ", image_size(), ", ", image_size(), ", 3], got ",
+               templates.shape_str());
+    const Tensor tokens = impl_->backbone.forward(templates);
+    const nets::EncoderOutput out = impl_->encoder.encode(tokens, sample_points);
+    return nets::make_nemo_object(out, impl_->fingerprint, int(templates.size(0)),
+                                  int(image_size()));
+}
+
+NemoObject Model::encode(std::span<const Tensor> templates, const Tensor& sample_points) const {
+    NEMO_CHECK(!templates.empty(), "encode: no template images");
+    return encode_preprocessed(preprocess_images(templates, image_size()), sample_points);
+}
+
+NemoObject Model::encode(std::span<const Tensor> templates, int64_t num_points,
+                         uint64_t seed) const {
+    return encode(templates, nets::random_sample_points(num_points, seed));
+}
+
+void Model::check_nemo(const NemoObject& nemo, bool force, const char* what) const {
+    NEMO_CHECK(nemo.features_3d_updated.defined() && nemo.features_3d_updated.dim() == 2 &&
+                   nemo.features_3d_updated.size(1) == width(),
+               what, ": the NeMO's features_3d_updated must be [n, ", width(), "], got ",
+               nemo.features_3d_updated.defined() ? nemo.features_3d_updated.shape_str()
+                                                  : std::string("nothing"));
+    NEMO_CHECK(force || nemo.model_fingerprint == impl_->fingerprint, what,
+               ": the NeMO was encoded with other weights (model fingerprint ",
+               nemo.model_fingerprint.empty() ? std::string("none") : nemo.model_fingerprint,
+               ", these weights ", impl_->fingerprint, " from ", path(),
+               "); force to decode anyway");
+}
+
+DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,
+                                       bool force) const {
+    NEMO_CHECK(!nemos.empty(), "decode: no NeMO given");
+    const int64_t S = image_size(), g = impl_->grid;
+    NEMO_CHECK(queries.dim() == 4 && queries.size(0) > 0 && queries.size(1) == S &&
+                   queries.size(2) == S && queries.size(3) == 3,
+               "decode: queries must be [Q, ", S, ", ", S, ", 3], got ", queries.shape_str());
+    for (const NemoObject& n : nemos) check_nemo(n, force, "decode");
+
+    // The backbone runs once per query; each NeMO's K/V once for all its queries.
+    const Tensor tokens = impl_->backbone.forward(queries);  // [Q, g*g, d]
+    std::vector<nets::TokenDecoder::Memory> memories;
+    memories.reserve(nemos.size());
+    for (const NemoObject& n : nemos)
+        memories.push_back(impl_->decoder.project_memory(n.features_3d_updated));
+
+    // NeMO-major batch: block k * Q + q = query q against NeMO k.
+    const int64_t Q = queries.size(0), K = int64_t(nemos.size());
+    Tensor batch = tokens;
+    if (K > 1) {
+        batch = Tensor::empty({K * Q, g * g, width()});
+        for (int64_t k = 0; k < K; ++k)
+            std::memcpy(batch.data() + k * tokens.numel(), tokens.data(),
+                        size_t(tokens.numel()) * sizeof(float));
+    }
+    std::vector<const nets::TokenDecoder::Memory*> per_block;
+    for (int64_t k = 0; k < K; ++k)
+        for (int64_t q = 0; q < Q; ++q) per_block.push_back(&memories[size_t(k)]);
+    const std::vector<Tensor> kept = impl_->decoder.forward(batch, per_block);
+    return impl_->head(kept);
+}
+
+DecodedMaps Model::decode(std::span<const NemoObject> nemos, std::span<const Tensor> queries,
+                          bool force) const {
+    NEMO_CHECK(!queries.empty(), "decode: no query images");
+    return decode_preprocessed(nemos, preprocess_images(queries, image_size()), force);
+}
+
+DecodedMaps Model::decode(const NemoObject& nemo, std::span<const Tensor> queries,
+                          bool force) const {
+    return decode(std::span<const NemoObject>(&nemo, 1), queries, force);
+}
+
+NemoObject Model::transform(const NemoObject& nemo, const Similarity& T, bool force) const {
+    check_nemo(nemo, force, "transform");
+    return nets::transformed(nemo, T, impl_->encoder);
+}
+
+NemoObject Model::concat(std::span<const NemoObject> nemos, bool force) const {
+    NEMO_CHECK(!nemos.empty(), "concat: no NeMO given");
+    for (const NemoObject& n : nemos) check_nemo(n, force, "concat");
+    NemoObject out = nemos[0];
+    for (size_t i = 1; i < nemos.size(); ++i) out = nets::concatenate(out, nemos[i]);
+    return out;
+}
+
+Model::DecodeFlops Model::decode_flops(int64_t nemos, int64_t queries, int64_t points) const {
+    DecodeFlops f;
+    const int64_t tokens = impl_->grid * impl_->grid;
+    f.backbone = impl_->backbone.flops(queries, image_size());
+    f.memory = double(nemos) * impl_->decoder.memory_flops(points);
+    f.tokens = double(nemos * queries) * impl_->decoder.query_flops(tokens, points);
+    f.head = impl_->dpt ? impl_->dpt->flops(nemos * queries, impl_->grid)
+                        : impl_->linear->flops(nemos * queries, impl_->grid);
+    return f;
+}
+
+}  // namespace nemo

@@ -1,0 +1,87 @@
+#pragma once
+// The public model: one weights file loaded once, then encode (template images -> NeMO)
+// and decode (NeMOs x query images -> dense maps). A Model is a cheap handle (copies share
+// the loaded weights); every method is const and may be called from several threads at
+// once on the same Model.
+#include <cstdint>
+#include <memory>
+#include <span>
+#include <string>
+
+#include "core/tensor.hpp"
+#include "nets/decoder.hpp"
+#include "nets/dpt.hpp"
+#include "nets/encoder.hpp"
+#include "nets/nemo_object.hpp"
+#include "nets/vit.hpp"
+#include "weights/config.hpp"
+
+namespace nemo {
+
+using nets::DecodedMaps;
+using nets::NemoObject;
+using nets::Similarity;
+
+class Model {
+public:
+    // Opens a weights file (safetensors, metadata format "nemo-model" with the checkpoint
+    // config as JSON) and builds every module. All missing, mis-shaped, unexpected or
+    // inconsistent tensors are reported together in one nemo::Error naming the file.
+    static Model load(const std::string& weights_path);
+
+    const std::string& path() const;
+    const weights::ModelConfig& config() const;
+    // SafeTensorsFile::fingerprint() of the weights file; stored in every NeMO it encodes.
+    const std::string& fingerprint() const;
+    int64_t image_size() const;  // S
+    int64_t token_grid() const;  // g = S / P
+    int64_t width() const;       // d, the NeMO feature width
+
+    // Templates: RGB [H, W, 3] floats in [0, 1], any size (preprocessed here, section 2);
+    // the first is the anchor. sample_points [n, 3] in [-1, 1]^3.
+    NemoObject encode(std::span<const Tensor> templates, const Tensor& sample_points) const;
+    // n points uniform in [-1, 1]^3 from `seed` (nets::random_sample_points).
+    NemoObject encode(std::span<const Tensor> templates, int64_t num_points,
+                      uint64_t seed) const;
+
+    // Every query image against every NeMO, in one batch: result row k * Q + q for NeMO k
+    // and query q (Q = queries.size()). Queries: RGB [H, W, 3] in [0, 1], any size. Each
+    // NeMO's K/V are projected once and shared by its Q queries; the backbone runs once per
+    // query. A NeMO encoded with other weights (model_fingerprint differs) is an error
+    // unless `force`.
+    DecodedMaps decode(std::span<const NemoObject> nemos, std::span<const Tensor> queries,
+                       bool force = false) const;
+    DecodedMaps decode(const NemoObject& nemo, std::span<const Tensor> queries,
+                       bool force = false) const;
+
+    // The same on images already preprocessed: templates / queries [t, S, S, 3] normalized.
+    NemoObject encode_preprocessed(const Tensor& templates, const Tensor& sample_points) const;
+    DecodedMaps decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,
+                                    bool force = false) const;
+
+    // NeMO operations that need the model (features_3d_updated is recomputed with its
+    // point encoder) or check that the objects belong to it. `force` as in decode().
+    NemoObject transform(const NemoObject& nemo, const Similarity& T, bool force = false) const;
+    // All of `nemos` in order (nets::concatenate): same object and anchor, this model's.
+    NemoObject concat(std::span<const NemoObject> nemos, bool force = false) const;
+
+    // The modules, for stage tests, benchmarks and tools.
+    const nets::Backbone& backbone() const;
+    const nets::Encoder& encoder() const;
+    const nets::TokenDecoder& token_decoder() const;
+
+    // Floating-point operations (multiply-add = 2) of decoding Q queries against K NeMOs of
+    // n points each, by part: backbone, NeMO K/V projections, token stack, head.
+    struct DecodeFlops {
+        double backbone = 0, memory = 0, tokens = 0, head = 0;
+        double total() const { return backbone + memory + tokens + head; }
+    };
+    DecodeFlops decode_flops(int64_t nemos, int64_t queries, int64_t points) const;
+
+private:
+    struct Impl;
+    std::shared_ptr<const Impl> impl_;
+    void check_nemo(const NemoObject& nemo, bool force, const char* what) const;
+};
+
+}  // namespace nemo
