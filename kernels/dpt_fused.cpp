@@ -146,6 +146,125 @@ double FusedUpConv3x3::flops(int64_t n, int64_t h, int64_t w) const {
     return double(n) * (gemm + adds * double(cout_));
 }
 
+namespace {
+
+// Bilinear x2 with align_corners=True along one axis: output o reads inputs i0, i1
+// with weights 1 - f, f.
+struct Lerp {
+    int64_t i0, i1;
+    float f;
+};
+std::vector<Lerp> lerp_up2(int64_t in) {
+    const int64_t out = 2 * in;
+    std::vector<Lerp> t(static_cast<size_t>(out));
+    for (int64_t o = 0; o < out; ++o) {
+        const double src = double(o) * double(in - 1) / double(out - 1);
+        const int64_t i0 = std::min<int64_t>(int64_t(src), in - 1);
+        t[size_t(o)] = {i0, std::min<int64_t>(i0 + 1, in - 1), float(src - double(i0))};
+    }
+    return t;
+}
+
+}  // namespace
+
+UpsampleConv3x3 UpsampleConv3x3::pack(const float* w3_oihw, const float* b3, int64_t cout,
+                                      int64_t cmid, const float* w1_oi, const float* b1,
+                                      int64_t cin) {
+    NEMO_CHECK(cout > 0 && cmid > 0 && cin > 0, "UpsampleConv3x3::pack: bad shape cout ", cout,
+               ", cmid ", cmid, ", cin ", cin);
+    NEMO_CHECK(w1_oi || cin == cmid, "UpsampleConv3x3::pack: without a 1x1, cin ", cin,
+               " must equal cmid ", cmid);
+    UpsampleConv3x3 u;
+    u.cin_ = cin;
+    u.cout_ = cout;
+    std::vector<float> w(size_t(9 * cout * cin));
+    std::vector<float> kt(size_t(cout * cmid));
+    u.tap_bias_.assign(size_t(9 * cout), 0.0f);
+    for (int t = 0; t < 9; ++t) {
+        for (int64_t o = 0; o < cout; ++o)
+            for (int64_t c = 0; c < cmid; ++c) kt[size_t(o * cmid + c)] = w3_oihw[(o * cmid + c) * 9 + t];
+        float* wt = w.data() + int64_t(t) * cout * cin;
+        if (w1_oi)  // K_t A
+            gemm(false, false, cout, cin, cmid, 1.0f, kt.data(), cmid, w1_oi, cin, 0.0f, wt, cin);
+        else
+            std::copy(kt.begin(), kt.end(), wt);
+        if (b1)
+            for (int64_t o = 0; o < cout; ++o) {
+                double acc = 0;
+                for (int64_t c = 0; c < cmid; ++c) acc += double(kt[size_t(o * cmid + c)]) * b1[c];
+                u.tap_bias_[size_t(t * cout + o)] = float(acc);
+            }
+    }
+    u.weights_ = PackedWeights::pack(w.data(), 9 * cout, cin);
+    u.bias_.assign(size_t(cout), 0.0f);
+    if (b3) std::copy(b3, b3 + cout, u.bias_.begin());
+    return u;
+}
+
+void UpsampleConv3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float* y,
+                              Epilogue ep) const {
+    NEMO_CHECK(cout_ > 0, "UpsampleConv3x3: weights not packed");
+    NEMO_CHECK(n > 0 && h > 0 && w > 0, "UpsampleConv3x3: empty input [", n, ", ", h, ", ", w,
+               ", ", cin_, "]");
+    NEMO_CHECK(ep == Epilogue::none || ep == Epilogue::relu,
+               "UpsampleConv3x3: only none or relu epilogues");
+    const int64_t cout = cout_, ho = 2 * h, wo = 2 * w, row = 9 * cout;
+    const std::vector<Lerp> ly = lerp_up2(h), lx = lerp_up2(w);
+    float* t = scratch(h * w * row);
+    for (int64_t b = 0; b < n; ++b) {
+        // t[pixel, tap, :] = x[pixel] (K_t A)^T at the low resolution.
+        linear(x + b * h * w * cin_, h * w, cin_, weights_, nullptr, t, row);
+        float* yb = y + b * ho * wo * cout;
+#pragma omp parallel
+        {
+            // One kernel row's taps interpolated along y: r[j, tx, :], j over input columns.
+            std::vector<float> r(size_t(w * 3 * cout));
+#pragma omp for schedule(static)
+            for (int64_t oy = 0; oy < ho; ++oy) {
+                float* yrow = yb + oy * wo * cout;
+                for (int64_t ox = 0; ox < wo; ++ox)
+                    std::memcpy(yrow + ox * cout, bias_.data(), size_t(cout) * sizeof(float));
+                for (int ky = 0; ky < 3; ++ky) {
+                    const int64_t uy = oy + ky - 1;  // row of the upsampled map
+                    if (uy < 0 || uy >= ho) continue;
+                    const Lerp& a = ly[size_t(uy)];
+                    for (int64_t j = 0; j < w; ++j) {
+                        const float* t0 = t + (a.i0 * w + j) * row + ky * 3 * cout;
+                        const float* t1 = t + (a.i1 * w + j) * row + ky * 3 * cout;
+                        float* rj = r.data() + j * 3 * cout;
+                        for (int64_t c = 0; c < 3 * cout; ++c)
+                            rj[c] = t0[c] + a.f * (t1[c] - t0[c]);
+                    }
+                    for (int kx = 0; kx < 3; ++kx) {
+                        const float* tb = tap_bias_.data() + (ky * 3 + kx) * cout;
+                        for (int64_t ox = 0; ox < wo; ++ox) {
+                            const int64_t ux = ox + kx - 1;
+                            if (ux < 0 || ux >= wo) continue;
+                            const Lerp& l = lx[size_t(ux)];
+                            const float* r0 = r.data() + (l.i0 * 3 + kx) * cout;
+                            const float* r1 = r.data() + (l.i1 * 3 + kx) * cout;
+                            float* dst = yrow + ox * cout;
+                            for (int64_t c = 0; c < cout; ++c)
+                                dst[c] += tb[c] + r0[c] + l.f * (r1[c] - r0[c]);
+                        }
+                    }
+                }
+                if (ep == Epilogue::relu)
+                    for (int64_t i = 0; i < wo * cout; ++i) yrow[i] = std::max(yrow[i], 0.0f);
+            }
+        }
+    }
+}
+
+double UpsampleConv3x3::flops(int64_t n, int64_t h, int64_t w) const {
+    const double gemm = 2.0 * double(h * w) * 9.0 * double(cout_) * double(cin_);
+    // Per output row and kernel row: the y-interpolation of w * 3 * cout values (3 flops);
+    // per output pixel and tap: the x-interpolation and two adds (5 flops per channel).
+    const double interp = 3.0 * double(2 * h) * 3.0 * double(w * 3 * cout_) +
+                          5.0 * double(4 * h * w) * 9.0 * double(cout_);
+    return double(n) * (gemm + interp);
+}
+
 void conv1x1_upsample2x(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& conv,
                         float* tmp, float* y) {
     NEMO_CHECK(conv.kh() == 1 && conv.kw() == 1, "conv1x1_upsample2x: kernel ", conv.kh(), "x",

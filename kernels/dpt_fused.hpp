@@ -49,6 +49,35 @@ private:
     int s_ = 0;
 };
 
+// y = ep(conv3x3_p1(upsample_bilinear2x_align_corners(pre(x)))), where pre is an optional
+// conv1x1 (cin -> cmid, bias) or the identity (cin == cmid). Each tap t of the 3x3 conv
+// is a channel map K_t followed by a shift; K_t (and the 1x1 before it) commute with the
+// upsample, so y[p] = b + sum over taps t with p + t inside the upsampled map of
+// up2(x * (K_t A)^T)[p + t] + K_t a: one GEMM at the low resolution with 9 * cout
+// outputs instead of a 3x3 conv at four times the pixels, then nine bilinear
+// interpolations of cout channels. The bias of the 1x1 passes the upsample unchanged
+// (weights sum to one) and counts only for taps inside the map (zero padding).
+class UpsampleConv3x3 {
+public:
+    UpsampleConv3x3() = default;
+    // w3_oihw [cout, cmid, 3, 3], b3 [cout] or null; w1_oi [cmid, cin] and b1 [cmid] or
+    // null (no 1x1; then cin must equal cmid).
+    static UpsampleConv3x3 pack(const float* w3_oihw, const float* b3, int64_t cout,
+                                int64_t cmid, const float* w1_oi, const float* b1, int64_t cin);
+    int64_t cin() const { return cin_; }
+    int64_t cout() const { return cout_; }
+    // x [n, h, w, cin] -> y [n, 2h, 2w, cout]; ep is none or relu.
+    void forward(const float* x, int64_t n, int64_t h, int64_t w, float* y,
+                 Epilogue ep = Epilogue::none) const;
+    double flops(int64_t n, int64_t h, int64_t w) const;
+
+private:
+    PackedWeights weights_;        // [9 * cout, cin]: tap-major rows K_t A
+    std::vector<float> tap_bias_;  // [9 * cout]: K_t a (zeros without a 1x1 bias)
+    std::vector<float> bias_;      // b3, or zeros
+    int64_t cin_ = 0, cout_ = 0;
+};
+
 // y = conv1x1(upsample_bilinear2x_align_corners(x)), computed as the upsample of the
 // 1x1 conv: bilinear weights sum to one, so the two commute exactly (bias included)
 // and the conv runs at a quarter of the pixels. x [n, h, w, cin] -> y [n, 2h, 2w, cout];

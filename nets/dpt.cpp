@@ -244,8 +244,18 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         fu.unit2.conv2 = take_conv(l, rn + "resConfUnit2.conv2", f, f, 3, true);
         fu.out_conv = take_conv(l, rn + "out_conv", f, f, 1, true);
     }
-    h.head0_ = take_conv(l, p + "head.0", -1, f, 3, true);
-    h.head2_ = take_conv(l, p + "head.2", -1, h.head0_.cout(), 3, true);
+    {
+        const Tensor w0 = l.take(p + "head.0.weight", {-1, f, 3, 3});
+        const Tensor b0 = l.take(p + "head.0.bias", {w0.size(0)});
+        const Tensor w2 = l.take(p + "head.2.weight", {-1, w0.size(0), 3, 3});
+        const Tensor b2 = l.take(p + "head.2.bias", {w2.size(0)});
+        const Tensor wo = l.take(p + "scratch.refinenet1.out_conv.weight", {f, f, 1, 1});
+        const Tensor bo = l.take(p + "scratch.refinenet1.out_conv.bias", {f});
+        h.head0_ = kernels::UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f,
+                                                  wo.data(), bo.data(), f);
+        h.head2_ = kernels::UpsampleConv3x3::pack(w2.data(), b2.data(), w2.size(0), w0.size(0),
+                                                  nullptr, nullptr, w0.size(0));
+    }
     h.head4_ = take_conv(l, p + "head.4", -1, h.head2_.cout(), 1, true);
     const int64_t c = h.head4_.cout();
     h.channels_ = c;
@@ -290,14 +300,23 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
         const Tensor t = conv(relu_copy(x), u.conv1, 1, 1, Epilogue::relu);
         return conv(t, u.conv2, 1, 1, Epilogue::none, &residual);
     };
-    // refinenet: out_conv(up2(u2(p + u1(s)))), out_conv applied before the upsample.
-    auto fusion = [&](const Fusion& fu, const Tensor* prev, const Tensor& skip) {
-        Tensor r = fu.has_unit1 ? unit(fu.unit1, skip, add(*prev, skip)) : skip;
-        r = unit(fu.unit2, r, r);
+    // refinenet: out_conv(up2(r)) with r = u2(p + u1(s)); fusion_r gives r.
+    auto fusion_r = [&](const Fusion& fu, const Tensor* prev, const Tensor& skip) {
+        const Tensor r = fu.has_unit1 ? unit(fu.unit1, skip, add(*prev, skip)) : skip;
+        return unit(fu.unit2, r, r);
+    };
+    // out_conv(up2(r)), out_conv applied before the upsample.
+    auto out_up = [](const Fusion& fu, const Tensor& r) {
         const int64_t n = r.size(0), h = r.size(1), w = r.size(2);
         Tensor tmp = Tensor::empty({n, h, w, fu.out_conv.cout()});
         Tensor y = Tensor::empty({n, 2 * h, 2 * w, fu.out_conv.cout()});
         kernels::conv1x1_upsample2x(r.data(), n, h, w, fu.out_conv, tmp.data(), y.data());
+        return y;
+    };
+    auto up_conv = [](const kernels::UpsampleConv3x3& u, const Tensor& x, Epilogue ep) {
+        const int64_t n = x.size(0), h = x.size(1), w = x.size(2);
+        Tensor y = Tensor::empty({n, 2 * h, 2 * w, u.cout()});
+        u.forward(x.data(), n, h, w, y.data(), ep);
         return y;
     };
 
@@ -322,16 +341,16 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
         rn[3] = conv(act[3], layer_rn_[3], 1, 1);
 
         std::array<Tensor, 4> path;
-        path[3] = fusion(refinenet_[3], nullptr, rn[3]);
-        for (int k = 2; k >= 0; --k)
-            path[size_t(k)] = fusion(refinenet_[size_t(k)], &path[size_t(k + 1)], rn[size_t(k)]);
-
-        const Tensor h0 = conv(path[0], head0_, 1, 1);
-        Tensor up = Tensor::empty({n, 2 * h0.size(1), 2 * h0.size(2), h0.size(3)});
-        for (int64_t b = 0; b < n; ++b)
-            kernels::upsample_bilinear2x_align_corners(
-                h0[b].data(), h0.size(1), h0.size(2), h0.size(3), up[b].data());
-        const Tensor head = conv(conv(up, head2_, 1, 1, Epilogue::relu), head4_, 1, 0);
+        path[3] = out_up(refinenet_[3], fusion_r(refinenet_[3], nullptr, rn[3]));
+        for (int k = 2; k >= 1; --k)
+            path[size_t(k)] = out_up(refinenet_[size_t(k)],
+                                     fusion_r(refinenet_[size_t(k)], &path[size_t(k + 1)],
+                                              rn[size_t(k)]));
+        // path_1 itself is only formed for the trace: head0_ starts from r1.
+        const Tensor r1 = fusion_r(refinenet_[0], &path[1], rn[0]);
+        if (trace) path[0] = out_up(refinenet_[0], r1);
+        const Tensor h0 = up_conv(head0_, r1, Epilogue::none);
+        const Tensor head = conv(up_conv(head2_, h0, Epilogue::relu), head4_, 1, 0);
 
         // patch_linear over the g x g blocks of 16 x 16 pixels.
         const int64_t hs = head.size(1), run = 16 * c;
@@ -384,14 +403,13 @@ double DptHead::flops(int64_t batch, int64_t g) const {
         const int units = fu.has_unit1 ? 2 : 1;
         total += units * (conv_flops(fu.unit2.conv1, n, side, side, 1, 1) +
                           conv_flops(fu.unit2.conv2, n, side, side, 1, 1) + 2 * px * f);
-        if (fu.has_unit1) total += px * f;                       // p + s
-        total += conv_flops(fu.out_conv, n, side, side, 1, 0);  // before the upsample
-        total += 4 * px * f * 6;                                 // bilinear: 3 lerps
+        if (fu.has_unit1) total += px * f;  // p + s
+        if (k == 0) continue;               // refinenet1's out_conv + upsample: in head0_
+        total += conv_flops(fu.out_conv, n, side, side, 1, 0) + 4 * px * f * 6;  // 3 lerps
     }
-    const int64_t s1 = 8 * g;  // path_1 side
-    total += conv_flops(head0_, n, s1, s1, 1, 1) + 4.0 * n * s1 * s1 * head0_.cout() * 6;
-    total += conv_flops(head2_, n, 2 * s1, 2 * s1, 1, 1) +
-             conv_flops(head4_, n, 2 * s1, 2 * s1, 1, 0);
+    // head0_ from r1 (side 4g, out_conv folded in), head2_ from head.0's output (side 8g).
+    total += head0_.flops(n, 4 * g, 4 * g) + head2_.flops(n, 8 * g, 8 * g) +
+             conv_flops(head4_, n, 16 * g, 16 * g, 1, 0);
     total += 2.0 * double(n * g * g) * double(patch_linear_.n()) * double(patch_linear_.k());
     return total;
 }

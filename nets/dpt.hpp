@@ -68,7 +68,8 @@ private:
     struct Fusion {
         bool has_unit1 = false;  // refinenet4 has no resConfUnit1
         ResidualUnit unit1, unit2;
-        kernels::PackedConv out_conv;  // 1x1, applied before the upsample (exact)
+        kernels::PackedConv out_conv;  // 1x1, applied before the upsample (exact); refinenet1's
+                                       // is folded into head0_ (kept for the trace)
     };
     struct Prescale {
         kernels::PackedConv proj;         // conv1x1 d -> d
@@ -80,7 +81,10 @@ private:
     // act_1 / act_2: conv1x1 + ConvTranspose + layerK_rn as one exact operator.
     std::array<kernels::FusedUpConv3x3, 2> fused_up_;
     std::array<Fusion, 4> refinenet_;
-    kernels::PackedConv head0_, head2_, head4_;
+    // refinenet1's out_conv + its upsample + head.0, and head.1 (upsample) + head.2 + ReLU,
+    // each one exact kernels::UpsampleConv3x3; head.4 is a plain 1x1.
+    kernels::UpsampleConv3x3 head0_, head2_;
+    kernels::PackedConv head4_;
     kernels::PackedWeights patch_linear_;  // [C*P*P, C*16*16]
     std::vector<float> patch_linear_bias_;
     weights::OutputMode depth_mode_, conf_mode_;

@@ -151,6 +151,53 @@ TEST_CASE("FusedUpConv3x3 rejects unpacked use and empty input", "[kernels][dpt]
                       nemo::Error);
 }
 
+TEST_CASE("UpsampleConv3x3 equals [conv1x1,] bilinear x2, conv3x3 p1 [, relu]",
+          "[kernels][dpt]") {
+    std::mt19937 rng(17);
+    struct Case {
+        int64_t n, h, w, cin, cmid, cout;
+        bool pre, b1, b3, relu;
+    };
+    const Case cases[] = {
+        {1, 3, 5, 6, 7, 5, true, true, true, false},   {2, 4, 3, 5, 5, 9, false, false, true, true},
+        {1, 1, 1, 3, 4, 2, true, true, false, false},  {1, 1, 6, 4, 4, 3, false, false, false, false},
+        {1, 5, 2, 11, 3, 13, true, false, true, true}, {1, 7, 7, 3, 9, 4, true, true, true, true},
+    };
+    for (const Case& c : cases) {
+        INFO("n " << c.n << " h " << c.h << " w " << c.w << " cin " << c.cin << " cmid " << c.cmid
+                  << " cout " << c.cout << " pre " << c.pre << " relu " << c.relu);
+        const int64_t cmid = c.pre ? c.cmid : c.cin;
+        const auto x = random_floats(size_t(c.n * c.h * c.w * c.cin), rng);
+        const auto w1 = random_floats(size_t(cmid * c.cin), rng);
+        const auto b1 = random_floats(size_t(cmid), rng, 2.0f);  // large: borders matter
+        const auto w3 = random_floats(size_t(c.cout * cmid * 9), rng);
+        const auto b3 = random_floats(size_t(c.cout), rng);
+        const float* w1p = c.pre ? w1.data() : nullptr;
+        const float* b1p = c.pre && c.b1 ? b1.data() : nullptr;
+        const float* b3p = c.b3 ? b3.data() : nullptr;
+        const auto u = k::UpsampleConv3x3::pack(w3.data(), b3p, c.cout, cmid, w1p, b1p, c.cin);
+        REQUIRE(u.cin() == c.cin);
+        REQUIRE(u.cout() == c.cout);
+        const int64_t ho = 2 * c.h, wo = 2 * c.w;
+        std::vector<float> y(size_t(c.n * ho * wo * c.cout), -1e30f);
+        u.forward(x.data(), c.n, c.h, c.w, y.data(),
+                  c.relu ? k::Epilogue::relu : k::Epilogue::none);
+        for (int64_t b = 0; b < c.n; ++b) {
+            Vec xb(x.begin() + b * c.h * c.w * c.cin, x.begin() + (b + 1) * c.h * c.w * c.cin);
+            if (c.pre) xb = conv_ref(xb, c.h, c.w, c.cin, w1, b1p, cmid, 1);
+            Vec want = conv_ref(upsample_ref(xb, c.h, c.w, cmid), ho, wo, cmid, w3, b3p, c.cout, 3);
+            if (c.relu)
+                for (double& v : want) v = std::max(v, 0.0);
+            CHECK(rel_l2(y.data() + b * ho * wo * c.cout, want) < 1e-6);
+        }
+    }
+    const std::vector<float> w(9 * 4 * 3, 0.5f);
+    REQUIRE_THROWS_AS(k::UpsampleConv3x3::pack(w.data(), nullptr, 4, 3, nullptr, nullptr, 2),
+                      nemo::Error);
+    float x = 0, y = 0;
+    REQUIRE_THROWS_AS(k::UpsampleConv3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
+}
+
 TEST_CASE("conv1x1_upsample2x equals upsample then conv1x1", "[kernels][dpt]") {
     std::mt19937 rng(11);
     struct Case {
