@@ -93,6 +93,7 @@ Model Model::load(const std::string& weights_path) {
     } catch (const Error& e) {
         problems.push_back(e.what());
     }
+    if (problems.size() == 1) throw Error(problems[0]);  // already names the file
     if (!problems.empty()) {
         std::string msg = weights_path + ": cannot build the model:";
         for (const auto& p : problems) msg += "\n" + p;

@@ -2,6 +2,7 @@
 // template images, decode the raw query images, against the PyTorch reference.
 #include "golden_compare.hpp"
 
+#include <algorithm>
 #include <thread>
 #include <vector>
 
@@ -178,4 +179,67 @@ TEST_CASE("golden model: one model decodes from several threads at once", "[gold
         REQUIRE(errors[i].empty());
         check_maps(name, "decode (thread " + std::to_string(i) + ")", results[i], dec, kBound);
     }
+}
+
+namespace {
+
+// A copy of a golden model file with tensors added, dropped or replaced.
+std::string edited_model(const std::string& model, const std::string& out_name,
+                         const std::vector<std::pair<std::string, Tensor>>& put,
+                         const std::vector<std::string>& drop) {
+    const auto file = golden::open(model, "model.safetensors");
+    nemo::weights::SafeTensorsWriter w;
+    for (const auto& name : file.names()) {
+        bool skip = std::find(drop.begin(), drop.end(), name) != drop.end();
+        for (const auto& p : put) skip = skip || p.first == name;
+        if (!skip) w.add(name, file.load(name));
+    }
+    for (const auto& p : put) w.add(p.first, p.second);
+    for (const auto& [k, v] : file.metadata()) w.set_metadata(k, v);
+    const std::string path = std::string(NEMO_BUILD_DIR) + "/" + out_name;
+    w.write(path);
+    return path;
+}
+
+std::string load_error(const std::string& path) {
+    try {
+        nemo::Model::load(path);
+    } catch (const nemo::Error& e) {
+        return e.what();
+    }
+    return "";
+}
+
+}  // namespace
+
+TEST_CASE("golden model: unsupported DINOv2 variants are refused by name", "[golden][model]") {
+    const char* name = golden::kModels[1];
+    const auto file = golden::open(name, "model.safetensors");
+    const int64_t D = file.info("backbone.cls_token").shape[2];
+    const std::string reg = load_error(edited_model(
+        name, "decoder_test_registers.safetensors", {{"backbone.register_tokens", Tensor({1, 4, D})}},
+        {}));
+    INFO(reg);
+    CHECK(reg.find("backbone.register_tokens") != std::string::npos);
+    CHECK(reg.find("unsupported") != std::string::npos);
+    const std::string swiglu = load_error(edited_model(
+        name, "decoder_test_swiglu.safetensors",
+        {{"backbone.blocks.0.mlp.w12.weight", Tensor({2 * 4 * D, D})}}, {}));
+    INFO(swiglu);
+    CHECK(swiglu.find("backbone.blocks.0.mlp.w12.weight") != std::string::npos);
+    CHECK(swiglu.find("SwiGLU") != std::string::npos);
+}
+
+TEST_CASE("golden model: load reports every problem of a file at once", "[golden][model]") {
+    const char* name = golden::kModels[0];
+    const std::string msg = load_error(edited_model(
+        name, "decoder_test_broken.safetensors",
+        {{"dense_xyz_mapping.decoder.0.linear1.bias", Tensor({3})},
+         {"an.extra.tensor", Tensor({2})}},
+        {"backbone.norm.weight", "nemo.nudf.skip_mlp.output_layer.bias"}));
+    INFO(msg);
+    CHECK(msg.find("backbone.norm.weight") != std::string::npos);
+    CHECK(msg.find("nemo.nudf.skip_mlp.output_layer.bias") != std::string::npos);
+    CHECK(msg.find("dense_xyz_mapping.decoder.0.linear1.bias") != std::string::npos);
+    CHECK(msg.find("an.extra.tensor") != std::string::npos);
 }
