@@ -79,6 +79,8 @@ foreach(dir core kernels weights nets geometry)
   install(DIRECTORY ${dir}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nemo/${dir}
           FILES_MATCHING PATTERN "*.hpp")
 endforeach()
+install(FILES weights/default/model.safetensors DESTINATION ${CMAKE_INSTALL_DATADIR}/nemo/default
+        OPTIONAL)
 install(EXPORT nemoTargets NAMESPACE nemo:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)
 configure_package_config_file(cmake/nemoConfig.cmake.in
   ${CMAKE_CURRENT_BINARY_DIR}/nemoConfig.cmake
@@ -90,13 +92,16 @@ install(FILES ${CMAKE_CURRENT_BINARY_DIR}/nemoConfig.cmake
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)
 
 # --- tools, benchmarks, tests ---------------------------------------------------------
-if(NEMO_BUILD_CLI)
+if(NEMO_BUILD_CLI AND NOT NEMO_WITH_OPENCV)
+  message(STATUS "nemo command line tool skipped: it needs NEMO_WITH_OPENCV (pose, detect)")
+elseif(NEMO_BUILD_CLI)
   file(GLOB NEMO_CLI_SOURCES CONFIGURE_DEPENDS cli/*.cpp)
   if(NEMO_CLI_SOURCES)
     add_executable(nemo_cli ${NEMO_CLI_SOURCES})
     set_target_properties(nemo_cli PROPERTIES OUTPUT_NAME nemo)
     target_include_directories(nemo_cli PRIVATE ${STB_INCLUDE_DIR})
     target_link_libraries(nemo_cli PRIVATE nemo nlohmann_json::nlohmann_json)
+    target_compile_definitions(nemo_cli PRIVATE NEMO_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     install(TARGETS nemo_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
   endif()
 endif()

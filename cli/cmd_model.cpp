@@ -1,0 +1,281 @@
+// nemo info | encode | decode | merge | transform
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+
+#include "cli/commands.hpp"
+#include "cli/common.hpp"
+#include "cli/pictures.hpp"
+#include "core/error.hpp"
+#include "geometry/align.hpp"
+#include "geometry/reconstruct.hpp"
+#include "weights/safetensors.hpp"
+
+namespace nemo::cli {
+namespace {
+
+using weights::SafeTensorsFile;
+
+bool show_help(const Args& a, const char* usage, const std::vector<OptionSpec>& specs) {
+    if (!a.help()) return false;
+    std::printf("%s\n%s", usage, options_help(specs).c_str());
+    return true;
+}
+
+// Fails before any long computation when an output could not be written later.
+void check_writable_parent(const std::string& path) {
+    const auto parent = std::filesystem::absolute(path).parent_path();
+    NEMO_CHECK(std::filesystem::is_directory(parent), path, ": directory ", parent.string(),
+               " does not exist");
+}
+
+std::string file_fingerprint(const std::string& path) {
+    return SafeTensorsFile::open(path).fingerprint();
+}
+
+}  // namespace
+
+int cmd_info(int argc, char** argv) {
+    const std::vector<OptionSpec> specs = {{"tensors", "", "list every tensor"}};
+    Args a("info", specs, argc, argv, 2);
+    if (show_help(a, "usage: nemo info [--tensors] FILE\n\nWhat a weights, NeMO or decoder-output "
+                     "file holds (all are safetensors files).", specs))
+        return 0;
+    NEMO_CHECK(a.positionals().size() == 1, "give exactly one FILE (see nemo info --help)");
+    const std::string path = a.positionals()[0];
+    const SafeTensorsFile f = SafeTensorsFile::open(path);
+    const std::string format = f.metadata("format").value_or("(none)");
+    std::printf("file:        %s\nformat:      %s\nfingerprint: %s\ntensors:     %zu\n",
+                path.c_str(), format.c_str(), f.fingerprint().c_str(), f.names().size());
+    if (format == "nemo-model") {
+        const Model m = Model::load(path);
+        const auto& c = m.config();
+        double params = 0;
+        for (const auto& n : f.names()) {
+            double k = 1;
+            for (int64_t d : f.info(n).shape) k *= double(d);
+            params += k;
+        }
+        std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %lld px, grid %lld\n"
+                    "width d:     %lld\nencoder:     %d cross-view layers, lifting %d decoder + "
+                    "%d cross + %d self, posenc %d\ndecoder:     %d decoder layers + %d cross/%d "
+                    "self, head %s (%d channels), %s\n",
+                    params / 1e6, c.backbone_name.c_str(), c.backbone_type.c_str(),
+                    (long long)m.image_size(), (long long)m.token_grid(), (long long)m.width(),
+                    c.encoder_layers, c.lifting_decoder_layers, c.lifting_cross_attention_layers,
+                    c.lifting_self_attention_layers, c.pos_enc_length, c.decoder_layers,
+                    c.cross_attention_layers, c.self_attention_layers, c.head_type.c_str(),
+                    c.dpt_output_channel, c.norm_first ? "pre-norm" : "post-norm");
+    } else if (format == "nemo-object") {
+        const NemoObject o = NemoObject::load(path);
+        std::array<double, 3> lo, hi;
+        nemo_bounds(o, 1.0, lo, hi);
+        std::printf("points:      %lld\nwidth d:     %lld\ntemplates:   %d\nimage size:  %d\n"
+                    "model:       %s\nbounds:      [%.3f, %.3f] x [%.3f, %.3f] x [%.3f, %.3f]\n",
+                    (long long)o.num_points(), (long long)o.dim(), o.num_templates, o.image_size,
+                    o.model_fingerprint.c_str(), lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]);
+    } else if (format == "nemo-outputs") {
+        const auto& s = f.info("pts3d").shape;
+        std::printf("queries:     %lld\ncrop size:   %lld\nmodel:       %s\n",
+                    (long long)(s.empty() ? 0 : s[0]), (long long)(s.size() > 1 ? s[1] : 0),
+                    f.metadata("model_fingerprint").value_or("?").c_str());
+    }
+    if (a.flag("tensors") || (format != "nemo-model" && format != "nemo-object" &&
+                              format != "nemo-outputs"))
+        for (const auto& n : f.names()) {
+            const auto& i = f.info(n);
+            std::printf("  %-70s %-5s %s\n", n.c_str(), weights::dtype_name(i.dtype),
+                        shape_str(i.shape).c_str());
+        }
+    return 0;
+}
+
+int cmd_encode(int argc, char** argv) {
+    const auto specs = with_common({
+        {"weights", "W", "model weights (default: the bundled model)"},
+        {"num-points", "N", "sample N points uniformly in [-1,1]^3"},
+        {"seed", "S", "random seed for --num-points (default 0)"},
+        {"points", "P", "safetensors file with sample_points [n,3] instead"},
+        {"out", "OBJ", "the NeMO file to write"},
+        {"ply", "PLY", "also write the NeMO's surface points as a PLY point cloud"},
+    });
+    Args a("encode", specs, argc, argv, 2);
+    if (show_help(a, "usage: nemo encode [--weights W] (--num-points N [--seed S] | --points P) "
+                     "--out OBJ IMAGE...\n\nBuilds a NeMO from template images; the first image "
+                     "is the anchor (it fixes the NeMO frame).", specs))
+        return 0;
+    const Reporter r = start(a);
+    const std::string out = a.require("out");
+    NEMO_CHECK(a.get("num-points").has_value() != a.get("points").has_value(),
+               "give exactly one of --num-points and --points");
+    NEMO_CHECK(!a.positionals().empty(), "no template images given (see nemo encode --help)");
+    check_writable_parent(out);
+    if (auto ply = a.get("ply")) check_writable_parent(*ply);
+    const std::vector<Tensor> images = load_images(a.positionals());
+    const Model m = load_model(a, r);
+    r.progress("encoding " + std::to_string(images.size()) + " template(s)");
+    NemoObject obj;
+    if (auto p = a.get("points")) {
+        const Tensor pts = SafeTensorsFile::open(*p).load("sample_points", {-1, 3});
+        obj = m.encode(images, pts);
+    } else {
+        const int n = a.get_int("num-points", 0);
+        NEMO_CHECK(n >= 1, "--num-points must be >= 1, got ", n);
+        const int seed = a.get_int("seed", 0);
+        NEMO_CHECK(seed >= 0, "--seed must be >= 0, got ", seed);
+        obj = m.encode(images, n, uint64_t(seed));
+    }
+    obj.save(out);
+    if (auto ply = a.get("ply")) {
+        geometry::PointCloud cloud;
+        cloud.xyz.assign(obj.surface_points.data(),
+                         obj.surface_points.data() + obj.surface_points.numel());
+        cloud.rgb.assign(cloud.xyz.size(), 200);
+        geometry::write_ply(*ply, cloud);
+    }
+    r.summary("encode", std::to_string(obj.num_points()) + " points from " +
+                            std::to_string(images.size()) + " templates -> " + out);
+    return 0;
+}
+
+int cmd_decode(int argc, char** argv) {
+    const auto specs = with_common({
+        {"weights", "W", "model weights (default: the bundled model)"},
+        {"nemo", "OBJ", "the NeMO file"},
+        {"out-dir", "DIR", "where outputs.safetensors, decode.json and pictures go"},
+        {"force", "", "decode even if the NeMO was encoded with other weights"},
+        {"no-pictures", "", "write no PNG pictures"},
+    });
+    Args a("decode", specs, argc, argv, 2);
+    if (show_help(a, "usage: nemo decode [--weights W] --nemo OBJ --out-dir DIR IMAGE...\n\n"
+                     "Dense predictions for each query image: DIR/outputs.safetensors (pts3d, conf, "
+                     "depth_scaled, depth_scaled_conf, mask, mask_full; one row per image),\n"
+                     "DIR/decode.json, and per image queryK_masks.png (red amodal, green modal), "
+                     "queryK_conf.png, queryK_pointmap.png.", specs))
+        return 0;
+    const Reporter r = start(a);
+    const std::string nemo_path = a.require("nemo"), dir = a.require("out-dir");
+    NEMO_CHECK(!a.positionals().empty(), "no query images given (see nemo decode --help)");
+    const std::vector<Tensor> images = load_images(a.positionals());
+    const NemoObject obj = load_nemo(nemo_path);
+    const Model m = load_model(a, r);
+    make_dir(dir);
+    r.progress("decoding " + std::to_string(images.size()) + " query image(s)");
+    Stopwatch w;
+    const DecodedMaps maps = m.decode(obj, images, a.flag("force"));
+    const double decode_s = w.seconds();
+
+    weights::SafeTensorsWriter out;
+    out.add("pts3d", maps.pts3d);
+    out.add("conf", maps.conf);
+    out.add("depth_scaled", maps.depth_scaled);
+    out.add("depth_scaled_conf", maps.depth_scaled_conf);
+    out.add("mask", maps.mask);
+    out.add("mask_full", maps.mask_full);
+    out.set_metadata("format", "nemo-outputs");
+    out.set_metadata("model_fingerprint", m.fingerprint());
+    out.set_metadata("conf_mode", m.config().dpt_conf_mode.name);
+    out.set_metadata("conf_min", std::to_string(m.config().dpt_conf_mode.vmin));
+    out.set_metadata("conf_max", std::to_string(m.config().dpt_conf_mode.vmax));
+    out.write(dir + "/outputs.safetensors");
+
+    nlohmann::json j;
+    j["outputs"] = dir + "/outputs.safetensors";
+    j["images"] = a.positionals();
+    j["model_fingerprint"] = m.fingerprint();
+    j["nemo_fingerprint"] = file_fingerprint(nemo_path);
+    j["timings"] = {{"decode_s", decode_s}, {"total_s", r.total.seconds()}};
+    if (!a.flag("no-pictures"))
+        for (size_t i = 0; i < images.size(); ++i) {
+            const int64_t k = int64_t(i);
+            const Tensor crop = visible_crop(images[i], m.image_size());
+            const std::string base = dir + "/query" + std::to_string(i);
+            save_png(base + "_masks.png", mask_overlay(crop, maps.mask[k], maps.mask_full[k]));
+            save_png(base + "_conf.png", colour_map(maps.conf[k]));
+            save_png(base + "_pointmap.png", pointmap_rgb(maps.pts3d[k], maps.conf[k]));
+        }
+    write_json(dir + "/decode.json", j);
+    r.summary("decode", std::to_string(images.size()) + " queries -> " + dir);
+    return 0;
+}
+
+int cmd_merge(int argc, char** argv) {
+    const auto specs = with_common({
+        {"weights", "W", "model weights (default: the bundled model)"},
+        {"out", "OBJ", "the merged NeMO file"},
+        {"force", "", "merge NeMOs encoded with other weights"},
+    });
+    Args a("merge", specs, argc, argv, 2);
+    if (show_help(a, "usage: nemo merge [--weights W] --out OBJ A.nemo B.nemo...\n\nConcatenates "
+                     "NeMOs of the same object and anchor (their points, in order).", specs))
+        return 0;
+    const Reporter r = start(a);
+    const std::string out = a.require("out");
+    NEMO_CHECK(a.positionals().size() >= 2, "give at least two NeMO files to merge");
+    check_writable_parent(out);
+    std::vector<NemoObject> objs;
+    for (const auto& p : a.positionals()) objs.push_back(load_nemo(p));
+    const Model m = load_model(a, r);
+    const NemoObject merged = m.concat(objs, a.flag("force"));
+    merged.save(out);
+    r.summary("merge", std::to_string(merged.num_points()) + " points -> " + out);
+    return 0;
+}
+
+int cmd_transform(int argc, char** argv) {
+    const auto specs = with_common({
+        {"weights", "W", "model weights (default: the bundled model)"},
+        {"nemo", "OBJ", "the NeMO file"},
+        {"out", "OBJ2", "the transformed NeMO file"},
+        {"rotation", "R", "row-major 3x3 rotation, 9 comma-separated numbers"},
+        {"axis-angle", "RX,RY,RZ", "rotation as an axis-angle vector (radians)"},
+        {"translation", "TX,TY,TZ", "translation (default 0,0,0)"},
+        {"scale", "S", "uniform scale (default 1)"},
+        {"force", "", "transform a NeMO encoded with other weights"},
+    });
+    Args a("transform", specs, argc, argv, 2);
+    if (show_help(a, "usage: nemo transform [--weights W] --nemo OBJ --out OBJ2 [--rotation R | "
+                     "--axis-angle RX,RY,RZ] [--translation T] [--scale S]\n\nMoves the NeMO's points "
+                     "p -> scale * R p + t and recomputes features_3d_updated.", specs))
+        return 0;
+    const Reporter r = start(a);
+    const std::string in = a.require("nemo"), out = a.require("out");
+    check_writable_parent(out);
+    NEMO_CHECK(!(a.get("rotation") && a.get("axis-angle")),
+               "give at most one of --rotation and --axis-angle");
+    Similarity T;
+    if (a.get("rotation")) {
+        const auto v = a.get_list("rotation", 9);
+        for (int i = 0; i < 9; ++i) T.rotation[i] = float(v[i]);
+        // R^T R must be the identity and det R = 1, else features would be moved wrongly.
+        double err = 0;
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j) {
+                double s = 0;
+                for (int k = 0; k < 3; ++k) s += v[k * 3 + i] * v[k * 3 + j];
+                err = std::max(err, std::abs(s - (i == j)));
+            }
+        const double det = v[0] * (v[4] * v[8] - v[5] * v[7]) - v[1] * (v[3] * v[8] - v[5] * v[6]) +
+                           v[2] * (v[3] * v[7] - v[4] * v[6]);
+        NEMO_CHECK(err < 1e-4 && det > 0, "--rotation is not a rotation matrix (|R^T R - I| = ",
+                   err, ", det = ", det, ")");
+    } else if (a.get("axis-angle")) {
+        const auto r3 = a.get_list("axis-angle", 3);
+        const auto R = geometry::axis_angle_to_rotation({r3[0], r3[1], r3[2]});
+        for (int i = 0; i < 9; ++i) T.rotation[i] = float(R[i]);
+    }
+    if (a.get("translation")) {
+        const auto t = a.get_list("translation", 3);
+        for (int i = 0; i < 3; ++i) T.translation[i] = float(t[i]);
+    }
+    T.scale = float(a.get_double("scale", 1.0));
+    NEMO_CHECK(T.scale > 0, "--scale must be positive, got ", T.scale);
+    const NemoObject obj = load_nemo(in);
+    const Model m = load_model(a, r);
+    m.transform(obj, T, a.flag("force")).save(out);
+    r.summary("transform", in + " -> " + out);
+    return 0;
+}
+
+}  // namespace nemo::cli

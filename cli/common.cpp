@@ -1,0 +1,151 @@
+#include "cli/common.hpp"
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <unistd.h>
+
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+
+namespace nemo::cli {
+
+std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs) {
+    specs.push_back({"threads", "N", "threads to use (default: all cores)"});
+    specs.push_back({"quiet", "", "no progress or timing lines on stderr"});
+    return specs;
+}
+
+Reporter start(const Args& args) {
+    const int threads = args.get_int("threads", 0);
+    NEMO_CHECK(threads >= 0, "--threads must be >= 0, got ", threads);
+    set_num_threads(threads);
+    Reporter r;
+    r.quiet = args.flag("quiet");
+    return r;
+}
+
+void Reporter::progress(const std::string& line) const {
+    if (!quiet) std::fprintf(stderr, "%s\n", line.c_str());
+}
+
+void Reporter::summary(const std::string& command, const std::string& detail) const {
+    if (!quiet)
+        std::fprintf(stderr, "nemo %s: %s in %.2f s (%d threads)\n", command.c_str(),
+                     detail.c_str(), total.seconds(), num_threads());
+}
+
+std::string weights_path(const Args& args) {
+    if (auto w = args.get("weights")) return *w;
+    if (const char* env = std::getenv("NEMO_DEFAULT_WEIGHTS")) return env;
+    // Next to an installed binary (share/nemo), else the source tree it was built from.
+    std::error_code ec;
+    const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
+    if (!ec) {
+        const auto installed = exe.parent_path().parent_path() / "share/nemo/default/model.safetensors";
+        if (std::filesystem::exists(installed)) return installed.string();
+    }
+    return std::string(NEMO_SOURCE_DIR) + "/weights/default/model.safetensors";
+}
+
+Model load_model(const Args& args, const Reporter& r) {
+    const std::string path = weights_path(args);
+    NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
+               args.get("weights") ? "" : " (the bundled default; pass --weights)");
+    Stopwatch w;
+    Model m = Model::load(path);
+    char line[256];
+    std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld) in %.2f s", path.c_str(),
+                  (long long)m.image_size(), (long long)m.width(), w.seconds());
+    r.progress(line);
+    return m;
+}
+
+NemoObject load_nemo(const std::string& path) { return NemoObject::load(path); }
+
+std::vector<Tensor> load_images(const std::vector<std::string>& paths) {
+    std::vector<Tensor> out;
+    out.reserve(paths.size());
+    for (const std::string& p : paths) out.push_back(image_to_tensor(load_image(p)));
+    return out;
+}
+
+geometry::Intrinsics parse_intrinsics(const Args& args) {
+    const std::vector<double> v = args.get_list("intrinsics", 4);
+    NEMO_CHECK(v[0] > 0 && v[1] > 0, "--intrinsics: focal lengths must be positive, got fx=",
+               v[0], " fy=", v[1]);
+    return {v[0], v[1], v[2], v[3]};
+}
+
+geometry::Box parse_box(const Args& args, const std::string& name) {
+    const std::vector<double> v = args.get_list(name, 4);
+    const geometry::Box b{v[0], v[1], v[2], v[3]};
+    NEMO_CHECK(b.width() > 0 && b.height() > 0, "--", name, ": x1 > x0 and y1 > y0 needed, got ",
+               v[0], ",", v[1], ",", v[2], ",", v[3]);
+    NEMO_CHECK(std::abs(b.width() - b.height()) <= 1e-6 * b.width(), "--", name,
+               ": the box must be square, got ", b.width(), " x ", b.height());
+    return b;
+}
+
+Tensor visible_crop(const Tensor& rgb, int64_t side) { return resize_and_crop(rgb, side); }
+
+geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side) {
+    // Preprocessing scales the shorter side to `side`, then crops the centre: in image
+    // pixels that is a square of the shorter side at the crop offset divided by the scale.
+    const auto [rh, rw] = resized_size(h, w, side);
+    const double f = double(side) / double(std::min(h, w));
+    const double x0 = double(center_crop_offset(rw, side)) / f;
+    const double y0 = double(center_crop_offset(rh, side)) / f;
+    return {x0, y0, x0 + double(side) / f, y0 + double(side) / f};
+}
+
+geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i) {
+    return {maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]};
+}
+
+nlohmann::json pose_json(const geometry::PoseResult& p) {
+    nlohmann::json j;
+    j["ok"] = p.ok;
+    nlohmann::json T = nlohmann::json::array();
+    for (int r = 0; r < 4; ++r) {
+        nlohmann::json row = nlohmann::json::array();
+        for (int c = 0; c < 4; ++c) row.push_back(p.T[r * 4 + c]);
+        T.push_back(row);
+    }
+    j["T"] = T;
+    j["inlier_ratio"] = p.inlier_ratio;
+    j["valid_points"] = p.valid_points;
+    j["inliers"] = p.inliers;
+    if (!p.ok) j["reason"] = p.reason;
+    return j;
+}
+
+void write_json(const std::string& path, const nlohmann::json& j) {
+    const std::string text = j.dump(1) + "\n";
+    AtomicFile f(path);
+    f.write(text.data(), text.size());
+    f.commit();
+}
+
+void make_dir(const std::string& dir) {
+    std::error_code ec;
+    std::filesystem::create_directories(dir, ec);
+    NEMO_CHECK(!ec && std::filesystem::is_directory(dir), dir, ": cannot create directory (",
+               ec ? ec.message() : "exists and is not a directory", ")");
+}
+
+void nemo_bounds(const NemoObject& nemo, double scale, std::array<double, 3>& lo,
+                 std::array<double, 3>& hi) {
+    lo = {1e30, 1e30, 1e30};
+    hi = {-1e30, -1e30, -1e30};
+    const float* p = nemo.surface_points.data();
+    for (int64_t i = 0; i < nemo.num_points(); ++i)
+        for (int c = 0; c < 3; ++c) {
+            lo[c] = std::min(lo[c], scale * p[i * 3 + c]);
+            hi[c] = std::max(hi[c], scale * p[i * 3 + c]);
+        }
+}
+
+}  // namespace nemo::cli

@@ -1,0 +1,57 @@
+#pragma once
+// What every nemo subcommand shares: the default weights, image loading, progress and
+// timing lines on stderr, JSON and safetensors outputs written atomically.
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "cli/args.hpp"
+#include "core/tensor.hpp"
+#include "core/timer.hpp"
+#include "geometry/pose.hpp"
+#include "nets/nemo.hpp"
+
+namespace nemo::cli {
+
+// Options every command accepts.
+std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs);
+// Applies --threads; returns the reporter that honours --quiet.
+struct Reporter {
+    bool quiet = false;
+    Stopwatch total;
+    void progress(const std::string& line) const;  // stderr, unless --quiet
+    // The closing one-line timing summary on stderr, unless --quiet.
+    void summary(const std::string& command, const std::string& detail) const;
+};
+Reporter start(const Args& args);
+
+// --weights, or the bundled default model (weights/default/model.safetensors).
+std::string weights_path(const Args& args);
+Model load_model(const Args& args, const Reporter& r);
+NemoObject load_nemo(const std::string& path);
+// Images as [H, W, 3] floats in [0, 1]; throws naming the file.
+std::vector<Tensor> load_images(const std::vector<std::string>& paths);
+
+// "fx,fy,cx,cy" -> intrinsics (finite, positive focal lengths).
+geometry::Intrinsics parse_intrinsics(const Args& args);
+// "x0,y0,x1,y1" -> box (square, positive side).
+geometry::Box parse_box(const Args& args, const std::string& name);
+
+// The S x S crop the model sees (resize + center crop, not normalized), for pictures.
+Tensor visible_crop(const Tensor& rgb, int64_t side);
+// The square box, in image pixels, that preprocessing cuts from an h x w image.
+geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side);
+
+// Row i of batched decoder maps as the per-crop maps geometry works on.
+geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i);
+
+// Pose result as the interfaces' JSON entry ("ok", "T", "inlier_ratio", ...).
+nlohmann::json pose_json(const geometry::PoseResult& p);
+void write_json(const std::string& path, const nlohmann::json& j);
+// Creates `dir` (and parents) if needed; throws naming it when it cannot.
+void make_dir(const std::string& dir);
+// The NeMO's surface point bounds, for drawing its 3D box.
+void nemo_bounds(const NemoObject& nemo, double scale, std::array<double, 3>& lo,
+                 std::array<double, 3>& hi);
+
+}  // namespace nemo::cli

@@ -1,0 +1,33 @@
+#pragma once
+// Pictures of the engine's outputs, for people rather than programs: masks over the
+// image, confidence as a colour map, the pointmap as RGB, detection boxes, pose axes and
+// the NeMO's 3D box. All take channels-last tensors and return 8-bit RGB images.
+#include <array>
+#include <string>
+#include <vector>
+
+#include "core/image.hpp"
+#include "core/tensor.hpp"
+#include "geometry/pose.hpp"
+
+namespace nemo::cli {
+
+// [H,W,3] float in [0,1] -> 8-bit RGB.
+RgbImage to_rgb8(const Tensor& image);
+// Blends a red (amodal) and green (modal) tint over `image` where the masks exceed 0.5.
+RgbImage mask_overlay(const Tensor& image, const Tensor& mask, const Tensor& mask_full);
+// [H,W] scalar map -> colour map (blue = low, yellow = high), range from the data.
+RgbImage colour_map(const Tensor& map);
+// [H,W,3] NeMO coordinates -> RGB, each axis normalised by the map's extent.
+RgbImage pointmap_rgb(const Tensor& pts3d, const Tensor& conf);
+// Draws boxes with their score as text.
+void draw_boxes(RgbImage& img, const std::vector<geometry::Box>& boxes,
+                const std::vector<double>& scores);
+// Draws the object frame's axes (x red, y green, z blue, `axis_length` long) and the
+// 3D box [lo, hi] of the NeMO points projected with K and the object-to-camera T.
+void draw_pose(RgbImage& img, const std::array<double, 16>& T, const geometry::Intrinsics& K,
+               double axis_length, const std::array<double, 3>& lo,
+               const std::array<double, 3>& hi);
+void save_png(const std::string& path, const RgbImage& img);
+
+}  // namespace nemo::cli
