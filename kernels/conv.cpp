@@ -1,0 +1,171 @@
+// Convolutions as GEMMs over kernels::linear (NHWC, weights packed once):
+//   conv2d 1x1/s1/p0: the image already is the [pixels, cin] matrix, one linear.
+//   other conv2d: im2col over a tile of output rows into a bounded scratch buffer, then
+//                 one linear per tile (patch rows in (ky, kx, ci) order, like the weights).
+//   conv_transpose (k == stride): one linear per tile of input pixels to [(ky, kx, co)],
+//                 then each (pixel, ky) run of k*cout values is copied to its output row.
+#include "kernels/conv.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include "core/error.hpp"
+
+namespace nemo::kernels {
+
+namespace {
+
+// Upper bound of the per-call scratch (im2col patches or the transposed-conv product).
+constexpr int64_t kScratchFloats = int64_t(2) << 20;  // 8 MB
+
+float* scratch(int64_t floats) {
+    thread_local std::vector<float> buf;
+    if (int64_t(buf.size()) < floats) buf.resize(size_t(floats));
+    return buf.data();
+}
+
+// Rows of `row_floats` each that fit the scratch budget (at least one).
+int64_t rows_per_tile(int64_t row_floats) {
+    return std::max<int64_t>(1, kScratchFloats / std::max<int64_t>(1, row_floats));
+}
+
+}  // namespace
+
+void fold_batchnorm(float* w, float* bias, int64_t cout, int64_t per_out, const float* gamma,
+                    const float* beta, const float* mean, const float* var, float eps) {
+    for (int64_t o = 0; o < cout; ++o) {
+        const double s = double(gamma[o]) / std::sqrt(double(var[o]) + double(eps));
+        float* wo = w + o * per_out;
+        for (int64_t i = 0; i < per_out; ++i) wo[i] = float(double(wo[i]) * s);
+        bias[o] = float((double(bias[o]) - double(mean[o])) * s + double(beta[o]));
+    }
+}
+
+PackedConv PackedConv::pack(const float* w_oihw, const float* bias, int64_t cout, int64_t cin,
+                            int kh, int kw) {
+    NEMO_CHECK(cout > 0 && cin > 0 && kh > 0 && kw > 0, "PackedConv::pack: bad shape [", cout,
+               ", ", cin, ", ", kh, ", ", kw, "]");
+    const int64_t k = int64_t(kh) * kw * cin;
+    std::vector<float> w(size_t(cout * k));
+    for (int64_t o = 0; o < cout; ++o)
+        for (int64_t i = 0; i < cin; ++i)
+            for (int y = 0; y < kh; ++y)
+                for (int x = 0; x < kw; ++x)
+                    w[size_t(o * k + (int64_t(y) * kw + x) * cin + i)] =
+                        w_oihw[((o * cin + i) * kh + y) * kw + x];
+    PackedConv c;
+    c.cout_ = cout;
+    c.cin_ = cin;
+    c.kh_ = kh;
+    c.kw_ = kw;
+    c.w_ = PackedWeights::pack(w.data(), cout, k);
+    if (bias) c.bias_.assign(bias, bias + cout);
+    return c;
+}
+
+void conv2d(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& conv,
+            int stride, int pad, float* y, Epilogue ep, const float* residual) {
+    const int kh = conv.kh(), kw = conv.kw();
+    const int64_t cin = conv.cin(), cout = conv.cout();
+    NEMO_CHECK(cout > 0, "conv2d: weights not packed");
+    NEMO_CHECK(stride > 0 && pad >= 0, "conv2d: stride ", stride, " pad ", pad);
+    NEMO_CHECK(n > 0 && h + 2 * pad >= kh && w + 2 * pad >= kw, "conv2d: input [", n, ", ", h,
+               ", ", w, ", ", cin, "] too small for a ", kh, "x", kw, " kernel with pad ", pad);
+    const int64_t ho = conv_out_size(h, kh, stride, pad), wo = conv_out_size(w, kw, stride, pad);
+
+    if (kh == 1 && kw == 1 && stride == 1 && pad == 0) {
+        linear(x, n * h * w, cin, conv.weights(), conv.bias(), y, cout, ep, residual, cout);
+        return;
+    }
+
+    const int64_t k = int64_t(kh) * kw * cin;
+    const int64_t total_rows = n * ho;  // output rows over all images
+    const int64_t tile_rows = std::min(total_rows, rows_per_tile(wo * k));
+    float* patches = scratch(tile_rows * wo * k);
+    for (int64_t r0 = 0; r0 < total_rows; r0 += tile_rows) {
+        const int64_t nr = std::min(tile_rows, total_rows - r0);
+#pragma omp parallel for schedule(static)
+        for (int64_t p = 0; p < nr * wo; ++p) {
+            const int64_t r = r0 + p / wo, ox = p % wo;
+            const int64_t b = r / ho, oy = r % ho;
+            const float* img = x + b * h * w * cin;
+            float* dst = patches + p * k;
+            // Valid kx range [lo, hi): input columns ox*stride - pad + kx inside [0, w).
+            const int64_t x0 = ox * stride - pad;
+            const int64_t lo = std::max<int64_t>(0, -x0), hi = std::min<int64_t>(kw, w - x0);
+            for (int ky = 0; ky < kh; ++ky, dst += kw * cin) {
+                const int64_t iy = oy * stride - pad + ky;
+                if (iy < 0 || iy >= h || lo >= hi) {
+                    std::memset(dst, 0, size_t(kw * cin) * sizeof(float));
+                    continue;
+                }
+                if (lo > 0) std::memset(dst, 0, size_t(lo * cin) * sizeof(float));
+                std::memcpy(dst + lo * cin, img + (iy * w + x0 + lo) * cin,
+                            size_t((hi - lo) * cin) * sizeof(float));
+                if (hi < kw)
+                    std::memset(dst + hi * cin, 0, size_t((kw - hi) * cin) * sizeof(float));
+            }
+        }
+        const int64_t off = r0 * wo * cout;
+        linear(patches, nr * wo, k, conv.weights(), conv.bias(), y + off, cout, ep,
+               residual ? residual + off : nullptr, cout);
+    }
+}
+
+PackedConvTranspose PackedConvTranspose::pack(const float* w_iohw, const float* bias,
+                                              int64_t cin, int64_t cout, int k) {
+    NEMO_CHECK(cin > 0 && cout > 0 && k > 0, "PackedConvTranspose::pack: bad shape [", cin,
+               ", ", cout, ", ", k, ", ", k, "]");
+    const int64_t rows = int64_t(k) * k * cout;
+    std::vector<float> w(size_t(rows * cin));
+    for (int64_t i = 0; i < cin; ++i)
+        for (int64_t o = 0; o < cout; ++o)
+            for (int y = 0; y < k; ++y)
+                for (int x = 0; x < k; ++x)
+                    w[size_t(((int64_t(y) * k + x) * cout + o) * cin + i)] =
+                        w_iohw[((i * cout + o) * k + y) * k + x];
+    PackedConvTranspose c;
+    c.cin_ = cin;
+    c.cout_ = cout;
+    c.k_ = k;
+    c.w_ = PackedWeights::pack(w.data(), rows, cin);
+    if (bias) c.bias_.assign(bias, bias + cout);
+    return c;
+}
+
+void conv_transpose(const float* x, int64_t n, int64_t h, int64_t w,
+                    const PackedConvTranspose& conv, float* y) {
+    const int64_t cin = conv.cin(), cout = conv.cout(), k = conv.k();
+    NEMO_CHECK(cout > 0, "conv_transpose: weights not packed");
+    NEMO_CHECK(n > 0 && h > 0 && w > 0, "conv_transpose: empty input [", n, ", ", h, ", ", w,
+               ", ", cin, "]");
+    const int64_t blk = k * k * cout;  // one input pixel's output block, (ky, kx, co)
+    const int64_t run = k * cout;      // one (pixel, ky) row of the block
+    const int64_t total_rows = n * h;  // input rows over all images
+    const int64_t tile_rows = std::min(total_rows, rows_per_tile(w * blk));
+    float* prod = scratch(tile_rows * w * blk);
+    const float* bias = conv.bias();
+    for (int64_t r0 = 0; r0 < total_rows; r0 += tile_rows) {
+        const int64_t nr = std::min(tile_rows, total_rows - r0);
+        linear(x + r0 * w * cin, nr * w, cin, conv.weights(), nullptr, prod, blk);
+        // The bias is added while scattering: the same pass, no k*k-times repeated bias.
+#pragma omp parallel for collapse(2) schedule(static)
+        for (int64_t p = 0; p < nr * w; ++p)
+            for (int64_t ky = 0; ky < k; ++ky) {
+                const int64_t r = r0 + p / w, j = p % w;  // r = b*h + i
+                const float* src = prod + p * blk + ky * run;
+                float* dst = y + ((r * k + ky) * w * k + j * k) * cout;
+                if (bias) {
+                    for (int64_t kx = 0; kx < k; ++kx)
+#pragma omp simd
+                        for (int64_t o = 0; o < cout; ++o)
+                            dst[kx * cout + o] = src[kx * cout + o] + bias[o];
+                } else {
+                    std::memcpy(dst, src, size_t(run) * sizeof(float));
+                }
+            }
+    }
+}
+
+}  // namespace nemo::kernels

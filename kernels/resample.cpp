@@ -1,0 +1,225 @@
+// Resampling as two separable passes over NHWC maps: a horizontal pass into a scratch
+// [h, out_w, c] map, then a vertical pass over whole rows (contiguous out_w*c floats).
+// Each axis is described by taps (source index, weight) per output index, built to
+// reproduce torch's float arithmetic: the same scale, source coordinate and weight
+// formulas, and the same summation order (first tap times weight, then += the others).
+#include "kernels/resample.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <vector>
+
+#include "core/error.hpp"
+
+namespace nemo::kernels {
+
+namespace {
+
+// Fixed tap count per output index; unused trailing taps have weight 0 and repeat the
+// last valid index, so they add exact zeros.
+struct Taps {
+    int64_t n = 0;  // taps per output
+    std::vector<int64_t> idx;
+    std::vector<float> w;
+};
+
+Taps taps_linear_align_corners(int64_t in, int64_t out) {
+    Taps t{2, std::vector<int64_t>(size_t(2 * out)), std::vector<float>(size_t(2 * out))};
+    // torch area_pixel_compute_scale(align_corners=True), in float.
+    const float scale = out > 1 ? float(in - 1) / float(out - 1) : 0.0f;
+    for (int64_t o = 0; o < out; ++o) {
+        int64_t i0 = o, i1 = o;
+        float l1 = 0.0f;
+        if (in != out) {
+            const float src = scale * float(o);
+            i0 = int64_t(src);
+            i1 = i0 + (i0 < in - 1 ? 1 : 0);
+            l1 = src - float(i0);
+        }
+        t.idx[size_t(2 * o)] = i0;
+        t.idx[size_t(2 * o + 1)] = i1;
+        t.w[size_t(2 * o)] = 1.0f - l1;
+        t.w[size_t(2 * o + 1)] = l1;
+    }
+    return t;
+}
+
+Taps taps_cubic_scale(int64_t in, int64_t out, double scale_factor) {
+    constexpr float A = -0.75f;
+    auto cc1 = [](float x) { return ((A + 2) * x - (A + 3)) * x * x + 1; };
+    auto cc2 = [](float x) { return ((A * x - 5 * A) * x + 8 * A) * x - 4 * A; };
+    Taps t{4, std::vector<int64_t>(size_t(4 * out)), std::vector<float>(size_t(4 * out))};
+    // torch compute_scales_value: 1 / scale_factor in double, then float.
+    const float scale = float(1.0 / scale_factor);
+    for (int64_t o = 0; o < out; ++o) {
+        const float src = scale * (float(o) + 0.5f) - 0.5f;
+        const float fl = std::floor(src);
+        const int64_t i = int64_t(fl);
+        const float f = src - fl;
+        const float g = 1.0f - f;  // torch evaluates the far taps at f + 1 and (1 - f) + 1
+        const float w[4] = {cc2(f + 1.0f), cc1(f), cc1(g), cc2(g + 1.0f)};
+        for (int j = 0; j < 4; ++j) {
+            t.idx[size_t(4 * o + j)] = std::clamp<int64_t>(i - 1 + j, 0, in - 1);
+            t.w[size_t(4 * o + j)] = w[j];
+        }
+    }
+    return t;
+}
+
+// PIL / torch _upsample_bicubic2d_aa weights: cubic a = -0.5 stretched by the downscale
+// factor, normalised to sum 1 per output.
+Taps taps_cubic_antialias(int64_t in, int64_t out) {
+    auto filter = [](double x) {
+        constexpr double a = -0.5;
+        x = std::fabs(x);
+        if (x < 1.0) return ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0;
+        if (x < 2.0) return (((x - 5.0) * x + 8.0) * x - 4.0) * a;
+        return 0.0;
+    };
+    const float scale = float(in) / float(out);
+    const float support = scale >= 1.0f ? 2.0f * scale : 2.0f;
+    const float invscale = scale >= 1.0f ? 1.0f / scale : 1.0f;
+    Taps t;
+    t.n = int64_t(std::ceil(support)) * 2 + 1;
+    t.idx.assign(size_t(t.n * out), 0);
+    t.w.assign(size_t(t.n * out), 0.0f);
+    for (int64_t o = 0; o < out; ++o) {
+        const float center = scale * (float(o) + 0.5f);
+        const int64_t lo = std::max<int64_t>(int64_t(center - support + 0.5f), 0);
+        const int64_t size =
+            std::min<int64_t>(std::min<int64_t>(int64_t(center + support + 0.5f), in) - lo, t.n);
+        float* w = t.w.data() + o * t.n;
+        int64_t* idx = t.idx.data() + o * t.n;
+        float total = 0.0f;
+        for (int64_t j = 0; j < size; ++j) {
+            w[j] = float(filter((double(j + lo) - double(center) + 0.5) * double(invscale)));
+            total += w[j];
+        }
+        for (int64_t j = 0; j < t.n; ++j) {
+            idx[j] = lo + std::min(j, std::max<int64_t>(size - 1, 0));
+            if (j < size && total != 0.0f) w[j] /= total;
+        }
+    }
+    return t;
+}
+
+// y[h, out_w, c] from x[h, w, c] along the width.
+void pass_horizontal(const float* x, int64_t h, int64_t w, int64_t c, const Taps& t,
+                     int64_t out_w, float* y) {
+#pragma omp parallel for schedule(static) if (h * out_w * c > 16384)
+    for (int64_t r = 0; r < h; ++r) {
+        const float* xr = x + r * w * c;
+        for (int64_t o = 0; o < out_w; ++o) {
+            const int64_t* idx = t.idx.data() + o * t.n;
+            const float* wt = t.w.data() + o * t.n;
+            float* dst = y + (r * out_w + o) * c;
+            const float* s0 = xr + idx[0] * c;
+#pragma omp simd
+            for (int64_t ch = 0; ch < c; ++ch) dst[ch] = s0[ch] * wt[0];
+            for (int64_t j = 1; j < t.n; ++j) {
+                const float* s = xr + idx[j] * c;
+                const float wj = wt[j];
+#pragma omp simd
+                for (int64_t ch = 0; ch < c; ++ch) dst[ch] += s[ch] * wj;
+            }
+        }
+    }
+}
+
+// y[out_h, row] from x[h, row] along the height (row = w*c contiguous floats).
+void pass_vertical(const float* x, int64_t row, const Taps& t, int64_t out_h, float* y) {
+#pragma omp parallel for schedule(static) if (out_h * row > 16384)
+    for (int64_t o = 0; o < out_h; ++o) {
+        const int64_t* idx = t.idx.data() + o * t.n;
+        const float* wt = t.w.data() + o * t.n;
+        float* dst = y + o * row;
+        const float* s0 = x + idx[0] * row;
+#pragma omp simd
+        for (int64_t i = 0; i < row; ++i) dst[i] = s0[i] * wt[0];
+        for (int64_t j = 1; j < t.n; ++j) {
+            const float* s = x + idx[j] * row;
+            const float wj = wt[j];
+#pragma omp simd
+            for (int64_t i = 0; i < row; ++i) dst[i] += s[i] * wj;
+        }
+    }
+}
+
+// Horizontal then vertical (torch's order); a null taps pointer skips that axis.
+void separable(const float* x, int64_t h, int64_t w, int64_t c, const Taps* tw, int64_t out_w,
+               const Taps* th, int64_t out_h, float* y) {
+    if (!tw && !th) {
+        std::memcpy(y, x, size_t(h * w * c) * sizeof(float));
+        return;
+    }
+    if (!th) {
+        pass_horizontal(x, h, w, c, *tw, out_w, y);
+        return;
+    }
+    if (!tw) {
+        pass_vertical(x, w * c, *th, out_h, y);
+        return;
+    }
+    std::vector<float> tmp(size_t(h * out_w * c));
+    pass_horizontal(x, h, w, c, *tw, out_w, tmp.data());
+    pass_vertical(tmp.data(), out_w * c, *th, out_h, y);
+}
+
+void check_sizes(const char* what, int64_t h, int64_t w, int64_t c, int64_t out_h,
+                 int64_t out_w) {
+    NEMO_CHECK(h > 0 && w > 0 && c > 0 && out_h > 0 && out_w > 0, what, ": bad sizes [", h,
+               ", ", w, ", ", c, "] -> [", out_h, ", ", out_w, "]");
+}
+
+}  // namespace
+
+void upsample_bilinear2x_align_corners(const float* x, int64_t h, int64_t w, int64_t c,
+                                       float* y) {
+    check_sizes("upsample_bilinear2x_align_corners", h, w, c, 2 * h, 2 * w);
+    const Taps tw = taps_linear_align_corners(w, 2 * w), th = taps_linear_align_corners(h, 2 * h);
+    separable(x, h, w, c, &tw, 2 * w, &th, 2 * h, y);
+}
+
+void resize_bicubic_scale(const float* x, int64_t h, int64_t w, int64_t c, double scale_h,
+                          double scale_w, int64_t out_h, int64_t out_w, float* y) {
+    check_sizes("resize_bicubic_scale", h, w, c, out_h, out_w);
+    NEMO_CHECK(scale_h > 0 && scale_w > 0, "resize_bicubic_scale: scale factors ", scale_h, ", ",
+               scale_w, " must be positive");
+    const Taps tw = taps_cubic_scale(w, out_w, scale_w), th = taps_cubic_scale(h, out_h, scale_h);
+    separable(x, h, w, c, &tw, out_w, &th, out_h, y);
+}
+
+void resize_bicubic_antialias(const float* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
+                              int64_t out_w, float* y) {
+    check_sizes("resize_bicubic_antialias", h, w, c, out_h, out_w);
+    // torch skips an axis whose size does not change.
+    Taps tw, th;
+    if (out_w != w) tw = taps_cubic_antialias(w, out_w);
+    if (out_h != h) th = taps_cubic_antialias(h, out_h);
+    separable(x, h, w, c, out_w != w ? &tw : nullptr, out_w, out_h != h ? &th : nullptr, out_h,
+              y);
+}
+
+void resize_nearest(const float* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
+                    int64_t out_w, float* y) {
+    check_sizes("resize_nearest", h, w, c, out_h, out_w);
+    // torch nearest_idx: float scale in / out, floor, clamped to the last index.
+    auto src = [](int64_t o, int64_t in, int64_t out) -> int64_t {
+        if (out == in) return o;
+        if (out == 2 * in) return o >> 1;
+        const float scale = float(in) / float(out);
+        return std::min<int64_t>(int64_t(std::floor(float(o) * scale)), in - 1);
+    };
+    std::vector<int64_t> sx(static_cast<size_t>(out_w));
+    for (int64_t o = 0; o < out_w; ++o) sx[size_t(o)] = src(o, w, out_w);
+#pragma omp parallel for schedule(static) if (out_h * out_w * c > 16384)
+    for (int64_t oy = 0; oy < out_h; ++oy) {
+        const float* xr = x + src(oy, h, out_h) * w * c;
+        for (int64_t ox = 0; ox < out_w; ++ox)
+            std::memcpy(y + (oy * out_w + ox) * c, xr + sx[size_t(ox)] * c,
+                        size_t(c) * sizeof(float));
+    }
+}
+
+}  // namespace nemo::kernels

@@ -1,0 +1,226 @@
+// Convolutions (NHWC) against naive double-precision loops over torch-layout weights.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "core/error.hpp"
+#include "kernels/conv.hpp"
+
+using namespace nemo::kernels;
+
+namespace {
+
+std::vector<float> randn(size_t n, uint32_t seed) {
+    std::mt19937 rng(seed);
+    std::normal_distribution<float> d;
+    std::vector<float> v(n);
+    for (auto& x : v) x = d(rng);
+    return v;
+}
+
+double apply(Epilogue ep, double v) {
+    switch (ep) {
+        case Epilogue::none: return v;
+        case Epilogue::relu: return v > 0 ? v : 0;
+        case Epilogue::gelu: return 0.5 * v * (1.0 + std::erf(v / std::sqrt(2.0)));
+        case Epilogue::leaky_relu: return v > 0 ? v : 0.01 * v;
+    }
+    return v;
+}
+
+// Reference value and the sum of |terms| (the scale float accumulation error grows with).
+struct Ref {
+    std::vector<double> y, mag;
+};
+
+Ref conv_ref(const std::vector<float>& x, int64_t n, int64_t h, int64_t w, int64_t cin,
+             const std::vector<float>& wt, const float* bias, int64_t cout, int k, int stride,
+             int pad, Epilogue ep, const float* residual) {
+    const int64_t ho = (h + 2 * pad - k) / stride + 1, wo = (w + 2 * pad - k) / stride + 1;
+    Ref r{std::vector<double>(size_t(n * ho * wo * cout)),
+          std::vector<double>(size_t(n * ho * wo * cout))};
+    for (int64_t b = 0; b < n; ++b)
+        for (int64_t oy = 0; oy < ho; ++oy)
+            for (int64_t ox = 0; ox < wo; ++ox)
+                for (int64_t o = 0; o < cout; ++o) {
+                    double s = bias ? bias[o] : 0.0, m = bias ? std::fabs(bias[o]) : 0.0;
+                    for (int ky = 0; ky < k; ++ky)
+                        for (int kx = 0; kx < k; ++kx) {
+                            const int64_t iy = oy * stride - pad + ky, ix = ox * stride - pad + kx;
+                            if (iy < 0 || iy >= h || ix < 0 || ix >= w) continue;
+                            for (int64_t i = 0; i < cin; ++i) {
+                                const double t = double(x[size_t(((b * h + iy) * w + ix) * cin + i)]) *
+                                                 wt[size_t(((o * cin + i) * k + ky) * k + kx)];
+                                s += t;
+                                m += std::fabs(t);
+                            }
+                        }
+                    const size_t at = size_t(((b * ho + oy) * wo + ox) * cout + o);
+                    s = apply(ep, s);
+                    if (residual) s += residual[at], m += std::fabs(residual[at]);
+                    r.y[at] = s;
+                    r.mag[at] = m;
+                }
+    return r;
+}
+
+void require_close(const std::vector<float>& y, const Ref& r, const char* what) {
+    REQUIRE(y.size() == r.y.size());
+    double worst = 0;
+    size_t bad = 0;
+    for (size_t i = 0; i < y.size(); ++i) {
+        // float accumulation over up to a few thousand terms: well inside 1e-5 of sum |terms|
+        const double err = std::fabs(double(y[i]) - r.y[i]), bound = 1e-5 * r.mag[i] + 1e-6;
+        worst = std::max(worst, err / bound);
+        bad += err > bound;
+    }
+    INFO(what << ": " << bad << " of " << y.size() << " outside the bound, worst err/bound "
+              << worst);
+    REQUIRE(bad == 0);
+}
+
+struct ConvCase {
+    int64_t n, h, w, cin, cout;
+    int k, stride, pad;
+    bool bias;
+    Epilogue ep;
+    bool residual;
+};
+
+void run_conv(const ConvCase& c, uint32_t seed) {
+    const auto x = randn(size_t(c.n * c.h * c.w * c.cin), seed);
+    const auto wt = randn(size_t(c.cout * c.cin * c.k * c.k), seed + 1);
+    const auto b = randn(size_t(c.cout), seed + 2);
+    const int64_t ho = conv_out_size(c.h, c.k, c.stride, c.pad);
+    const int64_t wo = conv_out_size(c.w, c.k, c.stride, c.pad);
+    const auto res = randn(size_t(c.n * ho * wo * c.cout), seed + 3);
+    const PackedConv pc =
+        PackedConv::pack(wt.data(), c.bias ? b.data() : nullptr, c.cout, c.cin, c.k, c.k);
+    std::vector<float> y(size_t(c.n * ho * wo * c.cout), NAN);
+    conv2d(x.data(), c.n, c.h, c.w, pc, c.stride, c.pad, y.data(), c.ep,
+           c.residual ? res.data() : nullptr);
+    const Ref r = conv_ref(x, c.n, c.h, c.w, c.cin, wt, c.bias ? b.data() : nullptr, c.cout, c.k,
+                           c.stride, c.pad, c.ep, c.residual ? res.data() : nullptr);
+    INFO("conv " << c.k << "x" << c.k << " s" << c.stride << " p" << c.pad << " [" << c.n << ", "
+                 << c.h << ", " << c.w << ", " << c.cin << "] -> " << c.cout);
+    require_close(y, r, "conv2d");
+}
+
+}  // namespace
+
+TEST_CASE("conv2d 3x3 stride 1 pad 1, odd sizes, bias on/off, epilogues, residual", "[conv]") {
+    uint32_t seed = 10;
+    for (bool bias : {false, true})
+        for (Epilogue ep : {Epilogue::none, Epilogue::relu, Epilogue::gelu, Epilogue::leaky_relu})
+            for (bool residual : {false, true})
+                run_conv({2, 7, 9, 5, 11, 3, 1, 1, bias, ep, residual}, seed++);
+    run_conv({1, 1, 1, 3, 4, 3, 1, 1, true, Epilogue::none, false}, seed++);  // all padding
+    run_conv({1, 5, 3, 33, 17, 3, 1, 1, true, Epilogue::relu, true}, seed++);
+}
+
+TEST_CASE("conv2d 3x3 stride 2 pad 1 with odd sizes", "[conv]") {
+    uint32_t seed = 40;
+    for (int64_t h : {7, 8})
+        for (int64_t w : {9, 6}) run_conv({2, h, w, 7, 13, 3, 2, 1, true, Epilogue::none, false}, seed++);
+    run_conv({1, 3, 5, 9, 5, 3, 2, 1, false, Epilogue::gelu, true}, seed++);
+}
+
+TEST_CASE("conv2d 1x1 (one linear) and 1x1 stride 2 (patch path)", "[conv]") {
+    run_conv({2, 5, 7, 13, 9, 1, 1, 0, true, Epilogue::none, false}, 60);
+    run_conv({1, 3, 3, 1, 1, 1, 1, 0, false, Epilogue::relu, true}, 61);
+    run_conv({1, 5, 7, 13, 9, 1, 2, 0, true, Epilogue::none, true}, 62);
+}
+
+TEST_CASE("conv2d patch embedding (k == stride, no pad, ragged border dropped)", "[conv]") {
+    run_conv({1, 15, 10, 3, 7, 5, 5, 0, true, Epilogue::none, false}, 70);
+    run_conv({2, 28, 14, 3, 19, 14, 14, 0, true, Epilogue::none, false}, 71);
+}
+
+TEST_CASE("conv2d tiles the im2col buffer over output rows", "[conv]") {
+    // 40 columns x 2700 patch values = 108k floats per output row: several tiles.
+    run_conv({1, 45, 40, 300, 7, 3, 1, 1, true, Epilogue::relu, true}, 80);
+}
+
+TEST_CASE("conv2d rejects an input smaller than the kernel", "[conv]") {
+    const auto wt = randn(2 * 3 * 5 * 5, 1);
+    const PackedConv pc = PackedConv::pack(wt.data(), nullptr, 2, 3, 5, 5);
+    std::vector<float> x(3 * 3 * 3), y(16);
+    REQUIRE_THROWS_AS(conv2d(x.data(), 1, 3, 3, pc, 5, 0, y.data()), nemo::Error);
+}
+
+namespace {
+
+void run_conv_transpose(int64_t n, int64_t h, int64_t w, int64_t cin, int64_t cout, int k,
+                        bool with_bias, uint32_t seed) {
+    const auto x = randn(size_t(n * h * w * cin), seed);
+    const auto wt = randn(size_t(cin * cout * k * k), seed + 1);
+    const auto b = randn(size_t(cout), seed + 2);
+    const PackedConvTranspose pc =
+        PackedConvTranspose::pack(wt.data(), with_bias ? b.data() : nullptr, cin, cout, k);
+    const int64_t H = h * k, W = w * k;
+    std::vector<float> y(size_t(n * H * W * cout), NAN);
+    conv_transpose(x.data(), n, h, w, pc, y.data());
+    Ref r{std::vector<double>(y.size()), std::vector<double>(y.size())};
+    for (int64_t bi = 0; bi < n; ++bi)
+        for (int64_t oy = 0; oy < H; ++oy)
+            for (int64_t ox = 0; ox < W; ++ox)
+                for (int64_t o = 0; o < cout; ++o) {
+                    const int64_t iy = oy / k, ix = ox / k, ky = oy % k, kx = ox % k;
+                    double s = with_bias ? b[size_t(o)] : 0.0, m = std::fabs(s);
+                    for (int64_t i = 0; i < cin; ++i) {
+                        const double t = double(x[size_t(((bi * h + iy) * w + ix) * cin + i)]) *
+                                         wt[size_t(((i * cout + o) * k + ky) * k + kx)];
+                        s += t;
+                        m += std::fabs(t);
+                    }
+                    const size_t at = size_t(((bi * H + oy) * W + ox) * cout + o);
+                    r.y[at] = s;
+                    r.mag[at] = m;
+                }
+    INFO("conv_transpose k" << k << " [" << n << ", " << h << ", " << w << ", " << cin << "] -> "
+                            << cout << (with_bias ? " bias" : ""));
+    require_close(y, r, "conv_transpose");
+}
+
+}  // namespace
+
+TEST_CASE("conv_transpose k == stride 2 and 4, odd sizes, bias on/off", "[conv]") {
+    uint32_t seed = 100;
+    for (int k : {2, 4})
+        for (bool bias : {false, true}) run_conv_transpose(2, 3, 5, 7, 9, k, bias, seed++);
+    run_conv_transpose(1, 1, 1, 1, 1, 2, true, seed++);
+}
+
+TEST_CASE("conv_transpose tiles its product buffer over input rows", "[conv]") {
+    // 50 pixels x 16 x 200 outputs = 160k floats per input row: several tiles.
+    run_conv_transpose(1, 30, 50, 5, 200, 4, true, 120);
+}
+
+TEST_CASE("fold_batchnorm: conv of folded weights == batchnorm(conv)", "[conv]") {
+    const int64_t n = 1, h = 5, w = 6, cin = 4, cout = 7;
+    const int k = 3;
+    const auto x = randn(size_t(n * h * w * cin), 200);
+    auto wt = randn(size_t(cout * cin * k * k), 201);
+    auto b = randn(size_t(cout), 202);
+    const auto gamma = randn(size_t(cout), 203), beta = randn(size_t(cout), 204),
+               mean = randn(size_t(cout), 205);
+    std::vector<float> var = randn(size_t(cout), 206);
+    for (auto& v : var) v = 0.1f + v * v;
+    const float eps = 1e-5f;
+    const Ref plain = conv_ref(x, n, h, w, cin, wt, b.data(), cout, k, 1, 1, Epilogue::none, nullptr);
+    fold_batchnorm(wt.data(), b.data(), cout, cin * k * k, gamma.data(), beta.data(), mean.data(),
+                   var.data(), eps);
+    const PackedConv pc = PackedConv::pack(wt.data(), b.data(), cout, cin, k, k);
+    std::vector<float> y(plain.y.size());
+    conv2d(x.data(), n, h, w, pc, 1, 1, y.data());
+    Ref bn = plain;
+    for (size_t i = 0; i < y.size(); ++i) {
+        const size_t o = i % size_t(cout);
+        const double s = gamma[o] / std::sqrt(double(var[o]) + eps);
+        bn.y[i] = (plain.y[i] - mean[o]) * s + beta[o];
+        bn.mag[i] = (plain.mag[i] + std::fabs(mean[o])) * std::fabs(s) + std::fabs(beta[o]);
+    }
+    require_close(y, bn, "fold_batchnorm");
+}

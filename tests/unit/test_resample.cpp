@@ -1,0 +1,212 @@
+// Resampling against direct (non-separable) double-precision formulas on random odd sizes,
+// and against torch 1.13 outputs stored in tests/unit/data/resample_cases.json (made by
+// tests/unit/data/make_resample_cases.py).
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <functional>
+#include <random>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "kernels/resample.hpp"
+
+using namespace nemo::kernels;
+
+namespace {
+
+std::vector<float> randn(size_t n, uint32_t seed) {
+    std::mt19937 rng(seed);
+    std::normal_distribution<float> d;
+    std::vector<float> v(n);
+    for (auto& x : v) x = d(rng);
+    return v;
+}
+
+// Per-axis weights: w[o][i] for output o and input i (dense, double).
+using Weights = std::vector<std::vector<double>>;
+
+Weights linear_align_corners(int64_t in, int64_t out) {
+    Weights m(size_t(out), std::vector<double>(size_t(in), 0.0));
+    for (int64_t o = 0; o < out; ++o) {
+        const double s = out > 1 ? double(o) * double(in - 1) / double(out - 1) : 0.0;
+        const int64_t i0 = std::min<int64_t>(int64_t(s), in - 1), i1 = std::min(i0 + 1, in - 1);
+        m[size_t(o)][size_t(i0)] += 1.0 - (s - double(i0));
+        m[size_t(o)][size_t(i1)] += s - double(i0);
+    }
+    return m;
+}
+
+double cubic(double x, double a) {
+    x = std::fabs(x);
+    if (x < 1) return ((a + 2) * x - (a + 3)) * x * x + 1;
+    if (x < 2) return a * (((x - 5) * x + 8) * x - 4);
+    return 0;
+}
+
+Weights cubic_scale(int64_t in, int64_t out, double scale) {
+    Weights m(size_t(out), std::vector<double>(size_t(in), 0.0));
+    for (int64_t o = 0; o < out; ++o) {
+        const double s = (double(o) + 0.5) / scale - 0.5, f = std::floor(s);
+        for (int j = -1; j <= 2; ++j) {
+            const int64_t i = std::clamp<int64_t>(int64_t(f) + j, 0, in - 1);
+            m[size_t(o)][size_t(i)] += cubic(s - (f + j), -0.75);
+        }
+    }
+    return m;
+}
+
+Weights cubic_antialias(int64_t in, int64_t out) {
+    Weights m(size_t(out), std::vector<double>(size_t(in), 0.0));
+    const double scale = double(in) / double(out), stretch = std::max(scale, 1.0);
+    for (int64_t o = 0; o < out; ++o) {
+        const double center = (double(o) + 0.5) * scale;  // in input pixel units
+        double total = 0;
+        for (int64_t i = 0; i < in; ++i) {
+            const double w = cubic((double(i) + 0.5 - center) / stretch, -0.5);
+            m[size_t(o)][size_t(i)] = w;
+            total += w;
+        }
+        for (auto& w : m[size_t(o)]) w /= total;
+    }
+    return m;
+}
+
+// y[oy, ox, c] = sum_iy sum_ix wh[oy][iy] ww[ox][ix] x[iy, ix, c], in double.
+std::vector<double> apply2d(const std::vector<float>& x, int64_t h, int64_t w, int64_t c,
+                            const Weights& wh, const Weights& ww) {
+    const int64_t oh = int64_t(wh.size()), ow = int64_t(ww.size());
+    std::vector<double> y(size_t(oh * ow * c), 0.0);
+    for (int64_t oy = 0; oy < oh; ++oy)
+        for (int64_t ox = 0; ox < ow; ++ox)
+            for (int64_t iy = 0; iy < h; ++iy)
+                for (int64_t ix = 0; ix < w; ++ix) {
+                    const double k = wh[size_t(oy)][size_t(iy)] * ww[size_t(ox)][size_t(ix)];
+                    if (k == 0) continue;
+                    for (int64_t ch = 0; ch < c; ++ch)
+                        y[size_t((oy * ow + ox) * c + ch)] += k * x[size_t((iy * w + ix) * c + ch)];
+                }
+    return y;
+}
+
+template <class Ref>
+void require_close(const std::vector<float>& y, const Ref& ref, double tol, const std::string& what) {
+    REQUIRE(y.size() == ref.size());
+    double worst = 0;
+    for (size_t i = 0; i < y.size(); ++i)
+        worst = std::max(worst, std::fabs(double(y[i]) - double(ref[i])) /
+                                    std::max(1.0, std::fabs(double(ref[i]))));
+    INFO(what << ": worst relative error " << worst << ", bound " << tol);
+    REQUIRE(worst <= tol);
+}
+
+struct Size {
+    int64_t h, w, c;
+};
+const Size kSizes[] = {{1, 1, 1}, {5, 7, 3}, {9, 4, 17}, {13, 11, 2}};
+
+}  // namespace
+
+TEST_CASE("upsample_bilinear2x_align_corners matches double precision", "[resample]") {
+    uint32_t seed = 1;
+    for (const Size& s : kSizes) {
+        const auto x = randn(size_t(s.h * s.w * s.c), seed++);
+        std::vector<float> y(size_t(4 * s.h * s.w * s.c), NAN);
+        upsample_bilinear2x_align_corners(x.data(), s.h, s.w, s.c, y.data());
+        const auto ref = apply2d(x, s.h, s.w, s.c, linear_align_corners(s.h, 2 * s.h),
+                                 linear_align_corners(s.w, 2 * s.w));
+        // float source coordinates (as torch) vs exact ones: a few ulps of the coordinate
+        require_close(y, ref, 5e-6, "bilinear");
+    }
+}
+
+TEST_CASE("resize_bicubic_scale matches double precision", "[resample]") {
+    uint32_t seed = 10;
+    for (const Size& s : kSizes)
+        for (double scale : {0.37, 1.0, 2.3, (4 + 0.1) / 37.0 * 9}) {
+            const auto x = randn(size_t(s.h * s.w * s.c), seed++);
+            const int64_t oh = std::max<int64_t>(1, int64_t(std::floor(double(s.h) * scale)));
+            const int64_t ow = std::max<int64_t>(1, int64_t(std::floor(double(s.w) * scale * 1.3)));
+            std::vector<float> y(size_t(oh * ow * s.c), NAN);
+            resize_bicubic_scale(x.data(), s.h, s.w, s.c, scale, scale * 1.3, oh, ow, y.data());
+            const auto ref = apply2d(x, s.h, s.w, s.c, cubic_scale(s.h, oh, scale),
+                                     cubic_scale(s.w, ow, scale * 1.3));
+            require_close(y, ref, 1e-5, "bicubic scale " + std::to_string(scale));
+        }
+}
+
+TEST_CASE("resize_bicubic_antialias matches double precision (down and up)", "[resample]") {
+    uint32_t seed = 50;
+    for (const Size& s : {Size{45, 37, 3}, Size{7, 9, 2}, Size{16, 3, 1}})
+        for (double f : {0.33, 0.62, 1.0, 1.7}) {
+            const auto x = randn(size_t(s.h * s.w * s.c), seed++);
+            const int64_t oh = std::max<int64_t>(1, int64_t(double(s.h) * f));
+            const int64_t ow = std::max<int64_t>(1, int64_t(double(s.w) * f * 0.9));
+            std::vector<float> y(size_t(oh * ow * s.c), NAN);
+            resize_bicubic_antialias(x.data(), s.h, s.w, s.c, oh, ow, y.data());
+            const auto ref = apply2d(x, s.h, s.w, s.c, cubic_antialias(s.h, oh),
+                                     cubic_antialias(s.w, ow));
+            require_close(y, ref, 3e-5, "bicubic antialias");
+        }
+}
+
+TEST_CASE("resize_nearest picks floor(dst * in / out)", "[resample]") {
+    uint32_t seed = 90;
+    for (const Size& s : kSizes)
+        for (auto [oh, ow] : {std::pair<int64_t, int64_t>{3, 5}, {2 * s.h, 2 * s.w}, {s.h, 17}}) {
+            const auto x = randn(size_t(s.h * s.w * s.c), seed++);
+            std::vector<float> y(size_t(oh * ow * s.c), NAN);
+            resize_nearest(x.data(), s.h, s.w, s.c, oh, ow, y.data());
+            for (int64_t oy = 0; oy < oh; ++oy)
+                for (int64_t ox = 0; ox < ow; ++ox) {
+                    // torch computes the ratio in float; an exact-integer product can land
+                    // one below, so use the float ratio (the behaviour torch defines).
+                    const int64_t iy = std::min<int64_t>(
+                        s.h - 1, int64_t(std::floor(double(oy) * double(float(s.h) / float(oh)))));
+                    const int64_t ix = std::min<int64_t>(
+                        s.w - 1, int64_t(std::floor(double(ox) * double(float(s.w) / float(ow)))));
+                    for (int64_t ch = 0; ch < s.c; ++ch)
+                        REQUIRE(y[size_t((oy * ow + ox) * s.c + ch)] ==
+                                x[size_t((iy * s.w + ix) * s.c + ch)]);
+                }
+        }
+}
+
+TEST_CASE("resampling matches torch 1.13 on stored cases", "[resample]") {
+    std::ifstream f(std::string(NEMO_TESTS_DIR) + "/unit/data/resample_cases.json");
+    REQUIRE(f.good());
+    const auto j = nlohmann::json::parse(f);
+    int n = 0;
+    for (const auto& c : j.at("cases")) {
+        const std::string kind = c.at("kind");
+        const int64_t h = c.at("h"), w = c.at("w"), ch = c.at("c"), oh = c.at("out_h"),
+                      ow = c.at("out_w");
+        const auto x = c.at("x").get<std::vector<float>>();
+        const auto ref = c.at("y").get<std::vector<float>>();
+        std::vector<float> y(size_t(oh * ow * ch), NAN);
+        if (kind == "bilinear2x") {
+            REQUIRE((oh == 2 * h && ow == 2 * w));
+            upsample_bilinear2x_align_corners(x.data(), h, w, ch, y.data());
+        } else if (kind == "bicubic_scale") {
+            resize_bicubic_scale(x.data(), h, w, ch, c.at("scale_h"), c.at("scale_w"), oh, ow,
+                                 y.data());
+        } else if (kind == "bicubic_antialias") {
+            resize_bicubic_antialias(x.data(), h, w, ch, oh, ow, y.data());
+        } else {
+            REQUIRE(kind == "nearest");
+            resize_nearest(x.data(), h, w, ch, oh, ow, y.data());
+        }
+        // Same formulas and summation order as torch; what remains is float rounding of the
+        // source coordinates, which the cubic amplifies (torch's own float32 bicubic result
+        // is 4e-6 away from its float64 one on these inputs).
+        const double tol = kind == "nearest" ? 0.0 : kind == "bicubic_scale" ? 1e-5 : 2e-6;
+        require_close(y, ref, tol,
+                      kind + " " + std::to_string(h) + "x" + std::to_string(w) + " -> " +
+                          std::to_string(oh) + "x" + std::to_string(ow));
+        ++n;
+    }
+    REQUIRE(n == 17);
+}
