@@ -265,6 +265,156 @@ double UpsampleConv3x3::flops(int64_t n, int64_t h, int64_t w) const {
     return double(n) * (gemm + interp);
 }
 
+Winograd3x3 Winograd3x3::pack(const float* w_oihw, const float* bias, int64_t cout,
+                              int64_t cin) {
+    NEMO_CHECK(cout > 0 && cin > 0, "Winograd3x3::pack: bad shape [", cout, ", ", cin,
+               ", 3, 3]");
+    Winograd3x3 wg;
+    wg.cin_ = cin;
+    wg.cout_ = cout;
+    // U = G g G^T, G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1], in double.
+    static const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
+    std::vector<std::vector<float>> u(16, std::vector<float>(size_t(cout * cin)));
+    for (int64_t o = 0; o < cout; ++o)
+        for (int64_t i = 0; i < cin; ++i) {
+            const float* g = w_oihw + (o * cin + i) * 9;
+            double gg[4][3];  // G g
+            for (int a = 0; a < 4; ++a)
+                for (int c = 0; c < 3; ++c)
+                    gg[a][c] = G[a][0] * g[c] + G[a][1] * g[3 + c] + G[a][2] * g[6 + c];
+            for (int a = 0; a < 4; ++a)
+                for (int b = 0; b < 4; ++b)
+                    u[size_t(a * 4 + b)][size_t(o * cin + i)] =
+                        float(gg[a][0] * G[b][0] + gg[a][1] * G[b][1] + gg[a][2] * G[b][2]);
+        }
+    for (int k = 0; k < 16; ++k)
+        wg.weights_.push_back(PackedWeights::pack(u[size_t(k)].data(), cout, cin));
+    wg.bias_.assign(size_t(cout), 0.0f);
+    if (bias) std::copy(bias, bias + cout, wg.bias_.begin());
+    return wg;
+}
+
+void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float* y,
+                          Epilogue ep, bool relu_input, const float* residual) const {
+    NEMO_CHECK(cout_ > 0, "Winograd3x3: weights not packed");
+    NEMO_CHECK(n > 0 && h > 0 && w > 0, "Winograd3x3: empty input [", n, ", ", h, ", ", w, ", ",
+               cin_, "]");
+    NEMO_CHECK(ep == Epilogue::none || ep == Epilogue::relu,
+               "Winograd3x3: only none or relu epilogues");
+    const int64_t cin = cin_, cout = cout_;
+    const int64_t th = (h + 1) / 2, tw = (w + 1) / 2, tiles = n * th * tw;
+    // Tiles per pass so the transformed tiles fit a bounded scratch.
+    const int64_t chunk = std::clamp<int64_t>((int64_t(1) << 22) / (16 * (cin + cout)), 1, tiles);
+    float* v = scratch(16 * chunk * (cin + cout));
+    float* m = v + 16 * chunk * cin;
+    for (int64_t t0 = 0; t0 < tiles; t0 += chunk) {
+        const int64_t nt = std::min(chunk, tiles - t0);
+        // V = B^T d B, B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1]; v[k, tile, ci].
+#pragma omp parallel
+        {
+            std::vector<float> d(size_t(16 * cin)), t(size_t(16 * cin));
+#pragma omp for schedule(static)
+            for (int64_t q = 0; q < nt; ++q) {
+                const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
+                const int64_t y0 = 2 * (r / tw) - 1, x0 = 2 * (r % tw) - 1;
+                const float* img = x + b * h * w * cin;
+                for (int a = 0; a < 4; ++a)
+                    for (int c = 0; c < 4; ++c) {
+                        float* dst = d.data() + (a * 4 + c) * cin;
+                        const int64_t iy = y0 + a, ix = x0 + c;
+                        if (iy < 0 || iy >= h || ix < 0 || ix >= w) {
+                            std::fill(dst, dst + cin, 0.0f);
+                        } else {
+                            const float* src = img + (iy * w + ix) * cin;
+                            if (relu_input)
+                                for (int64_t i = 0; i < cin; ++i) dst[i] = std::max(src[i], 0.0f);
+                            else
+                                std::memcpy(dst, src, size_t(cin) * sizeof(float));
+                        }
+                    }
+                auto at = [cin](std::vector<float>& buf, int a, int c) {
+                    return buf.data() + (a * 4 + c) * cin;
+                };
+                for (int c = 0; c < 4; ++c) {  // rows: t = B^T d
+                    const float *d0 = at(d, 0, c), *d1 = at(d, 1, c), *d2 = at(d, 2, c),
+                                *d3 = at(d, 3, c);
+                    float *s0 = at(t, 0, c), *s1 = at(t, 1, c), *s2 = at(t, 2, c),
+                          *s3 = at(t, 3, c);
+                    for (int64_t i = 0; i < cin; ++i) {
+                        s0[i] = d0[i] - d2[i];
+                        s1[i] = d1[i] + d2[i];
+                        s2[i] = d2[i] - d1[i];
+                        s3[i] = d1[i] - d3[i];
+                    }
+                }
+                for (int a = 0; a < 4; ++a) {  // columns: V = t B
+                    const float *s0 = at(t, a, 0), *s1 = at(t, a, 1), *s2 = at(t, a, 2),
+                                *s3 = at(t, a, 3);
+                    float* o0 = v + ((a * 4 + 0) * chunk + q) * cin;
+                    float* o1 = v + ((a * 4 + 1) * chunk + q) * cin;
+                    float* o2 = v + ((a * 4 + 2) * chunk + q) * cin;
+                    float* o3 = v + ((a * 4 + 3) * chunk + q) * cin;
+                    for (int64_t i = 0; i < cin; ++i) {
+                        o0[i] = s0[i] - s2[i];
+                        o1[i] = s1[i] + s2[i];
+                        o2[i] = s2[i] - s1[i];
+                        o3[i] = s1[i] - s3[i];
+                    }
+                }
+            }
+        }
+        for (int k = 0; k < 16; ++k)
+            linear(v + k * chunk * cin, nt, cin, weights_[size_t(k)], nullptr,
+                   m + k * chunk * cout, cout);
+        // Y = A^T M A, A^T = [1 1 1 0; 0 1 -1 -1], then bias, epilogue, residual.
+#pragma omp parallel
+        {
+            std::vector<float> rows(size_t(8 * cout));  // A^T M: [2][4][cout]
+#pragma omp for schedule(static)
+            for (int64_t q = 0; q < nt; ++q) {
+                const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
+                const int64_t oy = 2 * (r / tw), ox = 2 * (r % tw);
+                auto mk = [&](int a, int c) { return m + ((a * 4 + c) * chunk + q) * cout; };
+                for (int c = 0; c < 4; ++c) {
+                    const float *m0 = mk(0, c), *m1 = mk(1, c), *m2 = mk(2, c), *m3 = mk(3, c);
+                    float* r0 = rows.data() + c * cout;
+                    float* r1 = rows.data() + (4 + c) * cout;
+                    for (int64_t o = 0; o < cout; ++o) {
+                        r0[o] = m0[o] + m1[o] + m2[o];
+                        r1[o] = m1[o] - m2[o] - m3[o];
+                    }
+                }
+                for (int a = 0; a < 2; ++a) {
+                    if (oy + a >= h) continue;
+                    const float* s = rows.data() + a * 4 * cout;
+                    for (int c = 0; c < 2; ++c) {
+                        if (ox + c >= w) continue;
+                        const int64_t pix = (b * h + oy + a) * w + ox + c;
+                        float* dst = y + pix * cout;
+                        const float* res = residual ? residual + pix * cout : nullptr;
+                        for (int64_t o = 0; o < cout; ++o) {
+                            const float* s0 = s + o;
+                            float val = c == 0 ? s0[0] + s0[cout] + s0[2 * cout]
+                                               : s0[cout] - s0[2 * cout] - s0[3 * cout];
+                            val += bias_[size_t(o)];
+                            if (ep == Epilogue::relu) val = std::max(val, 0.0f);
+                            dst[o] = res ? val + res[o] : val;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+double Winograd3x3::flops(int64_t n, int64_t h, int64_t w) const {
+    const double tiles = double(n * ((h + 1) / 2) * ((w + 1) / 2));
+    // 16 GEMMs; input transform 32 adds per tile and channel, output 24 per tile and
+    // output channel, plus bias and residual per output.
+    return tiles * (32.0 * double(cout_ * cin_) + 32.0 * double(cin_) + 24.0 * double(cout_)) +
+           2.0 * double(n * h * w * cout_);
+}
+
 void conv1x1_upsample2x(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& conv,
                         float* tmp, float* y) {
     NEMO_CHECK(conv.kh() == 1 && conv.kw() == 1, "conv1x1_upsample2x: kernel ", conv.kh(), "x",

@@ -78,6 +78,31 @@ private:
     int64_t cin_ = 0, cout_ = 0;
 };
 
+// Conv2d 3x3, stride 1, zero padding 1 by Winograd F(2x2, 3x3): per 2 x 2 output tile,
+// 16 products of transformed 4 x 4 input tiles with transformed weights (16 GEMMs over
+// all tiles) replace 36, 2.25x fewer multiply-adds; exact in real arithmetic, and with
+// the interpolation points 0, +-1 its float error stays at the direct conv's level.
+// y = ep(conv(relu_input ? relu(x) : x) + bias) + residual (the DPT residual unit's
+// pattern); residual [n, h, w, cout] or null.
+class Winograd3x3 {
+public:
+    Winograd3x3() = default;
+    // w_oihw [cout, cin, 3, 3], bias [cout] or null (torch layout).
+    static Winograd3x3 pack(const float* w_oihw, const float* bias, int64_t cout, int64_t cin);
+    int64_t cin() const { return cin_; }
+    int64_t cout() const { return cout_; }
+    // x [n, h, w, cin] -> y [n, h, w, cout]; ep is none or relu; y must not alias x.
+    void forward(const float* x, int64_t n, int64_t h, int64_t w, float* y,
+                 Epilogue ep = Epilogue::none, bool relu_input = false,
+                 const float* residual = nullptr) const;
+    double flops(int64_t n, int64_t h, int64_t w) const;
+
+private:
+    std::vector<PackedWeights> weights_;  // 16 transformed kernels [cout, cin]
+    std::vector<float> bias_;             // [cout], zeros if none
+    int64_t cin_ = 0, cout_ = 0;
+};
+
 // y = conv1x1(upsample_bilinear2x_align_corners(x)), computed as the upsample of the
 // 1x1 conv: bilinear weights sum to one, so the two commute exactly (bias included)
 // and the conv runs at a quarter of the pixels. x [n, h, w, cin] -> y [n, 2h, 2w, cout];

@@ -11,7 +11,6 @@
 #include <limits>
 
 #include "core/error.hpp"
-#include "kernels/activations.hpp"
 #include "kernels/resample.hpp"
 
 namespace nemo::nets {
@@ -29,6 +28,13 @@ PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, 
     const Tensor w = l.take(name + ".weight", {cout, cin, k, k});
     const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
     return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k);
+}
+
+kernels::Winograd3x3 take_winograd(weights::Loader& l, const std::string& name, int64_t cout,
+                                   int64_t cin, bool bias) {
+    const Tensor w = l.take(name + ".weight", {cout, cin, 3, 3});
+    const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
+    return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1));
 }
 
 // Output width of a conv weight [cout, cin, k, k] in the file, or 1 if it is missing or
@@ -64,12 +70,6 @@ double conv_flops(const PackedConv& c, int64_t n, int64_t h, int64_t w, int stri
     const int64_t ho = kernels::conv_out_size(h, c.kh(), stride, pad);
     const int64_t wo = kernels::conv_out_size(w, c.kw(), stride, pad);
     return 2.0 * double(n * ho * wo) * double(c.cout()) * double(c.cin() * c.kh() * c.kw());
-}
-
-Tensor relu_copy(const Tensor& x) {
-    Tensor y = Tensor::empty(x.shape_span());
-    kernels::relu(x.data(), y.data(), x.numel());
-    return y;
 }
 
 Tensor add(const Tensor& a, const Tensor& b) {
@@ -219,8 +219,8 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         rn_w[size_t(k)] =
             l.take(p + "scratch.layer" + std::to_string(k + 1) + "_rn.weight", {f, d, 3, 3});
         if (k >= 2)  // layer1_rn / layer2_rn are folded into fused_up_ below
-            h.layer_rn_[size_t(k)] =
-                PackedConv::pack(rn_w[size_t(k)].data(), nullptr, f, d, 3, 3);
+            h.layer_rn_[size_t(k - 2)] =
+                kernels::Winograd3x3::pack(rn_w[size_t(k)].data(), nullptr, f, d);
     }
     for (int k = 0; k < 2; ++k) {
         const int s = strides[k];
@@ -237,11 +237,11 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         Fusion& fu = h.refinenet_[size_t(k)];
         fu.has_unit1 = k != 3;  // refinenet4 has no resConfUnit1
         if (fu.has_unit1) {
-            fu.unit1.conv1 = take_conv(l, rn + "resConfUnit1.conv1", f, f, 3, true);
-            fu.unit1.conv2 = take_conv(l, rn + "resConfUnit1.conv2", f, f, 3, true);
+            fu.unit1.conv1 = take_winograd(l, rn + "resConfUnit1.conv1", f, f, true);
+            fu.unit1.conv2 = take_winograd(l, rn + "resConfUnit1.conv2", f, f, true);
         }
-        fu.unit2.conv1 = take_conv(l, rn + "resConfUnit2.conv1", f, f, 3, true);
-        fu.unit2.conv2 = take_conv(l, rn + "resConfUnit2.conv2", f, f, 3, true);
+        fu.unit2.conv1 = take_winograd(l, rn + "resConfUnit2.conv1", f, f, true);
+        fu.unit2.conv2 = take_winograd(l, rn + "resConfUnit2.conv2", f, f, true);
         fu.out_conv = take_conv(l, rn + "out_conv", f, f, 1, true);
     }
     {
@@ -295,10 +295,21 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
     const int64_t chunk = std::clamp<int64_t>(kChunkFloats / big, 1, batch);
     Tensor raw = Tensor::empty({batch, s, s, c});
 
+    // y = ep(conv3x3(relu_in ? relu(x) : x) + bias) + residual.
+    auto wconv = [](const kernels::Winograd3x3& c, const Tensor& x, Epilogue ep, bool relu_in,
+                    const Tensor* residual) {
+        const int64_t n = x.size(0), h = x.size(1), w = x.size(2);
+        NEMO_CHECK(x.size(3) == c.cin(), "DPT conv3x3: input ", x.shape_str(), " has ",
+                   x.size(3), " channels, the weights expect ", c.cin());
+        Tensor y = Tensor::empty({n, h, w, c.cout()});
+        c.forward(x.data(), n, h, w, y.data(), ep, relu_in,
+                  residual ? residual->data() : nullptr);
+        return y;
+    };
     // u(x) = conv2(relu(conv1(relu(x)))) + residual (residual = x unless given).
-    auto unit = [](const ResidualUnit& u, const Tensor& x, const Tensor& residual) {
-        const Tensor t = conv(relu_copy(x), u.conv1, 1, 1, Epilogue::relu);
-        return conv(t, u.conv2, 1, 1, Epilogue::none, &residual);
+    auto unit = [&](const ResidualUnit& u, const Tensor& x, const Tensor& residual) {
+        const Tensor t = wconv(u.conv1, x, Epilogue::relu, true, nullptr);
+        return wconv(u.conv2, t, Epilogue::none, false, &residual);
     };
     // refinenet: out_conv(up2(r)) with r = u2(p + u1(s)); fusion_r gives r.
     auto fusion_r = [&](const Fusion& fu, const Tensor* prev, const Tensor& skip) {
@@ -336,9 +347,9 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
             }
         }
         act[2] = conv(x[2], prescale_[2].proj, 1, 0);
-        rn[2] = conv(act[2], layer_rn_[2], 1, 1);
+        rn[2] = wconv(layer_rn_[0], act[2], Epilogue::none, false, nullptr);
         act[3] = conv(conv(x[3], prescale_[3].proj, 1, 0), prescale_[3].down, 2, 1);
-        rn[3] = conv(act[3], layer_rn_[3], 1, 1);
+        rn[3] = wconv(layer_rn_[1], act[3], Epilogue::none, false, nullptr);
 
         std::array<Tensor, 4> path;
         path[3] = out_up(refinenet_[3], fusion_r(refinenet_[3], nullptr, rn[3]));
@@ -390,10 +401,10 @@ double DptHead::flops(int64_t batch, int64_t g) const {
     double total = 0;
     for (size_t k = 0; k < 2; ++k)
         total += conv_flops(prescale_[k].proj, n, g, g, 1, 0) + fused_up_[k].flops(n, g, g);
-    total += conv_flops(prescale_[2].proj, n, g, g, 1, 0) + conv_flops(layer_rn_[2], n, g, g, 1, 1);
+    total += conv_flops(prescale_[2].proj, n, g, g, 1, 0) + layer_rn_[0].flops(n, g, g);
     total += conv_flops(prescale_[3].proj, n, g, g, 1, 0) +
              conv_flops(prescale_[3].down, n, g, g, 2, 1) +
-             conv_flops(layer_rn_[3], n, g2, g2, 1, 1);
+             layer_rn_[1].flops(n, g2, g2);
     // refinenetK runs at side g2 * 2^(3-K) (refinenet4 at g2) and doubles it.
     const double f = double(features_);
     for (int k = 3; k >= 0; --k) {
@@ -401,8 +412,8 @@ double DptHead::flops(int64_t batch, int64_t g) const {
         const int64_t side = g2 << (3 - k);
         const double px = double(n * side * side);
         const int units = fu.has_unit1 ? 2 : 1;
-        total += units * (conv_flops(fu.unit2.conv1, n, side, side, 1, 1) +
-                          conv_flops(fu.unit2.conv2, n, side, side, 1, 1) + 2 * px * f);
+        total += units * (fu.unit2.conv1.flops(n, side, side) + px * f +  // relu of the input
+                          fu.unit2.conv2.flops(n, side, side));
         if (fu.has_unit1) total += px * f;  // p + s
         if (k == 0) continue;               // refinenet1's out_conv + upsample: in head0_
         total += conv_flops(fu.out_conv, n, side, side, 1, 0) + 4 * px * f * 6;  // 3 lerps

@@ -63,7 +63,7 @@ public:
 
 private:
     struct ResidualUnit {
-        kernels::PackedConv conv1, conv2;  // 3x3, bias
+        kernels::Winograd3x3 conv1, conv2;  // 3x3, bias
     };
     struct Fusion {
         bool has_unit1 = false;  // refinenet4 has no resConfUnit1
@@ -77,7 +77,8 @@ private:
         kernels::PackedConv down;         // act_4: conv3x3 s2 p1
     };
     std::array<Prescale, 4> prescale_;
-    std::array<kernels::PackedConv, 4> layer_rn_;  // 3x3 p1, no bias; [0], [1] empty (in fused_up_)
+    // scratch.layer3_rn / layer4_rn (3x3 p1, no bias); layer1/2_rn live in fused_up_.
+    std::array<kernels::Winograd3x3, 2> layer_rn_;
     // act_1 / act_2: conv1x1 + ConvTranspose + layerK_rn as one exact operator.
     std::array<kernels::FusedUpConv3x3, 2> fused_up_;
     std::array<Fusion, 4> refinenet_;

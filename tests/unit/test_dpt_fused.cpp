@@ -198,6 +198,47 @@ TEST_CASE("UpsampleConv3x3 equals [conv1x1,] bilinear x2, conv3x3 p1 [, relu]",
     REQUIRE_THROWS_AS(k::UpsampleConv3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
 }
 
+TEST_CASE("Winograd3x3 equals conv3x3 p1 [relu input, relu, residual]", "[kernels][dpt]") {
+    std::mt19937 rng(23);
+    struct Case {
+        int64_t n, h, w, cin, cout;
+        bool bias, relu_in, relu, res;
+    };
+    const Case cases[] = {
+        {1, 3, 5, 7, 5, true, false, false, false}, {2, 4, 4, 5, 9, true, true, true, true},
+        {1, 1, 1, 3, 2, false, false, false, true}, {1, 1, 6, 4, 3, true, true, false, false},
+        {1, 5, 2, 11, 13, false, false, true, true}, {3, 7, 9, 17, 6, true, true, false, true},
+    };
+    for (const Case& c : cases) {
+        INFO("n " << c.n << " h " << c.h << " w " << c.w << " cin " << c.cin << " cout " << c.cout
+                  << " relu_in " << c.relu_in << " relu " << c.relu << " res " << c.res);
+        const auto x = random_floats(size_t(c.n * c.h * c.w * c.cin), rng);
+        const auto wc = random_floats(size_t(c.cout * c.cin * 9), rng);
+        const auto bias = random_floats(size_t(c.cout), rng);
+        const auto res = random_floats(size_t(c.n * c.h * c.w * c.cout), rng);
+        const auto wg = k::Winograd3x3::pack(wc.data(), c.bias ? bias.data() : nullptr, c.cout,
+                                             c.cin);
+        std::vector<float> y(size_t(c.n * c.h * c.w * c.cout), -1e30f);
+        wg.forward(x.data(), c.n, c.h, c.w, y.data(),
+                   c.relu ? k::Epilogue::relu : k::Epilogue::none, c.relu_in,
+                   c.res ? res.data() : nullptr);
+        const int64_t per_in = c.h * c.w * c.cin, per_out = c.h * c.w * c.cout;
+        for (int64_t b = 0; b < c.n; ++b) {
+            Vec xb(x.begin() + b * per_in, x.begin() + (b + 1) * per_in);
+            if (c.relu_in)
+                for (double& v : xb) v = std::max(v, 0.0);
+            Vec want = conv_ref(xb, c.h, c.w, c.cin, wc, c.bias ? bias.data() : nullptr, c.cout, 3);
+            for (size_t i = 0; i < want.size(); ++i) {
+                if (c.relu) want[i] = std::max(want[i], 0.0);
+                if (c.res) want[i] += res[size_t(b * per_out) + i];
+            }
+            CHECK(rel_l2(y.data() + b * per_out, want) < 1e-6);
+        }
+    }
+    float x = 0, y = 0;
+    REQUIRE_THROWS_AS(k::Winograd3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
+}
+
 TEST_CASE("conv1x1_upsample2x equals upsample then conv1x1", "[kernels][dpt]") {
     std::mt19937 rng(11);
     struct Case {
