@@ -7,7 +7,7 @@ plain background), scene.png (the object among distractors on a textured
 background) and scene.json (intrinsics, ground-truth object-to-camera pose, box).
 Deterministic: the same files every run.
 
-usage: make_demo_images.py OUT_DIR
+usage: make_demo_images.py OUT_DIR   (the committed set: weights/default/demo)
 """
 import json
 import math
