@@ -24,9 +24,9 @@
 #include <array>
 #include <vector>
 
-namespace nemo::geometry {
+#include "geometry/pose.hpp"
 
-using Pose4 = std::array<double, 16>;  // row-major 4x4 rigid transform
+namespace nemo::geometry {
 
 struct AlignParams {
     int k = 5;                          // paper

@@ -28,9 +28,9 @@ CropMapping crop_mapping(const Box& box, int S, const Intrinsics& K) {
     return m;
 }
 
-std::array<double, 16> invert_rigid(const std::array<double, 16>& T) {
+Pose4 invert_rigid(const Pose4& T) {
     // [R t; 0 1]^-1 = [R^T, -R^T t; 0 1]
-    std::array<double, 16> inv{};
+    Pose4 inv{};
     for (int i = 0; i < 3; ++i) {
         for (int j = 0; j < 3; ++j) inv[i * 4 + j] = T[j * 4 + i];
         inv[i * 4 + 3] = -(T[0 * 4 + i] * T[3] + T[1 * 4 + i] * T[7] + T[2 * 4 + i] * T[11]);
@@ -128,7 +128,7 @@ PoseResult estimate_pose(const Tensor& pts3d, const Tensor& conf, const Box& box
 
     cv::Matx33d R;
     cv::Rodrigues(rvec, R);
-    std::array<double, 16> T{};
+    Pose4 T{};
     for (int i = 0; i < 3; ++i) {
         for (int j = 0; j < 3; ++j) T[i * 4 + j] = R(i, j);
         T[i * 4 + 3] = tvec.at<double>(i);

@@ -15,6 +15,8 @@
 
 namespace nemo::geometry {
 
+using Pose4 = std::array<double, 16>;  // row-major 4x4 rigid transform
+
 // Pinhole intrinsics in pixels (no skew, no distortion).
 struct Intrinsics {
     double fx = 0, fy = 0, cx = 0, cy = 0;
@@ -51,7 +53,7 @@ struct PoseParams {
 struct PoseResult {
     bool ok = false;
     // Object-to-camera transform, row-major 4x4; identity unless ok.
-    std::array<double, 16> T{1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+    Pose4 T{1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
     double inlier_ratio = 0;  // inliers / valid_points (0 if RANSAC did not run or failed)
     int valid_points = 0;     // pixels with conf > threshold
     int inliers = 0;
@@ -79,7 +81,7 @@ CropMapping crop_mapping(const Box& box, int S, const Intrinsics& K);
 PoseResult estimate_pose(const Tensor& pts3d, const Tensor& conf, const Box& box,
                          const Intrinsics& K, const PoseParams& params = {});
 
-// Row-major 4x4 helpers shared by reconstruction and alignment.
-std::array<double, 16> invert_rigid(const std::array<double, 16>& T);
+// Inverse of a rigid transform [R t; 0 1].
+Pose4 invert_rigid(const Pose4& T);
 
 }  // namespace nemo::geometry

@@ -30,7 +30,7 @@ struct ReconstructView {
 
 struct ViewPose {
     PoseResult pose;                     // object-to-camera (see pose.hpp)
-    std::array<double, 16> camera_to_object{1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+    Pose4 camera_to_object{1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
     int points = 0;                      // points this view added to the cloud
 };
 
