@@ -20,9 +20,9 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import nemo_ref as R  # noqa: E402
-import safetensors_io as st  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "weights"))
+import safetensors_io as st  # noqa: E402
 from convert_checkpoint import config_json  # noqa: E402  (the one JSON form of a config)
 
 GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "golden")

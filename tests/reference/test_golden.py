@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(HERE, "..", "..", "weights"))
 import make_golden as G  # noqa: E402
 import nemo_ref as R  # noqa: E402
 import safetensors_io as st  # noqa: E402
