@@ -17,7 +17,12 @@ Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp) {
     l.in = w.size(1);
     l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in);
     l.bias = b;
-    if (vjp) l.weight = w;
+    if (vjp) {
+        Tensor wt = Tensor::empty({l.in, l.out});
+        for (int64_t o = 0; o < l.out; ++o)
+            for (int64_t i = 0; i < l.in; ++i) wt.data()[i * l.out + o] = w.data()[o * l.in + i];
+        l.packed_t = kernels::PackedWeights::pack(wt.data(), l.in, l.out);
+    }
     return l;
 }
 
@@ -43,10 +48,11 @@ Tensor Linear::forward(const Tensor& x, kernels::Epilogue ep) const {
 }
 
 void Linear::backward(const float* dy, int64_t m, int64_t lddy, float* dx, int64_t lddx,
-                      float beta) const {
-    NEMO_CHECK(weight.defined(), "Linear::backward: weights were loaded without vjp=true");
-    // y = x W^T  =>  dx = dy W   ([m,out] x [out,in])
-    kernels::gemm(false, false, m, in, out, 1.0f, dy, lddy, weight.data(), in, beta, dx, lddx);
+                      bool accumulate) const {
+    NEMO_CHECK(!packed_t.empty(), "Linear::backward: weights were loaded without vjp=true");
+    // y = x W^T  =>  dx = dy W = dy (W^T)^T: a linear() with the packed transpose.
+    kernels::linear(dy, m, lddy, packed_t, nullptr, dx, lddx, kernels::Epilogue::none,
+                    accumulate ? dx : nullptr, lddx);
 }
 
 LayerNorm LayerNorm::load(weights::Loader& loader, const std::string& prefix, float eps,

@@ -14,13 +14,13 @@ namespace nemo::nets {
 
 // torch.nn.Linear: y = x W^T + b, W [out, in].
 struct Linear {
-    kernels::PackedWeights packed;  // W, packed for kernels::linear
-    Tensor weight;                  // W [out, in] unpacked; kept only when vjp was requested
+    kernels::PackedWeights packed;    // W, packed for kernels::linear
+    kernels::PackedWeights packed_t;  // W^T [in, out] packed, for backward(); only with vjp
     Tensor bias;                    // [out]
     int64_t in = 0, out = 0;
 
     // `<prefix>.weight` [out, in], `<prefix>.bias` [out]; -1 takes the size from the file.
-    // vjp=true keeps W unpacked for backward().
+    // vjp=true also packs W^T for backward().
     static Linear load(weights::Loader& loader, const std::string& prefix, int64_t out = -1,
                        int64_t in = -1, bool vjp = false);
     // From already-loaded W [out, in] and b [out] (e.g. row blocks of an MHA in_proj).
@@ -32,9 +32,9 @@ struct Linear {
                  const float* residual = nullptr, int64_t ldr = 0) const;
     // Same over a tensor whose last axis is `in`; returns [..., out].
     Tensor forward(const Tensor& x, kernels::Epilogue ep = kernels::Epilogue::none) const;
-    // VJP: dx[m, in] = dy[m, out] W + beta * dx. Needs vjp=true at load.
+    // VJP: dx[m, in] = dy[m, out] W, added to dx when accumulate. Needs vjp=true at load.
     void backward(const float* dy, int64_t m, int64_t lddy, float* dx, int64_t lddx,
-                  float beta = 0.0f) const;
+                  bool accumulate = false) const;
 };
 
 // torch.nn.LayerNorm over the last axis, with affine gamma/beta.

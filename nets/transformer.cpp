@@ -72,7 +72,7 @@ void self_attention_backward(const MultiheadAttention& a, const AttentionSaved& 
                                 a.scale(), dqkv.data(), 3 * d, dqkv.data() + d, 3 * d,
                                 dqkv.data() + 2 * d, 3 * d);
     a.q_proj.backward(dqkv.data(), n, 3 * d, dx, d);
-    a.kv_proj.backward(dqkv.data() + d, n, 3 * d, dx, d, 1.0f);
+    a.kv_proj.backward(dqkv.data() + d, n, 3 * d, dx, d, true);
 }
 
 // Cross-attention sub-layer: q = x Wq^T + bq; block b attends to memory mem[b].

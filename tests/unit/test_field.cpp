@@ -3,6 +3,7 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <map>
 #include <random>
 #include <vector>
 
@@ -20,9 +21,14 @@ Tensor rand_tensor(std::vector<int64_t> shape, float a, float offset = 0) {
     for (float& v : t.values()) v = offset + uni(a);
     return t;
 }
+// Linear keeps only packed weights: the double reference finds W by the bias storage.
+std::map<const float*, Tensor> weights_by_bias;
+const float* weight_of(const Linear& l) { return weights_by_bias.at(l.bias.data()).data(); }
 Linear make_linear(int64_t out, int64_t in) {
     const float a = 1.5f / std::sqrt(float(in));
-    return Linear::from(rand_tensor({out, in}, a), rand_tensor({out}, a), true);
+    const Tensor w = rand_tensor({out, in}, a), b = rand_tensor({out}, a);
+    weights_by_bias[b.data()] = w;
+    return Linear::from(w, b, true);
 }
 
 // in -> width (hidden layers) -> out
@@ -49,7 +55,7 @@ V lin(const V& x, int64_t rows, const Linear& l) {
         for (int64_t o = 0; o < l.out; ++o) {
             double s = l.bias.data()[o];
             for (int64_t k = 0; k < l.in; ++k)
-                s += x[size_t(i * l.in + k)] * l.weight.data()[o * l.in + k];
+                s += x[size_t(i * l.in + k)] * weight_of(l)[o * l.in + k];
             y[size_t(i * l.out + o)] = s;
         }
     return y;

@@ -4,6 +4,7 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <map>
 #include <random>
 #include <vector>
 
@@ -26,9 +27,17 @@ struct Rng {
     }
 };
 
+// Linear keeps only packed weights: the double reference finds W by the bias storage.
+std::map<const float*, Tensor> weights_by_bias;
+Linear linear_from(const Tensor& w, const Tensor& b) {
+    weights_by_bias[b.data()] = w;
+    return Linear::from(w, b, true);
+}
+const float* weight_of(const Linear& l) { return weights_by_bias.at(l.bias.data()).data(); }
+
 Linear make_linear(Rng& r, int64_t out, int64_t in) {
     const float a = 1.0f / std::sqrt(float(in));
-    return Linear::from(r.tensor({out, in}, a), r.tensor({out}, a), true);
+    return linear_from(r.tensor({out, in}, a), r.tensor({out}, a));
 }
 LayerNorm make_norm(Rng& r, int64_t d) {
     LayerNorm n;
@@ -42,8 +51,8 @@ MultiheadAttention make_mha(Rng& r, int64_t d) {
     a.d = d;
     const float s = 1.5f / std::sqrt(float(d));  // scores of order 1: softmax not saturated
     Tensor w = r.tensor({3 * d, d}, s), b = r.tensor({3 * d}, s);
-    a.q_proj = Linear::from(w.slice(0, d), b.slice(0, d), true);
-    a.kv_proj = Linear::from(w.slice(d, 3 * d), b.slice(d, 3 * d), true);
+    a.q_proj = linear_from(w.slice(0, d), b.slice(0, d));
+    a.kv_proj = linear_from(w.slice(d, 3 * d), b.slice(d, 3 * d));
     a.out_proj = make_linear(r, d, d);
     return a;
 }
@@ -70,7 +79,7 @@ M lin(const M& x, const Linear& l) {
     for (int64_t i = 0; i < x.r; ++i)
         for (int64_t o = 0; o < l.out; ++o) {
             double s = l.bias.data()[o];
-            for (int64_t k = 0; k < l.in; ++k) s += x.at(i, k) * l.weight.data()[o * l.in + k];
+            for (int64_t k = 0; k < l.in; ++k) s += x.at(i, k) * weight_of(l)[o * l.in + k];
             y.at(i, o) = s;
         }
     return y;
