@@ -129,6 +129,8 @@ int cmd_pose(int argc, char** argv) {
         j["boxes"] = {{box.x0, box.y0, box.x1, box.y1}};
     } else {
         const std::string image_path = a.require("image");
+        std::optional<geometry::Box> box;
+        if (a.get("box")) box = parse_box(a, "box");
         const Tensor image = load_images({image_path})[0];
         const NemoObject obj = load_nemo(a.require("nemo"));
         const Model m = load_model(a, r);
@@ -136,9 +138,9 @@ int cmd_pose(int argc, char** argv) {
         const auto params = pose_params(a, cm.name, cm.vmin, cm.vmax);
         const geometry::DecodeFn decode = decoder_for(m, obj, a.flag("force"));
         std::vector<geometry::Box> boxes;
-        if (a.get("box")) {
-            boxes.push_back(parse_box(a, "box"));
-            const auto& b = boxes[0];
+        if (box) {
+            boxes.push_back(*box);
+            const auto& b = *box;
             const Tensor crop = geometry::crop_square(image, int(std::floor(b.x0)),
                                                       int(std::floor(b.y0)), int(std::lround(b.width())));
             const geometry::DecodedMaps maps = decode({crop})[0];

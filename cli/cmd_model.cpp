@@ -112,20 +112,22 @@ int cmd_encode(int argc, char** argv) {
     NEMO_CHECK(!a.positionals().empty(), "no template images given (see nemo encode --help)");
     check_writable_parent(out);
     if (auto ply = a.get("ply")) check_writable_parent(*ply);
+    // Everything the user typed is checked before the (slow) model load.
+    Tensor points;
+    int n = 0, seed = 0;
+    if (auto p = a.get("points")) {
+        points = SafeTensorsFile::open(*p).load("sample_points", {-1, 3});
+    } else {
+        n = a.get_int("num-points", 0);
+        NEMO_CHECK(n >= 1, "--num-points must be >= 1, got ", n);
+        seed = a.get_int("seed", 0);
+        NEMO_CHECK(seed >= 0, "--seed must be >= 0, got ", seed);
+    }
     const std::vector<Tensor> images = load_images(a.positionals());
     const Model m = load_model(a, r);
     r.progress("encoding " + std::to_string(images.size()) + " template(s)");
-    NemoObject obj;
-    if (auto p = a.get("points")) {
-        const Tensor pts = SafeTensorsFile::open(*p).load("sample_points", {-1, 3});
-        obj = m.encode(images, pts);
-    } else {
-        const int n = a.get_int("num-points", 0);
-        NEMO_CHECK(n >= 1, "--num-points must be >= 1, got ", n);
-        const int seed = a.get_int("seed", 0);
-        NEMO_CHECK(seed >= 0, "--seed must be >= 0, got ", seed);
-        obj = m.encode(images, n, uint64_t(seed));
-    }
+    const NemoObject obj = points.defined() ? m.encode(images, points)
+                                            : m.encode(images, n, uint64_t(seed));
     obj.save(out);
     if (auto ply = a.get("ply")) {
         geometry::PointCloud cloud;
