@@ -137,16 +137,17 @@ NemoObject Model::encode(std::span<const Tensor> templates, int64_t num_points,
 }
 
 void Model::check_nemo(const NemoObject& nemo, bool force, const char* what) const {
-    NEMO_CHECK(nemo.features_3d_updated.defined() && nemo.features_3d_updated.dim() == 2 &&
-                   nemo.features_3d_updated.size(1) == width(),
-               what, ": the NeMO's features_3d_updated must be [n, ", width(), "], got ",
-               nemo.features_3d_updated.defined() ? nemo.features_3d_updated.shape_str()
-                                                  : std::string("nothing"));
+    // The fingerprint first: a NeMO of other weights is the likely cause of any mismatch.
     NEMO_CHECK(force || nemo.model_fingerprint == impl_->fingerprint, what,
                ": the NeMO was encoded with other weights (model fingerprint ",
                nemo.model_fingerprint.empty() ? std::string("none") : nemo.model_fingerprint,
                ", these weights ", impl_->fingerprint, " from ", path(),
                "); force to decode anyway");
+    NEMO_CHECK(nemo.features_3d_updated.defined() && nemo.features_3d_updated.dim() == 2 &&
+                   nemo.features_3d_updated.size(1) == width(),
+               what, ": the NeMO's features_3d_updated must be [n, ", width(), "], got ",
+               nemo.features_3d_updated.defined() ? nemo.features_3d_updated.shape_str()
+                                                  : std::string("nothing"));
 }
 
 DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,
