@@ -11,6 +11,12 @@
 
 #include "core/error.hpp"
 
+// Only the formats we need: stb_image's other decoders (GIF, PSD, PIC, HDR, PNM, TGA)
+// have known memory-safety bugs in the Debian version, and a damaged file must not
+// crash the engine.
+#define STBI_ONLY_PNG
+#define STBI_ONLY_JPEG
+#define STBI_ONLY_BMP
 #define STB_IMAGE_IMPLEMENTATION
 #define STB_IMAGE_WRITE_IMPLEMENTATION
 #pragma GCC diagnostic push
@@ -23,11 +29,65 @@
 
 namespace nemo {
 
+namespace {
+
+// stb_image's JPEG decoder (Debian's 2022 snapshot) writes out of bounds on Huffman
+// tables with more than 256 symbols (nothings/stb#1289) and indexes its tables with
+// symbol sizes it never checks. Walk the markers the way stb does, tolerating what it
+// tolerates (junk before a marker, fill bytes, entropy-coded data after SOS), and
+// reject tables no valid 8-bit JPEG has: > 256 codes, DC sizes > 11, AC sizes > 10.
+// Returns an empty string when the file may go to stb, else the reason.
+std::string jpeg_table_problem(std::span<const uint8_t> b) {
+    size_t p = 0;
+    const auto at = [&](size_t i) -> int { return i < b.size() ? b[i] : 0; };  // stb reads 0 past EOF
+    while (p < b.size()) {
+        while (p < b.size() && b[p] != 0xFF) ++p;  // junk
+        while (p < b.size() && b[p] == 0xFF) ++p;  // fill bytes
+        if (p >= b.size()) break;
+        const int m = b[p++];
+        if (m == 0xD9) break;                                   // EOI
+        if (m == 0x01 || (m >= 0xD0 && m <= 0xD8)) continue;  // RSTn, SOI: no length
+        const int len = at(p) << 8 | at(p + 1);
+        if (m == 0xC4) {
+            long rest = long(len) - 2;
+            size_t q = p + 2;
+            while (rest > 0) {
+                const int tc = at(q) >> 4, th = at(q) & 15;
+                if (tc > 1 || th > 3) return "";  // stb rejects the table itself
+                int n = 0;
+                for (int i = 0; i < 16; ++i) n += at(q + 1 + size_t(i));
+                if (n > 256) return "Huffman table with more than 256 codes";
+                for (int i = 0; i < n; ++i) {
+                    const int v = at(q + 17 + size_t(i));
+                    if (tc == 0 ? v > 11 : (v & 15) > 10) return "Huffman symbol out of range";
+                }
+                q += 17 + size_t(n);
+                rest -= 17 + n;
+            }
+        }
+        p += size_t(len);
+        if (m == 0xDA) {  // entropy-coded data: up to the next marker that is not RSTn
+            while (p + 1 < b.size() &&
+                   !(b[p] == 0xFF && b[p + 1] != 0 && b[p + 1] != 0xFF &&
+                     !(b[p + 1] >= 0xD0 && b[p + 1] <= 0xD7)))
+                ++p;
+        }
+    }
+    return "";
+}
+
+}  // namespace
+
 RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source) {
     NEMO_CHECK(!bytes.empty(), "image ", source, ": file is empty");
     NEMO_CHECK(bytes.size() <= size_t(INT_MAX), "image ", source, ": file too large (",
                bytes.size(), " bytes)");
     const int len = int(bytes.size());
+    // Before any stb call: stbi_info already parses the tables.
+    if (bytes[0] == 0xFF) {  // what stb takes for a JPEG (it skips fill bytes before SOI)
+        const std::string why = jpeg_table_problem(bytes);
+        NEMO_CHECK(why.empty(), "image ", source, ": corrupt JPEG (", why, ")");
+    }
     int w = 0, h = 0, c = 0;
     // The header first: refuse absurd sizes before the decoder allocates for them.
     if (!stbi_info_from_memory(bytes.data(), len, &w, &h, &c))

@@ -21,8 +21,8 @@ struct RgbImage {
 inline constexpr int kMaxImageSide = 16384;
 inline constexpr int64_t kMaxImagePixels = 100'000'000;
 
-// Loads any format stb_image reads (PNG, JPEG, BMP, TGA, GIF (first frame), PSD, HDR,
-// PIC, PNM) as RGB; grey and alpha are converted (alpha dropped). Throws naming the file.
+// Loads a PNG, JPEG or BMP as RGB; grey and alpha are converted (alpha dropped). stb's
+// other formats are left out on purpose (see image.cpp). Throws naming the file.
 RgbImage load_image(const std::string& path);
 // As load_image, from encoded bytes in memory; `source` names them in errors.
 RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source);

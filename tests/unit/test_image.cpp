@@ -184,3 +184,27 @@ TEST_CASE("image: write_png errors leave nothing behind", "[core]") {
     REQUIRE_THROWS_AS(nemo::write_png(tmp / "x.png", 4, 4, 5, px.data()), nemo::Error);
     REQUIRE(fs::is_empty(tmp.dir));
 }
+
+TEST_CASE("image: fuzzer findings and unsupported formats are errors, seeds decode", "[core]") {
+    // Inputs that once crashed the decoder (tests/fuzz/regressions/image), each an error now.
+    const fs::path regressions = fs::path(NEMO_TESTS_DIR) / "fuzz/regressions/image";
+    int n = 0;
+    for (const auto& e : fs::directory_iterator(regressions)) {
+        INFO(e.path());
+        REQUIRE_THAT(error_of([&] { nemo::load_image(e.path()); }),
+                     Catch::Contains(e.path().filename().string()));
+        ++n;
+    }
+    REQUIRE(n > 0);
+    // GIF is left out on purpose (stb's GIF decoder is not memory-safe).
+    const std::vector<uint8_t> gif = {'G', 'I', 'F', '8', '9', 'a', 1, 0, 1, 0, 0, 0, 0, ';'};
+    REQUIRE_THAT(error_of([&] { nemo::decode_image(gif, "a.gif"); }),
+                 Catch::Contains("a.gif") && Catch::Contains("not a readable image"));
+    // Every committed seed image (PNG, JPEG incl. progressive, BMP) decodes to 8 x 6.
+    for (const auto& e : fs::directory_iterator(fs::path(NEMO_TESTS_DIR) / "fuzz/corpus/image")) {
+        INFO(e.path());
+        const RgbImage img = nemo::load_image(e.path());
+        REQUIRE(img.width == 8);
+        REQUIRE(img.height == 6);
+    }
+}
