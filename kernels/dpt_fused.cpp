@@ -217,40 +217,41 @@ void UpsampleConv3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, f
         float* yb = y + b * ho * wo * cout;
 #pragma omp parallel
         {
-            // One kernel row's taps interpolated along y: r[j, tx, :], j over input columns.
-            std::vector<float> r(size_t(w * 3 * cout));
+            // s[j, kx, :] = sum over kernel rows ky inside the map of the y-interpolated
+            // low-res values of tap (ky, kx) plus that tap's bias: the x-interpolation of a
+            // constant is the constant, so each bias still counts only for taps inside.
+            std::vector<float> sbuf(size_t(w * 3 * cout));
 #pragma omp for schedule(static)
             for (int64_t oy = 0; oy < ho; ++oy) {
-                float* yrow = yb + oy * wo * cout;
-                for (int64_t ox = 0; ox < wo; ++ox)
-                    std::memcpy(yrow + ox * cout, bias_.data(), size_t(cout) * sizeof(float));
+                std::fill(sbuf.begin(), sbuf.end(), 0.0f);
                 for (int ky = 0; ky < 3; ++ky) {
                     const int64_t uy = oy + ky - 1;  // row of the upsampled map
                     if (uy < 0 || uy >= ho) continue;
                     const Lerp& a = ly[size_t(uy)];
+                    const float* tb = tap_bias_.data() + ky * 3 * cout;
                     for (int64_t j = 0; j < w; ++j) {
                         const float* t0 = t + (a.i0 * w + j) * row + ky * 3 * cout;
                         const float* t1 = t + (a.i1 * w + j) * row + ky * 3 * cout;
-                        float* rj = r.data() + j * 3 * cout;
+                        float* sj = sbuf.data() + j * 3 * cout;
                         for (int64_t c = 0; c < 3 * cout; ++c)
-                            rj[c] = t0[c] + a.f * (t1[c] - t0[c]);
-                    }
-                    for (int kx = 0; kx < 3; ++kx) {
-                        const float* tb = tap_bias_.data() + (ky * 3 + kx) * cout;
-                        for (int64_t ox = 0; ox < wo; ++ox) {
-                            const int64_t ux = ox + kx - 1;
-                            if (ux < 0 || ux >= wo) continue;
-                            const Lerp& l = lx[size_t(ux)];
-                            const float* r0 = r.data() + (l.i0 * 3 + kx) * cout;
-                            const float* r1 = r.data() + (l.i1 * 3 + kx) * cout;
-                            float* dst = yrow + ox * cout;
-                            for (int64_t c = 0; c < cout; ++c)
-                                dst[c] += tb[c] + r0[c] + l.f * (r1[c] - r0[c]);
-                        }
+                            sj[c] += tb[c] + t0[c] + a.f * (t1[c] - t0[c]);
                     }
                 }
-                if (ep == Epilogue::relu)
-                    for (int64_t i = 0; i < wo * cout; ++i) yrow[i] = std::max(yrow[i], 0.0f);
+                float* yrow = yb + oy * wo * cout;
+                for (int64_t ox = 0; ox < wo; ++ox) {
+                    float* dst = yrow + ox * cout;
+                    std::memcpy(dst, bias_.data(), size_t(cout) * sizeof(float));
+                    for (int kx = 0; kx < 3; ++kx) {
+                        const int64_t ux = ox + kx - 1;
+                        if (ux < 0 || ux >= wo) continue;
+                        const Lerp& l = lx[size_t(ux)];
+                        const float* s0 = sbuf.data() + (l.i0 * 3 + kx) * cout;
+                        const float* s1 = sbuf.data() + (l.i1 * 3 + kx) * cout;
+                        for (int64_t c = 0; c < cout; ++c) dst[c] += s0[c] + l.f * (s1[c] - s0[c]);
+                    }
+                    if (ep == Epilogue::relu)
+                        for (int64_t c = 0; c < cout; ++c) dst[c] = std::max(dst[c], 0.0f);
+                }
             }
         }
     }
@@ -258,10 +259,10 @@ void UpsampleConv3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, f
 
 double UpsampleConv3x3::flops(int64_t n, int64_t h, int64_t w) const {
     const double gemm = 2.0 * double(h * w) * 9.0 * double(cout_) * double(cin_);
-    // Per output row and kernel row: the y-interpolation of w * 3 * cout values (3 flops);
-    // per output pixel and tap: the x-interpolation and two adds (5 flops per channel).
-    const double interp = 3.0 * double(2 * h) * 3.0 * double(w * 3 * cout_) +
-                          5.0 * double(4 * h * w) * 9.0 * double(cout_);
+    // Per output row and kernel row: y-interpolation plus bias and sum of w * 3 * cout
+    // values (5 flops); per output pixel and kernel column: x-interpolation and sum (4).
+    const double interp = 5.0 * double(2 * h) * 3.0 * double(w * 3 * cout_) +
+                          4.0 * double(4 * h * w) * 3.0 * double(cout_);
     return double(n) * (gemm + interp);
 }
 

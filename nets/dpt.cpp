@@ -292,7 +292,7 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
                " must be even (act_4 halves it and refinenet4 doubles it back)");
     const int64_t batch = token_maps[0].size(0), s = g * patch_, c = channels_;
     const int64_t big = 256 * g * g * std::max(head0_.cout(), features_);
-    const int64_t chunk = std::clamp<int64_t>(kChunkFloats / big, 1, batch);
+    const int64_t chunk = std::clamp<int64_t>(chunk_ > 0 ? chunk_ : kChunkFloats / big, 1, batch);
     Tensor raw = Tensor::empty({batch, s, s, c});
 
     // y = ep(conv3x3(relu_in ? relu(x) : x) + bias) + residual.

@@ -58,6 +58,10 @@ public:
     // Floating-point operations forward_raw executes (multiply-add = 2) for B images.
     double flops(int64_t batch, int64_t g) const;
 
+    // Images per pass through the head; 0 (default) picks it so the largest intermediate
+    // map stays near 64 MB. The result does not depend on it.
+    void set_batch_chunk(int64_t images) { chunk_ = images; }
+
     int64_t out_channels() const { return channels_; }
     int64_t patch_size() const { return patch_; }
 
@@ -90,6 +94,7 @@ private:
     std::vector<float> patch_linear_bias_;
     weights::OutputMode depth_mode_, conf_mode_;
     int64_t dim_ = 0, features_ = 0, channels_ = 0, patch_ = 0;
+    int64_t chunk_ = 0;
 };
 
 // head_type=linear: one Linear d -> C*P*P on the last token map, pixel-shuffled.

@@ -24,13 +24,13 @@ struct Run {
     nemo::weights::SafeTensorsFile decoder;
 };
 
-Run run_head(const std::string& model) {
+Run run_head(const std::string& model, int64_t chunk = 0) {
     auto file = golden::open(model, "model.safetensors");
     const auto config =
         nemo::weights::ModelConfig::from_json(*file.metadata("config"), file.path());
     nemo::weights::Loader loader(file);
-    const auto head =
-        nemo::nets::DptHead::load(loader, "dense_xyz_mapping.regression_head.", config);
+    auto head = nemo::nets::DptHead::load(loader, "dense_xyz_mapping.regression_head.", config);
+    head.set_batch_chunk(chunk);
     auto decoder = golden::open(model, "decoder.safetensors");
     std::vector<Tensor> tokens;
     for (int k = 0; k < 4; ++k) tokens.push_back(decoder.load("tokens." + std::to_string(k)));
@@ -79,5 +79,24 @@ TEST_CASE("golden dpt postprocessed maps", "[golden][dpt]") {
         };
         for (const auto& [name, got] : maps)
             golden::check(model, "dpt postprocess", name, *got, r.decoder.load(name), kBound);
+    }
+}
+
+TEST_CASE("golden dpt one image per pass", "[golden][dpt]") {
+    for (const char* model : golden::kModels) {
+        const Run r = run_head(model, 1);
+        REQUIRE(r.raw.size(0) > 1);  // several passes
+        golden::check(model, "dpt act_1 (1 image/pass)", "dpt.act_1", r.trace.act[0],
+                      r.decoder.load("dpt.act_1"), kBound);
+        golden::check(model, "dpt layer_1_rn (1 image/pass)", "dpt.layer_1_rn",
+                      r.trace.layer_rn[0], r.decoder.load("dpt.layer_1_rn"), kBound);
+        golden::check(model, "dpt refinenet1 (1 image/pass)", "dpt.path_1", r.trace.path[0],
+                      r.decoder.load("dpt.path_1"), kBound);
+        golden::check(model, "dpt head (1 image/pass)", "dpt.head", r.trace.head,
+                      r.decoder.load("dpt.head"), kBound);
+        golden::check(model, "dpt patch_linear (1 image/pass)", "dpt.raw", r.raw,
+                      r.decoder.load("dpt.raw"), kBound);
+        golden::check(model, "dpt postprocess (1 image/pass)", "mask_full", r.maps.mask_full,
+                      r.decoder.load("mask_full"), kBound);
     }
 }
