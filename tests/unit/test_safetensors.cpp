@@ -14,6 +14,7 @@
 #include <random>
 
 #include "core/error.hpp"
+#include "weights/config.hpp"
 #include "weights/loader.hpp"
 #include "weights/safetensors.hpp"
 
@@ -484,6 +485,12 @@ TEST_CASE("safetensors writer: atomic, leaves nothing behind on failure", "[weig
         REQUIRE(tmp.files() == std::vector<std::string>{"x.safetensors"});
     }
 
+    // A "directory" that is a regular file (works as root too, unlike permissions).
+    write_bytes(tmp / "plain", {1});
+    REQUIRE_THAT(error_of([&] { w.write(tmp / "plain/x"); }),
+                 Catch::Contains("plain/x") && Catch::Contains("writable"));
+    fs::remove(tmp.dir / "plain");
+
     if (::geteuid() != 0) {  // root writes anywhere
         fs::create_directories(tmp.dir / "ro");
         fs::permissions(tmp.dir / "ro", fs::perms::owner_read | fs::perms::owner_exec);
@@ -551,4 +558,24 @@ TEST_CASE("loader: collects every problem and lists unused tensors", "[weights]"
     REQUIRE_THAT(msg, Catch::Contains("unexpected tensor stray (shape [7, 7])"));
     REQUIRE_THAT(msg, !Catch::Contains("mask_token") && !Catch::Contains("head.bias") &&
                           !Catch::Contains("blocks.0.w"));
+}
+
+TEST_CASE("safetensors: reads a file written by the Python reference writer", "[weights]") {
+    // tests/fuzz/make_seeds.py: x_i = (i - 5.5) / 3 (float32), i < 12, stored by
+    // tests/reference/safetensors_io.py as F32, F16 and BF16 (torch's own rounding).
+    const std::string path = std::string(NEMO_TESTS_DIR) + "/fuzz/corpus/safetensors/small.safetensors";
+    const SafeTensorsFile f = SafeTensorsFile::open(path);
+    REQUIRE(f.names() == std::vector<std::string>{"f32", "f16", "bf16", "scalar"});
+    const Tensor a = f.load("f32", {3, 4}), h = f.load("f16", {2, 6}), b = f.load("bf16", {12});
+    for (int i = 0; i < 12; ++i) {
+        const float x = (float(i) - 5.5f) / 3.0f;
+        REQUIRE(a.data()[i] == x);
+        REQUIRE(double(h.data()[i]) == half_value(f16_naive(x)));
+        REQUIRE(double(b.data()[i]) == bf16_value(bf16_naive(x)));
+    }
+    REQUIRE(f.load("scalar", std::span<const int64_t>{}).data()[0] == 2.5f);
+    REQUIRE(f.metadata("format") == "nemo-model");
+    const nemo::weights::ModelConfig c = nemo::weights::ModelConfig::from_json(*f.metadata("config"), path);
+    REQUIRE(c.backbone_type == "vitb14");
+    REQUIRE(c.dpt_conf_mode.vmax == INFINITY);
 }
