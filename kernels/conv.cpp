@@ -10,14 +10,20 @@
 #include <cmath>
 #include <cstring>
 
+#include <omp.h>
+
 #include "core/error.hpp"
 
 namespace nemo::kernels {
 
 namespace {
 
-// Upper bound of the per-call scratch (im2col patches or the transposed-conv product).
+// Per-thread im2col chunk bound.
+constexpr int64_t kPatchFloats = int64_t(1) << 20;  // 4 MB
+// Bound of the transposed convolution's product buffer (a tile of input rows).
 constexpr int64_t kScratchFloats = int64_t(2) << 20;  // 8 MB
+
+int64_t div_up(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
 float* scratch(int64_t floats) {
     thread_local std::vector<float> buf;
@@ -80,36 +86,49 @@ void conv2d(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& c
     }
 
     const int64_t k = int64_t(kh) * kw * cin;
-    const int64_t total_rows = n * ho;  // output rows over all images
-    const int64_t tile_rows = std::min(total_rows, rows_per_tile(wo * k));
-    float* patches = scratch(tile_rows * wo * k);
-    for (int64_t r0 = 0; r0 < total_rows; r0 += tile_rows) {
-        const int64_t nr = std::min(tile_rows, total_rows - r0);
-#pragma omp parallel for schedule(static)
-        for (int64_t p = 0; p < nr * wo; ++p) {
-            const int64_t r = r0 + p / wo, ox = p % wo;
-            const int64_t b = r / ho, oy = r % ho;
+    const int64_t pixels = n * ho * wo;
+    // Patch rows [p0, p0 + np) in (ky, kx, ci) order, zeros where the kernel hangs over
+    // the border; a kx run inside the image is one contiguous NHWC copy.
+    auto im2col = [&](int64_t p0, int64_t np, float* dst) {
+        for (int64_t p = 0; p < np; ++p, dst += k) {
+            const int64_t q = p0 + p, ox = q % wo, oy = (q / wo) % ho, b = q / (wo * ho);
             const float* img = x + b * h * w * cin;
-            float* dst = patches + p * k;
-            // Valid kx range [lo, hi): input columns ox*stride - pad + kx inside [0, w).
-            const int64_t x0 = ox * stride - pad;
+            const int64_t x0 = ox * stride - pad;  // valid kx: [lo, hi)
             const int64_t lo = std::max<int64_t>(0, -x0), hi = std::min<int64_t>(kw, w - x0);
-            for (int ky = 0; ky < kh; ++ky, dst += kw * cin) {
+            float* d = dst;
+            for (int ky = 0; ky < kh; ++ky, d += kw * cin) {
                 const int64_t iy = oy * stride - pad + ky;
                 if (iy < 0 || iy >= h || lo >= hi) {
-                    std::memset(dst, 0, size_t(kw * cin) * sizeof(float));
+                    std::memset(d, 0, size_t(kw * cin) * sizeof(float));
                     continue;
                 }
-                if (lo > 0) std::memset(dst, 0, size_t(lo * cin) * sizeof(float));
-                std::memcpy(dst + lo * cin, img + (iy * w + x0 + lo) * cin,
+                if (lo > 0) std::memset(d, 0, size_t(lo * cin) * sizeof(float));
+                std::memcpy(d + lo * cin, img + (iy * w + x0 + lo) * cin,
                             size_t((hi - lo) * cin) * sizeof(float));
-                if (hi < kw)
-                    std::memset(dst + hi * cin, 0, size_t((kw - hi) * cin) * sizeof(float));
+                if (hi < kw) std::memset(d + hi * cin, 0, size_t((kw - hi) * cin) * sizeof(float));
             }
         }
-        const int64_t off = r0 * wo * cout;
-        linear(patches, nr * wo, k, conv.weights(), conv.bias(), y + off, cout, ep,
-               residual ? residual + off : nullptr, cout);
+    };
+    auto multiply = [&](const float* patches, int64_t p0, int64_t np) {
+        linear(patches, np, k, conv.weights(), conv.bias(), y + p0 * cout, cout, ep,
+               residual ? residual + p0 * cout : nullptr, cout);
+    };
+
+    // The same number of pixel chunks per thread, each small enough for a per-thread
+    // patch buffer; a thread builds its chunk's patches and multiplies them while they
+    // are still in cache (linear() runs serially inside this parallel loop). Measured
+    // faster than one parallel linear over all patches even for 64 or 256 pixels.
+    const int64_t threads = omp_get_max_threads();
+    const int64_t max_chunk = std::max<int64_t>(1, kPatchFloats / k);
+    const int64_t chunks = threads * div_up(pixels, threads * max_chunk);
+    const int64_t chunk = div_up(pixels, chunks);
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int64_t c = 0; c < chunks; ++c) {
+        const int64_t p0 = c * chunk, np = std::min(chunk, pixels - p0);
+        if (np <= 0) continue;
+        float* patches = scratch(chunk * k);
+        im2col(p0, np, patches);
+        multiply(patches, p0, np);
     }
 }
 

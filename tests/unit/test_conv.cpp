@@ -138,9 +138,11 @@ TEST_CASE("conv2d patch embedding (k == stride, no pad, ragged border dropped)",
     run_conv({2, 28, 14, 3, 19, 14, 14, 0, true, Epilogue::none, false}, 71);
 }
 
-TEST_CASE("conv2d tiles the im2col buffer over output rows", "[conv]") {
-    // 40 columns x 2700 patch values = 108k floats per output row: several tiles.
+TEST_CASE("conv2d splits the im2col work into bounded chunks", "[conv]") {
+    // 2700 patch values per pixel: several chunks per thread, not aligned to rows or images.
     run_conv({1, 45, 40, 300, 7, 3, 1, 1, true, Epilogue::relu, true}, 80);
+    run_conv({3, 20, 15, 300, 5, 3, 1, 1, false, Epilogue::none, true}, 81);
+    run_conv({3, 7, 9, 5, 6, 3, 2, 1, true, Epilogue::gelu, false}, 82);
 }
 
 TEST_CASE("conv2d rejects an input smaller than the kernel", "[conv]") {
