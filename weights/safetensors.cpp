@@ -65,6 +65,16 @@ uint16_t f32_to_f16(float f) {
     return uint16_t(sign | h);
 }
 
+// All 65536 conversions, made once: a lookup beats the branches on model-sized tensors.
+const float* f16_table() {
+    static const std::vector<float> table = [] {
+        std::vector<float> t(65536);
+        for (uint32_t h = 0; h < 65536; ++h) t[h] = f16_to_f32(uint16_t(h));
+        return t;
+    }();
+    return table.data();
+}
+
 float bf16_to_f32(uint16_t b) { return std::bit_cast<float>(uint32_t(b) << 16); }
 
 uint16_t f32_to_bf16(float f) {
@@ -368,12 +378,18 @@ Tensor SafeTensorsFile::load(const std::string& name) const {
     // The data area need not be aligned: read through memcpy.
     if (t.dtype == DType::F32) {
         std::memcpy(dst, src, n * 4);
-    } else {
-        const bool bf16 = t.dtype == DType::BF16;
+    } else if (t.dtype == DType::BF16) {
         for (size_t i = 0; i < n; ++i) {
             uint16_t h;
             std::memcpy(&h, src + 2 * i, 2);
-            dst[i] = bf16 ? bf16_to_f32(h) : f16_to_f32(h);
+            dst[i] = bf16_to_f32(h);
+        }
+    } else {
+        const float* table = f16_table();
+        for (size_t i = 0; i < n; ++i) {
+            uint16_t h;
+            std::memcpy(&h, src + 2 * i, 2);
+            dst[i] = table[h];
         }
     }
     return out;
