@@ -1,6 +1,7 @@
 // Attention forward with online softmax on the ISA's register tile, and its VJP.
 //
-// Forward, per head and block of kBq queries, over blocks of bk keys:
+// Forward, per head and block of kBq queries, over blocks of bk keys (K and V are read
+// in place; only the query block is packed):
 //   S^T[bk, bq] = K_blk (Q_blk * scale * log2 e)^T  (base-2 scores, keys as rows, so that
 //                 S^T is directly the "A" operand of the next product: no repacking)
 //   online softmax down the columns of S^T (running max m, sum l, correction corr)
@@ -50,70 +51,59 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
     const int mr = K.mr;
     const int64_t d = head_dim;
     const int64_t bk = div_up(kBkTarget, mr) * mr;
-    const int64_t dpan = div_up(d, kPanel);
-
-    // K as mr-key panels over d (A operand), V as 32-column panels over keys (B operand).
-    const int64_t key_panels = div_up(nk, mr);
-    std::vector<float> kpack(size_t(heads * key_panels * mr * d));
-    std::vector<float> vpack(size_t(heads * dpan * kPanel * nk));
-#pragma omp parallel for collapse(2) schedule(static)
-    for (int h = 0; h < heads; ++h)
-        for (int64_t t = 0; t < key_panels; ++t) {
-            float* dst = kpack.data() + (h * key_panels + t) * mr * d;
-            const int64_t rows = std::min<int64_t>(mr, nk - t * mr);
-            for (int64_t r = 0; r < rows; ++r) {
-                const float* src = k + (t * mr + r) * ldk + h * d;
-                for (int64_t p = 0; p < d; ++p) dst[p * mr + r] = src[p];
-            }
-        }
-    for (int h = 0; h < heads; ++h)
-        detail::pack_b(v + h * d, ldv, 1, nk, d, 1.0f, vpack.data() + h * dpan * kPanel * nk);
 
     const int64_t q_blocks = div_up(nq, kBq);
     const float qscale = scale * detail::kLog2e;
 #pragma omp parallel
     {
-        std::vector<float> qpack(size_t(2 * d * kPanel)), s(size_t(bk * kBq)),
-            acc(size_t(kBq * d)), m(kBq), l(kBq), corr(kBq);
+        const int64_t qpan = div_up(kBq, kPanel);
+        float* qpack = detail::scratch(detail::Scratch::attn_tile,
+                                       size_t(qpan * d * kPanel + bk * kBq + kBq * d + 3 * kBq));
+        float* s = qpack + qpan * d * kPanel;
+        float* acc = s + bk * kBq;
+        float* m = acc + kBq * d;
+        float* l = m + kBq;
+        float* corr = l + kBq;
 #pragma omp for collapse(2) schedule(dynamic, 1)
         for (int h = 0; h < heads; ++h)
             for (int64_t qb = 0; qb < q_blocks; ++qb) {
                 const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
-                detail::pack_b(q + q0 * ldq + h * d, 1, ldq, d, bq, qscale, qpack.data());
-                std::fill(m.begin(), m.end(), -std::numeric_limits<float>::infinity());
-                std::fill(l.begin(), l.end(), 0.0f);
-                const float* kp = kpack.data() + h * key_panels * mr * d;
-                const float* vp = vpack.data() + h * dpan * kPanel * nk;
+                detail::pack_b(q + q0 * ldq + h * d, 1, ldq, d, bq, qscale, qpack);
+                std::fill_n(m, kBq, -std::numeric_limits<float>::infinity());
+                std::fill_n(l, kBq, 0.0f);
+                const float* kh = k + h * d;
+                const float* vh = v + h * d;
                 for (int64_t k0 = 0; k0 < nk; k0 += bk) {
                     const int64_t keys = std::min(bk, nk - k0);
-                    TileArgs t;  // S^T = K_blk Q_blk^T
+                    TileArgs t;  // S^T = K_blk Q_blk^T, K rows read in place
                     t.kc = d;
-                    t.a_stride = mr;
+                    t.a_stride = 1;
+                    t.a_rstride = ldk;
                     t.ldc = kBq;
                     for (int64_t r0 = 0; r0 < keys; r0 += mr) {
-                        t.a = kp + (k0 + r0) / mr * mr * d;
+                        t.a = kh + (k0 + r0) * ldk;
                         t.m = int(std::min<int64_t>(mr, keys - r0));
                         for (int64_t j0 = 0; j0 < bq; j0 += kPanel) {
-                            t.b = qpack.data() + j0 / kPanel * d * kPanel;
-                            t.c = s.data() + r0 * kBq + j0;
+                            t.b = qpack + j0 / kPanel * d * kPanel;
+                            t.c = s + r0 * kBq + j0;
                             t.n = int(std::min<int64_t>(kPanel, bq - j0));
                             K.tile(t);
                         }
                     }
-                    K.softmax_cols(s.data(), kBq, int(keys), int(bq), m.data(), l.data(),
-                                   corr.data());
-                    TileArgs u;  // O = O * corr + P V_blk, P = (S^T)^T read in place
+                    K.softmax_cols(s, kBq, int(keys), int(bq), m, l, corr);
+                    TileArgs u;  // O = O * corr + P V_blk, P = (S^T)^T and V read in place
                     u.kc = keys;
                     u.a_stride = kBq;
+                    u.b_stride = ldv;
                     u.ldc = d;
                     u.accumulate = k0 > 0;
                     for (int64_t i0 = 0; i0 < bq; i0 += mr) {
-                        u.a = s.data() + i0;
+                        u.a = s + i0;
                         u.m = int(std::min<int64_t>(mr, bq - i0));
-                        u.row_scale = corr.data() + i0;
+                        u.row_scale = corr + i0;
                         for (int64_t c0 = 0; c0 < d; c0 += kPanel) {
-                            u.b = vp + c0 / kPanel * kPanel * nk + k0 * kPanel;
-                            u.c = acc.data() + i0 * d + c0;
+                            u.b = vh + k0 * ldv + c0;
+                            u.c = acc + i0 * d + c0;
                             u.n = int(std::min<int64_t>(kPanel, d - c0));
                             K.tile(u);
                         }

@@ -6,7 +6,6 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
-#include <limits>
 #include <string>
 
 #include "core/error.hpp"
@@ -57,11 +56,11 @@ void generic_tile(const TileArgs& t) {
     float acc[kGenericMr][kPanel] = {};
     for (int64_t p = 0; p < t.kc; ++p) {
         const float* a = t.a + p * t.a_stride;
-        const float* b = t.b + p * kPanel;
+        const float* b = t.b + p * t.b_stride;
         for (int r = 0; r < t.m; ++r) {
-            const float ar = a[r];
+            const float ar = a[r * t.a_rstride];
 #pragma omp simd
-            for (int j = 0; j < kPanel; ++j) acc[r][j] += ar * b[j];
+            for (int j = 0; j < t.n; ++j) acc[r][j] += ar * b[j];
         }
     }
     for (int r = 0; r < t.m; ++r) {
@@ -98,6 +97,21 @@ void generic_softmax_cols(float* s, int64_t ld, int rows, int cols, float* m, fl
         l[c] = l[c] * corr[c] + sum;
         m[c] = mx;
     }
+}
+
+// Plain loops the compiler vectorises at the baseline width.
+double generic_fma_peak(int64_t rounds, float* sink) {
+    constexpr int kLanes = 64;
+    float acc[kLanes];
+    for (int i = 0; i < kLanes; ++i) acc[i] = float(i) * 1e-3f;
+    for (int64_t r = 0; r < rounds; ++r) {
+#pragma omp simd
+        for (int i = 0; i < kLanes; ++i) acc[i] = acc[i] * 0.999999f + 1e-7f;
+    }
+    float sum = 0;
+    for (float a : acc) sum += a;
+    *sink = sum;
+    return 2.0 * kLanes * double(rounds);
 }
 
 std::atomic<const IsaKernels*> g_active{nullptr};
@@ -150,7 +164,7 @@ const IsaKernels& choose() {
 
 const IsaKernels& generic_kernels() {
     static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, generic_erf,
-                              generic_softmax_cols};
+                              generic_softmax_cols, generic_fma_peak};
     return k;
 }
 

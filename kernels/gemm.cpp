@@ -17,16 +17,32 @@ using detail::IsaKernels;
 using detail::kPanel;
 using detail::TileArgs;
 
-// K block: an A block (mc x kc) and one B panel (kc x 32) stay in L2 while the tiles
-// stream them.
-constexpr int64_t kKc = 384;
+// K block: the model's K (<= 768) runs as one block, so C is written once, epilogue
+// included; measured faster than 384 or 512 on Zen 5 (A micro-panel 43 KB in L1, B
+// panels from L2).
+constexpr int64_t kKc = 768;
 // Rows and columns of one thread's output tile (rows rounded to the ISA's mr).
 constexpr int64_t kMcTarget = 112;
-constexpr int64_t kNc = 8 * kPanel;
+constexpr int64_t kNc = 16 * kPanel;
 
 int64_t div_up(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
 }  // namespace
+
+float* detail::scratch(Scratch slot, size_t n) {
+    struct Buf {
+        std::unique_ptr<float[]> p;
+        size_t n = 0;
+    };
+    thread_local Buf bufs[size_t(Scratch::count)];
+    Buf& b = bufs[size_t(slot)];
+    if (b.n < n) {
+        b.p.reset();
+        b.p.reset(new float[n]);
+        b.n = n;
+    }
+    return b.p.get();
+}
 
 void detail::pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float alpha,
                     float* dst) {
@@ -89,7 +105,7 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
 
 #pragma omp parallel
     {
-        std::vector<float> abuf(size_t(mc * kc_max));
+        float* abuf = detail::scratch(detail::Scratch::gemm_a, size_t(mc * kc_max));
 #pragma omp for collapse(2) schedule(dynamic, 1)
         for (int64_t ti = 0; ti < tiles_m; ++ti)
             for (int64_t tj = 0; tj < tiles_n; ++tj) {
@@ -98,28 +114,30 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
                 for (int64_t p0 = 0;; p0 += kKc) {
                     const int64_t kc = std::min(kKc, k - p0);
                     const bool last = p0 + kc >= k;
-                    pack_a(a, a_si, a_sp, alpha, i0, rows, p0, kc, mr, abuf.data());
-                    for (int64_t jj = 0; jj < cols; jj += kPanel) {
-                        const int64_t j = j0 + jj;
+                    pack_a(a, a_si, a_sp, alpha, i0, rows, p0, kc, mr, abuf);
+                    // One A micro-panel (mr x kc) stays in L1 while the B panels stream
+                    // from L2.
+                    for (int64_t ii = 0; ii < rows; ii += mr) {
+                        const int64_t i = i0 + ii;
                         TileArgs t;
                         t.kc = kc;
+                        t.a = abuf + ii * kc;
                         t.a_stride = mr;
-                        t.b = bpack + (j / kPanel) * k * kPanel + p0 * kPanel;
-                        t.n = int(std::min<int64_t>(kPanel, n - j));
+                        t.ldc = ldc;
+                        t.m = int(std::min<int64_t>(mr, rows - ii));
                         t.accumulate = accumulate || p0 > 0;
                         if (last) {
-                            t.bias = epi.bias ? epi.bias + j : nullptr;
                             t.act = epi.act;
+                            t.ldr = epi.ldr;
                         }
-                        for (int64_t ii = 0; ii < rows; ii += mr) {
-                            const int64_t i = i0 + ii;
-                            t.a = abuf.data() + ii * kc;
+                        for (int64_t jj = 0; jj < cols; jj += kPanel) {
+                            const int64_t j = j0 + jj;
+                            t.b = bpack + (j / kPanel) * k * kPanel + p0 * kPanel;
                             t.c = c + i * ldc + j;
-                            t.ldc = ldc;
-                            t.m = int(std::min<int64_t>(mr, rows - ii));
-                            if (last && epi.residual) {
-                                t.residual = epi.residual + i * epi.ldr + j;
-                                t.ldr = epi.ldr;
+                            t.n = int(std::min<int64_t>(kPanel, n - j));
+                            if (last) {
+                                t.bias = epi.bias ? epi.bias + j : nullptr;
+                                t.residual = epi.residual ? epi.residual + i * epi.ldr + j : nullptr;
                             }
                             K.tile(t);
                         }
@@ -199,9 +217,9 @@ void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alp
             for (int64_t i = 0; i < m; ++i) std::fill(c + i * ldc, c + i * ldc + n, 0.0f);
         return;
     }
-    std::vector<float> bpack(size_t(div_up(n, kPanel) * kPanel * k));
-    detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, 1.0f, bpack.data());
-    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, alpha, bpack.data(), c, ldc,
+    float* bpack = detail::scratch(detail::Scratch::gemm_b, size_t(div_up(n, kPanel) * kPanel * k));
+    detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, 1.0f, bpack);
+    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, alpha, bpack, c, ldc,
         beta != 0.0f, Epi{});
 }
 

@@ -15,12 +15,17 @@ namespace nemo::kernels::detail {
 inline constexpr int kPanel = 32;
 
 // One register tile: C[m, n] (+)= A[m, kc] B[kc, n], m <= mr, n <= kPanel.
-// A element (p, r) is a[p * a_stride + r] (packed panels: a_stride == mr).
+// A element (p, r) is a[p * a_stride + r * a_rstride] (packed panels: a_stride == mr,
+// a_rstride == 1; a row-major matrix read in place: a_stride == 1, a_rstride == ld).
+// B element (p, j) is b[p * b_stride + j]; only columns j < n are read, so B may be a
+// matrix read in place as well as a zero-padded panel.
 struct TileArgs {
     int64_t kc = 0;
     const float* a = nullptr;
     int64_t a_stride = 0;
+    int64_t a_rstride = 1;
     const float* b = nullptr;
+    int64_t b_stride = kPanel;
     float* c = nullptr;
     int64_t ldc = 0;
     int m = 0, n = 0;
@@ -46,6 +51,10 @@ struct IsaKernels {
     // corr[c] = 2^(m[c] - m_new); l[c] = l[c] * corr[c] + sum_r s[r, c]; m[c] = m_new.
     void (*softmax_cols)(float* s, int64_t ld, int rows, int cols, float* m, float* l,
                          float* corr);
+    // Peak probe for the benchmarks: `rounds` rounds of independent register-resident
+    // FMAs at the ISA's widest vector; returns the flops done (and a sum, so the work
+    // cannot be optimised away, through *sink).
+    double (*fma_peak)(int64_t rounds, float* sink);
 };
 
 // Packs alpha * op(B)[k, n], element (p, j) = b[p * sp + j * sj], into ceil(n / 32)
@@ -53,6 +62,12 @@ struct IsaKernels {
 // OpenMP-parallel over panels (serial when called inside a parallel region).
 void pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float alpha,
             float* dst);
+
+// Grow-only per-thread scratch buffers (uninitialised), so hot calls pay for neither
+// allocation nor page faults. A slot's pointer stays valid until the same thread asks
+// that slot for more; each caller uses its own slots.
+enum class Scratch { gemm_a, gemm_b, attn_tile, count };
+float* scratch(Scratch slot, size_t n);
 
 // The table of the active ISA (set by set_isa or chosen from the CPU at first use).
 const IsaKernels& active_kernels();

@@ -56,7 +56,7 @@ constexpr int kMr = 14;
 
 const IsaKernels& avx512_kernels() {
     static const IsaKernels k{Isa::avx512, kMr, tile<Avx512, kMr, 2>, erf_n<Avx512>,
-                              softmax_cols<Avx512>};
+                              softmax_cols<Avx512>, fma_peak<Avx512>};
     return k;
 }
 

@@ -59,8 +59,35 @@ inline typename V::reg activate(Epilogue act, typename V::reg v) {
     return v;
 }
 
-// M rows x NV vectors of the register tile. Columns beyond t.n are computed on the
-// zero padding of the panel and not stored.
+// The k loop of an M x NV-vector tile. Packed A (a_rstride == 1) is broadcast from one
+// stream; ARows reads M rows of a row-major A in place. MaskB loads only the first n
+// columns of B (a matrix read in place may end there).
+template <class V, int M, int NV, bool ARows, bool MaskB>
+inline void tile_loop(const TileArgs& t, typename V::reg (&acc)[M][NV]) {
+    using R = typename V::reg;
+    int nb[NV];
+    for (int v = 0; v < NV; ++v) nb[v] = std::clamp(t.n - v * V::W, 0, V::W);
+    const float* a = t.a;
+    const float* b = t.b;
+    const int64_t rs = ARows ? t.a_rstride : 1;
+    for (int64_t p = 0; p < t.kc; ++p) {
+        R bv[NV];
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v)
+            bv[v] = MaskB ? V::load_n(b + v * V::W, nb[v]) : V::load(b + v * V::W);
+#pragma GCC unroll 16
+        for (int r = 0; r < M; ++r) {
+            const R ar = V::set1(a[r * rs]);
+#pragma GCC unroll 4
+            for (int v = 0; v < NV; ++v) acc[r][v] = V::fmadd(ar, bv[v], acc[r][v]);
+        }
+        a += t.a_stride;
+        b += t.b_stride;
+    }
+}
+
+// M rows x NV vectors of the register tile; columns past t.n are neither read from B nor
+// stored.
 template <class V, int M, int NV>
 void tile_m(const TileArgs& t) {
     using R = typename V::reg;
@@ -69,21 +96,13 @@ void tile_m(const TileArgs& t) {
     for (int r = 0; r < M; ++r)
 #pragma GCC unroll 4
         for (int v = 0; v < NV; ++v) acc[r][v] = V::zero();
-
-    const float* a = t.a;
-    const float* b = t.b;
-    for (int64_t p = 0; p < t.kc; ++p) {
-        R bv[NV];
-#pragma GCC unroll 4
-        for (int v = 0; v < NV; ++v) bv[v] = V::load(b + v * V::W);
-#pragma GCC unroll 16
-        for (int r = 0; r < M; ++r) {
-            const R ar = V::set1(a[r]);
-#pragma GCC unroll 4
-            for (int v = 0; v < NV; ++v) acc[r][v] = V::fmadd(ar, bv[v], acc[r][v]);
-        }
-        a += t.a_stride;
-        b += kPanel;
+    const bool arows = t.a_rstride != 1, mask_b = t.n < NV * V::W;
+    if (arows) {
+        if (mask_b) tile_loop<V, M, NV, true, true>(t, acc);
+        else tile_loop<V, M, NV, true, false>(t, acc);
+    } else {
+        if (mask_b) tile_loop<V, M, NV, false, true>(t, acc);
+        else tile_loop<V, M, NV, false, false>(t, acc);
     }
 
     int nv_cols[NV];
@@ -165,6 +184,27 @@ void softmax_cols(float* s, int64_t ld, int rows, int cols, float* m, float* l, 
         V::store_n(l + c0, V::fmadd(V::load_n(l + c0, n), cr, sum), n);
         V::store_n(m + c0, mx, n);
     }
+}
+
+// 12 independent accumulators cover FMA latency x throughput of current x86 cores and
+// leave registers for the operands even with AVX2's 16.
+template <class V>
+double fma_peak(int64_t rounds, float* sink) {
+    using R = typename V::reg;
+    constexpr int kChains = 12;
+    R acc[kChains];
+    for (int i = 0; i < kChains; ++i) acc[i] = V::set1(float(i) * 1e-3f);
+    const R x = V::set1(0.999999f), y = V::set1(1e-7f);
+    for (int64_t r = 0; r < rounds; ++r) {
+#pragma GCC unroll 16
+        for (int i = 0; i < kChains; ++i) acc[i] = V::fmadd(acc[i], x, y);
+    }
+    R sum = V::zero();
+    for (int i = 0; i < kChains; ++i) sum = V::add(sum, acc[i]);
+    float lanes[V::W];
+    V::store(lanes, sum);
+    *sink = lanes[0];
+    return 2.0 * kChains * V::W * double(rounds);
 }
 
 }  // namespace

@@ -1,0 +1,69 @@
+// BM_Attention/Nq/Nk/heads/head_dim: attention() forward; FLOPs = 4 Nq Nk d heads
+// (the two products; softmax not counted). BM_AttentionBackward likewise with dQ, dK, dV.
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "bench/peak.hpp"
+#include "kernels/attention.hpp"
+
+namespace nemo::bench {
+namespace {
+
+std::vector<float> random_vec(size_t n) {
+    std::mt19937 rng(2);
+    std::uniform_real_distribution<float> d(-1.0f, 1.0f);
+    std::vector<float> v(n);
+    for (float& x : v) x = d(rng);
+    return v;
+}
+
+void BM_Attention(benchmark::State& state) {
+    const int64_t nq = state.range(0), nk = state.range(1);
+    const int heads = int(state.range(2)), d = int(state.range(3));
+    const int64_t w = int64_t(heads) * d;
+    const auto q = random_vec(size_t(nq * w)), k = random_vec(size_t(nk * w)),
+               v = random_vec(size_t(nk * w));
+    std::vector<float> o(size_t(nq * w)), lse(size_t(heads * nq));
+    const float scale = 1.0f / std::sqrt(float(d));
+    run_flops(state, 4.0 * double(nq) * double(nk) * double(w), [&] {
+        kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d, scale,
+                           o.data(), w, lse.data());
+        benchmark::DoNotOptimize(o.data());
+    });
+}
+BENCHMARK(BM_Attention)
+    ->Args({256, 1500, 8, 96})
+    ->Args({256, 256, 8, 96})
+    ->Args({1500, 1024, 8, 96})
+    ->Args({256, 1500, 12, 64})
+    ->Args({1500, 1500, 12, 64})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+
+// 5 products of 2 nq nk d flops each per head.
+void BM_AttentionBackward(benchmark::State& state) {
+    const int64_t nq = state.range(0), nk = state.range(1);
+    const int heads = int(state.range(2)), d = int(state.range(3));
+    const int64_t w = int64_t(heads) * d;
+    const auto q = random_vec(size_t(nq * w)), k = random_vec(size_t(nk * w)),
+               v = random_vec(size_t(nk * w)), g = random_vec(size_t(nq * w));
+    std::vector<float> o(size_t(nq * w)), lse(size_t(heads * nq)), dq(size_t(nq * w)),
+        dk(size_t(nk * w)), dv(size_t(nk * w));
+    const float scale = 1.0f / std::sqrt(float(d));
+    kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d, scale, o.data(),
+                       w, lse.data());
+    run_flops(state, 10.0 * double(nq) * double(nk) * double(w), [&] {
+        kernels::attention_backward(q.data(), w, k.data(), w, v.data(), w, o.data(), w,
+                                    lse.data(), g.data(), w, nq, nk, heads, d, scale, dq.data(),
+                                    w, dk.data(), w, dv.data(), w);
+        benchmark::DoNotOptimize(dq.data());
+    });
+}
+BENCHMARK(BM_AttentionBackward)
+    ->Args({1024, 256, 8, 96})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace nemo::bench

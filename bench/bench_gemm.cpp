@@ -1,0 +1,56 @@
+// BM_Gemm/M/K/N: linear() with packed weights and bias, Y[M, N] = X[M, K] W[N, K]^T + b,
+// at the model's shapes (ViT-B MLP/QKV on 256 and 1500 tokens, 512-wide decoder MLP).
+#include <random>
+#include <vector>
+
+#include "bench/peak.hpp"
+#include "kernels/gemm.hpp"
+
+namespace nemo::bench {
+namespace {
+
+std::vector<float> random_vec(size_t n) {
+    std::mt19937 rng(1);
+    std::uniform_real_distribution<float> d(-1.0f, 1.0f);
+    std::vector<float> v(n);
+    for (float& x : v) x = d(rng);
+    return v;
+}
+
+void BM_Gemm(benchmark::State& state) {
+    const int64_t m = state.range(0), k = state.range(1), n = state.range(2);
+    const auto x = random_vec(size_t(m * k)), w = random_vec(size_t(n * k)),
+               b = random_vec(size_t(n));
+    std::vector<float> y(size_t(m * n));
+    const auto pw = kernels::PackedWeights::pack(w.data(), n, k);
+    run_flops(state, 2.0 * double(m) * double(n) * double(k), [&] {
+        kernels::linear(x.data(), m, k, pw, b.data(), y.data(), n);
+        benchmark::DoNotOptimize(y.data());
+    });
+}
+BENCHMARK(BM_Gemm)
+    ->Args({256, 768, 3072})
+    ->Args({256, 3072, 768})
+    ->Args({256, 768, 768})
+    ->Args({256, 768, 2304})
+    ->Args({1500, 768, 2304})
+    ->Args({1500, 768, 3072})
+    ->Args({1500, 512, 512})
+    ->Args({1500, 512, 2048})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+
+// gemm() packs B on every call (the backward passes' path).
+void BM_GemmUnpacked(benchmark::State& state) {
+    const int64_t m = state.range(0), k = state.range(1), n = state.range(2);
+    const auto a = random_vec(size_t(m * k)), b = random_vec(size_t(k * n));
+    std::vector<float> c(size_t(m * n));
+    run_flops(state, 2.0 * double(m) * double(n) * double(k), [&] {
+        kernels::gemm(false, false, m, n, k, 1.0f, a.data(), k, b.data(), n, 0.0f, c.data(), n);
+        benchmark::DoNotOptimize(c.data());
+    });
+}
+BENCHMARK(BM_GemmUnpacked)->Args({1500, 768, 768})->UseRealTime()->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace nemo::bench
