@@ -88,10 +88,13 @@ PoseResult estimate_pose(const Tensor& pts3d, const Tensor& conf, const Box& box
 
     std::vector<cv::Point3d> obj;
     std::vector<cv::Point2d> img;
+    // float, as numpy/torch compare a float32 map with a Python float: conf == 1.2f is not
+    // above a threshold of 1.2
+    const float threshold = float(params.conf_threshold);
     for (int64_t v = 0; v < S; ++v)
         for (int64_t u = 0; u < S; ++u) {
             const int64_t i = v * S + u;
-            if (!(double(c[i]) > params.conf_threshold)) continue;
+            if (!(c[i] > threshold)) continue;
             obj.emplace_back(p[3 * i] * params.nemo_scale, p[3 * i + 1] * params.nemo_scale,
                              p[3 * i + 2] * params.nemo_scale);
             img.emplace_back(double(u) + map.u_offset, double(v) + map.v_offset);

@@ -38,7 +38,7 @@ struct DecodedMaps {
 };
 
 struct PoseParams {
-    // Keep pixels with conf > conf_threshold. The paper uses 0.1 on its confidence scale;
+    // Keep pixels with conf > conf_threshold (compared in float, like the reference). The paper uses 0.1 on its confidence scale;
     // the published demo code uses 1.2 with dpt_conf_mode "tanh,1,2" (conf in [1, 2]).
     // The right value depends on the checkpoint's conf mode: pass it explicitly.
     double conf_threshold = 0.1;

@@ -35,8 +35,9 @@ Reconstruction reconstruct(const std::vector<ReconstructView>& views, const Pose
         const float* p = pts.data();
         const float* c = conf.data();
         const float* rgb = v.crop.data();
+        const float threshold = float(params.conf_threshold);  // as in estimate_pose
         for (int64_t i = 0; i < S * S; ++i) {
-            if (!(double(c[i]) > params.conf_threshold)) continue;
+            if (!(c[i] > threshold)) continue;
             const float x = float(p[3 * i] * params.nemo_scale),
                         y = float(p[3 * i + 1] * params.nemo_scale),
                         z = float(p[3 * i + 2] * params.nemo_scale);

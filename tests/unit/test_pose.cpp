@@ -174,11 +174,10 @@ TEST_CASE("pose: failures say why", "[geometry]") {
         REQUIRE(res.valid_points == 255);
         REQUIRE(res.reason == "too few confident points (255 < 256)");
     }
-    SECTION("threshold is strict: conf equal to it is not confident") {
-        for (float& c : r.conf.values()) c = c > 1.2f ? 1.25f : c;
-        PoseParams p = demo_params(sc);
-        p.conf_threshold = 1.25;
-        PoseResult res = estimate_pose(r.pts3d, r.conf, sc.box, sc.K, p);
+    SECTION("threshold is strict and compared in float, like the reference") {
+        // float(1.2) > 1.2 in double, but numpy/torch compare float32 maps in float32
+        for (float& c : r.conf.values()) c = c > 1.2f ? 1.2f : c;
+        PoseResult res = estimate_pose(r.pts3d, r.conf, sc.box, sc.K, demo_params(sc));
         REQUIRE(res.reason == "too few confident points (0 < 256)");
     }
     SECTION("inlier ratio below the minimum") {
