@@ -154,6 +154,36 @@ TEST_CASE("detect: overlapping windows are averaged, threshold is strict", "[geo
     REQUIRE(detect(img, decode, p).instances.empty());
 }
 
+TEST_CASE("detect: sizes combine as union of masks and mean of confidences", "[geometry]") {
+    // 90 x 90: one window of side 90 says 0.7, the 45-side windows say 0.2 (amodal) and
+    // the other way round for the modal mask
+    Tensor img({90, 90, 3});
+    DetectParams p;
+    p.min_area = 0;
+    p.drop_border = false;
+    auto decode = [](const std::vector<Tensor>& crops) {
+        std::vector<DecodedMaps> out;
+        for (const Tensor& c : crops) {
+            const bool big = c.size(0) == 90;
+            DecodedMaps m{Tensor({16, 16, 3}), Tensor({16, 16}), Tensor({16, 16}),
+                          Tensor({16, 16})};
+            for (float& v : m.mask_full.values()) v = big ? 0.7f : 0.2f;
+            for (float& v : m.mask.values()) v = big ? 0.2f : 0.7f;
+            out.push_back(m);
+        }
+        return out;
+    };
+    const Detection d = detect(img, decode, p);
+    REQUIRE(sum(d.amodal_mask) == 90 * 90);
+    REQUIRE(sum(d.modal_mask) == 90 * 90);
+    for (int i : {0, 4049, 8099}) {
+        REQUIRE(d.amodal_conf.data()[i] == Approx(0.45));
+        REQUIRE(d.modal_conf.data()[i] == Approx(0.45));
+    }
+    REQUIRE(d.instances.size() == 1);
+    REQUIRE(d.instances[0].score == Approx(0.45));
+}
+
 TEST_CASE("detect: two instances found, border-touching and small ones dropped", "[geometry]") {
     const int H = 300, W = 480;
     Tensor img({H, W, 3});
