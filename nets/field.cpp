@@ -66,45 +66,38 @@ SkipMlp SkipMlp::load(weights::Loader& loader, const std::string& prefix, bool v
     return m;
 }
 
-Tensor SkipMlp::forward(const Tensor& x) const {
-    const int64_t n = rows_of(x, in_dim(), "skip MLP input"), w = input_layer.out;
-    Tensor r = Tensor::empty({n, w}), h = Tensor::empty({n, w}), t = Tensor::empty({n, w});
-    input_layer.forward(x.data(), n, in_dim(), r.data(), w, Epilogue::gelu);
-    const float* cur = r.data();
-    for (size_t j = 0; j < hidden.size(); ++j) {
-        hidden[j].forward(cur, n, w, t.data(), w);
-        hidden_norms[j].forward(t.data(), w, n, t.data(), w);
-        kernels::gelu(t.data(), h.data(), n * w);
-        if (adds_residual(j))
-            for (int64_t i = 0; i < n * w; ++i) h.data()[i] += r.data()[i];
-        cur = h.data();
-    }
-    Tensor y = Tensor::empty({n, out_dim()});
-    output_layer.forward(cur, n, w, y.data(), out_dim());
-    return y;
-}
+Tensor SkipMlp::forward(const Tensor& x) const { return run(x, nullptr); }
+Tensor SkipMlp::forward(const Tensor& x, Saved& saved) const { return run(x, &saved); }
 
-Tensor SkipMlp::forward(const Tensor& x, Saved& s) const {
+// With `s`, keeps the input layer's pre-activation and each hidden layer's LN input and
+// statistics; without, the input layer's GELU is fused into its GEMM.
+Tensor SkipMlp::run(const Tensor& x, Saved* s) const {
     const int64_t n = rows_of(x, in_dim(), "skip MLP input"), w = input_layer.out;
-    s.input_pre = Tensor::empty({n, w});
-    s.pre.clear();
-    s.mean.clear();
-    s.rstd.clear();
-    input_layer.forward(x.data(), n, in_dim(), s.input_pre.data(), w);
     Tensor r = Tensor::empty({n, w}), h = Tensor::empty({n, w}), u = Tensor::empty({n, w});
-    kernels::gelu(s.input_pre.data(), r.data(), n * w);
+    if (s) {
+        *s = Saved{};
+        s->input_pre = Tensor::empty({n, w});
+        input_layer.forward(x.data(), n, in_dim(), s->input_pre.data(), w);
+        kernels::gelu(s->input_pre.data(), r.data(), n * w);
+    } else {
+        input_layer.forward(x.data(), n, in_dim(), r.data(), w, Epilogue::gelu);
+    }
     const float* cur = r.data();
     for (size_t j = 0; j < hidden.size(); ++j) {
-        Tensor z = Tensor::empty({n, w}), mean = Tensor::empty({n}), rstd = Tensor::empty({n});
+        Tensor z = s ? Tensor::empty({n, w}) : u;
+        Tensor mean = s ? Tensor::empty({n}) : Tensor(), rstd = s ? Tensor::empty({n}) : Tensor();
         hidden[j].forward(cur, n, w, z.data(), w);
-        hidden_norms[j].forward(z.data(), w, n, u.data(), w, mean.data(), rstd.data());
+        hidden_norms[j].forward(z.data(), w, n, u.data(), w, s ? mean.data() : nullptr,
+                                s ? rstd.data() : nullptr);
         kernels::gelu(u.data(), h.data(), n * w);
         if (adds_residual(j))
             for (int64_t i = 0; i < n * w; ++i) h.data()[i] += r.data()[i];
         cur = h.data();
-        s.pre.push_back(z);
-        s.mean.push_back(mean);
-        s.rstd.push_back(rstd);
+        if (s) {
+            s->pre.push_back(z);
+            s->mean.push_back(mean);
+            s->rstd.push_back(rstd);
+        }
     }
     Tensor y = Tensor::empty({n, out_dim()});
     output_layer.forward(cur, n, w, y.data(), out_dim());

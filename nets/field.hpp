@@ -48,6 +48,9 @@ struct SkipMlp {
     Tensor forward(const Tensor& x) const;  // [n, in] -> [n, out]
     Tensor forward(const Tensor& x, Saved& saved) const;
     Tensor backward(const Saved& saved, const Tensor& dy) const;  // d(in) [n, in]
+
+private:
+    Tensor run(const Tensor& x, Saved* saved) const;
 };
 
 // Positional encoding (if any) + skip MLP: `<prefix>.skip_mlp.*`.

@@ -75,21 +75,19 @@ void self_attention_backward(const MultiheadAttention& a, const AttentionSaved& 
     a.kv_proj.backward(dqkv.data() + d, n, 3 * d, dx, d, true);
 }
 
-// Cross-attention sub-layer: q = x Wq^T + bq; block b attends to memory mem[b].
+// Cross-attention sub-layer: q = x Wq^T + bq; row block b attends to memory mem[b].
+// lse [heads, rows] only for one block.
 void cross_attention_forward(const MultiheadAttention& a, const float* x, int64_t rows,
                              std::span<const Memory* const> mem, float* q, float* o,
                              float* lse, float* y, const float* residual) {
-    const int64_t d = a.d, batch = int64_t(mem.size()) == 1 ? 1 : int64_t(mem.size());
-    const int64_t n = rows / batch;
+    const int64_t d = a.d, batch = int64_t(mem.size()), n = rows / batch;
     a.q_proj.forward(x, rows, d, q, d);
-    // One shared memory: all rows form one block (attention rows are independent).
-    const int64_t nq = mem.size() == 1 ? rows : n;
     for (int64_t b = 0; b < batch; ++b) {
         const Memory& m = *mem[size_t(b)];
         NEMO_CHECK(m.kv.defined() && m.kv.size(1) == 2 * d, "cross-attention memory ", b,
                    " has K/V shape ", m.kv.defined() ? m.kv.shape_str() : "(undefined)",
                    ", expected [nk, ", 2 * d, "]");
-        kernels::attention(q + b * n * d, d, m.kv.data(), 2 * d, m.kv.data() + d, 2 * d, nq,
+        kernels::attention(q + b * n * d, d, m.kv.data(), 2 * d, m.kv.data() + d, 2 * d, n,
                            m.rows(), a.heads, int(d / a.heads), a.scale(), o + b * n * d, d,
                            lse);
     }
