@@ -39,7 +39,7 @@ const float* mask_data(const Tensor& m, const char* name, int64_t& S) {
     return m.data();
 }
 
-void accumulate(Canvas& cv, const Window& win, const DecodedMaps& maps) {
+void accumulate(Canvas& canvas, const Window& win, const DecodedMaps& maps) {
     int64_t S = 0, S2 = 0;
     const float* full = mask_data(maps.mask_full, "mask_full", S);
     const float* modal = mask_data(maps.mask, "mask", S2);
@@ -48,11 +48,11 @@ void accumulate(Canvas& cv, const Window& win, const DecodedMaps& maps) {
     const std::vector<int> idx = nearest_source_indices(int(S), win.side);
     for (int r = 0; r < win.side; ++r) {
         const int64_t src_row = int64_t(idx[r]) * S;
-        const int64_t dst_row = int64_t(win.y0 + r) * cv.w + win.x0;
+        const int64_t dst_row = int64_t(win.y0 + r) * canvas.w + win.x0;
         for (int c = 0; c < win.side; ++c) {
-            cv.amodal[dst_row + c] += full[src_row + idx[c]];
-            cv.modal[dst_row + c] += modal[src_row + idx[c]];
-            cv.count[dst_row + c] += 1;
+            canvas.amodal[dst_row + c] += full[src_row + idx[c]];
+            canvas.modal[dst_row + c] += modal[src_row + idx[c]];
+            canvas.count[dst_row + c] += 1;
         }
     }
 }
