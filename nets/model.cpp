@@ -114,6 +114,10 @@ int64_t Model::width() const { return impl_->encoder.d; }
 const nets::Backbone& Model::backbone() const { return impl_->backbone; }
 const nets::Encoder& Model::encoder() const { return impl_->encoder; }
 const nets::TokenDecoder& Model::token_decoder() const { return impl_->decoder; }
+const nets::DptHead* Model::dpt_head() const { return impl_->dpt ? &*impl_->dpt : nullptr; }
+const nets::LinearHead* Model::linear_head() const {
+    return impl_->linear ? &*impl_->linear : nullptr;
+}
 
 NemoObject Model::encode_preprocessed(const Tensor& templates, const Tensor& sample_points) const {
     NEMO_CHECK(templates.dim() == 4 && templates.size(1) == image_size() &&

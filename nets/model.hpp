@@ -69,6 +69,8 @@ public:
     const nets::Backbone& backbone() const;
     const nets::Encoder& encoder() const;
     const nets::TokenDecoder& token_decoder() const;
+    const nets::DptHead* dpt_head() const;        // null unless head_type is dpt
+    const nets::LinearHead* linear_head() const;  // null unless head_type is linear
 
     // Floating-point operations (multiply-add = 2) of decoding Q queries against K NeMOs of
     // n points each, by part: backbone, NeMO K/V projections, token stack, head.
