@@ -266,29 +266,81 @@ double UpsampleConv3x3::flops(int64_t n, int64_t h, int64_t w) const {
     return double(n) * (gemm + interp);
 }
 
+namespace {
+
+// Winograd F(m, 3) matrices (Lavin & Gray): B^T [a x a], G [a x 3], A^T [m x a], a = m + 2.
+struct WinogradMatrices {
+    int m, a;
+    const double* bt;
+    const double* g;
+    const double* at;
+};
+constexpr double kBT2[16] = {1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 1, 0, 0, 1, 0, -1};
+constexpr double kG2[12] = {1, 0, 0, 0.5, 0.5, 0.5, 0.5, -0.5, 0.5, 0, 0, 1};
+constexpr double kAT2[8] = {1, 1, 1, 0, 0, 1, -1, -1};
+constexpr double kBT4[36] = {4, 0, -5, 0, 1, 0,  0, -4, -4, 1, 1, 0,  0, 4, -4, -1, 1, 0,
+                             0, -2, -1, 2, 1, 0, 0, 2, -1, -2, 1, 0,  0, 4, 0, -5, 0, 1};
+constexpr double kG4[18] = {1.0 / 4,  0,         0,          -1.0 / 6, -1.0 / 6, -1.0 / 6,
+                            -1.0 / 6, 1.0 / 6,   -1.0 / 6,   1.0 / 24, 1.0 / 12, 1.0 / 6,
+                            1.0 / 24, -1.0 / 12, 1.0 / 6,    0,        0,        1};
+constexpr double kAT4[24] = {1, 1, 1, 1, 1, 0,  0, 1, -1, 2, -2, 0,
+                             0, 1, 1, 4, 4, 0,  0, 1, -1, 8, -8, 1};
+
+WinogradMatrices winograd_matrices(int m) {
+    NEMO_CHECK(m == 2 || m == 4, "Winograd3x3: tile ", m, " (supported: 2, 4)");
+    return m == 2 ? WinogradMatrices{2, 4, kBT2, kG2, kAT2} : WinogradMatrices{4, 6, kBT4, kG4, kAT4};
+}
+
+// out[r] = sum_k mat[r, k] * in[k] over vectors of len floats (rows x cols matrix, zero
+// entries skipped); in[k] at in + k * stride_in, out[r] at out + r * stride_out.
+void combine(const double* mat, int rows, int cols, const float* in, int64_t stride_in,
+             float* out, int64_t stride_out, int64_t len) {
+    for (int r = 0; r < rows; ++r) {
+        float* o = out + r * stride_out;
+        bool first = true;
+        for (int k = 0; k < cols; ++k) {
+            const float c = float(mat[r * cols + k]);
+            if (c == 0.0f) continue;
+            const float* x = in + k * stride_in;
+            if (first)
+                for (int64_t i = 0; i < len; ++i) o[i] = c * x[i];
+            else
+                for (int64_t i = 0; i < len; ++i) o[i] += c * x[i];
+            first = false;
+        }
+        if (first) std::fill(o, o + len, 0.0f);
+    }
+}
+
+}  // namespace
+
 Winograd3x3 Winograd3x3::pack(const float* w_oihw, const float* bias, int64_t cout,
-                              int64_t cin) {
+                              int64_t cin, int tile) {
     NEMO_CHECK(cout > 0 && cin > 0, "Winograd3x3::pack: bad shape [", cout, ", ", cin,
                ", 3, 3]");
+    const WinogradMatrices wm = winograd_matrices(tile);
+    const int a = wm.a;
     Winograd3x3 wg;
     wg.cin_ = cin;
     wg.cout_ = cout;
-    // U = G g G^T, G = [1 0 0; 1/2 1/2 1/2; 1/2 -1/2 1/2; 0 0 1], in double.
-    static const double G[4][3] = {{1, 0, 0}, {0.5, 0.5, 0.5}, {0.5, -0.5, 0.5}, {0, 0, 1}};
-    std::vector<std::vector<float>> u(16, std::vector<float>(size_t(cout * cin)));
+    wg.m_ = tile;
+    // U = G g G^T, in double.
+    std::vector<std::vector<float>> u(size_t(a * a), std::vector<float>(size_t(cout * cin)));
     for (int64_t o = 0; o < cout; ++o)
         for (int64_t i = 0; i < cin; ++i) {
             const float* g = w_oihw + (o * cin + i) * 9;
-            double gg[4][3];  // G g
-            for (int a = 0; a < 4; ++a)
+            double gg[6][3];  // G g
+            for (int r = 0; r < a; ++r)
                 for (int c = 0; c < 3; ++c)
-                    gg[a][c] = G[a][0] * g[c] + G[a][1] * g[3 + c] + G[a][2] * g[6 + c];
-            for (int a = 0; a < 4; ++a)
-                for (int b = 0; b < 4; ++b)
-                    u[size_t(a * 4 + b)][size_t(o * cin + i)] =
-                        float(gg[a][0] * G[b][0] + gg[a][1] * G[b][1] + gg[a][2] * G[b][2]);
+                    gg[r][c] = wm.g[r * 3] * g[c] + wm.g[r * 3 + 1] * g[3 + c] +
+                               wm.g[r * 3 + 2] * g[6 + c];
+            for (int r = 0; r < a; ++r)
+                for (int c = 0; c < a; ++c)
+                    u[size_t(r * a + c)][size_t(o * cin + i)] =
+                        float(gg[r][0] * wm.g[c * 3] + gg[r][1] * wm.g[c * 3 + 1] +
+                              gg[r][2] * wm.g[c * 3 + 2]);
         }
-    for (int k = 0; k < 16; ++k)
+    for (int k = 0; k < a * a; ++k)
         wg.weights_.push_back(PackedWeights::pack(u[size_t(k)].data(), cout, cin));
     wg.bias_.assign(size_t(cout), 0.0f);
     if (bias) std::copy(bias, bias + cout, wg.bias_.begin());
@@ -302,117 +354,92 @@ void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float
                cin_, "]");
     NEMO_CHECK(ep == Epilogue::none || ep == Epilogue::relu,
                "Winograd3x3: only none or relu epilogues");
+    const WinogradMatrices wm = winograd_matrices(m_);
+    const int m = wm.m, a = wm.a, aa = a * a;
     const int64_t cin = cin_, cout = cout_;
-    const int64_t th = (h + 1) / 2, tw = (w + 1) / 2, tiles = n * th * tw;
+    const int64_t th = (h + m - 1) / m, tw = (w + m - 1) / m, tiles = n * th * tw;
     // Tiles per pass so the transformed tiles fit a bounded scratch.
-    const int64_t chunk = std::clamp<int64_t>((int64_t(1) << 22) / (16 * (cin + cout)), 1, tiles);
-    float* v = scratch(16 * chunk * (cin + cout));
-    float* m = v + 16 * chunk * cin;
+    const int64_t chunk = std::clamp<int64_t>((int64_t(1) << 22) / (aa * (cin + cout)), 1, tiles);
+    float* v = scratch(aa * chunk * (cin + cout));
+    float* mo = v + aa * chunk * cin;
     for (int64_t t0 = 0; t0 < tiles; t0 += chunk) {
         const int64_t nt = std::min(chunk, tiles - t0);
-        // V = B^T d B, B^T = [1 0 -1 0; 0 1 1 0; 0 -1 1 0; 0 1 0 -1]; v[k, tile, ci].
+        // V = B^T d B per tile and channel; v[k, tile, ci] with k = row * a + col.
 #pragma omp parallel
         {
-            std::vector<float> d(size_t(16 * cin)), t(size_t(16 * cin));
+            std::vector<float> d(size_t(aa * cin)), t(size_t(aa * cin));
 #pragma omp for schedule(static)
             for (int64_t q = 0; q < nt; ++q) {
                 const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
-                const int64_t y0 = 2 * (r / tw) - 1, x0 = 2 * (r % tw) - 1;
+                const int64_t y0 = m * (r / tw) - 1, x0 = m * (r % tw) - 1;
                 const float* img = x + b * h * w * cin;
-                for (int a = 0; a < 4; ++a)
-                    for (int c = 0; c < 4; ++c) {
-                        float* dst = d.data() + (a * 4 + c) * cin;
-                        const int64_t iy = y0 + a, ix = x0 + c;
+                for (int i = 0; i < a; ++i)
+                    for (int j = 0; j < a; ++j) {
+                        float* dst = d.data() + (i * a + j) * cin;
+                        const int64_t iy = y0 + i, ix = x0 + j;
                         if (iy < 0 || iy >= h || ix < 0 || ix >= w) {
                             std::fill(dst, dst + cin, 0.0f);
                         } else {
                             const float* src = img + (iy * w + ix) * cin;
                             if (relu_input)
-                                for (int64_t i = 0; i < cin; ++i) dst[i] = std::max(src[i], 0.0f);
+                                for (int64_t c = 0; c < cin; ++c) dst[c] = std::max(src[c], 0.0f);
                             else
                                 std::memcpy(dst, src, size_t(cin) * sizeof(float));
                         }
                     }
-                auto at = [cin](std::vector<float>& buf, int a, int c) {
-                    return buf.data() + (a * 4 + c) * cin;
-                };
-                for (int c = 0; c < 4; ++c) {  // rows: t = B^T d
-                    const float *d0 = at(d, 0, c), *d1 = at(d, 1, c), *d2 = at(d, 2, c),
-                                *d3 = at(d, 3, c);
-                    float *s0 = at(t, 0, c), *s1 = at(t, 1, c), *s2 = at(t, 2, c),
-                          *s3 = at(t, 3, c);
-                    for (int64_t i = 0; i < cin; ++i) {
-                        s0[i] = d0[i] - d2[i];
-                        s1[i] = d1[i] + d2[i];
-                        s2[i] = d2[i] - d1[i];
-                        s3[i] = d1[i] - d3[i];
-                    }
-                }
-                for (int a = 0; a < 4; ++a) {  // columns: V = t B
-                    const float *s0 = at(t, a, 0), *s1 = at(t, a, 1), *s2 = at(t, a, 2),
-                                *s3 = at(t, a, 3);
-                    float* o0 = v + ((a * 4 + 0) * chunk + q) * cin;
-                    float* o1 = v + ((a * 4 + 1) * chunk + q) * cin;
-                    float* o2 = v + ((a * 4 + 2) * chunk + q) * cin;
-                    float* o3 = v + ((a * 4 + 3) * chunk + q) * cin;
-                    for (int64_t i = 0; i < cin; ++i) {
-                        o0[i] = s0[i] - s2[i];
-                        o1[i] = s1[i] + s2[i];
-                        o2[i] = s2[i] - s1[i];
-                        o3[i] = s1[i] - s3[i];
-                    }
-                }
+                for (int j = 0; j < a; ++j)  // t = B^T d, column j
+                    combine(wm.bt, a, a, d.data() + j * cin, a * cin, t.data() + j * cin,
+                            a * cin, cin);
+                for (int i = 0; i < a; ++i)  // V = t B, row i
+                    combine(wm.bt, a, a, t.data() + i * a * cin, cin,
+                            v + (int64_t(i) * a * chunk + q) * cin, chunk * cin, cin);
             }
         }
-        for (int k = 0; k < 16; ++k)
+        for (int k = 0; k < aa; ++k)
             linear(v + k * chunk * cin, nt, cin, weights_[size_t(k)], nullptr,
-                   m + k * chunk * cout, cout);
-        // Y = A^T M A, A^T = [1 1 1 0; 0 1 -1 -1], then bias, epilogue, residual.
+                   mo + k * chunk * cout, cout);
+        // Y = A^T M A, then bias, epilogue, residual.
 #pragma omp parallel
         {
-            std::vector<float> rows(size_t(8 * cout));  // A^T M: [2][4][cout]
+            std::vector<float> mt(size_t(aa * cout)), rows(size_t(m * a * cout)),
+                out(size_t(m * m * cout));
 #pragma omp for schedule(static)
             for (int64_t q = 0; q < nt; ++q) {
                 const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
-                const int64_t oy = 2 * (r / tw), ox = 2 * (r % tw);
-                auto mk = [&](int a, int c) { return m + ((a * 4 + c) * chunk + q) * cout; };
-                for (int c = 0; c < 4; ++c) {
-                    const float *m0 = mk(0, c), *m1 = mk(1, c), *m2 = mk(2, c), *m3 = mk(3, c);
-                    float* r0 = rows.data() + c * cout;
-                    float* r1 = rows.data() + (4 + c) * cout;
-                    for (int64_t o = 0; o < cout; ++o) {
-                        r0[o] = m0[o] + m1[o] + m2[o];
-                        r1[o] = m1[o] - m2[o] - m3[o];
-                    }
-                }
-                for (int a = 0; a < 2; ++a) {
-                    if (oy + a >= h) continue;
-                    const float* s = rows.data() + a * 4 * cout;
-                    for (int c = 0; c < 2; ++c) {
-                        if (ox + c >= w) continue;
-                        const int64_t pix = (b * h + oy + a) * w + ox + c;
+                const int64_t oy = m * (r / tw), ox = m * (r % tw);
+                for (int k = 0; k < aa; ++k)
+                    std::memcpy(mt.data() + k * cout, mo + (k * chunk + q) * cout,
+                                size_t(cout) * sizeof(float));
+                for (int j = 0; j < a; ++j)  // rows = A^T M, column j
+                    combine(wm.at, m, a, mt.data() + j * cout, a * cout, rows.data() + j * cout,
+                            a * cout, cout);
+                for (int i = 0; i < m; ++i)  // out = rows A, row i
+                    combine(wm.at, m, a, rows.data() + i * a * cout, cout,
+                            out.data() + i * m * cout, cout, cout);
+                for (int i = 0; i < m && oy + i < h; ++i)
+                    for (int j = 0; j < m && ox + j < w; ++j) {
+                        const int64_t pix = (b * h + oy + i) * w + ox + j;
+                        const float* s = out.data() + (i * m + j) * cout;
                         float* dst = y + pix * cout;
                         const float* res = residual ? residual + pix * cout : nullptr;
                         for (int64_t o = 0; o < cout; ++o) {
-                            const float* s0 = s + o;
-                            float val = c == 0 ? s0[0] + s0[cout] + s0[2 * cout]
-                                               : s0[cout] - s0[2 * cout] - s0[3 * cout];
-                            val += bias_[size_t(o)];
+                            float val = s[o] + bias_[size_t(o)];
                             if (ep == Epilogue::relu) val = std::max(val, 0.0f);
                             dst[o] = res ? val + res[o] : val;
                         }
                     }
-                }
             }
         }
     }
 }
 
 double Winograd3x3::flops(int64_t n, int64_t h, int64_t w) const {
-    const double tiles = double(n * ((h + 1) / 2) * ((w + 1) / 2));
-    // 16 GEMMs; input transform 32 adds per tile and channel, output 24 per tile and
-    // output channel, plus bias and residual per output.
-    return tiles * (32.0 * double(cout_ * cin_) + 32.0 * double(cin_) + 24.0 * double(cout_)) +
+    const int64_t m = m_, a = m + 2;
+    const double tiles = double(n * ((h + m - 1) / m) * ((w + m - 1) / m));
+    // a^2 GEMMs, plus the transforms (about 2 a^2 (a-1) flops per tile and input channel,
+    // 2 m a (a-1) + ... per output channel, counted as 4 a^3) and bias / residual.
+    return tiles * (2.0 * double(a * a) * double(cout_ * cin_) +
+                    4.0 * double(a * a * a) * double(cin_ + cout_)) +
            2.0 * double(n * h * w * cout_);
 }
 

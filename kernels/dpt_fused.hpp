@@ -78,19 +78,22 @@ private:
     int64_t cin_ = 0, cout_ = 0;
 };
 
-// Conv2d 3x3, stride 1, zero padding 1 by Winograd F(2x2, 3x3): per 2 x 2 output tile,
-// 16 products of transformed 4 x 4 input tiles with transformed weights (16 GEMMs over
-// all tiles) replace 36, 2.25x fewer multiply-adds; exact in real arithmetic, and with
-// the interpolation points 0, +-1 its float error stays at the direct conv's level.
+// Conv2d 3x3, stride 1, zero padding 1 by Winograd F(m x m, 3x3), m = 2 or 4: per
+// m x m output tile, (m+2)^2 products of transformed input tiles with transformed
+// weights ((m+2)^2 GEMMs over all tiles) replace 9 m^2: 2.25x (m = 2) or 4x (m = 4)
+// fewer multiply-adds. Exact in real arithmetic; the float error grows with m (points
+// 0, +-1 for m = 2; 0, +-1, +-2 for m = 4), see the unit test and the golden stages.
 // y = ep(conv(relu_input ? relu(x) : x) + bias) + residual (the DPT residual unit's
 // pattern); residual [n, h, w, cout] or null.
 class Winograd3x3 {
 public:
     Winograd3x3() = default;
-    // w_oihw [cout, cin, 3, 3], bias [cout] or null (torch layout).
-    static Winograd3x3 pack(const float* w_oihw, const float* bias, int64_t cout, int64_t cin);
+    // w_oihw [cout, cin, 3, 3], bias [cout] or null (torch layout); tile m = 2 or 4.
+    static Winograd3x3 pack(const float* w_oihw, const float* bias, int64_t cout, int64_t cin,
+                            int tile);
     int64_t cin() const { return cin_; }
     int64_t cout() const { return cout_; }
+    int tile() const { return m_; }
     // x [n, h, w, cin] -> y [n, h, w, cout]; ep is none or relu; y must not alias x.
     void forward(const float* x, int64_t n, int64_t h, int64_t w, float* y,
                  Epilogue ep = Epilogue::none, bool relu_input = false,
@@ -98,9 +101,10 @@ public:
     double flops(int64_t n, int64_t h, int64_t w) const;
 
 private:
-    std::vector<PackedWeights> weights_;  // 16 transformed kernels [cout, cin]
+    std::vector<PackedWeights> weights_;  // (m+2)^2 transformed kernels [cout, cin]
     std::vector<float> bias_;             // [cout], zeros if none
     int64_t cin_ = 0, cout_ = 0;
+    int m_ = 0;
 };
 
 // y = conv1x1(upsample_bilinear2x_align_corners(x)), computed as the upsample of the

@@ -22,6 +22,8 @@ using kernels::PackedConv;
 
 // Largest intermediate map of one forward chunk, in floats (bounds memory for big batches).
 constexpr int64_t kChunkFloats = int64_t(1) << 24;  // 64 MB
+// Winograd F(4x4, 3x3) for the stride-1 3x3 convs: 4x fewer multiply-adds than direct.
+constexpr int kWinogradTile = 4;
 
 PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, int64_t cin,
                      int k, bool bias) {
@@ -34,7 +36,8 @@ kernels::Winograd3x3 take_winograd(weights::Loader& l, const std::string& name, 
                                    int64_t cin, bool bias) {
     const Tensor w = l.take(name + ".weight", {cout, cin, 3, 3});
     const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
-    return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1));
+    return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1),
+                                      kWinogradTile);
 }
 
 // Output width of a conv weight [cout, cin, k, k] in the file, or 1 if it is missing or
@@ -220,7 +223,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
             l.take(p + "scratch.layer" + std::to_string(k + 1) + "_rn.weight", {f, d, 3, 3});
         if (k >= 2)  // layer1_rn / layer2_rn are folded into fused_up_ below
             h.layer_rn_[size_t(k - 2)] =
-                kernels::Winograd3x3::pack(rn_w[size_t(k)].data(), nullptr, f, d);
+                kernels::Winograd3x3::pack(rn_w[size_t(k)].data(), nullptr, f, d, kWinogradTile);
     }
     for (int k = 0; k < 2; ++k) {
         const int s = strides[k];

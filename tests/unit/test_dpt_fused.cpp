@@ -199,6 +199,7 @@ TEST_CASE("UpsampleConv3x3 equals [conv1x1,] bilinear x2, conv3x3 p1 [, relu]",
 }
 
 TEST_CASE("Winograd3x3 equals conv3x3 p1 [relu input, relu, residual]", "[kernels][dpt]") {
+    for (const int tile : {2, 4}) {
     std::mt19937 rng(23);
     struct Case {
         int64_t n, h, w, cin, cout;
@@ -208,16 +209,19 @@ TEST_CASE("Winograd3x3 equals conv3x3 p1 [relu input, relu, residual]", "[kernel
         {1, 3, 5, 7, 5, true, false, false, false}, {2, 4, 4, 5, 9, true, true, true, true},
         {1, 1, 1, 3, 2, false, false, false, true}, {1, 1, 6, 4, 3, true, true, false, false},
         {1, 5, 2, 11, 13, false, false, true, true}, {3, 7, 9, 17, 6, true, true, false, true},
+        {1, 13, 10, 64, 33, true, true, true, true},
     };
     for (const Case& c : cases) {
-        INFO("n " << c.n << " h " << c.h << " w " << c.w << " cin " << c.cin << " cout " << c.cout
-                  << " relu_in " << c.relu_in << " relu " << c.relu << " res " << c.res);
+        INFO("tile " << tile << " n " << c.n << " h " << c.h << " w " << c.w << " cin " << c.cin
+                     << " cout " << c.cout << " relu_in " << c.relu_in << " relu " << c.relu
+                     << " res " << c.res);
         const auto x = random_floats(size_t(c.n * c.h * c.w * c.cin), rng);
         const auto wc = random_floats(size_t(c.cout * c.cin * 9), rng);
         const auto bias = random_floats(size_t(c.cout), rng);
         const auto res = random_floats(size_t(c.n * c.h * c.w * c.cout), rng);
         const auto wg = k::Winograd3x3::pack(wc.data(), c.bias ? bias.data() : nullptr, c.cout,
-                                             c.cin);
+                                             c.cin, tile);
+        REQUIRE(wg.tile() == tile);
         std::vector<float> y(size_t(c.n * c.h * c.w * c.cout), -1e30f);
         wg.forward(x.data(), c.n, c.h, c.w, y.data(),
                    c.relu ? k::Epilogue::relu : k::Epilogue::none, c.relu_in,
@@ -232,11 +236,14 @@ TEST_CASE("Winograd3x3 equals conv3x3 p1 [relu input, relu, residual]", "[kernel
                 if (c.relu) want[i] = std::max(want[i], 0.0);
                 if (c.res) want[i] += res[size_t(b * per_out) + i];
             }
-            CHECK(rel_l2(y.data() + b * per_out, want) < 1e-6);
+            // F(4x4, 3x3) transforms have entries up to 8: a few times the rounding of m = 2.
+            CHECK(rel_l2(y.data() + b * per_out, want) < (tile == 2 ? 1e-6 : 4e-6));
         }
+    }
     }
     float x = 0, y = 0;
     REQUIRE_THROWS_AS(k::Winograd3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
+    REQUIRE_THROWS_AS(k::Winograd3x3::pack(&x, nullptr, 1, 1, 3), nemo::Error);
 }
 
 TEST_CASE("conv1x1_upsample2x equals upsample then conv1x1", "[kernels][dpt]") {
