@@ -1,8 +1,12 @@
 // Elementwise maps. Memory-bound: one parallel loop per call, split across threads only
-// when the array is large enough to amortise the fork.
+// when the array is large enough to amortise the fork. erf comes from the active ISA's
+// vectorised kernel (kernels/microkernels.hpp), applied block by block in cache.
 #include "kernels/activations.hpp"
 
+#include <algorithm>
 #include <cmath>
+
+#include "kernels/microkernels.hpp"
 
 namespace nemo::kernels {
 
@@ -24,18 +28,34 @@ void map2(const float* a, const float* b, float* y, int64_t n, F f) {
     for (int64_t i = 0; i < n; ++i) y[i] = f(a[i], b[i]);
 }
 
+// For each block of x: e = erf(x / sqrt 2) into a stack buffer, then out[i] = f(i, e[i]).
+template <class F>
+void with_erf(const float* x, int64_t n, F f) {
+    constexpr int64_t kBlock = 2048;
+    const auto erf = detail::active_kernels().erf;
+#pragma omp parallel for schedule(static) if (n > kParallelMin)
+    for (int64_t b0 = 0; b0 < n; b0 += kBlock) {
+        const int64_t nb = std::min(kBlock, n - b0);
+        float e[kBlock];
+#pragma omp simd
+        for (int64_t i = 0; i < nb; ++i) e[i] = x[b0 + i] * kInvSqrt2;
+        erf(e, e, nb);
+#pragma omp simd
+        for (int64_t i = 0; i < nb; ++i) f(b0 + i, e[i]);
+    }
+}
+
 }  // namespace
 
 void gelu(const float* x, float* y, int64_t n) {
-    map(x, y, n, [](float v) { return 0.5f * v * (1.0f + std::erf(v * kInvSqrt2)); });
+    with_erf(x, n, [=](int64_t i, float e) { y[i] = 0.5f * x[i] * (1.0f + e); });
 }
 
 void gelu_backward(const float* x, const float* dy, float* dx, int64_t n) {
     // d/dx [x Phi(x)] = Phi(x) + x phi(x)
-    map2(x, dy, dx, n, [](float v, float g) {
-        const float cdf = 0.5f * (1.0f + std::erf(v * kInvSqrt2));
-        const float pdf = kInvSqrt2Pi * std::exp(-0.5f * v * v);
-        return g * (cdf + v * pdf);
+    with_erf(x, n, [=](int64_t i, float e) {
+        const float v = x[i];
+        dx[i] = dy[i] * (0.5f * (1.0f + e) + v * kInvSqrt2Pi * std::exp(-0.5f * v * v));
     });
 }
 
