@@ -1,5 +1,7 @@
 #include "nets/layers.hpp"
 
+#include <algorithm>
+
 #include "core/error.hpp"
 #include "kernels/norm.hpp"
 
@@ -18,9 +20,15 @@ Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp) {
     l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in);
     l.bias = b;
     if (vjp) {
+        // Transposed in 32x32 tiles: a plain strided loop dominates model loading.
         Tensor wt = Tensor::empty({l.in, l.out});
-        for (int64_t o = 0; o < l.out; ++o)
-            for (int64_t i = 0; i < l.in; ++i) wt.data()[i * l.out + o] = w.data()[o * l.in + i];
+        constexpr int64_t T = 32;
+#pragma omp parallel for collapse(2)
+        for (int64_t o0 = 0; o0 < l.out; o0 += T)
+            for (int64_t i0 = 0; i0 < l.in; i0 += T)
+                for (int64_t o = o0; o < std::min(o0 + T, l.out); ++o)
+                    for (int64_t i = i0; i < std::min(i0 + T, l.in); ++i)
+                        wt.data()[i * l.out + o] = w.data()[o * l.in + i];
         l.packed_t = kernels::PackedWeights::pack(wt.data(), l.in, l.out);
     }
     return l;
