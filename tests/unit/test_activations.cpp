@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "kernels/activations.hpp"
+#include "kernels/dispatch.hpp"
 
 using namespace nemo::kernels;
 
@@ -48,7 +49,13 @@ void check_map(const char* name, const Map& f, double (*ref)(double), double tol
 }  // namespace
 
 TEST_CASE("gelu, relu, leaky_relu, sigmoid, tanh, softplus match double precision", "[act]") {
-    check_map("gelu", gelu, gelu_d, 2e-6);
+    const Isa active = active_isa();
+    for (Isa isa : available_isas()) {  // gelu's erf is the ISA's vectorised one
+        set_isa(isa);
+        INFO(isa_name(isa));
+        check_map("gelu", gelu, gelu_d, 2e-6);
+    }
+    set_isa(active);
     check_map("relu", relu, [](double v) { return v > 0 ? v : 0.0; }, 0);
     check_map("leaky_relu", [](const float* x, float* y, int64_t n) { leaky_relu(x, y, n, 0.01f); },
               [](double v) { return v > 0 ? v : 0.01 * v; }, 1e-7);
@@ -69,27 +76,33 @@ TEST_CASE("softplus threshold is torch's (beta 1, threshold 20)", "[act]") {
 }
 
 TEST_CASE("gelu_backward and tanh_backward match finite differences", "[act]") {
-    for (int64_t n : kSizes) {
-        const auto x = randn(size_t(n), uint32_t(7 + n));
-        const auto dy = randn(size_t(n), uint32_t(9 + n), 1.0f);
-        std::vector<float> dx(size_t(n), NAN), t(static_cast<size_t>(n)), dxt(size_t(n), NAN);
-        gelu_backward(x.data(), dy.data(), dx.data(), n);
-        nemo::kernels::tanh(x.data(), t.data(), n);
-        tanh_backward(t.data(), dy.data(), dxt.data(), n);
-        const double h = 1e-5;
-        for (int64_t i = 0; i < n; ++i) {
-            const double xi = x[size_t(i)], g = dy[size_t(i)];
-            const double fd_gelu = g * (gelu_d(xi + h) - gelu_d(xi - h)) / (2 * h);
-            const double fd_tanh = g * (std::tanh(xi + h) - std::tanh(xi - h)) / (2 * h);
-            INFO("n " << n << " x " << xi);
-            REQUIRE(dx[size_t(i)] == Approx(fd_gelu).margin(1e-5).epsilon(1e-5));
-            REQUIRE(dxt[size_t(i)] == Approx(fd_tanh).margin(1e-5).epsilon(1e-4));
+    const Isa active = active_isa();
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        INFO(isa_name(isa));
+        for (int64_t n : kSizes) {
+            const auto x = randn(size_t(n), uint32_t(7 + n));
+            const auto dy = randn(size_t(n), uint32_t(9 + n), 1.0f);
+            std::vector<float> dx(size_t(n), NAN), t(static_cast<size_t>(n)), dxt(size_t(n), NAN);
+            gelu_backward(x.data(), dy.data(), dx.data(), n);
+            nemo::kernels::tanh(x.data(), t.data(), n);
+            tanh_backward(t.data(), dy.data(), dxt.data(), n);
+            const double h = 1e-5;
+            for (int64_t i = 0; i < n; ++i) {
+                const double xi = x[size_t(i)], g = dy[size_t(i)];
+                const double fd_gelu = g * (gelu_d(xi + h) - gelu_d(xi - h)) / (2 * h);
+                const double fd_tanh = g * (std::tanh(xi + h) - std::tanh(xi - h)) / (2 * h);
+                INFO("n " << n << " x " << xi);
+                REQUIRE(dx[size_t(i)] == Approx(fd_gelu).margin(1e-5).epsilon(1e-5));
+                REQUIRE(dxt[size_t(i)] == Approx(fd_tanh).margin(1e-5).epsilon(1e-4));
+            }
+            // in place: dx aliases dy
+            auto d = dy;
+            gelu_backward(x.data(), d.data(), d.data(), n);
+            REQUIRE(d == dx);
         }
-        // in place: dx aliases dy
-        auto d = dy;
-        gelu_backward(x.data(), d.data(), d.data(), n);
-        REQUIRE(d == dx);
     }
+    set_isa(active);
 }
 
 TEST_CASE("softmax_rows matches double precision, large logits, odd widths", "[act]") {

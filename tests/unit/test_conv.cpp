@@ -7,6 +7,7 @@
 
 #include "core/error.hpp"
 #include "kernels/conv.hpp"
+#include "kernels/dispatch.hpp"
 
 using namespace nemo::kernels;
 
@@ -98,14 +99,20 @@ void run_conv(const ConvCase& c, uint32_t seed) {
     const auto res = randn(size_t(c.n * ho * wo * c.cout), seed + 3);
     const PackedConv pc =
         PackedConv::pack(wt.data(), c.bias ? b.data() : nullptr, c.cout, c.cin, c.k, c.k);
-    std::vector<float> y(size_t(c.n * ho * wo * c.cout), NAN);
-    conv2d(x.data(), c.n, c.h, c.w, pc, c.stride, c.pad, y.data(), c.ep,
-           c.residual ? res.data() : nullptr);
     const Ref r = conv_ref(x, c.n, c.h, c.w, c.cin, wt, c.bias ? b.data() : nullptr, c.cout, c.k,
                            c.stride, c.pad, c.ep, c.residual ? res.data() : nullptr);
-    INFO("conv " << c.k << "x" << c.k << " s" << c.stride << " p" << c.pad << " [" << c.n << ", "
-                 << c.h << ", " << c.w << ", " << c.cin << "] -> " << c.cout);
-    require_close(y, r, "conv2d");
+    const Isa active = active_isa();
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        std::vector<float> y(size_t(c.n * ho * wo * c.cout), NAN);
+        conv2d(x.data(), c.n, c.h, c.w, pc, c.stride, c.pad, y.data(), c.ep,
+               c.residual ? res.data() : nullptr);
+        INFO(isa_name(isa) << " conv " << c.k << "x" << c.k << " s" << c.stride << " p" << c.pad
+                           << " [" << c.n << ", " << c.h << ", " << c.w << ", " << c.cin << "] -> "
+                           << c.cout);
+        require_close(y, r, "conv2d");
+    }
+    set_isa(active);
 }
 
 }  // namespace
@@ -162,9 +169,8 @@ void run_conv_transpose(int64_t n, int64_t h, int64_t w, int64_t cin, int64_t co
     const PackedConvTranspose pc =
         PackedConvTranspose::pack(wt.data(), with_bias ? b.data() : nullptr, cin, cout, k);
     const int64_t H = h * k, W = w * k;
-    std::vector<float> y(size_t(n * H * W * cout), NAN);
-    conv_transpose(x.data(), n, h, w, pc, y.data());
-    Ref r{std::vector<double>(y.size()), std::vector<double>(y.size())};
+    const size_t size = size_t(n * H * W * cout);
+    Ref r{std::vector<double>(size), std::vector<double>(size)};
     for (int64_t bi = 0; bi < n; ++bi)
         for (int64_t oy = 0; oy < H; ++oy)
             for (int64_t ox = 0; ox < W; ++ox)
@@ -181,9 +187,16 @@ void run_conv_transpose(int64_t n, int64_t h, int64_t w, int64_t cin, int64_t co
                     r.y[at] = s;
                     r.mag[at] = m;
                 }
-    INFO("conv_transpose k" << k << " [" << n << ", " << h << ", " << w << ", " << cin << "] -> "
-                            << cout << (with_bias ? " bias" : ""));
-    require_close(y, r, "conv_transpose");
+    const Isa active = active_isa();
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        std::vector<float> y(size, NAN);
+        conv_transpose(x.data(), n, h, w, pc, y.data());
+        INFO(isa_name(isa) << " conv_transpose k" << k << " [" << n << ", " << h << ", " << w
+                           << ", " << cin << "] -> " << cout << (with_bias ? " bias" : ""));
+        require_close(y, r, "conv_transpose");
+    }
+    set_isa(active);
 }
 
 }  // namespace
