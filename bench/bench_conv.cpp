@@ -1,18 +1,11 @@
 // Convolutions at the DPT head's and the patch embedding's shapes (NHWC, one image).
 // GFLOPS counts 2 multiply-add flops per weight use: 2 ho wo cout (kh kw cin) for conv2d,
 // 2 h w cin (k k cout) for the transposed convolution.
-// GFLOPS_cpu is the same work over the process CPU time divided by the thread count: on
-// a loaded machine (2 cores shared by many builds) it estimates the idle-machine rate,
-// conservatively, since OpenMP spin-waiting counts as CPU time.
-#include <omp.h>
-
-#include <ctime>
 #include <random>
 #include <vector>
 
 #include "bench/peak.hpp"
 #include "kernels/conv.hpp"
-#include "kernels/microkernels.hpp"
 
 namespace nemo::bench {
 namespace {
@@ -25,42 +18,6 @@ std::vector<float> random_vec(size_t n) {
     return v;
 }
 
-double process_cpu_seconds() {
-    timespec t;
-    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
-    return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
-}
-
-// The FMA probe's rate measured the same way (per CPU second per thread), once.
-double peak_gflops_cpu() {
-    static const double peak = [] {
-        const auto& k = kernels::detail::active_kernels();
-        const double cpu0 = process_cpu_seconds();
-        double flops = 0;
-#pragma omp parallel reduction(+ : flops)
-        {
-            float sink = 0;
-            flops += k.fma_peak(int64_t(1) << 21, &sink);
-            benchmark::DoNotOptimize(sink);
-        }
-        const double cpu = (process_cpu_seconds() - cpu0) / omp_get_max_threads();
-        return flops * 1e-9 / cpu;
-    }();
-    return peak;
-}
-
-template <class Fn>
-void run_conv(benchmark::State& state, double flops, Fn&& fn) {
-    peak_gflops();  // both peaks are measured once, outside the timed CPU interval
-    const double peak_cpu = peak_gflops_cpu();
-    const double cpu0 = process_cpu_seconds();
-    run_flops(state, flops, fn);
-    const double cpu = (process_cpu_seconds() - cpu0) / omp_get_max_threads();
-    const double rate = flops * 1e-9 * double(state.iterations()) / cpu;
-    state.counters["GFLOPS_cpu"] = rate;
-    state.counters["peak_fraction_cpu"] = rate / peak_cpu;
-}
-
 void conv_bench(benchmark::State& state, int64_t h, int64_t w, int64_t cin, int64_t cout, int k,
                 int stride, int pad) {
     const auto x = random_vec(size_t(h * w * cin));
@@ -69,7 +26,7 @@ void conv_bench(benchmark::State& state, int64_t h, int64_t w, int64_t cin, int6
     const int64_t ho = kernels::conv_out_size(h, k, stride, pad);
     const int64_t wo = kernels::conv_out_size(w, k, stride, pad);
     std::vector<float> y(size_t(ho * wo * cout));
-    run_conv(state, 2.0 * double(ho * wo * cout) * double(k * k * cin), [&] {
+    run_flops(state, 2.0 * double(ho * wo * cout) * double(k * k * cin), [&] {
         kernels::conv2d(x.data(), 1, h, w, conv, stride, pad, y.data());
         benchmark::DoNotOptimize(y.data());
     });
@@ -98,7 +55,7 @@ void BM_ConvTranspose(benchmark::State& state) {
     const auto wt = random_vec(size_t(c * c * K * K)), b = random_vec(size_t(c));
     const auto conv = kernels::PackedConvTranspose::pack(wt.data(), b.data(), c, c, K);
     std::vector<float> y(size_t(h * w * K * K * c));
-    run_conv(state, 2.0 * double(h * w * c) * double(K * K * c), [&] {
+    run_flops(state, 2.0 * double(h * w * c) * double(K * K * c), [&] {
         kernels::conv_transpose(x.data(), 1, h, w, conv, y.data());
         benchmark::DoNotOptimize(y.data());
     });
