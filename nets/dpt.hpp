@@ -90,7 +90,8 @@ private:
     // each one exact kernels::UpsampleConv3x3; head.4 is a plain 1x1.
     kernels::UpsampleConv3x3 head0_, head2_;
     kernels::PackedConv head4_;
-    kernels::PackedWeights patch_linear_;  // [C*P*P, C*16*16]
+    // [C*P*P, C*16*16], rows permuted to (py, px, c) and columns to (row, col, c).
+    kernels::PackedWeights patch_linear_;
     std::vector<float> patch_linear_bias_;
     weights::OutputMode depth_mode_, conf_mode_;
     int64_t dim_ = 0, features_ = 0, channels_ = 0, patch_ = 0;
