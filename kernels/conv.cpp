@@ -1,7 +1,8 @@
 // Convolutions as GEMMs over kernels::linear (NHWC, weights packed once):
 //   conv2d 1x1/s1/p0: the image already is the [pixels, cin] matrix, one linear.
-//   other conv2d: im2col over a tile of output rows into a bounded scratch buffer, then
-//                 one linear per tile (patch rows in (ky, kx, ci) order, like the weights).
+//   other conv2d: im2col of a chunk of output pixels into a bounded per-thread buffer,
+//                 then one linear per chunk (patch rows in (ky, kx, ci) order, like the
+//                 weights); 3x3 s1/s2 and the patch embedding all take this path.
 //   conv_transpose (k == stride): one linear per tile of input pixels to [(ky, kx, co)],
 //                 then each (pixel, ky) run of k*cout values is copied to its output row.
 #include "kernels/conv.hpp"
