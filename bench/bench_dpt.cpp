@@ -1,6 +1,7 @@
 // BM_DptHead/<g>: the DPT head (DptHead::forward, postprocess included) on one image at
 // the published widths (d 768, F 256, head 128 / 32, C 8, P 14) with random weights.
-// GFLOPS counts the floating-point operations the engine executes (DptHead::flops).
+// GFLOPS counts the floating-point operations the engine executes (DptHead::flops);
+// GFLOP is that count per image.
 #include <benchmark/benchmark.h>
 
 #include <cmath>
@@ -12,6 +13,7 @@
 
 #include <unistd.h>
 
+#include "bench/peak.hpp"
 #include "nets/dpt.hpp"
 #include "weights/safetensors.hpp"
 
@@ -84,12 +86,10 @@ void BM_DptHead(benchmark::State& state) {
         for (float& v : t.values()) v = n01(rng);
         tokens.push_back(t);
     }
-    for (auto _ : state) {
+    nemo::bench::run_flops(state, h.flops(1, g), [&] {
         auto maps = h.forward(tokens, g);
         benchmark::DoNotOptimize(maps.pts3d.data());
-    }
-    state.counters["GFLOPS"] = benchmark::Counter(h.flops(1, g) * 1e-9,
-                                                  benchmark::Counter::kIsIterationInvariantRate);
+    });
     state.counters["GFLOP"] = h.flops(1, g) * 1e-9;
 }
 

@@ -395,6 +395,9 @@ void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float
                             v + (int64_t(i) * a * chunk + q) * cin, chunk * cin, cin);
             }
         }
+        // The a^2 GEMMs split across the threads, one at a time each (linear() inside an
+        // active parallel region runs on its calling thread): one fork instead of a^2.
+#pragma omp parallel for schedule(dynamic, 1)
         for (int k = 0; k < aa; ++k)
             linear(v + k * chunk * cin, nt, cin, weights_[size_t(k)], nullptr,
                    mo + k * chunk * cout, cout);
