@@ -68,6 +68,7 @@ private:
 // the target and renames it into place, so a failure never leaves a half file.
 class SafeTensorsWriter {
 public:
+    // Keeps a handle to `t`, not a copy: its values at write() time are written.
     void add(const std::string& name, const Tensor& t, DType dtype = DType::F32);
     void set_metadata(const std::string& key, const std::string& value);
     void write(const std::string& path) const;
