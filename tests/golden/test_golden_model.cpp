@@ -19,7 +19,7 @@ namespace {
 constexpr double kBound = 1e-5;
 // features_3d_updated of the engine's own encode. The positional encoding amplifies the
 // float32 noise of surface_points ~30x into it (reference-model.md section 10: two correct
-// runs differ by 4e-5). Measured here 1.4e-5 on postnorm_posenc (the model with a
+// runs differ by 4e-5). Measured here 1.4e-5 to 1.7e-5 on postnorm_posenc (the model with a
 // positional encoding; 5e-7 without). The encoder's golden test compares this tensor from
 // the reference's surface points at 1e-5; 1e-4 bounds the amplified noise with 2.5x
 // headroom over the reference's own run-to-run figure, while a wrong stage gives > 1e-2.
