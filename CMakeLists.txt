@@ -60,7 +60,7 @@ add_library(nemo STATIC ${NEMO_SOURCES})
 add_library(nemo::nemo ALIAS nemo)
 target_include_directories(nemo PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}>
-  $<INSTALL_INTERFACE:include/nemo>)
+  $<INSTALL_INTERFACE:include> $<INSTALL_INTERFACE:include/nemo>)
 target_include_directories(nemo PRIVATE ${STB_INCLUDE_DIR})
 target_compile_definitions(nemo PRIVATE ${NEMO_ISA_DEFS})
 target_link_libraries(nemo PUBLIC OpenMP::OpenMP_CXX
@@ -79,6 +79,8 @@ foreach(dir core kernels weights nets geometry)
   install(DIRECTORY ${dir}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nemo/${dir}
           FILES_MATCHING PATTERN "*.hpp")
 endforeach()
+# The one public header: #include <nemo/nemo.hpp>.
+install(FILES nets/nemo.hpp DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nemo)
 install(FILES weights/default/model.safetensors DESTINATION ${CMAKE_INSTALL_DATADIR}/nemo/default
         OPTIONAL)
 install(EXPORT nemoTargets NAMESPACE nemo:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)

@@ -33,8 +33,10 @@ private:
     std::vector<float> bias_;
 };
 
+// Output size along one axis; 0 when the kernel does not fit into the padded input.
 inline int64_t conv_out_size(int64_t in, int k, int stride, int pad) {
-    return (in + 2 * pad - k) / stride + 1;
+    const int64_t span = in + 2 * pad - k;
+    return span < 0 ? 0 : span / stride + 1;
 }
 
 // y[n, ho, wo, cout] = epilogue(conv(x) + bias) (+ residual, same shape as y).

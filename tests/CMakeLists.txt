@@ -27,6 +27,10 @@ if(TARGET nemo_cli)
   endforeach()
 endif()
 
+# find_package(nemo CONFIG) from an installed tree, as a user's project does.
+add_test(NAME install_consumer COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/run.sh
+         ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
+
 # The PyTorch reference's own tests, when Debian's python3-torch is installed.
 execute_process(COMMAND /usr/bin/python3 -c "import torch, numpy"
                 RESULT_VARIABLE NEMO_HAVE_TORCH OUTPUT_QUIET ERROR_QUIET)
