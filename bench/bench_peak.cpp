@@ -1,6 +1,8 @@
 // BM_PeakFma: fp32 FMA throughput of the active ISA on all engine threads, the yardstick
-// for every other benchmark's peak_fraction.
+// for every other benchmark's peak_fraction (see bench/peak.hpp).
 #include <omp.h>
+
+#include <ctime>
 
 #include "bench/peak.hpp"
 #include "core/timer.hpp"
@@ -26,14 +28,40 @@ constexpr int64_t kRounds = 1 << 20;
 
 void BM_PeakFma(benchmark::State& state) {
     double flops = 0;
+    const double cpu0 = process_cpu_time();
     for (auto _ : state) flops = fma_all_threads(kRounds);
+    const double cpu = (process_cpu_time() - cpu0) / engine_threads();
     state.counters["GFLOPS"] =
         benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-    state.counters["threads"] = omp_get_max_threads();
+    state.counters["GFLOPS_cpu"] = flops * 1e-9 * double(state.iterations()) / cpu;
+    state.counters["threads"] = engine_threads();
 }
 BENCHMARK(BM_PeakFma)->UseRealTime()->Unit(benchmark::kMillisecond);
 
 }  // namespace
+
+double process_cpu_time() {
+    timespec t;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+    return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
+}
+
+int engine_threads() { return omp_get_max_threads(); }
+
+double peak_gflops_cpu_time() {
+    static const double peak = [] {
+        fma_all_threads(kRounds / 4);
+        double best = 0;
+        for (int i = 0; i < 3; ++i) {
+            const double cpu0 = process_cpu_time();
+            const double flops = fma_all_threads(kRounds);
+            const double cpu = (process_cpu_time() - cpu0) / engine_threads();
+            best = std::max(best, flops * 1e-9 / cpu);
+        }
+        return best;
+    }();
+    return peak;
+}
 
 double peak_gflops() {
     static const double peak = [] {

@@ -1,27 +1,43 @@
 #pragma once
 // Shared by the benchmarks: the machine's measured fp32 FMA peak, so each benchmark can
-// report its GFLOPS counter as a fraction of it.
+// report its rate as a fraction of it.
+//
+// Two views of every rate: GFLOPS / peak_fraction over wall-clock time (the real speed
+// on an idle machine), and GFLOPS_cpu / peak_fraction_cpu over the process CPU time per
+// thread, which on a loaded machine (2 cores shared by many builds) still estimates the
+// idle-machine rate, conservatively, since OpenMP spin-waiting counts as CPU time.
 #include <benchmark/benchmark.h>
 
 #include <chrono>
 
 namespace nemo::bench {
 
-// Peak GFLOP/s of the active ISA with the engine's thread count, measured once (~0.1 s).
+// Peak GFLOP/s of the active ISA on all engine threads, wall clock, measured once.
 double peak_gflops();
+// The same probe per CPU-second per thread, times the thread count; measured once.
+double peak_gflops_cpu_time();
+// Seconds of CPU time used by this process so far (all threads).
+double process_cpu_time();
+int engine_threads();
 
-// Runs fn() in the benchmark loop and sets the GFLOPS (rate) and peak_fraction counters
-// for `flops` per iteration. Register with ->UseRealTime(): the work is multi-threaded.
+// Runs fn() in the benchmark loop and sets GFLOPS (rate counter), peak_fraction,
+// GFLOPS_cpu and peak_fraction_cpu for `flops` per iteration. Register with
+// ->UseRealTime(): the work is multi-threaded.
 template <class Fn>
 void run_flops(benchmark::State& state, double flops, Fn&& fn) {
-    const double peak = peak_gflops();
+    const double peak = peak_gflops(), peak_cpu = peak_gflops_cpu_time();
+    const double cpu0 = process_cpu_time();
     const auto start = std::chrono::steady_clock::now();
     for (auto _ : state) fn();
     const double secs =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    const double cpu = (process_cpu_time() - cpu0) / engine_threads();
+    const double work = flops * 1e-9 * double(state.iterations());
     state.counters["GFLOPS"] =
         benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-    state.counters["peak_fraction"] = flops * 1e-9 * double(state.iterations()) / secs / peak;
+    state.counters["peak_fraction"] = work / secs / peak;
+    state.counters["GFLOPS_cpu"] = work / cpu;
+    state.counters["peak_fraction_cpu"] = work / cpu / peak_cpu;
 }
 
 }  // namespace nemo::bench

@@ -1,6 +1,7 @@
 // Cache-blocked, OpenMP-parallel GEMM over the active ISA's register tile
 // (kernels/microkernels.hpp). B is packed into 32-column panels (PackedWeights once at
-// load, gemm() per call); A is packed per thread, one mc x kc block at a time.
+// load, gemm() per call; alpha is folded into that packing); A is read in place by the
+// tile kernel, mr rows at a time.
 #include "kernels/gemm.hpp"
 
 #include <algorithm>
@@ -66,23 +67,6 @@ void detail::pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n
 
 namespace {
 
-// alpha * op(A)[i0 : i0 + mc, p0 : p0 + kc] as mr-row panels, element (p, r) of panel t
-// at dst[t * mr * kc + p * mr + r]; rows past mc are not read by the tile kernels.
-void pack_a(const float* a, int64_t si, int64_t sp, float alpha, int64_t i0, int64_t mc,
-            int64_t p0, int64_t kc, int mr, float* dst) {
-    for (int64_t t = 0; t * mr < mc; ++t) {
-        float* d = dst + t * mr * kc;
-        const int64_t rows = std::min<int64_t>(mr, mc - t * mr);
-        for (int64_t r = 0; r < rows; ++r) {
-            const float* src = a + (i0 + t * mr + r) * si + p0 * sp;
-            if (sp == 1)
-                for (int64_t p = 0; p < kc; ++p) d[p * mr + r] = alpha * src[p];
-            else
-                for (int64_t p = 0; p < kc; ++p) d[p * mr + r] = alpha * src[p * sp];
-        }
-    }
-}
-
 struct Epi {
     const float* bias = nullptr;
     Epilogue act = Epilogue::none;
@@ -90,23 +74,19 @@ struct Epi {
     int64_t ldr = 0;
 };
 
-// C[m, n] (+)= alpha op(A) B with the epilogue applied once, after the last K block.
+// C[m, n] (+)= A B with the epilogue applied once, after the last K block; A element
+// (i, p) is a[i * a_si + p * a_sp], read in place by the tile (no packing), B is packed.
 // accumulate: add to the existing C instead of overwriting it.
 void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t a_sp,
-         float alpha, const float* bpack, float* c, int64_t ldc, bool accumulate,
-         const Epi& epi) {
+         const float* bpack, float* c, int64_t ldc, bool accumulate, const Epi& epi) {
     const IsaKernels& K = detail::active_kernels();
     const int mr = K.mr;
     // Even row blocks, so threads get similar work.
     const int64_t blocks_m = div_up(m, kMcTarget);
     const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
     const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
-    const int64_t kc_max = std::min(kKc, std::max<int64_t>(k, 1));
 
-#pragma omp parallel
-    {
-        float* abuf = detail::scratch(detail::Scratch::gemm_a, size_t(mc * kc_max));
-#pragma omp for collapse(2) schedule(dynamic, 1)
+#pragma omp parallel for collapse(2) schedule(dynamic, 1)
         for (int64_t ti = 0; ti < tiles_m; ++ti)
             for (int64_t tj = 0; tj < tiles_n; ++tj) {
                 const int64_t i0 = ti * mc, rows = std::min(mc, m - i0);
@@ -114,15 +94,15 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
                 for (int64_t p0 = 0;; p0 += kKc) {
                     const int64_t kc = std::min(kKc, k - p0);
                     const bool last = p0 + kc >= k;
-                    pack_a(a, a_si, a_sp, alpha, i0, rows, p0, kc, mr, abuf);
-                    // One A micro-panel (mr x kc) stays in L1 while the B panels stream
+                    // One A row block (mr x kc) stays in L1 while the B panels stream
                     // from L2.
                     for (int64_t ii = 0; ii < rows; ii += mr) {
                         const int64_t i = i0 + ii;
                         TileArgs t;
                         t.kc = kc;
-                        t.a = abuf + ii * kc;
-                        t.a_stride = mr;
+                        t.a = a + i * a_si + p0 * a_sp;
+                        t.a_stride = a_sp;
+                        t.a_rstride = a_si;
                         t.ldc = ldc;
                         t.m = int(std::min<int64_t>(mr, rows - ii));
                         t.accumulate = accumulate || p0 > 0;
@@ -145,7 +125,6 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
                     if (last) break;
                 }
             }
-    }
 }
 
 }  // namespace
@@ -196,7 +175,7 @@ void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, cons
             epi.ldr = n;
         }
     }
-    run(m, n, k, x, ldx, 1, 1.0f, w.data(), y, ldy, accumulate, epi);
+    run(m, n, k, x, ldx, 1, w.data(), y, ldy, accumulate, epi);
 }
 
 void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,
@@ -218,8 +197,8 @@ void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alp
         return;
     }
     float* bpack = detail::scratch(detail::Scratch::gemm_b, size_t(div_up(n, kPanel) * kPanel * k));
-    detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, 1.0f, bpack);
-    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, alpha, bpack, c, ldc,
+    detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, alpha, bpack);
+    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, bpack, c, ldc,
         beta != 0.0f, Epi{});
 }
 

@@ -66,7 +66,7 @@ void pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float 
 // Grow-only per-thread scratch buffers (uninitialised), so hot calls pay for neither
 // allocation nor page faults. A slot's pointer stays valid until the same thread asks
 // that slot for more; each caller uses its own slots.
-enum class Scratch { gemm_a, gemm_b, attn_tile, count };
+enum class Scratch { gemm_b, attn_tile, count };
 float* scratch(Scratch slot, size_t n);
 
 // The table of the active ISA (set by set_isa or chosen from the CPU at first use).
