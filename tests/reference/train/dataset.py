@@ -1,0 +1,103 @@
+"""Synthetic object-centric data for NeMO training (paper, supplementary: Synthetic
+Training Data Generation, Training Details, Initial NeMO Space).
+
+A split holds `objects` random textured shapes; per object `views` square crops of side S
+centred on it (random pose, distance, crop jitter, background, distractors behind and an
+occluder in front with probability 0.4) and `empties` crops of the same kind of scene
+without the object. Held-out split: other seeds and the texture families of
+render.HELDOUT_TEXTURES only, so its shapes and textures never occur in training.
+Everything is deterministic from the seed (numpy Generator per object).
+
+  dataset.py OUT.npz --split train|heldout --objects N --views V --empties E --size S --seed K
+"""
+import argparse
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import render as rd  # noqa: E402
+
+SURFACE_SAMPLES = 2048
+
+
+def view(rng, target, S, with_target=True):
+    """One crop: dict rgb, modal, amodal, pointmap, K, R, t (object-to-camera)."""
+    R = rd.random_rotation(rng)
+    z = rng.uniform(3.0, 6.0)
+    t = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4), z])
+    margin = rng.uniform(1.05, 1.35)
+    f = S / 2 * math.sqrt(z * z - 1) / margin  # bounding sphere (radius <= 1) fills ~1/margin
+    jit = rng.uniform(-0.06, 0.06, 2) * S
+    K = np.array([[f, 0, S / 2 - f * t[0] / z + jit[0]], [0, f, S / 2 - f * t[1] / z + jit[1]], [0, 0, 1]])
+    items = [(target if with_target else None, R, t)]
+    for _ in range(rng.integers(0, 4)):  # distractors behind, somewhere in the crop
+        zd = z + rng.uniform(0.5, 4.0)
+        off = rng.uniform(-0.6, 0.6, 2) * zd * S / f
+        items.append((rd.random_object(rng, rd.TRAIN_TEXTURES), rd.random_rotation(rng),
+                      np.array([t[0] / z * zd + off[0], t[1] / z * zd + off[1], zd])))
+    if rng.random() < 0.4:  # an occluder in front, scaled down, over part of the target
+        zo = z - rng.uniform(1.2, 2.0)
+        occ = rd.random_object(rng, rd.TRAIN_TEXTURES)
+        s = rng.uniform(0.25, 0.5)
+        occ = rd.Mesh(occ.V * s, occ.F, occ.texture, occ.kind)
+        off = rng.uniform(-0.45, 0.45, 2) * zo * S / f * 0.8
+        items.append((occ, rd.random_rotation(rng),
+                      np.array([t[0] / z * zo + off[0], t[1] / z * zo + off[1], zo])))
+    light = rng.normal(size=3)
+    light /= np.linalg.norm(light)
+    rgb, modal, amodal, pts = rd.render(K, S, S, rd.random_background(rng, S, S), items, light)
+    return dict(rgb=rgb, modal=modal, amodal=amodal, pointmap=pts, K=K, R=R, t=t)
+
+
+def make_split(split, objects, views, empties, S, seed):
+    """Arrays of a split (uint8 images, bool masks, float16 pointmaps)."""
+    textures = rd.TRAIN_TEXTURES if split == "train" else rd.HELDOUT_TEXTURES
+    # Held-out objects come from another seed stream than any training object.
+    base = np.random.SeedSequence([seed, 0 if split == "train" else 1])
+    out = {k: [] for k in ("rgb", "modal", "amodal", "pointmap", "K", "R", "t", "empty", "surface", "kind")}
+    for child in base.spawn(objects):
+        rng = np.random.default_rng(child)
+        obj = rd.random_object(rng, textures)
+        vs = []
+        while len(vs) < views:  # keep views where at least 40 % of the object is visible
+            v = view(rng, obj, S)
+            if v["amodal"].sum() > 0 and v["modal"].sum() >= 0.4 * v["amodal"].sum():
+                vs.append(v)
+        for k in ("modal", "amodal", "K", "R", "t"):
+            out[k].append(np.stack([v[k] for v in vs]))
+        out["rgb"].append(np.stack([to_u8(v["rgb"]) for v in vs]))
+        out["pointmap"].append(np.stack([v["pointmap"] for v in vs]).astype(np.float16))
+        out["empty"].append(np.stack([to_u8(view(rng, obj, S, with_target=False)["rgb"]) for _ in range(empties)])
+                            if empties else np.zeros((0, S, S, 3), np.uint8))
+        out["surface"].append(obj.sample_surface(SURFACE_SAMPLES, rng).astype(np.float32))
+        out["kind"].append(obj.kind)
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def to_u8(rgb):
+    return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out")
+    ap.add_argument("--split", choices=("train", "heldout"), default="train")
+    ap.add_argument("--objects", type=int, default=64)
+    ap.add_argument("--views", type=int, default=16)
+    ap.add_argument("--empties", type=int, default=4)
+    ap.add_argument("--size", type=int, default=64)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    t0 = time.time()
+    d = make_split(a.split, a.objects, a.views, a.empties, a.size, a.seed)
+    np.savez_compressed(a.out, **d, split=a.split, seed=a.seed)
+    print(f"wrote {a.out}: {a.objects} objects x {a.views} views + {a.empties} empties, "
+          f"S={a.size}, {time.time() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

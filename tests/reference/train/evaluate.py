@@ -1,0 +1,188 @@
+#!/usr/bin/python3
+"""Evaluates trained weights on held-out objects with the C++ engine end to end.
+
+  evaluate.py --weights model.safetensors --data heldout.npz --nemo-bin build/nemo --out DIR
+
+Per held-out object (dataset.py --split heldout: shapes and textures never seen in
+training): views 0..4 are the templates (view 0 the anchor), the other views the queries.
+`nemo encode` builds the NeMO from the templates, `nemo decode` decodes templates and
+queries in one call, `nemo pose --outputs ... --row K` runs PnP on each decoded crop
+(the crop is the whole image: box 0,0,S,S, the view's intrinsics).
+Metrics: amodal (and modal) mask IoU of every query crop that shows the object (engine's
+mask_full / mask > 0.5 against ground truth); pose: the NeMO frame is aligned to the
+object frame on the templates' poses (paper Algorithm 1, same model and choices as
+geometry/align.hpp, written here in numpy/torch), then rotation (degrees) and translation
+errors (object units; every object's bounding radius is about 1) of the queries' poses.
+Failed poses (not ok) are counted, and left out of the medians. Writes DIR/metrics.json.
+"""
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(HERE, "..", "..", "..", "weights"))
+import safetensors_io as st  # noqa: E402
+
+TEMPLATES = 5
+
+
+def run(cmd):
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)}: {r.stderr.strip()}")
+    return r.stdout
+
+
+def rot_angle(Ra, Rb):
+    c = (np.trace(Ra.T @ Rb) - 1) / 2
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def axis_angle(r):
+    """Rodrigues, differentiable at r = 0 (torch)."""
+    th = torch.sqrt((r * r).sum() + 1e-24)
+    k = r / th
+    Kx = torch.zeros(3, 3, dtype=r.dtype)
+    Kx[0, 1], Kx[0, 2], Kx[1, 0], Kx[1, 2], Kx[2, 0], Kx[2, 1] = -k[2], k[1], k[2], -k[0], -k[1], k[0]
+    return torch.eye(3, dtype=r.dtype) + torch.sin(th) * Kx + (1 - torch.cos(th)) * Kx @ Kx
+
+
+def align(T_est, T_gt, k=5, iterations=3000, lr=1e-2, delta=1.0, tdiv=10.0):
+    """Paper Algorithm 1: corrected pose [R_i R(r), s (R_i t + t_i)]; Huber(theta) +
+    Huber(eps / tdiv) minimised with Adam over (log s, r, t), best parameters kept.
+    k best templates and the rotation start: the proposal C_i = R_i^T G_i with the lowest
+    median error over all templates (as geometry/align.hpp). Returns a function pose -> pose."""
+    Rs = [T[:3, :3] for T in T_est]
+    Gs = [T[:3, :3] for T in T_gt]
+    errs = []
+    for i in range(len(Rs)):
+        C = Rs[i].T @ Gs[i]
+        errs.append(np.median([rot_angle(Rs[j] @ C, Gs[j]) for j in range(len(Rs))]))
+    used = list(np.argsort(errs)[:k])
+    C0 = Rs[used[0]].T @ Gs[used[0]]
+    r0 = cv2.Rodrigues(C0)[0][:, 0]
+    te = torch.tensor(np.stack([T_est[i] for i in used]), dtype=torch.float64)
+    tg = torch.tensor(np.stack([T_gt[i] for i in used]), dtype=torch.float64)
+    s0 = tg[:, :3, 3].norm(dim=1).mean() / te[:, :3, 3].norm(dim=1).mean().clamp(min=1e-12)
+    logs = torch.tensor(float(torch.log(s0)), dtype=torch.float64, requires_grad=True)
+    r = torch.tensor(r0, dtype=torch.float64, requires_grad=True)
+    t = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.Adam([logs, r, t], lr=lr)
+    huber = torch.nn.HuberLoss(delta=delta)
+    best = (float("inf"), None)
+    for _ in range(iterations):
+        Rc = axis_angle(r)
+        Rh = te[:, :3, :3] @ Rc
+        th = torch.acos(((Rh.transpose(1, 2) @ tg[:, :3, :3]).diagonal(dim1=1, dim2=2).sum(1) - 1).div(2).clamp(-1 + 1e-7, 1 - 1e-7))
+        th_hat = torch.exp(logs) * (te[:, :3, :3] @ t + te[:, :3, 3])
+        eps = (th_hat - tg[:, :3, 3]).norm(dim=1)
+        L = huber(th, torch.zeros_like(th)) + huber(eps / tdiv, torch.zeros_like(eps))
+        if float(L) < best[0]:
+            best = (float(L), (float(torch.exp(logs)), Rc.detach().numpy().copy(), t.detach().numpy().copy()))
+        opt.zero_grad()
+        L.backward()
+        opt.step()
+    s, Rc, tc = best[1]
+
+    def apply(T):
+        out = np.eye(4)
+        out[:3, :3] = T[:3, :3] @ Rc
+        out[:3, 3] = s * (T[:3, :3] @ tc + T[:3, 3])
+        return out
+    return apply
+
+
+def save_png(path, rgb_u8):
+    cv2.imwrite(path, cv2.cvtColor(rgb_u8, cv2.COLOR_RGB2BGR))
+
+
+def iou(a, b):
+    u = (a | b).sum()
+    return float((a & b).sum() / u) if u else 1.0
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--weights", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--nemo-bin", required=True)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--points", type=int, default=1500)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args()
+    d = np.load(a.data)
+    n_obj, n_views, S = d["rgb"].shape[0], d["rgb"].shape[1], d["rgb"].shape[2]
+    common = ["--threads", str(a.threads), "--quiet"]
+    ious, modal_ious, rot_err, trans_err, fails, per_obj = [], [], [], [], 0, []
+    for o in range(n_obj):
+        od = os.path.join(a.out, f"object{o}")
+        os.makedirs(od, exist_ok=True)
+        paths = []
+        for v in range(n_views):
+            p = os.path.join(od, f"view{v}.png")
+            save_png(p, d["rgb"][o, v])
+            paths.append(p)
+        nemo = os.path.join(od, "object.nemo")
+        run([a.nemo_bin, "encode", "--weights", a.weights, "--num-points", str(a.points), "--seed", "0",
+             "--out", nemo, *paths[:TEMPLATES], *common])
+        run([a.nemo_bin, "decode", "--weights", a.weights, "--nemo", nemo, "--out-dir", od, *paths, *common])
+        outs = st.load(os.path.join(od, "outputs.safetensors"))
+        outs = outs[0] if isinstance(outs, tuple) else outs
+        poses = []
+        for v in range(n_views):
+            K = d["K"][o, v]
+            js = os.path.join(od, f"pose{v}.json")
+            run([a.nemo_bin, "pose", "--outputs", os.path.join(od, "outputs.safetensors"), "--row", str(v),
+                 "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "--box", f"0,0,{S},{S}",
+                 "--json", js, "--quiet"])
+            e = json.load(open(js))["poses"][0]
+            poses.append(np.array(e["T"]) if e["ok"] else None)
+        gt = []
+        for v in range(n_views):
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = d["R"][o, v], d["t"][o, v]
+            gt.append(T)
+        rec = {"object": o}
+        mf = np.asarray(outs["mask_full"]) > 0.5
+        mm = np.asarray(outs["mask"]) > 0.5
+        q_iou = [iou(mf[v], d["amodal"][o, v]) for v in range(TEMPLATES, n_views)]
+        ious += q_iou
+        modal_ious += [iou(mm[v], d["modal"][o, v]) for v in range(TEMPLATES, n_views)]
+        rec["amodal_iou"] = q_iou
+        ok_t = [v for v in range(TEMPLATES) if poses[v] is not None]
+        rec["template_poses_ok"] = len(ok_t)
+        if len(ok_t) >= 2:
+            corr = align([poses[v] for v in ok_t], [gt[v] for v in ok_t])
+            for v in range(TEMPLATES, n_views):
+                if poses[v] is None:
+                    fails += 1
+                    continue
+                P = corr(poses[v])
+                rot_err.append(rot_angle(P[:3, :3], gt[v][:3, :3]))
+                trans_err.append(float(np.linalg.norm(P[:3, 3] - gt[v][:3, 3])))
+        else:
+            fails += n_views - TEMPLATES
+        per_obj.append(rec)
+        print(f"object {o}: amodal IoU {np.mean(q_iou):.3f}, template poses ok {len(ok_t)}/{TEMPLATES}", flush=True)
+    med = lambda x: float(np.median(x)) if x else None  # noqa: E731
+    m = {"objects": n_obj, "queries": n_obj * (n_views - TEMPLATES),
+         "amodal_iou_mean": float(np.mean(ious)), "amodal_iou_median": med(ious),
+         "modal_iou_mean": float(np.mean(modal_ious)),
+         "poses_evaluated": len(rot_err), "poses_failed_or_unaligned": fails,
+         "rotation_error_deg_median": med(rot_err), "translation_error_median": med(trans_err),
+         "translation_error_unit": "object units (bounding radius ~1; camera distance 3..6)",
+         "per_object": per_obj}
+    with open(os.path.join(a.out, "metrics.json"), "w") as f:
+        json.dump(m, f, indent=1)
+    print(json.dumps({k: v for k, v in m.items() if k != "per_object"}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

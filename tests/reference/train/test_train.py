@@ -1,0 +1,186 @@
+#!/usr/bin/python3
+"""Tests of the training pipeline: renderer geometry, data determinism and splits, the
+initial NeMO frame, the losses against direct formulas, the training encoder/decoder
+against the reference's inference path, and the pose alignment on a known correction.
+
+  /usr/bin/python3 tests/reference/train/test_train.py
+"""
+import math
+import os
+import sys
+import unittest
+
+import numpy as np
+import torch
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+import dataset as ds  # noqa: E402
+import evaluate as ev  # noqa: E402
+import render as rd  # noqa: E402
+import train as tr  # noqa: E402
+
+R_ = tr.R
+
+
+class RenderTest(unittest.TestCase):
+    def test_box_depth_and_pointmap(self):
+        """A box of half extents (0.3, 0.2, 0.1) at distance 5 seen frontally: the centre ray
+        hits z = 4.9; every target pixel's object point reprojects to that pixel."""
+        box = rd.box_mesh(np.array([0.3, 0.2, 0.1]), rd.make_texture("checker", np.random.default_rng(0)))
+        K = np.array([[80.0, 0, 32], [0, 80.0, 32], [0, 0, 1]])
+        t = np.array([0.0, 0.0, 5.0])
+        rgb, modal, amodal, pts = rd.render(K, 64, 64, np.zeros((64, 64, 3)), [(box, np.eye(3), t)], np.array([0, 0, 1.0]))
+        self.assertTrue(modal[32, 32])
+        self.assertAlmostEqual(pts[32, 32, 2], -0.1, places=9)
+        # silhouette: |x| <= 80 * 0.3 / 4.9 = 4.9 px around the centre
+        ys, xs = np.nonzero(modal)
+        self.assertEqual((xs.min(), xs.max()), (28, 36))
+        self.assertEqual((ys.min(), ys.max()), (29, 35))
+        self._reprojects(K, np.eye(3), t, modal, pts)
+
+    def _reprojects(self, K, R, t, mask, pts):
+        ys, xs = np.nonzero(mask)
+        c = pts[ys, xs] @ R.T + t
+        uv = c @ K.T
+        np.testing.assert_allclose(uv[:, :2] / uv[:, 2:], np.c_[xs, ys], atol=1e-6)
+
+    def test_random_views(self):
+        rng = np.random.default_rng(3)
+        obj = rd.random_object(rng, rd.TRAIN_TEXTURES)
+        for _ in range(3):
+            v = ds.view(rng, obj, 48)
+            self.assertFalse((v["modal"] & ~v["amodal"]).any(), "modal must lie inside amodal")
+            self._reprojects(v["K"], v["R"], v["t"], v["amodal"], v["pointmap"])
+            self.assertTrue(np.all(v["rgb"] >= 0) and np.all(v["rgb"] <= 1))
+
+    def test_surface_samples_on_mesh(self):
+        cyl = rd.cylinder_mesh(0.5, 0.8, rd.make_texture("dots", np.random.default_rng(1)), segments=64)
+        p = cyl.sample_surface(500, np.random.default_rng(2))
+        on_cap = np.isclose(np.abs(p[:, 2]), 0.4)
+        r = np.linalg.norm(p[:, :2], axis=1)
+        on_side = (r > 0.5 * math.cos(math.pi / 64) - 1e-9) & (r < 0.5 + 1e-9)
+        self.assertTrue(np.all(on_cap | on_side))
+
+    def test_splits_deterministic_and_disjoint(self):
+        a = ds.make_split("train", 1, 2, 1, 32, seed=4)
+        b = ds.make_split("train", 1, 2, 1, 32, seed=4)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+        h = ds.make_split("heldout", 1, 2, 0, 32, seed=4)
+        self.assertFalse(np.array_equal(a["surface"], h["surface"]))
+        self.assertFalse(set(rd.TRAIN_TEXTURES) & set(rd.HELDOUT_TEXTURES))
+
+
+class FrameAndLossTest(unittest.TestCase):
+    def test_nemo_frame(self):
+        rng = np.random.default_rng(5)
+        obj = rd.random_object(rng, rd.TRAIN_TEXTURES)
+        v = ds.view(rng, obj, 48)
+        A, b = tr.nemo_frame(v["pointmap"], v["modal"], v["R"], v["t"])
+        n = v["pointmap"][v["modal"]] @ A.T + b
+        np.testing.assert_allclose(n.mean(0), 0, atol=1e-12)
+        self.assertAlmostEqual(np.abs(n).max(), 1 / 3, places=12)
+        # axes of the anchor camera: A is a positive multiple of its rotation
+        s = np.linalg.norm(A[:, 0])
+        np.testing.assert_allclose(A / s, v["R"], atol=1e-12)
+
+    def test_dense_losses_match_formulas(self):
+        g = torch.Generator().manual_seed(0)
+        raw = torch.randn(2, 5, 6, 8, generator=g)
+        pts = torch.tanh(torch.randn(2, 5, 6, 3, generator=g))
+        gt = {"modal": (torch.rand(2, 5, 6, generator=g) > 0.5).float(), "pointmap": torch.rand(2, 5, 6, 3, generator=g)}
+        gt["modal"][1] = 0  # an image without the object: only the uncertain term sees it
+        l2d3d, cert, unc = tr.dense_losses(raw, pts, gt)
+        C, m = raw[0, ..., 3].double(), gt["modal"][0].bool()
+        e = (pts[0].double() - gt["pointmap"][0].double()).norm(dim=-1)
+        self.assertAlmostEqual(float(l2d3d), float(((1 + C.exp()) * e)[m].mean()), places=5)
+        self.assertAlmostEqual(float(cert), float((1 - torch.tanh(C.exp()))[m].mean()), places=5)
+        u0 = torch.tanh(C.exp())[~m].mean()
+        u1 = torch.tanh(raw[1, ..., 3].double().exp()).mean()
+        self.assertAlmostEqual(float(unc), float((u0 + u1) / 2), places=5)
+
+    def test_mask_loss(self):
+        y = torch.zeros(1, 8, 8)
+        y[0, 2:6, 2:6] = 1
+        good = tr.mask_loss((y * 2 - 1) * 20, y)
+        bad = tr.mask_loss(-(y * 2 - 1) * 20, y)
+        self.assertLess(float(good), 1e-3)
+        # all wrong: dice = 1 - 1 / (48 background + 16 object + 1), bce ~ 20
+        self.assertAlmostEqual(float(bad), 1 - 1 / 65 + 20, places=3)
+
+    def test_lr_schedule(self):
+        self.assertAlmostEqual(tr.lr_at(0, 100, 1.0, 10), 0.1)
+        self.assertAlmostEqual(tr.lr_at(10, 100, 1.0, 10), 1.0)
+        self.assertAlmostEqual(tr.lr_at(100, 100, 1.0, 10), 0.01)
+
+
+class ModelPathTest(unittest.TestCase):
+    """The training forward equals the reference's inference path on the same inputs."""
+
+    def setUp(self):
+        torch.manual_seed(0)
+        self.arch = tr.small_arch(S=32, patch=8, vit_dim=64, vit_depth=1, d=32)
+        self.model = tr.init_model(self.arch, 1).eval()
+        g = torch.Generator().manual_seed(2)
+        self.templates = torch.rand(3, 32, 32, 3, generator=g)
+        self.q = torch.rand(40, 3, generator=g) * 2 - 1
+
+    def test_encoder(self):
+        surf, feats = tr.encode_train(self.model, self.templates, self.q)
+        ref = self.model.encode(self.templates, self.q)
+        torch.testing.assert_close(surf.detach(), ref["surface_points"], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(feats.detach(), ref["features_3d"], rtol=1e-5, atol=1e-5)
+        # L_chi reaches the encoder's parameters through the UDF gradient
+        tr.surface_loss(surf, torch.zeros_like(surf)).backward()
+        self.assertGreater(float(self.model.nemo.nudf.skip_mlp.input_layer.weight.grad.abs().sum()), 0)
+
+    def test_decoder_and_weights_file(self):
+        feats = torch.randn(40, 32)
+        out = R_.Model.decode.__wrapped__(self.model, self.templates, feats[None].expand(3, -1, -1))
+        ref = self.model.decode(self.templates, feats)
+        torch.testing.assert_close(out["pts3d"].detach(), ref["pts3d"])
+        path = os.path.join(os.environ.get("TMPDIR", "/tmp"), "test_train_weights.safetensors")
+        tr.save_weights(self.model, path, dtype="F32")
+        tensors, meta, _ = tr.st.load(path)
+        import json
+        arch = R_.Arch.from_weights(json.loads(meta["config"]), {k: v.shape for k, v in tensors.items()})
+        self.assertEqual(arch, self.arch)
+        os.remove(path)
+
+    def test_sampler(self):
+        path = os.path.join(os.environ.get("TMPDIR", "/tmp"), "test_train_split.npz")
+        np.savez_compressed(path, **ds.make_split("train", 1, 10, 1, 32, seed=1))
+        s = tr.Sampler(path).sample(np.random.default_rng(0), 64)
+        os.remove(path)
+        self.assertEqual(tuple(s["images"].shape), (10, 32, 32, 3))
+        self.assertEqual(tuple(s["points"].shape), (64, 3))
+        self.assertTrue(float(s["points"].abs().max()) <= 1)
+        self.assertTrue(float(s["pointmap"].abs().max()) <= 1)
+        self.assertFalse(bool((s["modal"] > s["amodal"]).any()))
+
+
+class AlignTest(unittest.TestCase):
+    def test_recovers_known_correction(self):
+        """Estimates made in a frame rotated, offset and scaled from the truth: the fitted
+        correction maps them back (rotation < 0.1 deg, translation < 1e-3)."""
+        rng = np.random.default_rng(0)
+        Rc, tc, s = rd.random_rotation(rng), np.array([0.05, -0.1, 0.02]), 4.0
+        est, gt = [], []
+        for _ in range(5):
+            G = np.eye(4)
+            G[:3, :3], G[:3, 3] = rd.random_rotation(rng), rng.uniform(-1, 1, 3) + [0, 0, 5]
+            E = np.eye(4)  # inverse of the model: R_est = G R_c^T, t_est = g / s - R_est t_c
+            E[:3, :3] = G[:3, :3] @ Rc.T
+            E[:3, 3] = G[:3, 3] / s - E[:3, :3] @ tc
+            est.append(E)
+            gt.append(G)
+        corr = ev.align(est, gt)
+        for E, G in zip(est, gt):
+            P = corr(E)
+            self.assertLess(ev.rot_angle(P[:3, :3], G[:3, :3]), 0.1)
+            self.assertLess(np.linalg.norm(P[:3, 3] - G[:3, 3]), 1e-3)
+
+
+if __name__ == "__main__":
+    unittest.main()
