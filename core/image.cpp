@@ -76,18 +76,44 @@ std::string jpeg_table_problem(std::span<const uint8_t> b) {
     return "";
 }
 
+// stb hands a null buffer to memcpy for an empty IDAT chunk that comes before any image
+// data (undefined behaviour, found by fuzzing). Empty chunks add no data, so a copy
+// without them decodes the same. Returns that copy, or nothing when there are none.
+std::vector<uint8_t> png_without_empty_idat(std::span<const uint8_t> b) {
+    static const uint8_t kSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+    if (b.size() < 8 || std::memcmp(b.data(), kSignature, 8) != 0) return {};
+    std::vector<std::pair<size_t, size_t>> drop;  // [begin, end) of each empty IDAT chunk
+    for (size_t p = 8; p + 12 <= b.size();) {
+        const uint64_t len = uint64_t(b[p]) << 24 | b[p + 1] << 16 | b[p + 2] << 8 | b[p + 3];
+        if (len == 0 && std::memcmp(&b[p + 4], "IDAT", 4) == 0) drop.emplace_back(p, p + 12);
+        if (len > b.size() - p - 12) break;
+        p += 12 + size_t(len);
+    }
+    if (drop.empty()) return {};
+    std::vector<uint8_t> out;
+    size_t from = 0;
+    for (const auto& [begin, end] : drop) {
+        out.insert(out.end(), b.begin() + std::ptrdiff_t(from), b.begin() + std::ptrdiff_t(begin));
+        from = end;
+    }
+    out.insert(out.end(), b.begin() + std::ptrdiff_t(from), b.end());
+    return out;
+}
+
 }  // namespace
 
 RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source) {
     NEMO_CHECK(!bytes.empty(), "image ", source, ": file is empty");
     NEMO_CHECK(bytes.size() <= size_t(INT_MAX), "image ", source, ": file too large (",
                bytes.size(), " bytes)");
-    const int len = int(bytes.size());
     // Before any stb call: stbi_info already parses the tables.
     if (bytes[0] == 0xFF) {  // what stb takes for a JPEG (it skips fill bytes before SOI)
         const std::string why = jpeg_table_problem(bytes);
         NEMO_CHECK(why.empty(), "image ", source, ": corrupt JPEG (", why, ")");
     }
+    const std::vector<uint8_t> cleaned = png_without_empty_idat(bytes);
+    if (!cleaned.empty()) bytes = cleaned;
+    const int len = int(bytes.size());
     int w = 0, h = 0, c = 0;
     // The header first: refuse absurd sizes before the decoder allocates for them.
     if (!stbi_info_from_memory(bytes.data(), len, &w, &h, &c))

@@ -208,3 +208,16 @@ TEST_CASE("image: fuzzer findings and unsupported formats are errors, seeds deco
         REQUIRE(img.height == 6);
     }
 }
+
+TEST_CASE("image: empty IDAT chunks are dropped, the image is unchanged", "[core]") {
+    TempDir tmp;
+    const std::vector<uint8_t> rgb = pattern(5, 4, 3);
+    nemo::write_png(tmp / "a.png", 5, 4, 3, rgb.data());
+    std::vector<uint8_t> png = read_bytes(tmp / "a.png");
+    // Insert an empty IDAT chunk (length 0, type, any CRC) right after IHDR (8 + 25 bytes).
+    const std::vector<uint8_t> empty = {0, 0, 0, 0, 'I', 'D', 'A', 'T', 0x35, 0xaf, 0x06, 0x1e};
+    png.insert(png.begin() + 33, empty.begin(), empty.end());
+    const RgbImage img = nemo::decode_image(png, "empty-idat.png");
+    REQUIRE(img.width == 5);
+    REQUIRE(img.pixels == rgb);
+}
