@@ -1,5 +1,7 @@
 // AVX2 kernels: a 6 x 16 register tile (12 ymm accumulators, 2 for B, 1 broadcast),
 // run over the two halves of each 32-wide panel.
+#include <immintrin.h>
+
 #include "kernels/x86/simd_kernels.hpp"
 
 namespace nemo::kernels::detail {

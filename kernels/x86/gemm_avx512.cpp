@@ -1,6 +1,8 @@
 // AVX-512 kernels: a 14 x 32 register tile (28 zmm accumulators, 2 for B, 1 broadcast).
 // GCC 12 falsely flags the undefined source operand inside its AVX-512 intrinsics.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#include <immintrin.h>
+
 #include "kernels/x86/simd_kernels.hpp"
 
 namespace nemo::kernels::detail {

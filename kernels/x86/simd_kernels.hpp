@@ -1,10 +1,9 @@
 #pragma once
-// The x86 kernels written once over a vector-ops struct V (Avx512 or Avx2) and
-// instantiated by kernels/x86/gemm_avx512.cpp and gemm_avx2.cpp, each compiled with its
-// own -m flags. Everything here has internal linkage: the two instantiations must never
-// be merged by the linker, or AVX-512 code could run on an AVX2-only CPU.
-#include <immintrin.h>
-
+// The SIMD kernels written once over a vector-ops struct V (Avx512, Avx2, Neon) and
+// instantiated by kernels/x86/gemm_avx512.cpp, gemm_avx2.cpp and kernels/arm/gemm_neon.cpp,
+// each compiled with its own flags and including its intrinsics header first.
+// Everything here has internal linkage: the instantiations must never be merged by the
+// linker, or AVX-512 code could run on an AVX2-only CPU.
 #include <algorithm>
 #include <array>
 #include <utility>
