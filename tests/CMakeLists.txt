@@ -31,6 +31,13 @@ endif()
 add_test(NAME install_consumer COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/run.sh
          ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
 
+# The library also builds without OpenCV and for aarch64 (cross compiler from setup).
+find_program(NEMO_AARCH64_CXX aarch64-linux-gnu-g++)
+if(NEMO_AARCH64_CXX)
+  add_test(NAME portable_builds COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/check-portable
+           ${CMAKE_BINARY_DIR}/portable)
+endif()
+
 # The PyTorch reference's own tests, when Debian's python3-torch is installed.
 execute_process(COMMAND /usr/bin/python3 -c "import torch, numpy"
                 RESULT_VARIABLE NEMO_HAVE_TORCH OUTPUT_QUIET ERROR_QUIET)
