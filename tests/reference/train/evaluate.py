@@ -13,7 +13,10 @@ mask_full / mask > 0.5 against ground truth); pose: the NeMO frame is aligned to
 object frame on the templates' poses (paper Algorithm 1, same model and choices as
 geometry/align.hpp, written here in numpy/torch), then rotation (degrees) and translation
 errors (object units; every object's bounding radius is about 1) of the queries' poses.
-Failed poses (not ok) are counted, and left out of the medians. Writes DIR/metrics.json.
+Failed poses (not ok) are counted, and left out of the medians. Also checks the engine
+against the PyTorch reference on object 0 (the engine's NeMO and decoder outputs vs
+nemo_ref.Model with the same weights, sample points and images: max abs differences).
+Writes DIR/metrics.json.
 """
 import argparse
 import json
@@ -28,6 +31,8 @@ import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "..", "..", "weights"))
+sys.path.insert(0, os.path.join(HERE, ".."))
+import nemo_ref as R  # noqa: E402
 import safetensors_io as st  # noqa: E402
 
 TEMPLATES = 5
@@ -108,6 +113,21 @@ def iou(a, b):
     return float((a & b).sum() / u) if u else 1.0
 
 
+def engine_vs_reference(weights, nemo_path, outputs_path, images):
+    """Max abs difference of the engine's surface points and decoder maps from the reference."""
+    W, meta, _ = st.load(weights)
+    model = R.Model(R.Arch.from_weights(json.loads(meta["config"]), {k: v.shape for k, v in W.items()})).eval()
+    model.load_state_dict(W)
+    nemo, _, _ = st.load(nemo_path)
+    outs, _, _ = st.load(outputs_path)
+    x = torch.tensor(images / 255.0, dtype=torch.float32)
+    enc = model.encode(x[:TEMPLATES], nemo["sample_points"])
+    dec = model.decode(x, nemo["features_3d_updated"])
+    diff = {"surface_points": float((enc["surface_points"] - nemo["surface_points"]).abs().max())}
+    diff.update({k: float((dec[k] - outs[k]).abs().max()) for k in ("pts3d", "conf", "mask", "mask_full")})
+    return diff
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--weights", required=True)
@@ -116,11 +136,12 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--points", type=int, default=1500)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--pose-args", default="", help="extra `nemo pose` options, e.g. '--conf-threshold 1.1'")
     a = ap.parse_args()
     d = np.load(a.data)
     n_obj, n_views, S = d["rgb"].shape[0], d["rgb"].shape[1], d["rgb"].shape[2]
     common = ["--threads", str(a.threads), "--quiet"]
-    ious, modal_ious, rot_err, trans_err, fails, per_obj = [], [], [], [], 0, []
+    ious, modal_ious, rot_err, trans_err, fails, per_obj, reasons = [], [], [], [], 0, [], {}
     for o in range(n_obj):
         od = os.path.join(a.out, f"object{o}")
         os.makedirs(od, exist_ok=True)
@@ -133,17 +154,22 @@ def main():
         run([a.nemo_bin, "encode", "--weights", a.weights, "--num-points", str(a.points), "--seed", "0",
              "--out", nemo, *paths[:TEMPLATES], *common])
         run([a.nemo_bin, "decode", "--weights", a.weights, "--nemo", nemo, "--out-dir", od, *paths, *common])
-        outs = st.load(os.path.join(od, "outputs.safetensors"))
-        outs = outs[0] if isinstance(outs, tuple) else outs
+        outs = st.load(os.path.join(od, "outputs.safetensors"))[0]
+        if o == 0:
+            check = engine_vs_reference(a.weights, nemo, os.path.join(od, "outputs.safetensors"), d["rgb"][o])
+            print(f"engine vs reference (object 0), max abs difference: {check}", flush=True)
         poses = []
         for v in range(n_views):
             K = d["K"][o, v]
             js = os.path.join(od, f"pose{v}.json")
             run([a.nemo_bin, "pose", "--outputs", os.path.join(od, "outputs.safetensors"), "--row", str(v),
                  "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "--box", f"0,0,{S},{S}",
-                 "--json", js, "--quiet"])
+                 "--json", js, "--quiet", *a.pose_args.split()])
             e = json.load(open(js))["poses"][0]
             poses.append(np.array(e["T"]) if e["ok"] else None)
+            if not e["ok"]:
+                reason = e.get("reason", "?").split(" (")[0]
+                reasons[reason] = reasons.get(reason, 0) + 1
         gt = []
         for v in range(n_views):
             T = np.eye(4)
@@ -176,8 +202,10 @@ def main():
          "amodal_iou_mean": float(np.mean(ious)), "amodal_iou_median": med(ious),
          "modal_iou_mean": float(np.mean(modal_ious)),
          "poses_evaluated": len(rot_err), "poses_failed_or_unaligned": fails,
+         "pose_fail_reasons (templates and queries)": reasons,
          "rotation_error_deg_median": med(rot_err), "translation_error_median": med(trans_err),
          "translation_error_unit": "object units (bounding radius ~1; camera distance 3..6)",
+         "engine_vs_reference_max_abs_diff": check,
          "per_object": per_obj}
     with open(os.path.join(a.out, "metrics.json"), "w") as f:
         json.dump(m, f, indent=1)

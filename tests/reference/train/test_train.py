@@ -159,6 +159,28 @@ class ModelPathTest(unittest.TestCase):
         self.assertTrue(float(s["pointmap"].abs().max()) <= 1)
         self.assertFalse(bool((s["modal"] > s["amodal"]).any()))
 
+    def test_training_step_reproducible(self):
+        """Same seed, same data: two training steps give bit-identical parameters, and the
+        step changes them."""
+        path = os.path.join(os.environ.get("TMPDIR", "/tmp"), "test_train_split2.npz")
+        np.savez_compressed(path, **ds.make_split("train", 1, 10, 1, 32, seed=2))
+        data = tr.Sampler(path)
+        os.remove(path)
+        params = []
+        for _ in range(2):
+            model = tr.init_model(self.arch, 3)
+            before = [p.detach().clone() for p in model.parameters()]
+            opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+            batch = [data.sample(np.random.default_rng(np.random.SeedSequence([0, 0])), 32)]
+            L = tr.step_losses(model, batch)
+            self.assertTrue(all(bool(torch.isfinite(v)) for v in L.values()))
+            L["total"].backward()
+            opt.step()
+            params.append([p.detach().clone() for p in model.parameters()])
+        for a, b in zip(*params):
+            self.assertTrue(torch.equal(a, b))
+        self.assertTrue(any(not torch.equal(a, b) for a, b in zip(before, params[0])))
+
 
 class AlignTest(unittest.TestCase):
     def test_recovers_known_correction(self):
