@@ -17,12 +17,6 @@
 namespace nemo::cli {
 namespace {
 
-bool show_help(const Args& a, const char* usage, const std::vector<OptionSpec>& specs) {
-    if (!a.help()) return false;
-    std::printf("%s\n%s", usage, options_help(specs).c_str());
-    return true;
-}
-
 std::vector<OptionSpec> pose_options() {
     return {
         {"conf-threshold", "X", "keep pixels with conf > X (default: 1.2 for the tanh,1,2 conf "
@@ -101,9 +95,8 @@ int cmd_pose(int argc, char** argv) {
     const Reporter r = start(a);
     const std::string json_path = a.require("json");
     const geometry::Intrinsics K = parse_intrinsics(a);
-    std::filesystem::path parent = std::filesystem::absolute(json_path).parent_path();
-    NEMO_CHECK(std::filesystem::is_directory(parent), json_path, ": directory ", parent.string(),
-               " does not exist");
+    check_writable_parent(json_path);
+    if (auto pic = a.get("picture")) check_writable_parent(*pic);
     nlohmann::json j;
     std::vector<geometry::PoseResult> poses;
     if (auto outputs = a.get("outputs")) {
@@ -295,6 +288,8 @@ int cmd_reconstruct(int argc, char** argv) {
     const std::string out = a.require("out");
     NEMO_CHECK(!a.positionals().empty(), "no view images given (see nemo reconstruct --help)");
     NEMO_CHECK(!a.get("json") || a.get("intrinsics"), "--json needs --intrinsics (view poses)");
+    check_writable_parent(out);
+    if (auto jp = a.get("json")) check_writable_parent(*jp);
     const std::vector<Tensor> images = load_images(a.positionals());
     const NemoObject obj = load_nemo(a.require("nemo"));
     const Model m = load_model(a, r);

@@ -17,19 +17,6 @@ namespace {
 
 using weights::SafeTensorsFile;
 
-bool show_help(const Args& a, const char* usage, const std::vector<OptionSpec>& specs) {
-    if (!a.help()) return false;
-    std::printf("%s\n%s", usage, options_help(specs).c_str());
-    return true;
-}
-
-// Fails before any long computation when an output could not be written later.
-void check_writable_parent(const std::string& path) {
-    const auto parent = std::filesystem::absolute(path).parent_path();
-    NEMO_CHECK(std::filesystem::is_directory(parent), path, ": directory ", parent.string(),
-               " does not exist");
-}
-
 std::string file_fingerprint(const std::string& path) {
     return SafeTensorsFile::open(path).fingerprint();
 }

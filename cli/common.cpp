@@ -12,6 +12,18 @@
 
 namespace nemo::cli {
 
+bool show_help(const Args& a, const char* usage, const std::vector<OptionSpec>& specs) {
+    if (!a.help()) return false;
+    std::printf("%s\n%s", usage, options_help(specs).c_str());
+    return true;
+}
+
+void check_writable_parent(const std::string& path) {
+    const auto parent = std::filesystem::absolute(path).parent_path();
+    NEMO_CHECK(std::filesystem::is_directory(parent), path, ": directory ", parent.string(),
+               " does not exist");
+}
+
 std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs) {
     specs.push_back({"threads", "N", "threads to use (default: all cores)"});
     specs.push_back({"quiet", "", "no progress or timing lines on stderr"});

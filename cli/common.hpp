@@ -13,6 +13,11 @@
 
 namespace nemo::cli {
 
+// Prints `usage` and the options and returns true when --help was given.
+bool show_help(const Args& a, const char* usage, const std::vector<OptionSpec>& specs);
+// Fails before any long computation when an output could not be written later.
+void check_writable_parent(const std::string& path);
+
 // Options every command accepts.
 std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs);
 // Applies --threads; returns the reporter that honours --quiet.
