@@ -1,5 +1,9 @@
 // BM_Attention/Nq/Nk/heads/head_dim: attention() forward; FLOPs = 4 Nq Nk d heads
-// (the two products; softmax not counted). BM_AttentionBackward likewise with dQ, dK, dV.
+// (the two products; softmax not counted).
+// BM_AttentionBackward/Nq/Nk/heads/head_dim/kv: attention_backward(), dQ, dK, dV when
+// kv = 1 (self-attention), dQ only when kv = 0 (cross-attention). Counted FLOPs are the
+// products at 2 Nq Nk d heads each: with kv the recomputed S, dP, dV, dK, dQ (5, i.e.
+// 2.5x the forward), without kv S, dP, dQ (3); exp and the elementwise dS not counted.
 #include <cmath>
 #include <random>
 #include <vector>
@@ -41,10 +45,10 @@ BENCHMARK(BM_Attention)
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);
 
-// 5 products of 2 nq nk d flops each per head.
 void BM_AttentionBackward(benchmark::State& state) {
     const int64_t nq = state.range(0), nk = state.range(1);
     const int heads = int(state.range(2)), d = int(state.range(3));
+    const bool kv = state.range(4) != 0;
     const int64_t w = int64_t(heads) * d;
     const auto q = random_vec(size_t(nq * w)), k = random_vec(size_t(nk * w)),
                v = random_vec(size_t(nk * w)), g = random_vec(size_t(nq * w));
@@ -53,15 +57,19 @@ void BM_AttentionBackward(benchmark::State& state) {
     const float scale = 1.0f / std::sqrt(float(d));
     kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d, scale, o.data(),
                        w, lse.data());
-    run_flops(state, 10.0 * double(nq) * double(nk) * double(w), [&] {
+    run_flops(state, (kv ? 10.0 : 6.0) * double(nq) * double(nk) * double(w), [&] {
         kernels::attention_backward(q.data(), w, k.data(), w, v.data(), w, o.data(), w,
                                     lse.data(), g.data(), w, nq, nk, heads, d, scale, dq.data(),
-                                    w, dk.data(), w, dv.data(), w);
+                                    w, kv ? dk.data() : nullptr, w, kv ? dv.data() : nullptr,
+                                    w);
         benchmark::DoNotOptimize(dq.data());
     });
 }
 BENCHMARK(BM_AttentionBackward)
-    ->Args({1024, 256, 8, 96})
+    ->Args({1500, 1500, 8, 96, 1})  // encoder lifting self-attention VJP (vitb14)
+    ->Args({1500, 1024, 8, 96, 0})  // lifting cross-attention VJP over 4 templates
+    ->Args({1024, 256, 8, 96, 1})
+    ->Args({256, 1500, 2, 64, 1})   // few heads: work items are key blocks too
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);
 

@@ -12,10 +12,12 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <memory>
 #include <vector>
 
+#include <omp.h>
+
 #include "core/error.hpp"
-#include "kernels/gemm.hpp"
 #include "kernels/microkernels.hpp"
 
 namespace nemo::kernels {
@@ -27,6 +29,7 @@ using detail::TileArgs;
 
 constexpr int64_t kBq = 2 * kPanel;  // queries per block: two B panels
 constexpr int64_t kBkTarget = 128;   // keys per block, rounded to a multiple of mr
+static_assert(kBkTarget >= kBq, "attention_backward keeps a dQ block in a key-block buffer");
 
 int64_t div_up(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
@@ -121,9 +124,19 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
     }
 }
 
-// For one head, with P = exp(scale Q K^T - lse) recomputed per tile:
-//   D = rowsum(dO * O);  dV = P^T dO;  dP = dO V^T;  dS = P * (dP - D);
-//   dQ = scale dS K;  dK = scale dS^T Q.
+// Backward, FlashAttention-2 style. With P = softmax(scale Q K^T) recomputed per block
+// from Q, K and lse (never stored whole), per head:
+//   D = rowsum(dO * O);  dV = P^T dO;  dP = dO V^T;  dS = scale P * (dP - D);
+//   dQ = dS K;  dK = dS^T Q.
+// Blocks are computed transposed, keys as rows: S^T = K (Q scale log2 e)^T exactly as
+// in the forward, P^T = 2^(S^T - lse log2 e) (softmax_cols with the running max preset
+// to the base-2 lse: as lse >= max score, the max stays lse up to rounding), and
+// dP^T = V dO^T. Both S^T and dS^T then feed the products as row-major A operands in
+// place, and as (dS^T)^T for dQ.
+// Work items: with dK/dV, (head, key block), each owning its dK/dV rows, iterating over
+// the query blocks; dQ is summed into per-thread buffers (static schedule, so the
+// result does not depend on timing) and reduced at the end. dQ only: (head, query
+// block), each owning its dQ rows. One parallel region for everything.
 void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk,
                         const float* v, int64_t ldv, const float* o, int64_t ldo,
                         const float* lse, const float* d_o, int64_t ld_do, int64_t nq,
@@ -131,54 +144,170 @@ void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk
                         int64_t ld_dq, float* dk, int64_t ld_dk, float* dv, int64_t ld_dv) {
     check_args("attention_backward", nq, nk, heads, head_dim, ldq, ldk, ldv);
     NEMO_CHECK(lse && dq, "attention_backward: lse and dq are required");
-    const int64_t d = head_dim;
-    constexpr int64_t kBkBack = 256;
-    auto zero_cols = [d](float* x, int64_t ld, int64_t rows, int h) {
-        if (x)
-            for (int64_t i = 0; i < rows; ++i) std::fill_n(x + i * ld + h * d, d, 0.0f);
-    };
-    // Heads in parallel; the products inside then run on one thread each.
-#pragma omp parallel for schedule(dynamic, 1) if (heads > 1)
-    for (int h = 0; h < heads; ++h) {
-        zero_cols(dq, ld_dq, nq, h);
-        zero_cols(dk, ld_dk, nk, h);
-        zero_cols(dv, ld_dv, nk, h);
-        std::vector<float> dsum(size_t(std::max<int64_t>(nq, 1)));
-        for (int64_t i = 0; i < nq; ++i) {
-            double acc = 0;
-            for (int64_t c = 0; c < d; ++c)
-                acc += double(d_o[i * ld_do + h * d + c]) * o[i * ldo + h * d + c];
-            dsum[size_t(i)] = float(acc);
+    NEMO_CHECK(!dk == !dv, "attention_backward: dk and dv must be given together");
+    const int64_t d = head_dim, width = int64_t(heads) * d;
+    const bool kv = dk != nullptr;
+    if (nq == 0) {  // no queries: dK = dV = 0
+        for (int64_t j = 0; kv && j < nk; ++j) {
+            std::fill_n(dk + j * ld_dk, width, 0.0f);
+            std::fill_n(dv + j * ld_dv, width, 0.0f);
         }
-        std::vector<float> p(size_t(kBq * kBkBack)), dp(size_t(kBq * kBkBack));
-        const float* qh = q + h * d;
-        const float* kh = k + h * d;
-        const float* vh = v + h * d;
-        const float* doh = d_o + h * d;
-        for (int64_t q0 = 0; q0 < nq; q0 += kBq) {
-            const int64_t bq = std::min(kBq, nq - q0);
-            for (int64_t k0 = 0; k0 < nk; k0 += kBkBack) {
-                const int64_t bk = std::min(kBkBack, nk - k0);
-                gemm(false, true, bq, bk, d, scale, qh + q0 * ldq, ldq, kh + k0 * ldk, ldk, 0.0f,
-                     p.data(), bk);
-                for (int64_t i = 0; i < bq; ++i) {
-                    const float li = lse[h * nq + q0 + i];
-                    for (int64_t j = 0; j < bk; ++j) p[i * bk + j] = std::exp(p[i * bk + j] - li);
+        return;
+    }
+    const IsaKernels& K = detail::active_kernels();
+    const int mr = K.mr;
+    const int64_t bk = div_up(kBkTarget, mr) * mr;
+    const int64_t q_blocks = div_up(nq, kBq), k_blocks = div_up(nk, bk);
+    const int64_t panel_floats = d * kBq;  // one query block of Q^T or dO^T, packed
+    // Shared, filled in the first phase: per head and query block the packed
+    // (scale log2 e) Q^T and dO^T, and per head and query D and lse log2 e.
+    const size_t shared_floats = size_t(2 * heads * q_blocks * panel_floats + 2 * heads * nq);
+    std::unique_ptr<float[]> shared(new float[shared_floats]);
+    float* qT = shared.get();
+    float* doT = qT + heads * q_blocks * panel_floats;
+    float* dsum = doT + heads * q_blocks * panel_floats;
+    float* lse2 = dsum + heads * nq;
+    const float qscale = scale * detail::kLog2e;
+    const int nthreads = omp_get_max_threads();
+    std::vector<float*> dq_part(size_t(nthreads), nullptr);
+
+#pragma omp parallel num_threads(nthreads)
+    {
+#pragma omp for collapse(2) schedule(static)
+        for (int h = 0; h < heads; ++h)
+            for (int64_t qb = 0; qb < q_blocks; ++qb) {
+                const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
+                const int64_t at = (h * q_blocks + qb) * panel_floats;
+                detail::pack_b(q + q0 * ldq + h * d, 1, ldq, d, bq, qscale, qT + at);
+                detail::pack_b(d_o + q0 * ld_do + h * d, 1, ld_do, d, bq, 1.0f, doT + at);
+                for (int64_t i = q0; i < q0 + bq; ++i) {
+                    float acc = 0;
+                    for (int64_t c = 0; c < d; ++c)
+                        acc += d_o[i * ld_do + h * d + c] * o[i * ldo + h * d + c];
+                    dsum[h * nq + i] = acc;
+                    lse2[h * nq + i] = lse[h * nq + i] * detail::kLog2e;
                 }
-                if (dv)
-                    gemm(true, false, bk, d, bq, 1.0f, p.data(), bk, doh + q0 * ld_do, ld_do,
-                         1.0f, dv + k0 * ld_dv + h * d, ld_dv);
-                gemm(false, true, bq, bk, d, 1.0f, doh + q0 * ld_do, ld_do, vh + k0 * ldv, ldv,
-                     0.0f, dp.data(), bk);
-                for (int64_t i = 0; i < bq; ++i)
-                    for (int64_t j = 0; j < bk; ++j)
-                        dp[i * bk + j] = p[i * bk + j] * (dp[i * bk + j] - dsum[q0 + i]);
-                gemm(false, false, bq, d, bk, scale, dp.data(), bk, kh + k0 * ldk, ldk, 1.0f,
-                     dq + q0 * ld_dq + h * d, ld_dq);
-                if (dk)
-                    gemm(true, false, bk, d, bq, scale, dp.data(), bk, qh + q0 * ldq, ldq, 1.0f,
-                         dk + k0 * ld_dk + h * d, ld_dk);
             }
+
+        const int tid = omp_get_thread_num();
+        const size_t tile_floats = size_t(2 * bk * kBq + 2 * bk * d + 3 * kBq);
+        float* s = detail::scratch(detail::Scratch::attn_tile,
+                                   tile_floats + (kv ? size_t(nq * width) : 0));
+        float* ds = s + bk * kBq;      // dP^T, then dS^T
+        float* acc_a = ds + bk * kBq;  // dV block (kv) or dQ block
+        float* acc_b = acc_a + bk * d; // dK block (kv)
+        float* m = acc_b + bk * d;
+        float* l = m + kBq;
+        float* corr = l + kBq;
+        float* dq_mine = s + tile_floats;  // this thread's dQ sum (kv only)
+        if (kv) {
+            std::fill_n(dq_mine, nq * width, 0.0f);
+            dq_part[size_t(tid)] = dq_mine;
+        }
+
+        // P^T and dS^T of key block k0 (keys rows) x query block q0 (bq queries) of head h.
+        auto block = [&](int h, int64_t k0, int64_t keys, int64_t qb, int64_t bq) {
+            const int64_t q0 = qb * kBq, at = (h * q_blocks + qb) * panel_floats;
+            TileArgs t;  // S^T = K_blk Q_blk^T and dP^T = V_blk dO_blk^T, K/V read in place
+            t.kc = d;
+            t.a_stride = 1;
+            t.ldc = kBq;
+            for (int pass = 0; pass < 2; ++pass) {
+                const float* a = pass ? v + h * d : k + h * d;
+                t.a_rstride = pass ? ldv : ldk;
+                float* c = pass ? ds : s;
+                const float* b = (pass ? doT : qT) + at;
+                for (int64_t r0 = 0; r0 < keys; r0 += mr) {
+                    t.a = a + (k0 + r0) * t.a_rstride;
+                    t.m = int(std::min<int64_t>(mr, keys - r0));
+                    for (int64_t j0 = 0; j0 < bq; j0 += kPanel) {
+                        t.b = b + j0 / kPanel * d * kPanel;
+                        t.c = c + r0 * kBq + j0;
+                        t.n = int(std::min<int64_t>(kPanel, bq - j0));
+                        K.tile(t);
+                    }
+                }
+            }
+            std::copy_n(lse2 + h * nq + q0, bq, m);
+            std::fill_n(l, bq, 0.0f);
+            K.softmax_cols(s, kBq, int(keys), int(bq), m, l, corr);
+            const float* dsh = dsum + h * nq + q0;
+            for (int64_t r = 0; r < keys; ++r) {
+                const float* pr = s + r * kBq;
+                float* dr = ds + r * kBq;
+                for (int64_t j = 0; j < bq; ++j) dr[j] = scale * pr[j] * (dr[j] - dsh[j]);
+            }
+        };
+        // C[rows, d] (+)= A[rows, kc] B[kc, d] with A element (p, r) at
+        // a[p * a_stride + r * a_rstride] and B rows read in place (row stride ldb).
+        auto product = [&](const float* a, int64_t a_stride, int64_t a_rstride, int64_t rows,
+                           int64_t kc, const float* b, int64_t ldb, float* c, int64_t ldc,
+                           bool accumulate) {
+            TileArgs u;
+            u.kc = kc;
+            u.a_stride = a_stride;
+            u.a_rstride = a_rstride;
+            u.b_stride = ldb;
+            u.ldc = ldc;
+            u.accumulate = accumulate;
+            for (int64_t i0 = 0; i0 < rows; i0 += mr) {
+                u.a = a + i0 * a_rstride;
+                u.m = int(std::min<int64_t>(mr, rows - i0));
+                for (int64_t c0 = 0; c0 < d; c0 += kPanel) {
+                    u.b = b + c0;
+                    u.c = c + i0 * ldc + c0;
+                    u.n = int(std::min<int64_t>(kPanel, d - c0));
+                    K.tile(u);
+                }
+            }
+        };
+
+        if (kv) {
+#pragma omp for collapse(2) schedule(static)
+            for (int h = 0; h < heads; ++h)
+                for (int64_t kb = 0; kb < k_blocks; ++kb) {
+                    const int64_t k0 = kb * bk, keys = std::min(bk, nk - k0);
+                    for (int64_t qb = 0; qb < q_blocks; ++qb) {
+                        const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
+                        block(h, k0, keys, qb, bq);
+                        // dV += P^T dO, dK += dS^T Q, dQ += dS K (A = (dS^T)^T)
+                        product(s, 1, kBq, keys, bq, d_o + q0 * ld_do + h * d, ld_do, acc_a, d,
+                                qb > 0);
+                        product(ds, 1, kBq, keys, bq, q + q0 * ldq + h * d, ldq, acc_b, d,
+                                qb > 0);
+                        product(ds, kBq, 1, bq, keys, k + k0 * ldk + h * d, ldk,
+                                dq_mine + q0 * width + h * d, width, true);
+                    }
+                    for (int64_t r = 0; r < keys; ++r) {
+                        std::copy_n(acc_a + r * d, d, dv + (k0 + r) * ld_dv + h * d);
+                        std::copy_n(acc_b + r * d, d, dk + (k0 + r) * ld_dk + h * d);
+                    }
+                }
+            // The implicit barrier above makes every thread's dQ sum complete.
+#pragma omp for schedule(static)
+            for (int64_t i = 0; i < nq; ++i) {
+                float* dst = dq + i * ld_dq;
+                std::copy_n(dq_part[0] + i * width, width, dst);
+                for (int t = 1; t < nthreads; ++t) {
+                    const float* src = dq_part[size_t(t)];
+                    if (!src) continue;
+                    for (int64_t c = 0; c < width; ++c) dst[c] += src[i * width + c];
+                }
+            }
+        } else {
+#pragma omp for collapse(2) schedule(dynamic, 1)
+            for (int h = 0; h < heads; ++h)
+                for (int64_t qb = 0; qb < q_blocks; ++qb) {
+                    const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
+                    for (int64_t kb = 0; kb < k_blocks; ++kb) {
+                        const int64_t k0 = kb * bk, keys = std::min(bk, nk - k0);
+                        block(h, k0, keys, qb, bq);
+                        product(ds, kBq, 1, bq, keys, k + k0 * ldk + h * d, ldk, acc_a, d,
+                                kb > 0);
+                    }
+                    for (int64_t i = 0; i < bq; ++i)
+                        std::copy_n(acc_a + i * d, d, dq + (q0 + i) * ld_dq + h * d);
+                }
         }
     }
 }
