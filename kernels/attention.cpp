@@ -143,7 +143,7 @@ void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk
                         int64_t nk, int heads, int head_dim, float scale, float* dq,
                         int64_t ld_dq, float* dk, int64_t ld_dk, float* dv, int64_t ld_dv) {
     check_args("attention_backward", nq, nk, heads, head_dim, ldq, ldk, ldv);
-    NEMO_CHECK(lse && dq, "attention_backward: lse and dq are required");
+    NEMO_CHECK(nq == 0 || (lse && dq), "attention_backward: lse and dq are required");
     NEMO_CHECK(!dk == !dv, "attention_backward: dk and dv must be given together");
     const int64_t d = head_dim, width = int64_t(heads) * d;
     const bool kv = dk != nullptr;

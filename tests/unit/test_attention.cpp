@@ -277,3 +277,44 @@ TEST_CASE("attention backward with dK and dV omitted", "[attention]") {
                        p.ldq, nullptr, 0, nullptr, 0);
     CHECK(dq == full.dq);
 }
+
+// The dQ-only path ((head, query block) work items) and the dQ sums of the full path
+// ((head, key block) items, per-thread buffers) add in different orders: equal up to
+// rounding, over several blocks each way and on every ISA.
+TEST_CASE("attention backward dQ only agrees with the full backward over many blocks",
+          "[attention]") {
+    std::mt19937 rng(23);
+    Problem p = make(150, 333, 3, 40, 1.0f, rng);
+    const int64_t ldg = int64_t(p.heads) * p.d + 1;
+    const auto g = random_vec(size_t(p.nq * ldg), rng, 1.0f);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        INFO("isa " << isa_name(isa));
+        const Grads full = run_backward(p, g, ldg);
+        std::vector<float> o(size_t(p.nq * p.ldo)), lse(size_t(p.heads * p.nq));
+        attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
+                  p.d, p.scale, o.data(), p.ldo, lse.data());
+        std::vector<float> dq(size_t(p.nq * p.ldq), 55.0f);
+        attention_backward(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, o.data(),
+                           p.ldo, lse.data(), g.data(), ldg, p.nq, p.nk, p.heads, p.d, p.scale,
+                           dq.data(), p.ldq, nullptr, 0, nullptr, 0);
+        double err = 0, mag = 0;
+        for (size_t i = 0; i < dq.size(); ++i) {
+            err = std::max(err, double(std::fabs(dq[i] - full.dq[i])));
+            mag = std::max(mag, double(std::fabs(full.dq[i])));
+        }
+        CHECK(mag > 1e-3);
+        CHECK(err <= 1e-6 * std::max(1.0, mag));
+    }
+}
+
+TEST_CASE("attention backward without queries gives zero dK and dV", "[attention]") {
+    std::mt19937 rng(29);
+    Problem p = make(0, 7, 2, 8, 1.0f, rng);
+    const auto got = run_backward(p, {}, int64_t(p.heads) * p.d);
+    for (int64_t j = 0; j < p.nk; ++j)
+        for (int64_t c = 0; c < int64_t(p.heads) * p.d; ++c) {
+            REQUIRE(got.dk[j * p.ldk + c] == 0.0f);
+            REQUIRE(got.dv[j * p.ldv + c] == 0.0f);
+        }
+}
