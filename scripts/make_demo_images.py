@@ -1,8 +1,8 @@
 #!/usr/bin/python3
 """Renders the demo's images: template views and a scene of a textured box.
 
-A tiny ray caster (numpy): a box with a different procedural texture on each face,
-seen by a pinhole camera. Writes templates/*.png (object-centred square crops on a
+A box with a different procedural texture on each face, seen by a pinhole camera, drawn
+with the training data's ray caster (tests/reference/train/render.py). Writes templates/*.png (object-centred square crops on a
 plain background), scene.png (the object among distractors on a textured
 background) and scene.json (intrinsics, ground-truth object-to-camera pose, box).
 Deterministic: the same files every run.
@@ -17,20 +17,37 @@ import sys
 import cv2
 import numpy as np
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests", "reference", "train"))
+import render  # noqa: E402  (the training data's ray caster; one renderer for both)
+
 HALF = np.array([0.05, 0.035, 0.025])  # box half extents in metres
 
 
-def face_texture(face, u, v):
-    """RGB in [0,1] for points (u, v) in [0,1]^2 on face 0..5: stripes, checkers, dots."""
+def box_texture(p):
+    """RGB in [0,1] for points p [n,3] on the box: each face its own colour and pattern
+    (stripes, checkers, dots), so that views are easy to tell apart."""
     base = np.array([[0.85, 0.25, 0.2], [0.2, 0.6, 0.85], [0.9, 0.8, 0.2],
-                     [0.3, 0.75, 0.35], [0.75, 0.35, 0.8], [0.95, 0.55, 0.15]])[face]
-    if face % 3 == 0:
-        pattern = (np.floor(u * 6) + np.floor(v * 4)) % 2
-    elif face % 3 == 1:
-        pattern = (np.sin(u * 25 + v * 9) > 0).astype(float)
-    else:
-        pattern = (((u * 5) % 1 - 0.5) ** 2 + ((v * 5) % 1 - 0.5) ** 2 < 0.08).astype(float)
-    return base[None] * (0.55 + 0.45 * pattern[:, None])
+                     [0.3, 0.75, 0.35], [0.75, 0.35, 0.8], [0.95, 0.55, 0.15]])
+    axis = np.argmax(np.abs(p) / HALF[None], axis=1)
+    face = axis * 2 + (np.take_along_axis(p, axis[:, None], 1)[:, 0] > 0)
+    other = np.array([[1, 2], [0, 2], [0, 1]])[axis]
+    u = (np.take_along_axis(p, other[:, :1], 1)[:, 0] / HALF[other[:, 0]] + 1) / 2
+    v = (np.take_along_axis(p, other[:, 1:], 1)[:, 0] / HALF[other[:, 1]] + 1) / 2
+    stripes = (np.floor(u * 6) + np.floor(v * 4)) % 2
+    waves = (np.sin(u * 25 + v * 9) > 0).astype(float)
+    dots = (((u * 5) % 1 - 0.5) ** 2 + ((v * 5) % 1 - 0.5) ** 2 < 0.08).astype(float)
+    pattern = np.choose(face % 3, [stripes, waves, dots])
+    return base[face] * (0.55 + 0.45 * pattern[:, None])
+
+
+BOX = render.box_mesh(HALF, box_texture)
+LIGHT = np.array([0.3, -0.5, -0.8]) / np.linalg.norm([0.3, -0.5, -0.8])
+
+
+def draw(K, R, t, width, height, background):
+    """The box (object-to-camera R, t) over `background`; returns the image and its mask."""
+    rgb, _, amodal, _ = render.render(K, height, width, background, [(BOX, R, t)], LIGHT)
+    return rgb, amodal
 
 
 def rotation(rx, ry, rz):
@@ -39,41 +56,6 @@ def rotation(rx, ry, rz):
     Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
     return Rz @ Ry @ Rx
-
-
-def render(K, R, t, width, height, background):
-    """Ray-casts the box (object-to-camera R, t) over `background` [h,w,3] in [0,1]."""
-    img = background.copy()
-    ys, xs = np.mgrid[0:height, 0:width]
-    pix = np.stack([xs + 0.5, ys + 0.5, np.ones_like(xs)], -1).reshape(-1, 3).astype(float)
-    dirs_cam = pix @ np.linalg.inv(K).T
-    # Rays in object coordinates: origin o = -R^T t, direction R^T d.
-    o = -R.T @ t
-    d = dirs_cam @ R
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (-HALF[None] - o[None]) / d
-        t2 = (HALF[None] - o[None]) / d
-    tmin = np.nanmax(np.minimum(t1, t2), axis=1)
-    tmax = np.nanmin(np.maximum(t1, t2), axis=1)
-    hit = (tmax >= tmin) & (tmax > 0)
-    p = o[None] + tmin[:, None] * d
-    axis = np.argmax(np.abs(p) / HALF[None], axis=1)
-    sign = np.take_along_axis(p, axis[:, None], 1)[:, 0] > 0
-    face = axis * 2 + sign
-    other = np.array([[1, 2], [0, 2], [0, 1]])[axis]
-    u = (np.take_along_axis(p, other[:, :1], 1)[:, 0] / HALF[other[:, 0]] + 1) / 2
-    v = (np.take_along_axis(p, other[:, 1:], 1)[:, 0] / HALF[other[:, 1]] + 1) / 2
-    normal = np.zeros_like(p)
-    normal[np.arange(len(p)), axis] = np.where(sign, 1.0, -1.0)
-    light = np.array([0.3, -0.5, -0.8]) @ R  # a light fixed to the camera
-    shade = 0.45 + 0.55 * np.clip(-(normal @ (light / np.linalg.norm(light))), 0, 1)
-    colour = np.zeros_like(p)
-    for f in range(6):
-        sel = hit & (face == f)
-        colour[sel] = face_texture(f, u[sel], v[sel]) * shade[sel, None]
-    flat = img.reshape(-1, 3)
-    flat[hit] = colour[hit]
-    return img, hit.reshape(height, width)
 
 
 def pose_looking_at(distance, azimuth, elevation, roll=0.0):
@@ -97,7 +79,7 @@ def main():
     views = [(0.0, 0.5), (1.2, 0.3), (2.4, 0.7), (3.6, 0.2), (4.8, -0.4)]
     for i, (az, el) in enumerate(views):
         R, t = pose_looking_at(0.3, az, el)
-        img, _ = render(Kt, R, t, side, side, np.full((side, side, 3), 0.08))
+        img, _ = draw(Kt, R, t, side, side, np.full((side, side, 3), 0.08))
         save(os.path.join(out, "templates", f"template_{i}.png"), img)
 
     W, H = 640, 480
@@ -109,7 +91,7 @@ def main():
         bg[y:y + 60, x:x + 70] = rng.random(3)
     R = rotation(0.4, 0.9, 0.2)
     t = np.array([0.03, -0.02, 0.45])
-    scene, hit = render(K, R, t, W, H, bg)
+    scene, hit = draw(K, R, t, W, H, bg)
     save(os.path.join(out, "scene.png"), scene)
     ys, xs = np.nonzero(hit)
     x0, y0, x1, y1 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1

@@ -42,7 +42,7 @@ endif()
 execute_process(COMMAND /usr/bin/python3 -c "import torch, numpy"
                 RESULT_VARIABLE NEMO_HAVE_TORCH OUTPUT_QUIET ERROR_QUIET)
 if(NEMO_HAVE_TORCH EQUAL 0)
-  file(GLOB NEMO_PY_TESTS CONFIGURE_DEPENDS reference/test_*.py)
+  file(GLOB NEMO_PY_TESTS CONFIGURE_DEPENDS reference/test_*.py reference/train/test_*.py)
   foreach(script ${NEMO_PY_TESTS})
     get_filename_component(name ${script} NAME_WE)
     add_test(NAME reference_${name} COMMAND /usr/bin/python3 ${script}
