@@ -1,5 +1,8 @@
 #include "weights/loader.hpp"
 
+#include <algorithm>
+#include <cmath>
+
 #include "core/error.hpp"
 
 namespace nemo::weights {
@@ -35,7 +38,17 @@ Tensor Loader::take(const std::string& name, std::vector<int64_t> shape) {
         return placeholder(std::move(shape));
     }
     try {
-        return file_.load(name);
+        Tensor t = file_.load(name);
+        // A NaN/Inf weight would run silently into every map and pose: refuse it by name.
+        const std::span<const float> v = t.values();
+        const auto bad = std::find_if(v.begin(), v.end(), [](float x) { return !std::isfinite(x); });
+        if (bad != v.end()) {
+            problems_.push_back("tensor " + name + " holds a non-finite value (" +
+                                std::to_string(*bad) + " at flat index " +
+                                std::to_string(bad - v.begin()) + ")");
+            return placeholder(std::move(shape));
+        }
+        return t;
     } catch (const Error& e) {
         problems_.push_back(e.what());
         return placeholder(std::move(shape));
