@@ -1,5 +1,7 @@
 #include "nets/model.hpp"
 
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <optional>
 #include <vector>
@@ -31,6 +33,19 @@ namespace {
 
 constexpr const char* kModelFormat = "nemo-model";
 const std::string kDense = "dense_xyz_mapping.";
+
+// NaN/Inf in an input would run silently into every map and the pose: refuse it by name.
+void check_finite(const Tensor& t, const std::string& what) {
+    const std::span<const float> v = t.values();
+    const auto bad = std::find_if(v.begin(), v.end(), [](float x) { return !std::isfinite(x); });
+    NEMO_CHECK(bad == v.end(), what, " holds a non-finite value (", *bad, " at flat index ",
+               bad - v.begin(), " of ", t.shape_str(), ")");
+}
+
+void check_images_finite(std::span<const Tensor> images, const char* what) {
+    for (size_t i = 0; i < images.size(); ++i)
+        check_finite(images[i], std::string(what) + " " + std::to_string(i));
+}
 
 }  // namespace
 
@@ -124,6 +139,8 @@ NemoObject Model::encode_preprocessed(const Tensor& templates, const Tensor& sam
                    templates.size(2) == image_size() && templates.size(3) == 3,
                "encode: templates must be [t, ", image_size(), ", ", image_size(), ", 3], got ",
                templates.shape_str());
+    check_finite(templates, "encode: templates");
+    check_finite(sample_points, "encode: sample_points");
     const Tensor tokens = impl_->backbone.forward(templates);
     const nets::EncoderOutput out = impl_->encoder.encode(tokens, sample_points);
     return nets::make_nemo_object(out, impl_->fingerprint, int(templates.size(0)),
@@ -132,6 +149,7 @@ NemoObject Model::encode_preprocessed(const Tensor& templates, const Tensor& sam
 
 NemoObject Model::encode(std::span<const Tensor> templates, const Tensor& sample_points) const {
     NEMO_CHECK(!templates.empty(), "encode: no template images");
+    check_images_finite(templates, "encode: template image");
     return encode_preprocessed(preprocess_images(templates, image_size()), sample_points);
 }
 
@@ -152,6 +170,7 @@ void Model::check_nemo(const NemoObject& nemo, bool force, const char* what) con
                what, ": the NeMO's features_3d_updated must be [n, ", width(), "], got ",
                nemo.features_3d_updated.defined() ? nemo.features_3d_updated.shape_str()
                                                   : std::string("nothing"));
+    check_finite(nemo.features_3d_updated, std::string(what) + ": the NeMO's features_3d_updated");
 }
 
 DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,
@@ -161,6 +180,7 @@ DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const 
     NEMO_CHECK(queries.dim() == 4 && queries.size(0) > 0 && queries.size(1) == S &&
                    queries.size(2) == S && queries.size(3) == 3,
                "decode: queries must be [Q, ", S, ", ", S, ", 3], got ", queries.shape_str());
+    check_finite(queries, "decode: queries");
     for (const NemoObject& n : nemos) check_nemo(n, force, "decode");
 
     // The backbone runs once per query; each NeMO's K/V once for all its queries.
@@ -189,6 +209,7 @@ DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const 
 DecodedMaps Model::decode(std::span<const NemoObject> nemos, std::span<const Tensor> queries,
                           bool force) const {
     NEMO_CHECK(!queries.empty(), "decode: no query images");
+    check_images_finite(queries, "decode: query image");
     return decode_preprocessed(nemos, preprocess_images(queries, image_size()), force);
 }
 
