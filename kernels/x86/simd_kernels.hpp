@@ -106,9 +106,6 @@ void tile_m(const TileArgs& t) {
 
     int nv_cols[NV];
     for (int v = 0; v < NV; ++v) nv_cols[v] = std::clamp(t.n - v * V::W, 0, V::W);
-    R bias[NV];
-    for (int v = 0; v < NV; ++v)
-        bias[v] = t.bias && nv_cols[v] ? V::load_n(t.bias + v * V::W, nv_cols[v]) : V::zero();
 #pragma GCC unroll 16
     for (int r = 0; r < M; ++r) {
         float* c = t.c + r * t.ldc;
@@ -120,7 +117,7 @@ void tile_m(const TileArgs& t) {
                 const R old = V::load_n(c + v * V::W, n);
                 x = t.row_scale ? V::fmadd(old, V::set1(t.row_scale[r]), x) : V::add(old, x);
             }
-            if (t.bias) x = V::add(x, bias[v]);
+            if (t.bias) x = V::add(x, V::load_n(t.bias + v * V::W, n));
             x = activate<V>(t.act, x);
             if (t.residual) x = V::add(x, V::load_n(t.residual + r * t.ldr + v * V::W, n));
             V::store_n(c + v * V::W, x, n);
