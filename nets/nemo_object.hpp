@@ -10,6 +10,7 @@
 
 #include "core/tensor.hpp"
 #include "nets/encoder.hpp"
+#include "weights/safetensors.hpp"
 
 namespace nemo::nets {
 
@@ -36,6 +37,8 @@ struct NemoObject {
     void save(const std::string& path) const;
     // Reads and validates every tensor shape, the metadata and finiteness.
     static NemoObject load(const std::string& path);
+    // The same from an already opened file; errors name `path`, which may be any label.
+    static NemoObject read(const weights::SafeTensorsFile& file, const std::string& path);
 };
 
 // The encoder's result as an object (sample/surface points, features, ...).

@@ -1,6 +1,7 @@
 #!/usr/bin/python3
-"""Writes the fuzz seed corpora (tiny, committed): corpus/safetensors, corpus/config,
-corpus/image. The safetensors seeds come from the Python reference writer (an independent
+"""Writes the fuzz seed corpora (tiny, committed): corpus/safetensors,
+corpus/nemo_object, corpus/config, corpus/image. The safetensors seeds come from the Python
+reference writer (an independent
 implementation), so tests/unit/test_safetensors.cpp also reads small.safetensors to check
 interoperability. Run: /usr/bin/python3 tests/fuzz/make_seeds.py"""
 import io
@@ -44,6 +45,21 @@ def main():
                         metadata={"format": "nemo-model", "config": json.dumps(CONFIG)},
                         dtypes={"f32": "F32", "f16": "F16", "bf16": "BF16", "scalar": "F32"})
     safetensors_io.save(out("safetensors", "empty.safetensors"), [])
+
+    # A NeMO object of 3 points, width 4 (interfaces.md: tensors and metadata).
+    g = torch.Generator().manual_seed(0)
+    n, d = 3, 4
+    grad = torch.randn(n, 3, generator=g)
+    nemo = [("surface_points", torch.rand(n, 3, generator=g) * 2 - 1),
+            ("features_3d", torch.randn(n, d, generator=g)),
+            ("features_3d_updated", torch.randn(n, d, generator=g)),
+            ("sample_points", torch.rand(n, 3, generator=g) * 2 - 1),
+            ("distances", torch.rand(n, 1, generator=g)),
+            ("gradients", grad / grad.norm(dim=1, keepdim=True))]
+    safetensors_io.save(out("nemo_object", "small.nemo"), nemo,
+                        metadata={"format": "nemo-object", "version": "1",
+                                  "model_fingerprint": "0123456789abcdef", "num_templates": "2",
+                                  "image_size": "224"})
 
     with open(out("config", "config.json"), "w") as f:
         json.dump(CONFIG, f)
