@@ -9,6 +9,7 @@ render.HELDOUT_TEXTURES only, so its shapes and textures never occur in training
 Everything is deterministic from the seed (numpy Generator per object).
 
   dataset.py OUT.npz --split train|heldout --objects N --views V --empties E --size S --seed K
+             [--scenes N --scene-size W]   (held-out: full W x W scenes for detection)
 """
 import argparse
 import math
@@ -53,6 +54,52 @@ def view(rng, target, S, with_target=True):
     return dict(rgb=rgb, modal=modal, amodal=amodal, pointmap=pts, K=K, R=R, t=t)
 
 
+def scene(rng, target, W):
+    """A full scene for detection, W x W: the target once, somewhere away from the border
+    (its bounding sphere spans 30-45 % of the side), 2..3 distractors at similar depths
+    anywhere, an occluder in front with probability 0.3. Returns the view dict plus the
+    target's amodal box [x0, y0, x1, y1) (pixels)."""
+    R = rd.random_rotation(rng)
+    z = rng.uniform(3.0, 5.0)
+    frac = rng.uniform(0.30, 0.45)
+    f = frac * W / 2 * math.sqrt(z * z - 1)
+    K = np.array([[f, 0, W / 2], [0, f, W / 2], [0, 0, 1]])
+    at = lambda u, v, depth: np.array([(u - W / 2) * depth / f, (v - W / 2) * depth / f, depth])  # noqa: E731
+    u, v = rng.uniform(0.32, 0.68, 2) * W
+    items = [(target, R, at(u, v, z))]
+    for _ in range(rng.integers(2, 4)):
+        items.append((rd.random_object(rng, rd.TRAIN_TEXTURES), rd.random_rotation(rng),
+                      at(*(rng.uniform(0.1, 0.9, 2) * W), z + rng.uniform(-0.5, 1.5))))
+    if rng.random() < 0.3:
+        occ = rd.random_object(rng, rd.TRAIN_TEXTURES)
+        s = rng.uniform(0.25, 0.45)
+        items.append((rd.Mesh(occ.V * s, occ.F, occ.texture, occ.kind), rd.random_rotation(rng),
+                      at(u + rng.uniform(-0.15, 0.15) * W, v + rng.uniform(-0.15, 0.15) * W,
+                         z - rng.uniform(1.2, 2.0))))
+    light = rng.normal(size=3)
+    light /= np.linalg.norm(light)
+    rgb, modal, amodal, pts = rd.render(K, W, W, rd.random_background(rng, W, W), items, light)
+    ys, xs = np.nonzero(amodal)
+    box = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]) if len(xs) else np.zeros(4, int)
+    return dict(rgb=rgb, modal=modal, amodal=amodal, K=K, R=R, t=items[0][2], box=box)
+
+
+def make_scenes(objects, count, W, seed):
+    """`count` detection scenes of each held-out object (the objects of make_split's
+    held-out split with the same seed, from a separate stream)."""
+    base = np.random.SeedSequence([seed, 1])
+    out = {k: [] for k in ("scene_rgb", "scene_K", "scene_R", "scene_t", "scene_box", "scene_visible")}
+    for o, child in enumerate(base.spawn(objects)):
+        obj = rd.random_object(np.random.default_rng(child), rd.HELDOUT_TEXTURES)  # same draw as make_split
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 2, o]))
+        sc = [scene(rng, obj, W) for _ in range(count)]
+        out["scene_rgb"].append(np.stack([to_u8(x["rgb"]) for x in sc]))
+        for k in ("K", "R", "t", "box"):
+            out["scene_" + k].append(np.stack([x[k] for x in sc]))
+        out["scene_visible"].append(np.array([x["modal"].sum() / max(1, x["amodal"].sum()) for x in sc]))
+    return {k: np.stack(v) for k, v in out.items()}
+
+
 def make_split(split, objects, views, empties, S, seed):
     """Arrays of a split (uint8 images, bool masks, float16 pointmaps)."""
     textures = rd.TRAIN_TEXTURES if split == "train" else rd.HELDOUT_TEXTURES
@@ -91,9 +138,15 @@ def main():
     ap.add_argument("--empties", type=int, default=4)
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scenes", type=int, default=0, help="held-out only: detection scenes per object")
+    ap.add_argument("--scene-size", type=int, default=160)
     a = ap.parse_args()
+    if a.scenes and a.split != "heldout":
+        ap.error("--scenes is for the held-out split")
     t0 = time.time()
     d = make_split(a.split, a.objects, a.views, a.empties, a.size, a.seed)
+    if a.scenes:
+        d.update(make_scenes(a.objects, a.scenes, a.scene_size, a.seed))
     np.savez_compressed(a.out, **d, split=a.split, seed=a.seed)
     print(f"wrote {a.out}: {a.objects} objects x {a.views} views + {a.empties} empties, "
           f"S={a.size}, {time.time() - t0:.1f} s")

@@ -16,6 +16,10 @@ errors (object units; every object's bounding radius is about 1) of the queries'
 Failed poses (not ok) are counted, and left out of the medians. Also checks the engine
 against the PyTorch reference on object 0 (the engine's NeMO and decoder outputs vs
 nemo_ref.Model with the same weights, sample points and images: max abs differences).
+Detection (when the data has dataset.py --scenes): `nemo detect --intrinsics` on each
+full scene of the object; recall = scenes whose target's amodal box is matched by a
+detection with box IoU >= 0.5, precision = matched / all detections; rotation error of the
+matched detections' poses after the same alignment.
 Writes DIR/metrics.json.
 """
 import argparse
@@ -113,6 +117,54 @@ def iou(a, b):
     return float((a & b).sum() / u) if u else 1.0
 
 
+def box_iou(a, b):
+    ix = max(0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0, min(a[3], b[3]) - max(a[1], b[1]))
+    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
+    return ix * iy / u if u > 0 else 0.0
+
+
+def detect_scenes(a, d, o, od, nemo, corr):
+    """`nemo detect` on the object's held-out scenes (dataset.py --scenes): per scene the
+    detections, whether one matches the target's amodal box (IoU >= 0.5; at most one true
+    positive per scene), and the rotation error of the matched detection's pose after the
+    templates' alignment `corr` (None when the templates gave no alignment)."""
+    out = []
+    for k in range(d["scene_rgb"].shape[1]):
+        img = os.path.join(od, f"scene{k}.png")
+        save_png(img, d["scene_rgb"][o, k])
+        K = d["scene_K"][o, k]
+        sd = os.path.join(od, f"detect{k}")
+        run([a.nemo_bin, "detect", "--weights", a.weights, "--nemo", nemo, "--image", img, "--out-dir", sd,
+             "--intrinsics", f"{K[0, 0]},{K[1, 1]},{K[0, 2]},{K[1, 2]}", "--min-area", str(a.min_area),
+             "--threads", str(a.threads), "--quiet"])
+        inst = json.load(open(os.path.join(sd, "detections.json")))["instances"]
+        gt = d["scene_box"][o, k]
+        ious = [box_iou(e["box"], gt) for e in inst]
+        best = int(np.argmax(ious)) if ious and max(ious) >= 0.5 else None
+        rec = {"scene": k, "detections": len(inst), "matched": best is not None,
+               "best_box_iou": float(max(ious)) if ious else 0.0}
+        if best is not None and corr is not None and inst[best].get("pose", {}).get("ok"):
+            T = np.eye(4)
+            T[:3, :3] = d["scene_R"][o, k]
+            rec["rotation_error_deg"] = rot_angle(corr(np.array(inst[best]["pose"]["T"]))[:3, :3], T[:3, :3])
+        out.append(rec)
+    return out
+
+
+def detection_metrics(scenes):
+    """Recall: scenes whose target was found; precision: matched detections / detections."""
+    if not scenes:
+        return {}
+    n_det = sum(r["detections"] for r in scenes)
+    tp = sum(r["matched"] for r in scenes)
+    rot = [r["rotation_error_deg"] for r in scenes if "rotation_error_deg" in r]
+    return {"detection_scenes": len(scenes), "detection_recall": tp / len(scenes),
+            "detection_precision": tp / n_det if n_det else None, "detections": n_det,
+            "detection_rotation_error_deg_median": float(np.median(rot)) if rot else None,
+            "detection_poses_evaluated": len(rot)}
+
+
 def engine_vs_reference(weights, nemo_path, outputs_path, images):
     """Max abs difference of the engine's surface points and decoder maps from the reference."""
     W, meta, _ = st.load(weights)
@@ -137,11 +189,12 @@ def main():
     ap.add_argument("--points", type=int, default=1500)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--pose-args", default="", help="extra `nemo pose` options, e.g. '--conf-threshold 1.1'")
+    ap.add_argument("--min-area", type=int, default=256, help="`nemo detect --min-area` for the scenes")
     a = ap.parse_args()
     d = np.load(a.data)
     n_obj, n_views, S = d["rgb"].shape[0], d["rgb"].shape[1], d["rgb"].shape[2]
     common = ["--threads", str(a.threads), "--quiet"]
-    ious, modal_ious, rot_err, trans_err, fails, per_obj, reasons = [], [], [], [], 0, [], {}
+    ious, modal_ious, rot_err, trans_err, fails, per_obj, reasons, scenes = [], [], [], [], 0, [], {}, []
     for o in range(n_obj):
         od = os.path.join(a.out, f"object{o}")
         os.makedirs(od, exist_ok=True)
@@ -184,8 +237,8 @@ def main():
         rec["amodal_iou"] = q_iou
         ok_t = [v for v in range(TEMPLATES) if poses[v] is not None]
         rec["template_poses_ok"] = len(ok_t)
-        if len(ok_t) >= 2:
-            corr = align([poses[v] for v in ok_t], [gt[v] for v in ok_t])
+        corr = align([poses[v] for v in ok_t], [gt[v] for v in ok_t]) if len(ok_t) >= 2 else None
+        if corr is not None:
             for v in range(TEMPLATES, n_views):
                 if poses[v] is None:
                     fails += 1
@@ -195,6 +248,9 @@ def main():
                 trans_err.append(float(np.linalg.norm(P[:3, 3] - gt[v][:3, 3])))
         else:
             fails += n_views - TEMPLATES
+        if "scene_rgb" in d.files:
+            rec["scenes"] = detect_scenes(a, d, o, od, nemo, corr)
+            scenes += rec["scenes"]
         per_obj.append(rec)
         print(f"object {o}: amodal IoU {np.mean(q_iou):.3f}, template poses ok {len(ok_t)}/{TEMPLATES}", flush=True)
     med = lambda x: float(np.median(x)) if x else None  # noqa: E731
@@ -206,6 +262,7 @@ def main():
          "rotation_error_deg_median": med(rot_err), "translation_error_median": med(trans_err),
          "translation_error_unit": "object units (bounding radius ~1; camera distance 3..6)",
          "engine_vs_reference_max_abs_diff": check,
+         **detection_metrics(scenes),
          "per_object": per_obj}
     with open(os.path.join(a.out, "metrics.json"), "w") as f:
         json.dump(m, f, indent=1)

@@ -71,6 +71,23 @@ class RenderTest(unittest.TestCase):
         self.assertFalse(np.array_equal(a["surface"], h["surface"]))
         self.assertFalse(set(rd.TRAIN_TEXTURES) & set(rd.HELDOUT_TEXTURES))
 
+    def test_scenes_hold_the_held_out_object(self):
+        split = ds.make_split("heldout", 2, 1, 0, 32, seed=4)
+        sc = ds.make_scenes(2, 2, 96, seed=4)
+        self.assertEqual(sc["scene_rgb"].shape, (2, 2, 96, 96, 3))
+        for o in range(2):
+            obj = rd.random_object(np.random.default_rng(np.random.SeedSequence([4, 1]).spawn(2)[o]),
+                                   rd.HELDOUT_TEXTURES)
+            self.assertEqual(obj.kind, split["kind"][o])  # the same object as the split's
+            for k in range(2):
+                x0, y0, x1, y1 = sc["scene_box"][o, k]
+                self.assertTrue(0 < x0 < x1 < 96 and 0 < y0 < y1 < 96, sc["scene_box"][o, k])
+                # the box is the target's projection: its centre is the projected origin
+                K, t = sc["scene_K"][o, k], sc["scene_t"][o, k]
+                u, v = K[0, 0] * t[0] / t[2] + K[0, 2], K[1, 1] * t[1] / t[2] + K[1, 2]
+                self.assertTrue(x0 - 1 <= u <= x1 + 1 and y0 - 1 <= v <= y1 + 1)
+        np.testing.assert_array_equal(sc["scene_rgb"], ds.make_scenes(2, 2, 96, seed=4)["scene_rgb"])
+
 
 class FrameAndLossTest(unittest.TestCase):
     def test_nemo_frame(self):
@@ -108,6 +125,14 @@ class FrameAndLossTest(unittest.TestCase):
         self.assertLess(float(good), 1e-3)
         # all wrong: dice = 1 - 1 / (48 background + 16 object + 1), bce ~ 20
         self.assertAlmostEqual(float(bad), 1 - 1 / 65 + 20, places=3)
+
+    def test_random_similarity_rotation_range(self):
+        rng = np.random.default_rng(0)
+        for _ in range(50):
+            s, R, t = tr.random_similarity(rng, 30.0)
+            np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+            self.assertLessEqual(math.degrees(math.acos(min(1.0, (np.trace(R) - 1) / 2))), 30.0 + 1e-9)
+            self.assertTrue(0.75 <= s <= 1.25 and np.all(np.abs(t) <= 0.1))
 
     def test_lr_schedule(self):
         self.assertAlmostEqual(tr.lr_at(0, 100, 1.0, 10), 0.1)

@@ -66,9 +66,16 @@ def nemo_frame(pointmap, modal, R_a, t_a):
     return s * R_a, s * (t_a - c)
 
 
-def random_similarity(rng):
-    """The random rigid+scale transform of the NeMO points before the decoder."""
-    return rng.uniform(0.75, 1.25), rd.random_rotation(rng), rng.uniform(-0.1, 0.1, 3)
+def random_similarity(rng, max_deg=180.0):
+    """The random rigid+scale transform of the NeMO points before the decoder. Rotation:
+    uniform over SO(3), or with max_deg < 180 a uniform axis and an angle U(0, max_deg)
+    (the paper gives no range)."""
+    if max_deg >= 180:
+        R = rd.random_rotation(rng)
+    else:
+        axis = rng.normal(size=3)
+        R = cv2.Rodrigues(axis / np.linalg.norm(axis) * math.radians(rng.uniform(0, max_deg)))[0]
+    return rng.uniform(0.75, 1.25), R, rng.uniform(-0.1, 0.1, 3)
 
 
 def color_jitter(img, rng):
@@ -117,7 +124,8 @@ def augment_template(img, maps, rng):
 class Sampler:
     """Object-centric samples from a dataset.py split."""
 
-    def __init__(self, path):
+    def __init__(self, path, t_rotation_deg=180.0):
+        self.t_rotation_deg = t_rotation_deg
         d = np.load(path)
         self.d = {k: d[k] for k in d.files}
         self.objects, self.views = self.d["rgb"].shape[:2]
@@ -130,7 +138,7 @@ class Sampler:
         idx = rng.choice(self.views, TEMPLATES + QUERIES, replace=False)
         a = idx[0]
         A, b = nemo_frame(d["pointmap"][o, a], d["modal"][o, a], d["R"][o, a], d["t"][o, a])
-        s, Rt, tt = random_similarity(rng)
+        s, Rt, tt = random_similarity(rng, self.t_rotation_deg)
         imgs, modal, amodal, pts = [], [], [], []
         for k, v in enumerate(idx):
             img = d["rgb"][o, v].astype(np.float64) / 255
@@ -290,11 +298,13 @@ def main():
     ap.add_argument("--d", type=int, default=64)
     ap.add_argument("--max-minutes", type=float, default=0,
                     help="stop (and save) after this wall time; the schedule still spans --steps")
+    ap.add_argument("--t-rotation-deg", type=float, default=180.0,
+                    help="largest rotation of the random NeMO transform T (180: uniform over SO(3))")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
-    data = Sampler(a.data)
+    data = Sampler(a.data, a.t_rotation_deg)
     model = init_model(small_arch(data.S, a.patch, a.vit_dim, a.vit_depth, a.d), a.seed)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=a.weight_decay)
     rows, start = [], 0
