@@ -1,14 +1,17 @@
 #pragma once
-// Shared by the golden tests: the two reference models, their files, and the comparison
-// by relative L2 error whose failure message names stage, tensor, error and bound.
+// Shared by the golden tests: the two reference models, their files, the comparison by
+// relative L2 error whose failure message names stage, tensor, error and bound, and the
+// decoder's six output maps by name.
 #include <catch2/catch.hpp>
 
 #include <cmath>
 #include <cstdio>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "core/tensor.hpp"
+#include "nets/model.hpp"
 #include "weights/safetensors.hpp"
 
 namespace golden {
@@ -51,6 +54,26 @@ inline void check(const std::string& model, const std::string& stage, const std:
     std::ostringstream msg;
     msg << where.str() << ": relative L2 error " << err << " exceeds the bound " << bound;
     if (!finite || !(err <= bound)) FAIL_CHECK(msg.str() << (finite ? "" : " (non-finite values)"));
+}
+
+// The decoder's output maps as the reference names them.
+inline const char* const kMaps[] = {"pts3d", "conf", "depth_scaled", "depth_scaled_conf", "mask",
+                                    "mask_full"};
+
+inline const nemo::Tensor& map_of(const nemo::DecodedMaps& m, const std::string& name) {
+    if (name == "pts3d") return m.pts3d;
+    if (name == "conf") return m.conf;
+    if (name == "depth_scaled") return m.depth_scaled;
+    if (name == "depth_scaled_conf") return m.depth_scaled_conf;
+    if (name == "mask") return m.mask;
+    return m.mask_full;
+}
+
+// The images of a batch [n, ...] as a list.
+inline std::vector<nemo::Tensor> images_of(const nemo::Tensor& batch) {
+    std::vector<nemo::Tensor> out;
+    for (int64_t i = 0; i < batch.size(0); ++i) out.push_back(batch[i]);
+    return out;
 }
 
 }  // namespace golden

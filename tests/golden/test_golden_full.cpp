@@ -34,24 +34,6 @@ constexpr double kBound = 1e-4;
 // surface points it is held to kBound.
 constexpr double kAmplifiedBound = 1e-3;
 
-const char* const kMaps[] = {"pts3d", "conf", "depth_scaled", "depth_scaled_conf", "mask",
-                             "mask_full"};
-
-const Tensor& map_of(const nemo::DecodedMaps& m, const std::string& name) {
-    if (name == "pts3d") return m.pts3d;
-    if (name == "conf") return m.conf;
-    if (name == "depth_scaled") return m.depth_scaled;
-    if (name == "depth_scaled_conf") return m.depth_scaled_conf;
-    if (name == "mask") return m.mask;
-    return m.mask_full;
-}
-
-std::vector<Tensor> images_of(const Tensor& batch) {
-    std::vector<Tensor> out;
-    for (int64_t i = 0; i < batch.size(0); ++i) out.push_back(batch[i]);
-    return out;
-}
-
 // One line per timed stage, parsed by scripts/validate-full.
 void report_time(const std::string& stage, double seconds) {
     std::printf("engine time %-28s %8.3f s\n", stage.c_str(), seconds);
@@ -140,14 +122,14 @@ TEST_CASE("golden full: vitb14 random model, stage by stage and end to end", "[.
         std::vector<Tensor> tokens;
         for (int k = 0; k < 4; ++k) tokens.push_back(dec.load("tokens." + std::to_string(k)));
         const nemo::DecodedMaps maps = timed("decode/dpt_head", [&] { return head.forward(tokens, g); });
-        for (const char* m : kMaps)
-            golden::check(name, "dpt head (reference tokens)", m, map_of(maps, m), dec.load(m),
-                          kBound);
+        for (const char* m : golden::kMaps)
+            golden::check(name, "dpt head (reference tokens)", m, golden::map_of(maps, m),
+                          dec.load(m), kBound);
     }
 
     // ---- end to end from raw images --------------------------------------------------------
     const nemo::NemoObject obj = timed("encode (end to end)", [&] {
-        return model.encode(images_of(inputs.load("template_images")),
+        return model.encode(golden::images_of(inputs.load("template_images")),
                             inputs.load("sample_points"));
     });
     golden::check(name, "encode", "features_3d", obj.features_3d, enc.load("features_3d"), kBound);
@@ -163,12 +145,14 @@ TEST_CASE("golden full: vitb14 random model, stage by stage and end to end", "[.
     ref.surface_points = enc.load("surface_points");
     ref.distances = enc.load("distances");
     ref.gradients = enc.load("gradients");
-    const auto queries = images_of(inputs.load("query_images"));
+    const auto queries = golden::images_of(inputs.load("query_images"));
     const nemo::DecodedMaps from_ref =
         timed("decode (end to end)", [&] { return model.decode(ref, queries); });
-    for (const char* m : kMaps)
-        golden::check(name, "decode (reference NeMO)", m, map_of(from_ref, m), dec.load(m), kBound);
+    for (const char* m : golden::kMaps)
+        golden::check(name, "decode (reference NeMO)", m, golden::map_of(from_ref, m), dec.load(m),
+                      kBound);
     const nemo::DecodedMaps from_own = model.decode(obj, queries);
-    for (const char* m : kMaps)
-        golden::check(name, "encode -> decode", m, map_of(from_own, m), dec.load(m), kBound);
+    for (const char* m : golden::kMaps)
+        golden::check(name, "encode -> decode", m, golden::map_of(from_own, m), dec.load(m),
+                      kBound);
 }

@@ -25,24 +25,6 @@ constexpr double kBound = 1e-5;
 // headroom over the reference's own run-to-run figure, while a wrong stage gives > 1e-2.
 constexpr double kAmplifiedBound = 1e-4;
 
-const char* const kMaps[] = {"pts3d", "conf", "depth_scaled", "depth_scaled_conf", "mask",
-                             "mask_full"};
-
-const Tensor& map_of(const nemo::DecodedMaps& m, const std::string& name) {
-    if (name == "pts3d") return m.pts3d;
-    if (name == "conf") return m.conf;
-    if (name == "depth_scaled") return m.depth_scaled;
-    if (name == "depth_scaled_conf") return m.depth_scaled_conf;
-    if (name == "mask") return m.mask;
-    return m.mask_full;
-}
-
-std::vector<Tensor> images_of(const Tensor& batch) {
-    std::vector<Tensor> out;
-    for (int64_t i = 0; i < batch.size(0); ++i) out.push_back(batch[i]);
-    return out;
-}
-
 // The reference's NeMO, made to belong to `model`.
 nemo::NemoObject reference_nemo(const std::string& model_name, const nemo::Model& model) {
     const auto enc = golden::open(model_name, "encoder.safetensors");
@@ -63,8 +45,8 @@ nemo::NemoObject reference_nemo(const std::string& model_name, const nemo::Model
 void check_maps(const std::string& model, const std::string& stage,
                 const nemo::DecodedMaps& got, const nemo::weights::SafeTensorsFile& want,
                 double bound) {
-    for (const char* name : kMaps) golden::check(model, stage, name, map_of(got, name),
-                                                 want.load(name), bound);
+    for (const char* name : golden::kMaps)
+        golden::check(model, stage, name, golden::map_of(got, name), want.load(name), bound);
 }
 
 }  // namespace
@@ -87,8 +69,8 @@ TEST_CASE("golden model: encode raw templates -> NeMO", "[golden][model]") {
         const nemo::Model model = nemo::Model::load(golden::model_file(name, "model.safetensors"));
         const auto inputs = golden::open(name, "inputs.safetensors");
         const auto enc = golden::open(name, "encoder.safetensors");
-        const nemo::NemoObject obj =
-            model.encode(images_of(inputs.load("template_images")), inputs.load("sample_points"));
+        const nemo::NemoObject obj = model.encode(golden::images_of(inputs.load("template_images")),
+                                                  inputs.load("sample_points"));
         CHECK(obj.model_fingerprint == model.fingerprint());
         CHECK(obj.num_templates == int(inputs.info("template_images").shape[0]));
         golden::check(name, "encode", "features_3d", obj.features_3d, enc.load("features_3d"),
@@ -108,18 +90,18 @@ TEST_CASE("golden model: decode raw queries with the reference NeMO", "[golden][
         const auto inputs = golden::open(name, "inputs.safetensors");
         const auto dec = golden::open(name, "decoder.safetensors");
         const nemo::NemoObject obj = reference_nemo(name, model);
-        const auto queries = images_of(inputs.load("query_images"));
+        const auto queries = golden::images_of(inputs.load("query_images"));
         check_maps(name, "decode (reference NeMO)", model.decode(obj, queries), dec, kBound);
 
         // Several NeMOs x queries in one NeMO-major batch: rows k * Q + q.
         const nemo::NemoObject objs[] = {obj, obj};
         const nemo::DecodedMaps both = model.decode(objs, queries);
         const int64_t Q = int64_t(queries.size());
-        for (const char* m : kMaps) {
+        for (const char* m : golden::kMaps) {
             golden::check(name, "decode (NeMO-major batch, NeMO 0)", m,
-                          map_of(both, m).slice(0, Q), dec.load(m), kBound);
+                          golden::map_of(both, m).slice(0, Q), dec.load(m), kBound);
             golden::check(name, "decode (NeMO-major batch, NeMO 1)", m,
-                          map_of(both, m).slice(Q, 2 * Q), dec.load(m), kBound);
+                          golden::map_of(both, m).slice(Q, 2 * Q), dec.load(m), kBound);
         }
     }
 }
@@ -129,9 +111,9 @@ TEST_CASE("golden model: encode -> decode end to end", "[golden][model]") {
         const nemo::Model model = nemo::Model::load(golden::model_file(name, "model.safetensors"));
         const auto inputs = golden::open(name, "inputs.safetensors");
         const auto dec = golden::open(name, "decoder.safetensors");
-        const nemo::NemoObject obj =
-            model.encode(images_of(inputs.load("template_images")), inputs.load("sample_points"));
-        check_maps(name, "encode -> decode", model.decode(obj, images_of(inputs.load("query_images"))),
+        const nemo::NemoObject obj = model.encode(golden::images_of(inputs.load("template_images")),
+                                                  inputs.load("sample_points"));
+        check_maps(name, "encode -> decode", model.decode(obj, golden::images_of(inputs.load("query_images"))),
                    dec, kBound);
     }
 }
@@ -143,7 +125,7 @@ TEST_CASE("golden model: a NeMO of other weights needs force", "[golden][model]"
     const auto dec = golden::open(name, "decoder.safetensors");
     nemo::NemoObject obj = reference_nemo(name, model);
     obj.model_fingerprint = "0123456789abcdef";
-    const auto queries = images_of(inputs.load("query_images"));
+    const auto queries = golden::images_of(inputs.load("query_images"));
     try {
         model.decode(obj, queries);
         FAIL("decoding a NeMO with another model fingerprint did not throw");
@@ -161,7 +143,7 @@ TEST_CASE("golden model: one model decodes from several threads at once", "[gold
     const auto inputs = golden::open(name, "inputs.safetensors");
     const auto dec = golden::open(name, "decoder.safetensors");
     const nemo::NemoObject obj = reference_nemo(name, model);
-    const auto queries = images_of(inputs.load("query_images"));
+    const auto queries = golden::images_of(inputs.load("query_images"));
     std::vector<nemo::DecodedMaps> results(3);
     std::vector<std::string> errors(results.size());
     std::vector<std::thread> threads;
