@@ -8,21 +8,16 @@
 
 #include "kernels/activations.hpp"
 #include "kernels/dispatch.hpp"
+#include "tests/unit/test_util.hpp"
 
 using namespace nemo::kernels;
+
+using test_util::randn;
 
 namespace {
 
 // Sizes: a tail-only one, an odd one, and one above the parallel threshold.
 const int64_t kSizes[] = {3, 1001, 40001};
-
-std::vector<float> randn(size_t n, uint32_t seed, float sd = 3.0f) {
-    std::mt19937 rng(seed);
-    std::normal_distribution<float> d(0.0f, sd);
-    std::vector<float> v(n);
-    for (auto& x : v) x = d(rng);
-    return v;
-}
 
 double gelu_d(double x) { return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0))); }
 
@@ -32,7 +27,7 @@ using Map = std::function<void(const float*, float*, int64_t)>;
 void check_map(const char* name, const Map& f, double (*ref)(double), double tol,
                float sd = 3.0f) {
     for (int64_t n : kSizes) {
-        auto x = randn(size_t(n), uint32_t(n), sd);
+        auto x = randn(size_t(n), uint32_t(n), 0.0f, sd);
         x[0] = 0.0f;
         std::vector<float> y(size_t(n), NAN);
         f(x.data(), y.data(), n);
@@ -81,8 +76,8 @@ TEST_CASE("gelu_backward and tanh_backward match finite differences", "[act]") {
         set_isa(isa);
         INFO(isa_name(isa));
         for (int64_t n : kSizes) {
-            const auto x = randn(size_t(n), uint32_t(7 + n));
-            const auto dy = randn(size_t(n), uint32_t(9 + n), 1.0f);
+            const auto x = randn(size_t(n), uint32_t(7 + n), 0.0f, 3.0f);
+            const auto dy = randn(size_t(n), uint32_t(9 + n));
             std::vector<float> dx(size_t(n), NAN), t(static_cast<size_t>(n)), dxt(size_t(n), NAN);
             gelu_backward(x.data(), dy.data(), dx.data(), n);
             nemo::kernels::tanh(x.data(), t.data(), n);
@@ -108,7 +103,7 @@ TEST_CASE("gelu_backward and tanh_backward match finite differences", "[act]") {
 TEST_CASE("softmax_rows matches double precision, large logits, odd widths", "[act]") {
     for (int64_t cols : {1, 7, 1500}) {
         const int64_t rows = 37;
-        auto x = randn(size_t(rows * cols), uint32_t(cols), 10.0f);
+        auto x = randn(size_t(rows * cols), uint32_t(cols), 0.0f, 10.0f);
         x[0] = 80.0f;  // exp would overflow without the max shift
         const auto x0 = x;
         softmax_rows(x.data(), rows, cols);

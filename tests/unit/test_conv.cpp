@@ -8,18 +8,13 @@
 #include "core/error.hpp"
 #include "kernels/conv.hpp"
 #include "kernels/dispatch.hpp"
+#include "tests/unit/test_util.hpp"
 
 using namespace nemo::kernels;
 
-namespace {
+using test_util::randn;
 
-std::vector<float> randn(size_t n, uint32_t seed) {
-    std::mt19937 rng(seed);
-    std::normal_distribution<float> d;
-    std::vector<float> v(n);
-    for (auto& x : v) x = d(rng);
-    return v;
-}
+namespace {
 
 double apply(Epilogue ep, double v) {
     switch (ep) {

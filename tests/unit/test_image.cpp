@@ -14,9 +14,12 @@
 
 #include "core/error.hpp"
 #include "core/image.hpp"
+#include "tests/unit/test_util.hpp"
 
 namespace fs = std::filesystem;
 using nemo::RgbImage;
+
+using test_util::error_of;
 
 namespace {
 
@@ -59,15 +62,6 @@ std::vector<uint8_t> pattern(int w, int h, int channels) {
             for (int c = 0; c < channels; ++c)
                 px[(size_t(y) * w + x) * channels + c] = uint8_t((x * 5 + y * 3 + c * 60) % 256);
     return px;
-}
-
-std::string error_of(const std::function<void()>& fn) {
-    try {
-        fn();
-    } catch (const nemo::Error& e) {
-        return e.what();
-    }
-    return "";
 }
 
 // A PNG signature and IHDR chunk declaring w x h RGB (the CRC is not checked by stb).

@@ -7,18 +7,13 @@
 #include <vector>
 
 #include "kernels/norm.hpp"
+#include "tests/unit/test_util.hpp"
 
 using namespace nemo::kernels;
 
-namespace {
+using test_util::randn;
 
-std::vector<float> randn(size_t n, uint32_t seed, float mean = 0.0f, float sd = 1.0f) {
-    std::mt19937 rng(seed);
-    std::normal_distribution<float> d(mean, sd);
-    std::vector<float> v(n);
-    for (auto& x : v) x = d(rng);
-    return v;
-}
+namespace {
 
 // One row in double: y, and the mean / rstd it used.
 std::vector<double> ln_row(const double* x, int64_t n, const float* g, const float* b, double eps,

@@ -13,18 +13,13 @@
 #include <nlohmann/json.hpp>
 
 #include "kernels/resample.hpp"
+#include "tests/unit/test_util.hpp"
 
 using namespace nemo::kernels;
 
-namespace {
+using test_util::randn;
 
-std::vector<float> randn(size_t n, uint32_t seed) {
-    std::mt19937 rng(seed);
-    std::normal_distribution<float> d;
-    std::vector<float> v(n);
-    for (auto& x : v) x = d(rng);
-    return v;
-}
+namespace {
 
 // Per-axis weights: w[o][i] for output o and input i (dense, double).
 using Weights = std::vector<std::vector<double>>;

@@ -17,10 +17,13 @@
 #include "weights/config.hpp"
 #include "weights/loader.hpp"
 #include "weights/safetensors.hpp"
+#include "tests/unit/test_util.hpp"
 
 namespace fs = std::filesystem;
 using nemo::Tensor;
 using namespace nemo::weights;
+
+using test_util::error_of;
 
 namespace {
 
@@ -120,15 +123,6 @@ std::vector<uint16_t> raw_u16(const SafeTensorsFile& f, const std::string& name)
     std::vector<uint16_t> out((t.end - t.begin) / 2);
     std::memcpy(out.data(), f.data_area().data() + t.begin, out.size() * 2);
     return out;
-}
-
-std::string error_of(const std::function<void()>& fn) {
-    try {
-        fn();
-    } catch (const nemo::Error& e) {
-        return e.what();
-    }
-    return "";
 }
 
 }  // namespace
