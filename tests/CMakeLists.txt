@@ -1,4 +1,4 @@
-# Every tests/unit/test_*.cpp and tests/golden/test_*.cpp is its own executable (so one
+# Every tests/unit/test_*.cpp, tests/golden/test_*.cpp and tests/e2e/test_*.cpp is its own executable (so one
 # area's build break does not hide another's results); Catch2 test cases become CTest
 # tests. Golden test cases are named "golden ..." (see docs/architecture.md).
 find_package(Catch2 2 REQUIRED)
@@ -8,6 +8,10 @@ add_library(nemo_catch_main OBJECT catch_main.cpp)
 target_link_libraries(nemo_catch_main PUBLIC Catch2::Catch2)
 
 file(GLOB NEMO_TEST_SOURCES CONFIGURE_DEPENDS unit/test_*.cpp golden/test_*.cpp)
+if(NEMO_WITH_OPENCV)  # tests/e2e runs the bundled trained model through pose and detection
+  file(GLOB NEMO_E2E_SOURCES CONFIGURE_DEPENDS e2e/test_*.cpp)
+  list(APPEND NEMO_TEST_SOURCES ${NEMO_E2E_SOURCES})
+endif()
 foreach(src ${NEMO_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src} $<TARGET_OBJECTS:nemo_catch_main>)

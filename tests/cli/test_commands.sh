@@ -20,16 +20,16 @@ for f in outputs.safetensors decode.json query0_masks.png query1_conf.png query1
   [ -s dec/$f ] && pass "decode wrote $f" || bad "decode wrote $f"
 done
 "$NEMO" info dec/outputs.safetensors | grep -q "queries:     2" && pass "outputs hold 2 rows" || bad "outputs rows"
-"$NEMO" pose $q --outputs dec/outputs.safetensors --row 1 --intrinsics 600,600,320,240 \
-  --box 274,131,450,307 --json p1.json
+"$NEMO" pose $q --outputs dec/outputs.safetensors --row 1 --intrinsics 156.2,156.2,80,80 \
+  --box 66,76,127,137 --json p1.json
 grep -q '"poses"' p1.json && grep -q '"valid_points"' p1.json && pass "pose --outputs" || bad "pose --outputs"
-"$NEMO" pose $q --weights "$W" --nemo a.nemo --image "$IMGS/scene.png" --intrinsics 600,600,320,240 \
-  --box 274,131,450,307 --json p2.json --picture p2.png --conf-threshold 0
+"$NEMO" pose $q --weights "$W" --nemo a.nemo --image "$IMGS/scene.png" --intrinsics 156.2,156.2,80,80 \
+  --box 66,76,127,137 --json p2.json --picture p2.png --conf-threshold 0
 grep -q '"inlier_ratio"' p2.json && [ -s p2.png ] && pass "pose with model" || bad "pose with model"
 "$NEMO" detect $q --weights "$W" --nemo a.nemo --image "$IMGS/scene.png" --out-dir det \
-  --window-divisors 1 --intrinsics 600,600,320,240
+  --window-divisors 1 --intrinsics 156.2,156.2,80,80
 [ -s det/detections.json ] && [ -s det/detections.png ] && [ -s det/masks.png ] && pass "detect" || bad "detect"
-"$NEMO" reconstruct $q --weights "$W" --nemo a.nemo --out r.ply --ascii --intrinsics 300,300,112,112 \
+"$NEMO" reconstruct $q --weights "$W" --nemo a.nemo --out r.ply --ascii --intrinsics 94.7,94.7,29.9,34.0 \
   --json r.json --conf-threshold 0 "$IMGS"/templates/template_{3,4}.png
 head -1 r.ply | grep -q ply && grep -q '"views"' r.json && pass "reconstruct" || bad "reconstruct"
 "$NEMO" encode $q --weights "$W" --num-points 50 --seed 4 --out b.nemo "$IMGS"/templates/template_{0,1}.png

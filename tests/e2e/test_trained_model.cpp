@@ -1,0 +1,131 @@
+// End to end on the bundled trained model (weights/default, docs/training.md) and the demo's
+// held-out object (weights/default/demo, scripts/make_demo_images.py: a shape and texture
+// the model never saw): encode four templates as scripts/demo does, then segment the held-back
+// fifth template and the scene's box crop, and detect the object in the whole scene, against
+// the ground truth. The bounds are the measured values with headroom (docs/training.md, "The
+// bundled model"); the random model this one replaced fails every one of them.
+//
+// No pose check: this model's confidence never reaches the pose threshold (docs/training.md),
+// so `nemo pose` refuses every crop with "too few confident points".
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "core/image.hpp"
+#include "geometry/detect.hpp"
+#include "geometry/pose.hpp"
+#include "nets/nemo.hpp"
+
+using nemo::Tensor;
+namespace g = nemo::geometry;
+
+namespace {
+
+const std::string kWeights = std::string(NEMO_TESTS_DIR) + "/../weights/default/model.safetensors";
+const std::string kDemo = std::string(NEMO_TESTS_DIR) + "/../weights/default/demo";
+
+// Measured on this case (21:25 UTC, identical on the avx512, avx2 and generic paths):
+// template_4 amodal IoU 0.949, scene-box amodal IoU 0.842, one detection with box IoU 0.484.
+// The random model this one replaced: scene-box IoU 0.29, no detection. Bounds below leave
+// headroom for numeric differences between machines, not for a worse model.
+constexpr double kMinTemplateIou = 0.85;
+constexpr double kMinSceneCropIou = 0.70;
+constexpr double kMinBoxIou = 0.35;
+
+nlohmann::json read_json(const std::string& path) {
+    std::ifstream f(path);
+    REQUIRE(f.good());
+    return nlohmann::json::parse(f);
+}
+
+// Mask IoU of prob > 0.5 against a 0/255 ground-truth mask of the same size.
+double mask_iou(const Tensor& prob, const nemo::RgbImage& truth) {
+    REQUIRE(prob.size(0) == truth.height);
+    REQUIRE(prob.size(1) == truth.width);
+    int64_t inter = 0, uni = 0;
+    for (int64_t i = 0; i < prob.numel(); ++i) {
+        const bool a = prob.data()[i] > 0.5f, b = truth.pixels[size_t(i) * 3] > 127;
+        inter += a && b;
+        uni += a || b;
+    }
+    return uni ? double(inter) / double(uni) : 1.0;
+}
+
+// The S x S crop frame of a square box: nearest resampling of the truth inside the box.
+nemo::RgbImage crop_truth(const nemo::RgbImage& truth, const g::Box& box, int S) {
+    nemo::RgbImage out{S, S, std::vector<uint8_t>(size_t(S) * S * 3, 0)};
+    const auto src = g::nearest_source_indices(int(box.width()), S);
+    for (int y = 0; y < S; ++y)
+        for (int x = 0; x < S; ++x) {
+            const int sx = int(box.x0) + src[size_t(x)], sy = int(box.y0) + src[size_t(y)];
+            if (sx < 0 || sy < 0 || sx >= truth.width || sy >= truth.height) continue;
+            for (int c = 0; c < 3; ++c)
+                out.pixels[(size_t(y) * S + x) * 3 + c] =
+                    truth.pixels[(size_t(sy) * truth.width + sx) * 3 + c];
+        }
+    return out;
+}
+
+double box_iou(const g::Box& a, const g::Box& b) {
+    const double ix = std::max(0.0, std::min(a.x1, b.x1) - std::max(a.x0, b.x0));
+    const double iy = std::max(0.0, std::min(a.y1, b.y1) - std::max(a.y0, b.y0));
+    const double u = a.width() * a.height() + b.width() * b.height() - ix * iy;
+    return u > 0 ? ix * iy / u : 0.0;
+}
+
+}  // namespace
+
+TEST_CASE("trained model: segmentation and detection of a held-out object", "[e2e]") {
+    const auto m = nemo::Model::load(kWeights);
+    const auto scene_meta = read_json(kDemo + "/scene.json");
+    const auto image = [](const std::string& path) {
+        return nemo::image_to_tensor(nemo::load_image(path));
+    };
+    std::vector<Tensor> templates;
+    for (int i = 0; i < 4; ++i)
+        templates.push_back(image(kDemo + "/templates/template_" + std::to_string(i) + ".png"));
+    const nemo::NemoObject obj = m.encode(templates, 1500, 0);  // as scripts/demo
+    const auto decode = [&](const std::vector<Tensor>& crops) {
+        const nemo::DecodedMaps maps = m.decode(obj, crops);
+        std::vector<g::DecodedMaps> out;
+        for (int64_t i = 0; i < int64_t(crops.size()); ++i)
+            out.push_back({maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]});
+        return out;
+    };
+    const Tensor scene = image(kDemo + "/scene.png");
+    const auto& b = scene_meta["box"];
+    const g::Box box{b[0].get<double>(), b[1].get<double>(), b[2].get<double>(),
+                     b[3].get<double>()};
+
+    SECTION("amodal mask of the held-back template") {
+        const g::DecodedMaps maps = decode({image(kDemo + "/templates/template_4.png")})[0];
+        const double iou =
+            mask_iou(maps.mask_full, nemo::load_image(kDemo + "/truth/template_4_amodal.png"));
+        INFO("amodal IoU " << iou);
+        CHECK(iou >= kMinTemplateIou);
+    }
+    SECTION("amodal mask in the scene's box") {
+        const Tensor crop = g::crop_square(scene, int(box.x0), int(box.y0), int(box.width()));
+        const g::DecodedMaps maps = decode({crop})[0];
+        const auto truth = crop_truth(nemo::load_image(kDemo + "/truth/scene_amodal.png"), box,
+                                      int(maps.mask_full.size(0)));
+        const double iou = mask_iou(maps.mask_full, truth);
+        INFO("amodal IoU " << iou);
+        CHECK(iou >= kMinSceneCropIou);
+    }
+    SECTION("detection in the whole scene") {
+        const auto det = g::detect(scene, decode);
+        const auto& ob = scene_meta["object_bbox"];
+        const g::Box truth{ob[0].get<double>(), ob[1].get<double>(), ob[2].get<double>(),
+                           ob[3].get<double>()};
+        double best = 0;
+        for (const auto& in : det.instances) best = std::max(best, box_iou(in.box, truth));
+        INFO(det.instances.size() << " instances, best box IoU " << best);
+        CHECK(best >= kMinBoxIou);
+    }
+}
