@@ -133,6 +133,9 @@ class FrameAndLossTest(unittest.TestCase):
             np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
             self.assertLessEqual(math.degrees(math.acos(min(1.0, (np.trace(R) - 1) / 2))), 30.0 + 1e-9)
             self.assertTrue(0.75 <= s <= 1.25 and np.all(np.abs(t) <= 0.1))
+        s, R, t = tr.random_similarity(rng, 0.0, 0.0, 0.0)
+        np.testing.assert_allclose(R, np.eye(3), atol=1e-12)
+        self.assertEqual((s, float(np.abs(t).max())), (1.0, 0.0))
 
     def test_lr_schedule(self):
         self.assertAlmostEqual(tr.lr_at(0, 100, 1.0, 10), 0.1)
@@ -183,6 +186,23 @@ class ModelPathTest(unittest.TestCase):
         self.assertTrue(float(s["points"].abs().max()) <= 1)
         self.assertTrue(float(s["pointmap"].abs().max()) <= 1)
         self.assertFalse(bool((s["modal"] > s["amodal"]).any()))
+
+    def test_sampler_restricted(self):
+        """The diagnosis options: first N objects; view 0 as the anchor; with T = identity and
+        no augmentation the anchor is the unchanged view 0, and its visible points are
+        centred and span NEMO_EXTENT (the initial NeMO space)."""
+        path = os.path.join(os.environ.get("TMPDIR", "/tmp"), "test_train_split3.npz")
+        split = ds.make_split("train", 2, 10, 1, 32, seed=3)
+        np.savez_compressed(path, **split)
+        data = tr.Sampler(path, (0.0, 0.0, 0.0), objects=1, fixed_anchor=True, augment=False)
+        os.remove(path)
+        self.assertEqual(data.objects, 1)
+        for k in range(3):
+            s = data.sample(np.random.default_rng(k), 16)
+            np.testing.assert_allclose(s["images"][0].numpy(), split["rgb"][0, 0] / 255, atol=1e-6)
+            vis = s["pointmap"][0][s["modal"][0] > 0].double()
+            np.testing.assert_allclose(vis.mean(0).numpy(), 0, atol=1e-6)
+            self.assertAlmostEqual(float(vis.abs().max()), tr.NEMO_EXTENT, places=6)
 
     def test_training_step_reproducible(self):
         """Same seed, same data: two training steps give bit-identical parameters, and the

@@ -66,16 +66,17 @@ def nemo_frame(pointmap, modal, R_a, t_a):
     return s * R_a, s * (t_a - c)
 
 
-def random_similarity(rng, max_deg=180.0):
+def random_similarity(rng, max_deg=180.0, max_scale=0.25, max_shift=0.1):
     """The random rigid+scale transform of the NeMO points before the decoder. Rotation:
-    uniform over SO(3), or with max_deg < 180 a uniform axis and an angle U(0, max_deg)
-    (the paper gives no range)."""
+    uniform over SO(3), or with max_deg < 180 a uniform axis and an angle U(0, max_deg);
+    scale U(1 - max_scale, 1 + max_scale); translation U(-max_shift, max_shift)^3 (the paper
+    gives no ranges)."""
     if max_deg >= 180:
         R = rd.random_rotation(rng)
     else:
         axis = rng.normal(size=3)
         R = cv2.Rodrigues(axis / np.linalg.norm(axis) * math.radians(rng.uniform(0, max_deg)))[0]
-    return rng.uniform(0.75, 1.25), R, rng.uniform(-0.1, 0.1, 3)
+    return rng.uniform(1 - max_scale, 1 + max_scale), R, rng.uniform(-max_shift, max_shift, 3)
 
 
 def color_jitter(img, rng):
@@ -124,10 +125,16 @@ def augment_template(img, maps, rng):
 class Sampler:
     """Object-centric samples from a dataset.py split."""
 
-    def __init__(self, path, t_rotation_deg=180.0):
-        self.t_rotation_deg = t_rotation_deg
+    def __init__(self, path, transform=(180.0, 0.25, 0.1), objects=0, fixed_anchor=False, augment=True):
+        """transform: the ranges of T (random_similarity). The rest restricts the task, for
+        the overfitting diagnosis of docs/training.md: objects > 0 uses only the first
+        `objects`, fixed_anchor makes view 0 the anchor of every sample, augment=False
+        switches the augmentations off."""
+        self.transform, self.fixed_anchor, self.augment = transform, fixed_anchor, augment
         d = np.load(path)
         self.d = {k: d[k] for k in d.files}
+        if objects > 0:
+            self.d = {k: (v[:objects] if v.ndim else v) for k, v in self.d.items()}
         self.objects, self.views = self.d["rgb"].shape[:2]
         self.S = self.d["rgb"].shape[2]
         assert self.views >= TEMPLATES + QUERIES, f"{path}: needs >= 10 views per object"
@@ -136,9 +143,12 @@ class Sampler:
         """One sample: 5 templates (index 0 is the anchor) + 5 queries, all decoded."""
         d, o = self.d, rng.integers(self.objects)
         idx = rng.choice(self.views, TEMPLATES + QUERIES, replace=False)
+        if self.fixed_anchor:
+            others = idx[idx != 0][:TEMPLATES + QUERIES - 1]
+            idx = np.concatenate([[0], others])
         a = idx[0]
         A, b = nemo_frame(d["pointmap"][o, a], d["modal"][o, a], d["R"][o, a], d["t"][o, a])
-        s, Rt, tt = random_similarity(rng, self.t_rotation_deg)
+        s, Rt, tt = random_similarity(rng, *self.transform)
         imgs, modal, amodal, pts = [], [], [], []
         for k, v in enumerate(idx):
             img = d["rgb"][o, v].astype(np.float64) / 255
@@ -148,9 +158,10 @@ class Sampler:
             if k >= TEMPLATES and rng.random() < EMPTY_QUERY:
                 img = d["empty"][o, rng.integers(d["empty"].shape[1])].astype(np.float64) / 255
                 m, am, p = np.zeros_like(m), np.zeros_like(am), np.zeros_like(p)
-            img = augment_pixels(img, rng)
             maps = [m, am, p]
-            if k < TEMPLATES:
+            if self.augment:
+                img = augment_pixels(img, rng)
+            if self.augment and k < TEMPLATES:
                 img, maps = augment_template(img, maps, rng)
             imgs.append(img)
             modal.append(maps[0] > 0.5)
@@ -300,11 +311,17 @@ def main():
                     help="stop (and save) after this wall time; the schedule still spans --steps")
     ap.add_argument("--t-rotation-deg", type=float, default=180.0,
                     help="largest rotation of the random NeMO transform T (180: uniform over SO(3))")
+    ap.add_argument("--t-scale", type=float, default=0.25, help="T's scale is U(1 - x, 1 + x)")
+    ap.add_argument("--t-translation", type=float, default=0.1, help="T's translation is U(-x, x)^3")
+    ap.add_argument("--objects", type=int, default=0, help="diagnosis: train on the first N objects only")
+    ap.add_argument("--fixed-anchor", action="store_true", help="diagnosis: view 0 is always the anchor")
+    ap.add_argument("--no-augment", action="store_true", help="diagnosis: no augmentations")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
-    data = Sampler(a.data, a.t_rotation_deg)
+    data = Sampler(a.data, (a.t_rotation_deg, a.t_scale, a.t_translation), a.objects, a.fixed_anchor,
+                   not a.no_augment)
     model = init_model(small_arch(data.S, a.patch, a.vit_dim, a.vit_depth, a.d), a.seed)
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=a.weight_decay)
     rows, start = [], 0
