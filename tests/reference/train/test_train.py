@@ -17,6 +17,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 import dataset as ds  # noqa: E402
 import evaluate as ev  # noqa: E402
+import pretrain_backbone as pb  # noqa: E402
 import render as rd  # noqa: E402
 import train as tr  # noqa: E402
 
@@ -204,6 +205,22 @@ class ModelPathTest(unittest.TestCase):
             np.testing.assert_allclose(vis.mean(0).numpy(), 0, atol=1e-6)
             self.assertAlmostEqual(float(vis.abs().max()), tr.NEMO_EXTENT, places=6)
 
+    def test_sampler_frames_agree(self):
+        """With the paper's T and a random anchor, every view's visible ground-truth points
+        lie on T(surface samples), the NeMO's ground truth: pointmaps and NeMO share a frame."""
+        path = os.path.join(os.environ.get("TMPDIR", "/tmp"), "test_train_split5.npz")
+        np.savez_compressed(path, **ds.make_split("train", 2, 10, 1, 32, seed=5))
+        data = tr.Sampler(path, augment=False)
+        os.remove(path)
+        for k in range(3):
+            s = data.sample(np.random.default_rng(k), 16)
+            sc, Rt, tt = s["T"]
+            surf = sc * s["surface"] @ Rt.T + tt
+            for v in range(len(s["images"])):
+                vis = s["pointmap"][v][s["modal"][v] > 0]
+                if len(vis):
+                    self.assertLess(float(torch.cdist(vis, surf).min(1).values.max()), 0.08)
+
     def test_training_step_reproducible(self):
         """Same seed, same data: two training steps give bit-identical parameters, and the
         step changes them."""
@@ -225,6 +242,63 @@ class ModelPathTest(unittest.TestCase):
         for a, b in zip(*params):
             self.assertTrue(torch.equal(a, b))
         self.assertTrue(any(not torch.equal(a, b) for a, b in zip(before, params[0])))
+
+
+class PretrainTest(unittest.TestCase):
+    def test_token_points(self):
+        """Per-token mean of the object pixels' points; tokens under the cover share are
+        invalid."""
+        P, S = 4, 8
+        pm = np.arange(S * S * 3, dtype=np.float64).reshape(S, S, 3)
+        modal = np.zeros((S, S), bool)
+        modal[0:4, 0:4] = True          # token 0: full
+        modal[0:2, 4:6] = True          # token 1: 4 of 16 pixels, exactly the 25 % cover
+        modal[4, 4] = True              # token 3: 1 of 16, too few
+        pts, valid = pb.token_points(pm, modal, P)
+        np.testing.assert_array_equal(valid, [True, True, False, False])
+        np.testing.assert_allclose(pts[0], pm[0:4, 0:4].reshape(-1, 3).mean(0))
+        np.testing.assert_allclose(pts[1], pm[0:2, 4:6].reshape(-1, 3).mean(0))
+
+    def test_correspondences(self):
+        """View b's tokens are a shuffled, slightly moved copy of view a's; one token of a is
+        far from every token of b: every other token finds its copy, that one has none."""
+        rng = np.random.default_rng(0)
+        g2 = 16
+        grid = np.stack(np.meshgrid(np.arange(4.0), np.arange(4.0), [0.0]), -1).reshape(g2, 3)
+        perm = rng.permutation(g2)
+        pts_b = grid[perm] + rng.uniform(-0.1, 0.1, (g2, 3))
+        pts_a = grid.copy()
+        pts_a[5] += 100
+        valid = np.ones(g2, bool)
+        t = pb.correspondences(pts_a, valid, pts_b, valid)
+        expect = np.argsort(perm)
+        expect[5] = -1
+        np.testing.assert_array_equal(t, expect)
+        none = pb.correspondences(pts_a, np.zeros(g2, bool), pts_b, valid)
+        self.assertTrue((none == -1).all())
+
+    def test_frozen_backbone(self):
+        """train.py --backbone: the loaded weights are used and stay fixed through a step;
+        a file with other keys is refused."""
+        arch = tr.small_arch(S=32, patch=8, vit_dim=64, vit_depth=1, d=64)
+        state = {k: v for k, v in tr.init_model(arch, 5).state_dict().items() if k.startswith("backbone.")}
+        model = tr.init_model(arch, 6)
+        tr.freeze_backbone(model, state)
+        for k, v in model.state_dict().items():
+            if k in state:
+                self.assertTrue(torch.equal(v, state[k]))
+        opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+        path = os.path.join(os.environ.get("TMPDIR", "/tmp"), "test_train_split4.npz")
+        np.savez_compressed(path, **ds.make_split("train", 1, 10, 1, 32, seed=4))
+        data = tr.Sampler(path)
+        os.remove(path)
+        tr.step_losses(model, [data.sample(np.random.default_rng(0), 32)])["total"].backward()
+        opt.step()
+        for k, v in model.state_dict().items():
+            if k in state:
+                self.assertTrue(torch.equal(v, state[k]))
+        with self.assertRaises(SystemExit):
+            tr.freeze_backbone(model, {k: v for k, v in state.items() if "blocks" not in k})
 
 
 class AlignTest(unittest.TestCase):

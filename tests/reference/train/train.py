@@ -255,6 +255,16 @@ def init_model(arch, seed):
     return model
 
 
+def freeze_backbone(model, state):
+    """Loads `backbone.*` weights (all of them, nothing else) and stops their training."""
+    own = {k for k in model.state_dict() if k.startswith("backbone.")}
+    if set(state) != own:
+        raise SystemExit(f"backbone file: keys differ from the model's: {sorted(set(state) ^ own)[:5]}")
+    model.load_state_dict(state, strict=False)
+    for p in model.backbone.parameters():
+        p.requires_grad_(False)
+
+
 def lr_at(step, steps, lr, warmup):
     """Linear warm-up, then cosine decay to 1 % of the peak."""
     if step < warmup:
@@ -316,6 +326,8 @@ def main():
     ap.add_argument("--objects", type=int, default=0, help="diagnosis: train on the first N objects only")
     ap.add_argument("--fixed-anchor", action="store_true", help="diagnosis: view 0 is always the anchor")
     ap.add_argument("--no-augment", action="store_true", help="diagnosis: no augmentations")
+    ap.add_argument("--backbone", help="a backbone state dict from pretrain_backbone.py, loaded and frozen "
+                    "(as the paper freezes its pretrained DINOv2)")
     ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -323,7 +335,10 @@ def main():
     data = Sampler(a.data, (a.t_rotation_deg, a.t_scale, a.t_translation), a.objects, a.fixed_anchor,
                    not a.no_augment)
     model = init_model(small_arch(data.S, a.patch, a.vit_dim, a.vit_depth, a.d), a.seed)
-    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=a.weight_decay)
+    if a.backbone:
+        freeze_backbone(model, torch.load(a.backbone))
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=a.lr,
+                            weight_decay=a.weight_decay)
     rows, start = [], 0
     ckpt = os.path.join(a.out, "checkpoint.pt")
     if a.resume and os.path.exists(ckpt):

@@ -1,0 +1,149 @@
+#!/usr/bin/python3
+"""Pretrains the small ViT backbone for dense correspondence, as a stand-in for the
+pretrained DINOv2 that the paper freezes and that is not available here (docs/training.md,
+"A backbone pretrained here").
+
+  pretrain_backbone.py --data train.npz --out backbone.pt [--steps N] [--heldout heldout.npz]
+
+Objective: two views of one object; a patch token of the first view is pulled towards the
+token of the second view that sees the same surface (known from the ground-truth object-frame
+pointmaps) and pushed from every other token of that view (InfoNCE on cosine similarity,
+both directions). Writes the backbone's state dict (keys `backbone.*`, as in the model) to
+--out; train.py --backbone loads and freezes it. Prints the top-1 correspondence accuracy on
+the training pairs and, with --heldout, on held-out objects.
+"""
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import train as tr  # noqa: E402
+
+TEMPERATURE = 0.1
+MIN_COVER = 0.25   # a token has a surface point if >= 25 % of its pixels see the object
+
+
+def token_points(pointmap, modal, P):
+    """Per patch token: mean object-frame point of its object pixels, and whether it has
+    enough of them. pointmap [S,S,3], modal [S,S] -> points [g*g,3], valid [g*g]."""
+    S = modal.shape[0]
+    g = S // P
+    m = modal.reshape(g, P, g, P).astype(np.float64)
+    p = pointmap.astype(np.float64).reshape(g, P, g, P, 3)
+    cover = m.sum((1, 3))
+    pts = (p * m[..., None]).sum((1, 3)) / np.maximum(cover, 1)[..., None]
+    return pts.reshape(g * g, 3), (cover >= MIN_COVER * P * P).reshape(g * g)
+
+
+def correspondences(pts_a, valid_a, pts_b, valid_b):
+    """For each valid token of view a, the valid token of view b nearest in 3D, if it is
+    within 1.5 token spacings of view b (else the surface is not seen in b): target [g*g],
+    -1 where there is none."""
+    target = np.full(len(pts_a), -1)
+    ib = np.flatnonzero(valid_b)
+    if len(ib) < 2 or not valid_a.any():
+        return target
+    pb = pts_b[ib]
+    dbb = np.linalg.norm(pb[:, None] - pb[None], axis=-1)
+    np.fill_diagonal(dbb, np.inf)
+    radius = 1.5 * np.median(dbb.min(1))
+    ia = np.flatnonzero(valid_a)
+    dab = np.linalg.norm(pts_a[ia][:, None] - pb[None], axis=-1)
+    near = dab.argmin(1)
+    ok = dab[np.arange(len(ia)), near] <= radius
+    target[ia[ok]] = ib[near[ok]]
+    return target
+
+
+def sample_pairs(d, rng, pairs, P, augment):
+    """`pairs` random view pairs of random objects: images [2*pairs,S,S,3] (a0, b0, a1, ...),
+    targets [2*pairs, g*g] (a -> b and b -> a)."""
+    imgs, targets = [], []
+    for _ in range(pairs):
+        o = rng.integers(d["rgb"].shape[0])
+        va, vb = rng.choice(d["rgb"].shape[1], 2, replace=False)
+        views = []
+        for v in (va, vb):
+            img = d["rgb"][o, v].astype(np.float64) / 255
+            maps = [d["modal"][o, v], d["pointmap"][o, v].astype(np.float32)]
+            if augment:
+                img = tr.augment_pixels(img, rng)
+                img, maps = tr.augment_template(img, maps, rng)
+            imgs.append(img)
+            views.append(token_points(maps[1], maps[0] > 0.5, P))
+        (pa, ma), (pb, mb) = views
+        targets += [correspondences(pa, ma, pb, mb), correspondences(pb, mb, pa, ma)]
+    return torch.tensor(np.stack(imgs), dtype=torch.float32), torch.tensor(np.stack(targets))
+
+
+def pair_loss(model, images, targets):
+    """Mean InfoNCE over the tokens that have a correspondence, and their top-1 accuracy."""
+    f = F.normalize(model.features(images, {}), dim=-1)
+    fa, fb = f[0::2], f[1::2]
+    logits = torch.cat([fa @ fb.transpose(1, 2), fb @ fa.transpose(1, 2)]) / TEMPERATURE
+    t = torch.cat([targets[0::2], targets[1::2]])
+    keep = t >= 0
+    if not keep.any():
+        return logits.sum() * 0, 0.0
+    lg, tt = logits[keep], t[keep]
+    return F.cross_entropy(lg, tt), float((lg.argmax(-1) == tt).float().mean())
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--out", required=True, help="backbone state dict (.pt)")
+    ap.add_argument("--heldout", help="a held-out split, for the accuracy printout")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--pairs", type=int, default=8, help="view pairs per step")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--warmup", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--log-every", type=int, default=100)
+    ap.add_argument("--patch", type=int, default=8)
+    ap.add_argument("--vit-dim", type=int, default=64)
+    ap.add_argument("--vit-depth", type=int, default=4)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    d = dict(np.load(a.data))
+    h = dict(np.load(a.heldout)) if a.heldout else None
+    S = d["rgb"].shape[2]
+    model = tr.init_model(tr.small_arch(S, a.patch, a.vit_dim, a.vit_depth, a.vit_dim), a.seed)
+    params = list(model.backbone.parameters())
+    opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=0.05)
+    acc, t0 = {"loss": [], "acc": []}, time.time()
+    for step in range(a.steps):
+        rng = np.random.default_rng(np.random.SeedSequence([a.seed, step]))
+        for g in opt.param_groups:
+            g["lr"] = tr.lr_at(step, a.steps, a.lr, a.warmup)
+        loss, top1 = pair_loss(model, *sample_pairs(d, rng, a.pairs, a.patch, True))
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        acc["loss"].append(float(loss))
+        acc["acc"].append(top1)
+        if (step + 1) % a.log_every == 0 or step + 1 == a.steps:
+            line = f"step {step + 1} loss {np.mean(acc['loss']):.4f} top1 {np.mean(acc['acc']):.3f}"
+            if h is not None:
+                with torch.no_grad():
+                    hr = np.random.default_rng(12345)  # the same held-out pairs every time
+                    ht = [pair_loss(model, *sample_pairs(h, hr, 16, a.patch, False))[1] for _ in range(4)]
+                line += f" heldout_top1 {np.mean(ht):.3f}"
+            print(line + f" seconds {time.time() - t0:.0f}", flush=True)
+            acc = {"loss": [], "acc": []}
+    sd = {k: v for k, v in model.state_dict().items() if k.startswith("backbone.")}
+    tmp = a.out + ".tmp"
+    torch.save(sd, tmp)
+    os.replace(tmp, a.out)
+    print(f"done: {a.out} ({time.time() - t0:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
