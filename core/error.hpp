@@ -6,6 +6,7 @@
 #include <sstream>
 #include <stdexcept>
 #include <string>
+#include <string_view>
 #include <vector>
 
 namespace nemo {
@@ -20,6 +21,11 @@ std::string shape_str(std::span<const int64_t> shape);
 inline std::string shape_str(const std::vector<int64_t>& shape) {
     return shape_str(std::span<const int64_t>(shape.data(), shape.size()));
 }
+
+// Text from a file (a damaged header, a parser's "last read" bytes) made safe to print:
+// valid UTF-8 and printable ASCII pass, every other byte becomes \xNN, so a message never
+// sends raw bytes or control sequences to the user's terminal.
+std::string printable(std::string_view bytes);
 
 namespace detail {
 inline void append(std::ostringstream&) {}

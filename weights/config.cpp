@@ -113,7 +113,7 @@ ModelConfig ModelConfig::from_json(const std::string& text, const std::string& s
     try {
         root = json::parse(text);
     } catch (const json::exception& e) {
-        fail("config of ", source, ": not valid JSON (", e.what(), ")");
+        fail("config of ", source, ": not valid JSON (", printable(e.what()), ")");
     }
     NEMO_CHECK(root.is_object(), "config of ", source, ": is JSON ", root.type_name(),
                ", not an object");

@@ -205,12 +205,12 @@ void SafeTensorsFile::Impl::parse() {
     try {
         j = json::parse(bytes + 8, bytes + 8 + n, std::ref(dup));
     } catch (const json::exception& e) {
-        fail("safetensors file ", P, ": header is not valid JSON (", e.what(), ")");
+        fail("safetensors file ", P, ": header is not valid JSON (", printable(e.what()), ")");
     }
     if (!dup.first.empty()) {
-        if (dup.top_level) fail("safetensors file ", P, ": duplicate tensor name ", dup.first);
-        fail("safetensors file ", P, ": entry of tensor ", dup.entry, " repeats the key \"",
-             dup.first, "\"");
+        if (dup.top_level) fail("safetensors file ", P, ": duplicate tensor name ", printable(dup.first));
+        fail("safetensors file ", P, ": entry of tensor ", printable(dup.entry),
+             " repeats the key \"", printable(dup.first), "\"");
     }
     NEMO_CHECK(j.is_object(), "safetensors file ", P, ": header is JSON ", j.type_name(),
                ", not an object");
@@ -223,7 +223,7 @@ void SafeTensorsFile::Impl::parse() {
         NEMO_CHECK(v.is_object(), "safetensors file ", P, ": __metadata__ is ", v.type_name(),
                    ", not an object");
         for (const auto& [k, s] : v.items()) {
-            NEMO_CHECK(s.is_string(), "safetensors file ", P, ": __metadata__ value of \"", k,
+            NEMO_CHECK(s.is_string(), "safetensors file ", P, ": __metadata__ value of \"", printable(k),
                        "\" is ", s.type_name(), ", not a string");
             metadata[k] = s.get<std::string>();
         }
@@ -255,26 +255,27 @@ void SafeTensorsFile::Impl::parse() {
 
 void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) {
     const std::string& P = path;
-    NEMO_CHECK(v.is_object(), "safetensors file ", P, ": entry of tensor ", name, " is ",
+    const std::string N = printable(name);  // the name as messages show it
+    NEMO_CHECK(v.is_object(), "safetensors file ", P, ": entry of tensor ", N, " is ",
                v.type_name(), ", not an object");
     for (const char* key : {"dtype", "shape", "data_offsets"})
-        NEMO_CHECK(v.contains(key), "safetensors file ", P, ": tensor ", name, " has no ", key);
+        NEMO_CHECK(v.contains(key), "safetensors file ", P, ": tensor ", N, " has no ", key);
     TensorInfo t;
     t.name = name;
 
     const json& dt = v["dtype"];
-    NEMO_CHECK(dt.is_string(), "safetensors file ", P, ": tensor ", name, ": dtype is ",
+    NEMO_CHECK(dt.is_string(), "safetensors file ", P, ": tensor ", N, ": dtype is ",
                dt.type_name(), ", not a string");
     NEMO_CHECK(parse_dtype(dt.get<std::string>(), &t.dtype), "safetensors file ", P,
-               ": tensor ", name, " has unsupported dtype ", dt.get<std::string>(),
+               ": tensor ", N, " has unsupported dtype ", dt.get<std::string>(),
                " (supported: F32, F16, BF16)");
 
     const json& sh = v["shape"];
-    NEMO_CHECK(sh.is_array(), "safetensors file ", P, ": tensor ", name, ": shape is ",
+    NEMO_CHECK(sh.is_array(), "safetensors file ", P, ": tensor ", N, ": shape is ",
                sh.type_name(), ", not a list");
     for (const json& d : sh) {
         NEMO_CHECK(d.is_number_unsigned() && d.get<uint64_t>() <= uint64_t(INT64_MAX),
-                   "safetensors file ", P, ": tensor ", name, ": shape ", sh.dump(),
+                   "safetensors file ", P, ": tensor ", N, ": shape ", sh.dump(),
                    " has an entry that is not a non-negative integer");
         t.shape.push_back(int64_t(d.get<uint64_t>()));
     }
@@ -282,14 +283,14 @@ void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) 
     const json& off = v["data_offsets"];
     NEMO_CHECK(off.is_array() && off.size() == 2 && off[0].is_number_unsigned() &&
                    off[1].is_number_unsigned(),
-               "safetensors file ", P, ": tensor ", name, ": data_offsets ", off.dump(),
+               "safetensors file ", P, ": tensor ", N, ": data_offsets ", off.dump(),
                " is not a list [begin, end] of two non-negative integers");
     t.begin = off[0].get<uint64_t>();
     t.end = off[1].get<uint64_t>();
     const std::string what = std::string(dtype_name(t.dtype)) + ", shape " + shape_str(t.shape);
-    NEMO_CHECK(t.begin <= t.end, "safetensors file ", P, ": tensor ", name, " (", what,
+    NEMO_CHECK(t.begin <= t.end, "safetensors file ", P, ": tensor ", N, " (", what,
                "): data_offsets [", t.begin, ", ", t.end, "] end before they begin");
-    NEMO_CHECK(t.end <= data_size(), "safetensors file ", P, ": tensor ", name, " (", what,
+    NEMO_CHECK(t.end <= data_size(), "safetensors file ", P, ": tensor ", N, " (", what,
                "): data_offsets [", t.begin, ", ", t.end, "] run past the end of the data area (",
                data_size(), " bytes)");
 
@@ -298,12 +299,12 @@ void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) 
     const bool empty = std::find(t.shape.begin(), t.shape.end(), 0) != t.shape.end();
     for (int64_t d : t.shape) {
         if (empty) break;
-        NEMO_CHECK(need <= UINT64_MAX / uint64_t(d), "safetensors file ", P, ": tensor ", name,
+        NEMO_CHECK(need <= UINT64_MAX / uint64_t(d), "safetensors file ", P, ": tensor ", N,
                    " (", what, "): the shape's byte size overflows 64 bits");
         need *= uint64_t(d);
     }
     if (empty) need = 0;
-    NEMO_CHECK(need == t.end - t.begin, "safetensors file ", P, ": tensor ", name, " (", what,
+    NEMO_CHECK(need == t.end - t.begin, "safetensors file ", P, ": tensor ", N, " (", what,
                "): data_offsets [", t.begin, ", ", t.end, "] hold ", t.end - t.begin,
                " bytes but the shape needs ", need);
     tensors.emplace(name, std::move(t));
@@ -457,7 +458,7 @@ void SafeTensorsWriter::write(const std::string& path) const {
         text = header.dump();
     } catch (const nlohmann::json::exception& e) {
         fail("cannot write ", path, ": a tensor name or metadata string is not UTF-8 (",
-             e.what(), ")");
+             printable(e.what()), ")");
     }
     text.append((8 - text.size() % 8) % 8, ' ');  // the data area starts 8-byte aligned
     const uint64_t len = text.size();

@@ -393,7 +393,12 @@ TEST_CASE("safetensors: malformed files give a clear error naming file and tenso
         {"missing data_offsets", raw_file(h(R"("a":{"dtype":"F32","shape":[4]})"), d24),
          {"a", "data_offsets"}},
         {"entry not an object", raw_file(h(R"("a":[1,2])"), d24), {"a", "not an object"}},
-        {"non-UTF-8 name", raw_file(bad_utf8, d24), {"not valid JSON"}},
+        {"non-UTF-8 name", raw_file(bad_utf8, d24), {"not valid JSON", "\\xff"}},
+        {"non-UTF-8 header", raw_file(std::string("\xc3\x28\x80\xe2\x82", 5), {}),
+         {"not valid JSON", "\\xc3"}},
+        {"control characters in a name",
+         raw_file(h(R"("\u001b[31mred":{"dtype":"F32","shape":[4]})"), d24),
+         {"tensor \\x1b[31mred", "data_offsets"}},
         {"invalid JSON", raw_file(R"({"a":{"dtype":"F32",)", d24), {"not valid JSON"}},
         {"binary garbage header", raw_file(std::string("\x01\x02\x03\x04", 4), {}), {"not valid JSON"}},
         {"JSON not an object", raw_file("[1, 2, 3]", {}), {"array", "not an object"}},
@@ -420,8 +425,9 @@ TEST_CASE("safetensors: malformed files give a clear error naming file and tenso
         } catch (const nemo::Error& e) {
             msg = e.what();
         }
-        INFO("message: " << msg);
+        INFO("message: " << nemo::printable(msg));
         REQUIRE_THAT(msg, Catch::Contains(path));
+        REQUIRE(nemo::printable(msg) == msg);  // no raw bytes of the damaged file
         for (const std::string& s : c.must_name) REQUIRE_THAT(msg, Catch::Contains(s));
         // The in-memory path applies the same checks.
         REQUIRE_THROWS_AS(SafeTensorsFile::from_bytes(c.bytes, "mem"), nemo::Error);
