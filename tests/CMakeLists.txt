@@ -52,6 +52,9 @@ if(NEMO_HAVE_TORCH EQUAL 0)
     add_test(NAME reference_${name} COMMAND /usr/bin/python3 ${script}
              WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   endforeach()
+  # The same numbers under every other BLAS installed here (skipped when there is none).
+  add_test(NAME reference_other_blas COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/reference/other_blas.sh)
+  set_tests_properties(reference_other_blas PROPERTIES SKIP_RETURN_CODE 77)
 else()
   message(STATUS "python3-torch not found: the PyTorch reference tests are skipped")
 endif()

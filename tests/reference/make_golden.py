@@ -2,7 +2,8 @@
 """Golden tensors for the C++ tests, from deterministic small models of our reference.
 
   make_golden.py                 write tests/golden/<model>/{keys.txt,model,inputs,encoder,decoder}
-  make_golden.py --check         regenerate into a temp dir and compare bytes with the committed files
+  make_golden.py --check         regenerate and compare with the committed files, within bounds
+                                 that any correct float32 BLAS and thread count meet (CHECK_BOUNDS)
   make_golden.py --full DIR      a vitb14-size model with random weights + inputs/outputs in DIR
                                  (not committed; for scripts/validate-full and benchmarks)
 
@@ -10,7 +11,7 @@ Layout and tensor names: tests/golden/README.md. Weights are rounded to bf16 fir
 reference computes in float32 with those values, so the BF16 model files are exact.
 """
 import argparse
-import filecmp
+import json
 import math
 import os
 import sys
@@ -195,20 +196,102 @@ def generate(spec, outdir, name):
 
 FILES = ("keys.txt", "model.safetensors", "inputs.safetensors", "encoder.safetensors", "decoder.safetensors")
 
+# --check bounds on rel_error of every computed tensor (encoder/decoder files), recomputed
+# from the committed weights and inputs. Spread measured (2026-12-17, Zen 5) against files
+# written under netlib BLAS with 1 thread, for netlib, OpenBLAS 0.3.21 pthread and openmp,
+# each with 1 and 2 threads: at most 4.0e-6 for every tensor but the two below (typical
+# 1e-6); gradients 7.0e-6; features_3d_updated 3.2e-5. That one is ill-conditioned: it is
+# the positional encoding of the surface points, whose sin/cos of frequencies up to
+# 2^(L-1)*pi multiply the points' rounding error. Margins: 4x and 9x over the worst.
+CHECK_BOUND = 3e-5
+CHECK_BOUND_ILL_CONDITIONED = {"features_3d_updated": 3e-4}
+# Tensors whose values calibrate() computes from activations before rounding to bf16: a
+# value within float32 rounding of a bf16 tie may round either way on another BLAS, so
+# they may differ by one bf16 step (measured: none did in the six runs above).
+CALIBRATED = ("nemo.nudf.skip_mlp.output_layer.", "dense_xyz_mapping.regression_head.dpt.patch_linear.")
 
-def check():
+
+def rel_error(got, want):
+    """max |got - want| / max |want|: a normwise error, not thrown by near-zero entries."""
+    scale = want.abs().max().item()
+    return (got - want).abs().max().item() / (scale if scale > 0 else 1.0)
+
+
+def model_from_file(path):
+    """The reference model rebuilt from a weights file alone (widths from shapes)."""
+    tensors, meta, _ = st.load(path)
+    arch = R.Arch.from_weights(json.loads(meta["config"]), {k: v.shape for k, v in tensors.items()})
+    model = R.Model(arch).eval()
+    model.load_state_dict(tensors)
+    return model
+
+
+def compare_weights(fresh, committed):
+    """Problems between two weights files: anything but one-bf16-step calibration flips."""
+    a, ma, da = st.load(fresh)
+    b, mb, db = st.load(committed)
+    if (ma, da, list(a)) != (mb, db, list(b)):
+        return ["metadata, dtypes or tensor names differ"]
+    bad = []
+    for k in a:
+        if a[k].shape != b[k].shape:
+            bad.append(f"{k}: shape {tuple(a[k].shape)} vs {tuple(b[k].shape)}")
+            continue
+        steps = (a[k].view(torch.int32) - b[k].view(torch.int32)).abs() >> 16  # bf16 steps
+        allowed = 1 if k.startswith(CALIBRATED) else 0
+        if steps.max().item() > allowed:
+            bad.append(f"{k}: {int((steps > 0).sum())} values differ, up to {steps.max().item()} bf16 steps")
+    return bad
+
+
+def compare_outputs(name, report):
+    """Problems between the committed encoder/decoder tensors and a recomputation of them
+    from the committed weights and inputs (the decoder from the committed NeMO features, so
+    each stage's own error is seen)."""
+    d = os.path.join(GOLDEN, name)
+    model = model_from_file(os.path.join(d, "model.safetensors"))
+    inp, _, _ = st.load(os.path.join(d, "inputs.safetensors"))
+    enc, _, _ = st.load(os.path.join(d, "encoder.safetensors"))
+    dec, _, _ = st.load(os.path.join(d, "decoder.safetensors"))
+    got_enc = model.encode(inp["template_images"], inp["sample_points"])
+    got_dec = model.decode(inp["query_images"], enc["features_3d_updated"])
+    bad = []
+    for file, want, got in (("encoder", enc, got_enc), ("decoder", dec, got_dec)):
+        for k, v in want.items():
+            e = rel_error(got[k], v)
+            bound = CHECK_BOUND_ILL_CONDITIONED.get(k, CHECK_BOUND)
+            if report:
+                print(f"{name}/{file}/{k}: {e:.2e} (bound {bound:.0e})")
+            if not e <= bound:
+                bad.append(f"{name}/{file}/{k}: rel_error {e:.2e} > {bound:.0e}")
+    return bad
+
+
+def check(report=False):
+    """The committed files against a fresh run: keys and inputs exactly (no BLAS is involved
+    in them), weights up to calibration flips, computed tensors within CHECK_BOUND."""
     bad = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, spec in MODELS.items():
             generate(spec, os.path.join(tmp, name), name)
-            for f in FILES:
-                a, b = os.path.join(tmp, name, f), os.path.join(GOLDEN, name, f)
-                if not os.path.exists(b) or not filecmp.cmp(a, b, shallow=False):
-                    bad.append(f"{name}/{f}")
+            new, old = (lambda f: os.path.join(tmp, name, f)), (lambda f: os.path.join(GOLDEN, name, f))
+            if not all(os.path.exists(old(f)) for f in FILES):
+                bad.append(f"{name}: committed files missing")
+                continue
+            with open(new("keys.txt")) as a, open(old("keys.txt")) as b:
+                if a.read() != b.read():
+                    bad.append(f"{name}/keys.txt differs")
+            x, mx, _ = st.load(new("inputs.safetensors"))
+            y, my, _ = st.load(old("inputs.safetensors"))
+            if mx != my or list(x) != list(y) or not all(torch.equal(x[k], y[k]) for k in x):
+                bad.append(f"{name}/inputs.safetensors differs")
+            bad += [f"{name}/model.safetensors: {p}" for p in compare_weights(new("model.safetensors"),
+                                                                            old("model.safetensors"))]
+            bad += compare_outputs(name, report)
     if bad:
-        print("golden files differ from a fresh run: " + ", ".join(bad), file=sys.stderr)
+        print("golden files do not reproduce:\n  " + "\n  ".join(bad), file=sys.stderr)
         return 1
-    print("golden files reproduce bit-for-bit")
+    print("golden files reproduce (keys and inputs exactly, weights and outputs within bounds)")
     return 0
 
 
@@ -226,11 +309,11 @@ FULL = dict(
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="compare a fresh run with the committed files")
+    ap.add_argument("--report", action="store_true", help="with --check: print every tensor's error")
     ap.add_argument("--full", metavar="DIR", help="write the vitb14-size model and its tensors to DIR")
     args = ap.parse_args()
-    if args.check:
-        torch.set_num_threads(1)
-        return check()
+    if args.check:  # on the host's own thread count: the bounds hold for any
+        return check(args.report)
     if args.full:
         generate(FULL, args.full, "full_vitb14")
         print(f"wrote {args.full}")

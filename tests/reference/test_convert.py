@@ -42,10 +42,13 @@ class Convert(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.tmp = tempfile.TemporaryDirectory()
+        # The committed golden models and inputs (not a fresh G.build, whose calibrated bf16
+        # weights could differ by a rounding step on another BLAS).
         cls.models = {}
         for name in G.MODELS:
-            model, inp = G.build(G.MODELS[name])
-            cls.models[name] = (model, inp)
+            d = os.path.join(G.GOLDEN, name)
+            inp, _, _ = st.load(os.path.join(d, "inputs.safetensors"))
+            cls.models[name] = (G.model_from_file(os.path.join(d, "model.safetensors")), inp)
 
     @classmethod
     def tearDownClass(cls):
@@ -96,8 +99,10 @@ class Convert(unittest.TestCase):
         again.load_state_dict(tensors)
         enc = again.encode(inp["template_images"], inp["sample_points"])
         golden, _, _ = st.load(os.path.join(G.GOLDEN, name, "encoder.safetensors"))
+        # Within the bounds of make_golden.py --check, which any correct BLAS meets.
         for k in ("backbone_out", "features_3d", "distances", "gradients_raw", "features_3d_updated"):
-            torch.testing.assert_close(enc[k], golden[k], rtol=1e-5, atol=1e-5, msg=k)
+            e = G.rel_error(enc[k], golden[k])
+            self.assertLessEqual(e, G.CHECK_BOUND_ILL_CONDITIONED.get(k, G.CHECK_BOUND), k)
 
     def expect_failure(self, ckpt_or_path, phrase, *extra):
         p = ckpt_or_path if isinstance(ckpt_or_path, str) else self.save_ckpt(ckpt_or_path, "bad.pth")

@@ -4,11 +4,16 @@
   encoder incl. posenc) equals central finite differences of sum(distances) in float64;
 - the antialiased bicubic resize equals PIL's (float images, per channel);
 - the DINOv2 position table resize equals the formula of reference-model.md section 3;
-- make_golden.py --check regenerates the committed files bit-for-bit."""
+- make_golden.py --check reproduces the committed files within its stated bounds, and fails
+  when a committed tensor is off by more."""
+import contextlib
+import io
 import math
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import unittest
 
 import numpy as np
@@ -27,7 +32,8 @@ class UdfGradient(unittest.TestCase):
     def test_finite_differences(self):
         for name in G.MODELS:
             with self.subTest(model=name):
-                model, inp = G.build(G.MODELS[name])
+                model = G.model_from_file(os.path.join(G.GOLDEN, name, "model.safetensors"))
+                inp, _, _ = st.load(os.path.join(G.GOLDEN, name, "inputs.safetensors"))
                 golden, _, _ = st.load(os.path.join(G.GOLDEN, name, "encoder.safetensors"))
                 model = model.double()
                 mem = golden["cross_view.output"].double()
@@ -49,8 +55,9 @@ class UdfGradient(unittest.TestCase):
                         fd = (total(qp) - total(qm)) / (2 * h)
                         self.assertAlmostEqual(fd, g64[i, c].item(), delta=1e-6 * (1 + abs(fd)),
                                                msg=f"point {i} coord {c}")
-                # The float32 golden gradient is that gradient to float32 accuracy.
-                torch.testing.assert_close(golden["gradients_raw"].double(), g64, rtol=2e-3, atol=2e-3 * g64.abs().max().item())
+                # The float32 golden gradient is that gradient to float32 accuracy: measured
+                # max error 1.3e-6 and 3.8e-6 of the largest entry (the two models), 26x margin.
+                torch.testing.assert_close(golden["gradients_raw"].double(), g64, rtol=0, atol=1e-4 * g64.abs().max().item())
                 # Points are coupled (self-attention / lifting): d dist_j / d q_i != 0 for j != i.
                 (gj,) = torch.autograd.grad(dist[1, 0], q)
                 self.assertGreater(gj[0].abs().max().item(), 0.0)
@@ -116,6 +123,33 @@ class Reproducible(unittest.TestCase):
         r = subprocess.run([sys.executable, os.path.join(HERE, "make_golden.py"), "--check"],
                            capture_output=True, text=True)
         self.assertEqual(r.returncode, 0, r.stdout + r.stderr)
+
+    def test_check_detects_changes(self):
+        """A committed tensor off by 3x the bound, or a weight off by one bf16 step outside the
+        calibrated tensors, fails the check (so the bounds are not vacuous)."""
+        golden = G.GOLDEN
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                G.GOLDEN = tmp
+                for name in G.MODELS:
+                    shutil.copytree(os.path.join(golden, name), os.path.join(tmp, name))
+                with contextlib.redirect_stdout(io.StringIO()):
+                    self.assertEqual(G.check(), 0)
+                for file, key, change in (
+                        ("decoder", "pts3d", lambda t: t + 3 * G.CHECK_BOUND * t.abs().max()),
+                        ("model", "backbone.norm.weight", lambda t: (t.view(torch.int32) + 0x10000).view(torch.float32))):
+                    path = os.path.join(tmp, "prenorm_bnout", f"{file}.safetensors")
+                    shutil.copy(os.path.join(golden, "prenorm_bnout", f"{file}.safetensors"), path)
+                    tensors, meta, dts = st.load(path)
+                    tensors[key] = change(tensors[key])
+                    st.save(path, list(tensors.items()), metadata=meta, dtypes=dts)
+                    err = io.StringIO()
+                    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                        self.assertEqual(G.check(), 1)
+                    self.assertIn(key, err.getvalue())
+                    shutil.copy(os.path.join(golden, "prenorm_bnout", f"{file}.safetensors"), path)
+            finally:
+                G.GOLDEN = golden
 
 
 if __name__ == "__main__":
