@@ -145,8 +145,8 @@ def preprocess(images, S):
     h, w = x.shape[-2:]
     top, left = int(round((h - S) / 2.0)), int(round((w - S) / 2.0))
     x = x[:, :, top:top + S, left:left + S]
-    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=x.device).view(1, 3, 1, 1)
     return (x - mean) / std
 
 
@@ -260,7 +260,7 @@ class PositionalEncoding(nn.Module):
         self.L = L
 
     def forward(self, q):
-        freq = 2.0 ** torch.arange(self.L // 6, dtype=q.dtype)
+        freq = 2.0 ** torch.arange(self.L // 6, dtype=q.dtype, device=q.device)
         parts = []
         for c in range(3):
             ang = q[..., c:c + 1] * freq
