@@ -10,7 +10,8 @@ token of the second view that sees the same surface (known from the ground-truth
 pointmaps) and pushed from every other token of that view (InfoNCE on cosine similarity,
 both directions). Writes the backbone's state dict (keys `backbone.*`, as in the model) to
 --out; train.py --backbone loads and freezes it. Prints the top-1 correspondence accuracy on
-the training pairs and, with --heldout, on held-out objects.
+the training pairs and, with --heldout, on held-out objects. Options --device, --amp, --workers, --resume as in train.py
+(runtime.py); OUT.ckpt is the checkpoint (backbone, optimizer, step, RNG states).
 """
 import argparse
 import os
@@ -81,9 +82,27 @@ def sample_pairs(d, rng, pairs, P, augment):
     return torch.tensor(np.stack(imgs), dtype=torch.float32), torch.tensor(np.stack(targets))
 
 
-def pair_loss(model, images, targets):
-    """Mean InfoNCE over the tokens that have a correspondence, and their top-1 accuracy."""
-    f = F.normalize(model.features(images, {}), dim=-1)
+class PairBatches(torch.utils.data.Dataset):
+    """Item k = the view pairs of step k, drawn from SeedSequence([seed, k]) (the same for
+    any number of data workers, and after a resume)."""
+
+    def __init__(self, d, seed, pairs, P):
+        self.d, self.seed, self.pairs, self.P = d, seed, pairs, P
+
+    def __len__(self):
+        return 2**62
+
+    def __getitem__(self, step):
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, int(step)]))
+        return sample_pairs(self.d, rng, self.pairs, self.P, True)
+
+
+def pair_loss(model, images, targets, amp="off"):
+    """Mean InfoNCE over the tokens that have a correspondence, and their top-1 accuracy.
+    With amp='bf16' the backbone runs under autocast; similarities and loss in float32."""
+    with tr.rt.autocast(images.device, amp):
+        f = model.features(images, {})
+    f = F.normalize(f.float(), dim=-1)
     fa, fb = f[0::2], f[1::2]
     logits = torch.cat([fa @ fb.transpose(1, 2), fb @ fa.transpose(1, 2)]) / TEMPERATURE
     t = torch.cat([targets[0::2], targets[1::2]])
@@ -94,55 +113,94 @@ def pair_loss(model, images, targets):
     return F.cross_entropy(lg, tt), float((lg.argmax(-1) == tt).float().mean())
 
 
-def main():
+RESUME_KEYS = ("steps", "pairs", "lr", "warmup", "seed", "patch", "vit_dim", "vit_depth", "amp")
+
+
+def main(argv=None):
+    rt = tr.rt
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
     ap.add_argument("--out", required=True, help="backbone state dict (.pt)")
     ap.add_argument("--heldout", help="a held-out split, for the accuracy printout")
     ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--pairs", type=int, default=8, help="view pairs per step")
+    ap.add_argument("--pairs", type=int, default=8, help="view pairs per step (the batch: 2 x pairs images)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--log-every", type=int, default=100)
+    ap.add_argument("--save-every", type=int, default=1000, help="write OUT.ckpt (for --resume) every N steps")
+    ap.add_argument("--stop-after", type=int, default=0,
+                    help="stop after this step, writing OUT.ckpt (and OUT); the schedule still spans --steps")
     ap.add_argument("--patch", type=int, default=8)
     ap.add_argument("--vit-dim", type=int, default=64)
     ap.add_argument("--vit-depth", type=int, default=4)
-    a = ap.parse_args()
+    rt.add_device_options(ap)
+    ap.add_argument("--resume", nargs="?", const="", metavar="CKPT",
+                    help="continue exactly from CKPT (without a value: OUT.ckpt if it exists)")
+    a = ap.parse_args(argv)
+    dev = rt.resolve_device(a.device)
+    if a.workers < 0:
+        rt.fail("--workers must be >= 0")
     torch.set_num_threads(a.threads)
     d = dict(np.load(a.data))
     h = dict(np.load(a.heldout)) if a.heldout else None
     S = d["rgb"].shape[2]
-    model = tr.init_model(tr.small_arch(S, a.patch, a.vit_dim, a.vit_depth, a.vit_dim), a.seed)
+    model = tr.init_model(tr.small_arch(S, a.patch, a.vit_dim, a.vit_depth, a.vit_dim), a.seed).to(dev)
     params = list(model.backbone.parameters())
     opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=0.05)
-    acc, t0 = {"loss": [], "acc": []}, time.time()
-    for step in range(a.steps):
-        rng = np.random.default_rng(np.random.SeedSequence([a.seed, step]))
+    backbone = lambda: {k: v for k, v in model.state_dict().items() if k.startswith("backbone.")}  # noqa: E731
+    acc, start, ckpt = {"loss": [], "acc": []}, 0, a.out + ".ckpt"
+    if a.resume is not None and (a.resume or os.path.exists(ckpt)):
+        src = a.resume or ckpt
+        c = rt.load_checkpoint(src, dev)
+        old = c.get("args", {})
+        differ = [k for k in RESUME_KEYS if k in old and old[k] != getattr(a, k)]
+        if differ:
+            rt.fail(f"--resume {src}: options differ from the run that wrote it: " + ", ".join(differ))
+        model.load_state_dict(c["model"], strict=False)  # the backbone; the rest is unused here
+        opt.load_state_dict(c["opt"])
+        rt.set_rng_states(c["rng"])
+        acc, start = c["acc"], c["step"]
+        print(f"resumed from {src} at step {start}", flush=True)
+    print(f"device {dev}, amp {a.amp}, workers {a.workers}, pairs {a.pairs}, S={S}", flush=True)
+    t0 = time.time()
+    batches = rt.loader(PairBatches(d, a.seed, a.pairs, a.patch), start, a.steps, a.workers, dev)
+    done = start
+    for step, (images, targets) in zip(range(start, a.steps), batches):
+        images, targets = images.to(dev, non_blocking=True), targets.to(dev, non_blocking=True)
         for g in opt.param_groups:
             g["lr"] = tr.lr_at(step, a.steps, a.lr, a.warmup)
-        loss, top1 = pair_loss(model, *sample_pairs(d, rng, a.pairs, a.patch, True))
+        loss, top1 = pair_loss(model, images, targets, a.amp)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         acc["loss"].append(float(loss))
         acc["acc"].append(top1)
-        if (step + 1) % a.log_every == 0 or step + 1 == a.steps:
-            line = f"step {step + 1} loss {np.mean(acc['loss']):.4f} top1 {np.mean(acc['acc']):.3f}"
+        done = step + 1
+        if done % a.log_every == 0 or done == a.steps:
+            line = f"step {done} loss {np.mean(acc['loss']):.4f} top1 {np.mean(acc['acc']):.3f}"
             if h is not None:
                 with torch.no_grad():
                     hr = np.random.default_rng(12345)  # the same held-out pairs every time
-                    ht = [pair_loss(model, *sample_pairs(h, hr, 16, a.patch, False))[1] for _ in range(4)]
+                    ht = [pair_loss(model, *[x.to(dev) for x in sample_pairs(h, hr, 16, a.patch, False)], a.amp)[1]
+                          for _ in range(4)]
                 line += f" heldout_top1 {np.mean(ht):.3f}"
-            print(line + f" seconds {time.time() - t0:.0f}", flush=True)
+            dt = time.time() - t0
+            print(line + f" seconds {dt:.0f} steps/s {(done - start) / max(dt, 1e-9):.2f}", flush=True)
             acc = {"loss": [], "acc": []}
-    sd = {k: v for k, v in model.state_dict().items() if k.startswith("backbone.")}
+        stop = 0 < a.stop_after <= done
+        if done % a.save_every == 0 or done == a.steps or stop:
+            rt.save_checkpoint(ckpt, backbone(), opt, done, acc=acc, args=vars(a))
+        if stop:
+            print(f"stopped at step {done} (--stop-after)", flush=True)
+            break
     tmp = a.out + ".tmp"
-    torch.save(sd, tmp)
+    torch.save({k: v.cpu() for k, v in backbone().items()}, tmp)
     os.replace(tmp, a.out)
     print(f"done: {a.out} ({time.time() - t0:.0f} s)")
+    return model
 
 
 if __name__ == "__main__":

@@ -6,7 +6,10 @@ Training Details, Data Augmentation, Initial NeMO Space); see docs/training.md.
   train.py --data train.npz --out DIR [--steps N] [--batch B] [--points M] [--seed K] ...
 
 Writes DIR/model.safetensors (our weights format, config JSON in the metadata),
-DIR/loss.csv, DIR/loss.png and DIR/checkpoint.pt (model + optimizer, for --resume).
+DIR/loss.csv, DIR/loss.png and DIR/checkpoint.pt (model, optimizer, step, RNG states: for
+--resume, which continues exactly). --device cuda runs it on a GPU, --amp bf16 autocasts
+the backbone and decoder, --workers N makes the batches in N processes (the same batches
+for any N); runtime.py has these.
 
 nemo_ref.Model is written for inference (encode/decode run under no_grad and detach);
 training reuses its modules and Model.decode's undecorated body (decode.__wrapped__),
@@ -33,6 +36,7 @@ sys.path.insert(0, os.path.join(ROOT, "weights"))
 sys.path.insert(0, HERE)
 import nemo_ref as R  # noqa: E402
 import render as rd  # noqa: E402
+import runtime as rt  # noqa: E402
 import safetensors_io as st  # noqa: E402
 from convert_checkpoint import config_json  # noqa: E402
 
@@ -177,15 +181,78 @@ class Sampler:
                     T=(float(s), f32(Rt), f32(tt)))
 
 
+# ---------------------------------------------------------------- batches
+def collate(samples):
+    """Samples of Sampler.sample -> one batch: every tensor stacked on a leading batch
+    dimension, T as T_scale [B], T_R [B,3,3], T_t [B,3]."""
+    out = {k: torch.stack([s[k] for s in samples]) for k in samples[0] if k != "T"}
+    out["T_scale"] = torch.tensor([s["T"][0] for s in samples], dtype=torch.float32)
+    out["T_R"] = torch.stack([s["T"][1] for s in samples])
+    out["T_t"] = torch.stack([s["T"][2] for s in samples])
+    return out
+
+
+class StepBatches(torch.utils.data.Dataset):
+    """Item k = the batch of training step k: `batch` samples drawn from
+    SeedSequence([seed, k]), so a batch depends on the seed and the step only (not on the
+    worker that makes it, nor on a resume)."""
+
+    def __init__(self, sampler, seed, batch, points):
+        self.sampler, self.seed, self.batch, self.points = sampler, seed, batch, points
+
+    def __len__(self):
+        return 2**62
+
+    def __getitem__(self, step):
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, int(step)]))
+        return collate([self.sampler.sample(rng, self.points) for _ in range(self.batch)])
+
+
 # ---------------------------------------------------------------- model and losses
-def encode_train(model, templates, q):
+def cross_view_batch(enc, f):
+    """CrossViewEncoder.forward for a batch of objects: f [B,t,g*g,d] -> [B,t*g*g,d]
+    (the reference's layers are batch-first; it runs one object at a time)."""
+    B, t, gg, d = f.shape
+    A, O = f[:, 0], f[:, 1:].reshape(B, (t - 1) * gg, d)
+    for cross, sa in zip(enc.transformers_cross, enc.transformers_self):
+        if t > 1:
+            O = cross(O, A)
+        X = sa(torch.cat([A, O], dim=1))
+        A, O = X[:, :gg], X[:, gg:]
+    return torch.cat([A, O], dim=1)
+
+
+def encode_train_batch(model, templates, q, amp="off"):
+    """NeMOs of a batch of objects with gradients: templates [B,t,S,S,3], sample points
+    q [B,n,3] -> (surface_points [B,n,3], features_3d [B,n,d]).
+
+    With amp='bf16' only the backbone runs under autocast. The cross-view encoder, the
+    lifting, the UDF, its gradient with respect to q and that gradient's backward (the
+    double backward of L_chi) stay float32: the surface point is q - UDF(q) * grad/|grad|,
+    so it inherits the rounding of the UDF's gradient, and in bfloat16 (8 significant bits)
+    the direction of a small gradient, and its derivative with respect to the weights, would
+    be rounded by about 1 %, of the same order as the L_chi reached here (~0.05-0.1);
+    the positional encoding's sin(32 q) would also lose its finest frequency. They use the
+    math attention kernel, since the fused CUDA kernels have no second derivative."""
+    B, t = templates.shape[:2]
+    dev = templates.device
+    with rt.autocast(dev, amp):
+        f = model.features(templates.flatten(0, 1), {})
+    with rt.no_autocast(dev), rt.math_attention():
+        f = f.float()
+        mem = cross_view_batch(model.nemo.cross_view_encoder, f.reshape(B, t, *f.shape[1:]))
+        q = q.detach().clone().requires_grad_(True)
+        feats = model.nemo.lifting(model.point_encoder(q), mem)
+        dist = 2.0 * (1.0 + torch.tanh(model.nemo.nudf(feats)))  # as nemo_ref.Model.udf
+        (G,) = torch.autograd.grad(dist.sum(), q, create_graph=True)
+        ghat = G / G.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        return q - dist * ghat, feats
+
+
+def encode_train(model, templates, q, amp="off"):
     """NeMO of one object with gradients: (surface_points [n,3], features_3d [n,d])."""
-    mem = model.nemo.cross_view_encoder(model.features(templates, {}))
-    q = q.detach().clone().requires_grad_(True)
-    dist, feats = model.udf(q, mem)
-    (G,) = torch.autograd.grad(dist.sum(), q, create_graph=True)
-    ghat = G / G.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-    return q - dist * ghat, feats
+    surf, feats = encode_train_batch(model, templates[None], q[None], amp)
+    return surf[0], feats[0]
 
 
 def surface_loss(surf, gt_surface):
@@ -220,25 +287,34 @@ def dense_losses(raw, pts3d, gt):
     return mean_over(l2d3d, has_obj), mean_over(cert, has_obj), mean_over(unc, has_bg)
 
 
-def step_losses(model, batch):
-    """All losses of a batch of samples (dict of scalars, 'total' included)."""
-    surf_l, feats_all, gts = [], [], {k: [] for k in ("modal", "amodal", "pointmap")}
-    images = []
-    for smp in batch:
-        surf, feats = encode_train(model, smp["images"][:TEMPLATES], smp["points"])
-        near = torch.cdist(smp["points"], smp["surface"]).argmin(dim=1)
-        surf_l.append(surface_loss(surf, smp["surface"][near]))
-        s, Rt, tt = smp["T"]
-        upd = feats + model.point_encoder(s * surf @ Rt.T + tt)
-        feats_all.append(upd[None].expand(len(smp["images"]), -1, -1))
-        images.append(smp["images"])
-        for k in gts:
-            gts[k].append(smp[k])
-    gt = {k: torch.cat(v) for k, v in gts.items()}
-    dec = R.Model.decode.__wrapped__(model, torch.cat(images), torch.cat(feats_all))
+def step_losses(model, batch, amp="off"):
+    """All losses of a batch (collate()'s dict, or a list of samples; dict of scalars,
+    'total' included). The device is the batch's. With amp='bf16' the decoder's forward
+    (backbone, transformer, DPT) runs under autocast; its raw output is cast back to float32
+    and the losses are computed in float32 (exp of the confidence, dice sums)."""
+    if isinstance(batch, (list, tuple)):
+        batch = collate(batch)
+    images, pts = batch["images"], batch["points"]
+    B, V = images.shape[:2]
+    dev = images.device
+    surf, feats = encode_train_batch(model, images[:, :TEMPLATES], pts, amp)
+    near = torch.cdist(pts, batch["surface"]).argmin(dim=-1)
+    gt_surf = torch.gather(batch["surface"], 1, near[..., None].expand(-1, -1, 3))
+    chi = surface_loss(surf, gt_surf)
+    moved = batch["T_scale"][:, None, None] * surf @ batch["T_R"].transpose(1, 2) + batch["T_t"][:, None]
+    upd = feats + model.point_encoder(moved)
+    upd = upd[:, None].expand(B, V, *upd.shape[1:]).reshape(B * V, *upd.shape[1:])
+    gt = {k: batch[k].flatten(0, 1) for k in ("modal", "amodal", "pointmap")}
+    with rt.autocast(dev, amp):
+        dec = R.Model.decode.__wrapped__(model, images.flatten(0, 1), upd)
     raw = dec["dpt.raw"]
-    l2d3d, cert, unc = dense_losses(raw, dec["pts3d"], gt)
-    L = {"chi": torch.stack(surf_l).mean(), "2d3d": l2d3d, "certain": cert, "uncertain": unc,
+    if raw.dtype != torch.float32:
+        raw = raw.float()
+        pts3d = R.postprocess(raw.permute(0, 3, 1, 2), model.arch.depth_mode, model.arch.conf_mode)["pts3d"]
+    else:
+        pts3d = dec["pts3d"]
+    l2d3d, cert, unc = dense_losses(raw, pts3d, gt)
+    L = {"chi": chi, "2d3d": l2d3d, "certain": cert, "uncertain": unc,
          "modal": mask_loss(raw[..., 6], gt["modal"]), "amodal": mask_loss(raw[..., 7], gt["amodal"])}
     L["total"] = ALPHA * (L["chi"] + L["2d3d"]) + BETA * (L["certain"] + L["uncertain"] + L["modal"] + L["amodal"])
     return L
@@ -299,7 +375,20 @@ def plot(rows, path):
     plt.close(fig)
 
 
-def main():
+def write_outputs(a, model, rows):
+    save_weights(model, os.path.join(a.out, "model.safetensors"))
+    if rows:
+        with open(os.path.join(a.out, "loss.csv"), "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        if not a.no_plot:
+            plot(rows, os.path.join(a.out, "loss.png"))
+    with open(os.path.join(a.out, "train_args.json"), "w") as f:
+        json.dump(vars(a), f, indent=1)
+
+
+def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
     ap.add_argument("--out", required=True)
@@ -319,6 +408,9 @@ def main():
     ap.add_argument("--d", type=int, default=64)
     ap.add_argument("--max-minutes", type=float, default=0,
                     help="stop (and save) after this wall time; the schedule still spans --steps")
+    ap.add_argument("--stop-after", type=int, default=0,
+                    help="stop (and save) after this step; the schedule still spans --steps (for short "
+                    "sessions: continue with --resume)")
     ap.add_argument("--t-rotation-deg", type=float, default=180.0,
                     help="largest rotation of the random NeMO transform T (180: uniform over SO(3))")
     ap.add_argument("--t-scale", type=float, default=0.25, help="T's scale is U(1 - x, 1 + x)")
@@ -328,65 +420,105 @@ def main():
     ap.add_argument("--no-augment", action="store_true", help="diagnosis: no augmentations")
     ap.add_argument("--backbone", help="a backbone state dict from pretrain_backbone.py, loaded and frozen "
                     "(as the paper freezes its pretrained DINOv2)")
-    ap.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    a = ap.parse_args()
+    rt.add_device_options(ap)
+    ap.add_argument("--resume", nargs="?", const="", metavar="CKPT",
+                    help="continue exactly from CKPT (without a value: OUT/checkpoint.pt if it exists); "
+                    "the other options must be those of the run that wrote it")
+    ap.add_argument("--checkpoint-without-optimizer", action="store_true",
+                    help="write OUT/checkpoint.pt without the optimizer state (a third of the size; "
+                    "resuming from it restarts AdamW's moments, so it does not continue exactly)")
+    ap.add_argument("--no-plot", action="store_true", help="no loss.png")
+    a = ap.parse_args(argv)
+    if a.workers < 0:
+        rt.fail("--workers must be >= 0")
+    if a.amp == "bf16" and a.d != a.vit_dim and a.device == "cpu" and torch.__version__ < "2":
+        rt.fail("--amp bf16 on the CPU with torch < 2 needs --d equal to --vit-dim (its CPU autocast "
+                "has no bfloat16 LayerNorm for the backbone_out convolutions' output); CUDA has")
+    return a
+
+
+# Options that must agree between a checkpoint and the run that resumes it (the data of a
+# step and the schedule depend on them); the others (device, workers, logging, time) may differ.
+RESUME_KEYS = ("steps", "batch", "points", "lr", "weight_decay", "warmup", "seed", "patch",
+               "vit_dim", "vit_depth", "d", "t_rotation_deg", "t_scale", "t_translation", "objects",
+               "fixed_anchor", "no_augment", "amp")
+
+
+def main(argv=None):
+    a = parse_args(argv)
+    dev = rt.resolve_device(a.device)
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
     data = Sampler(a.data, (a.t_rotation_deg, a.t_scale, a.t_translation), a.objects, a.fixed_anchor,
                    not a.no_augment)
     model = init_model(small_arch(data.S, a.patch, a.vit_dim, a.vit_depth, a.d), a.seed)
     if a.backbone:
-        freeze_backbone(model, torch.load(a.backbone))
+        freeze_backbone(model, torch.load(a.backbone, map_location="cpu"))
+    model.to(dev)
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=a.lr,
                             weight_decay=a.weight_decay)
-    rows, start = [], 0
+    rows, acc, start = [], {}, 0
     ckpt = os.path.join(a.out, "checkpoint.pt")
-    if a.resume and os.path.exists(ckpt):
-        c = torch.load(ckpt)
+    if a.resume is not None and (a.resume or os.path.exists(ckpt)):
+        src = a.resume or ckpt
+        c = rt.load_checkpoint(src, dev)
+        old = c.get("args", {})
+        differ = [k for k in RESUME_KEYS if k in old and old[k] != getattr(a, k)]
+        if differ:
+            rt.fail(f"--resume {src}: options differ from the run that wrote it: "
+                    + ", ".join(f"--{k.replace('_', '-')} {old[k]} (now {getattr(a, k)})" for k in differ))
         model.load_state_dict(c["model"])
-        opt.load_state_dict(c["opt"])
-        rows, start = c["rows"], c["step"]
+        if "opt" in c:
+            opt.load_state_dict(c["opt"])
+        else:
+            print(f"{src} has no optimizer state: AdamW restarts (not an exact continuation)", flush=True)
+        if "rng" in c:
+            rt.set_rng_states(c["rng"])
+        rows, acc, start = c.get("rows", []), c.get("acc", {}), c["step"]
+        print(f"resumed from {src} at step {start}", flush=True)
     nparam = sum(p.numel() for p in model.parameters())
     print(f"model {nparam / 1e6:.2f} M parameters, S={data.S}, {data.objects} objects; "
-          f"steps {a.steps}, batch {a.batch}, points {a.points}", flush=True)
-    acc, t0 = {}, time.time()
-    for step in range(start, a.steps):
-        rng = np.random.default_rng(np.random.SeedSequence([a.seed, step]))  # per step: resumable
-        batch = [data.sample(rng, a.points) for _ in range(a.batch)]
+          f"steps {a.steps}, batch {a.batch}, points {a.points}; device {dev}, amp {a.amp}, "
+          f"workers {a.workers}", flush=True)
+    t0 = time.time()
+    batches = rt.loader(StepBatches(data, a.seed, a.batch, a.points), start, a.steps, a.workers, dev)
+    step, done = start, start
+    for step, batch in zip(range(start, a.steps), batches):
+        batch = rt.to_device(batch, dev)
         for g in opt.param_groups:
             g["lr"] = lr_at(step, a.steps, a.lr, a.warmup)
         model.train()
-        L = step_losses(model, batch)
+        L = step_losses(model, batch, a.amp)
         opt.zero_grad()
         L["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         for k, v in L.items():
             acc.setdefault(k, []).append(float(v))
-        if (step + 1) % a.log_every == 0 or step + 1 == a.steps:
-            row = {"step": step + 1, "lr": lr_at(step, a.steps, a.lr, a.warmup),
+        done = step + 1
+        if done % a.log_every == 0 or done == a.steps:
+            row = {"step": done, "lr": lr_at(step, a.steps, a.lr, a.warmup),
                    "seconds": time.time() - t0, **{k: float(np.mean(v)) for k, v in acc.items()}}
             rows.append(row)
             acc = {}
             print(" ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()), flush=True)
         out_of_time = a.max_minutes > 0 and time.time() - t0 > 60 * a.max_minutes
-        if out_of_time and (step + 1) % a.log_every:
-            rows.append({"step": step + 1, "lr": lr_at(step, a.steps, a.lr, a.warmup),
+        out_of_time = out_of_time or 0 < a.stop_after <= done
+        if out_of_time and done % a.log_every:
+            rows.append({"step": done, "lr": lr_at(step, a.steps, a.lr, a.warmup),
                          "seconds": time.time() - t0, **{k: float(np.mean(v)) for k, v in acc.items()}})
-        if (step + 1) % a.save_every == 0 or step + 1 == a.steps or out_of_time:
-            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "rows": rows, "step": step + 1}, ckpt)
-            save_weights(model, os.path.join(a.out, "model.safetensors"))
-            with open(os.path.join(a.out, "loss.csv"), "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=list(rows[0]))
-                w.writeheader()
-                w.writerows(rows)
-            plot(rows, os.path.join(a.out, "loss.png"))
-            with open(os.path.join(a.out, "train_args.json"), "w") as f:
-                json.dump(vars(a), f, indent=1)
+            acc = {}
+        if done % a.save_every == 0 or done == a.steps or out_of_time:
+            rt.save_checkpoint(ckpt, model.state_dict(), opt, done, not a.checkpoint_without_optimizer,
+                               rows=rows, acc=acc, args=vars(a), config=model.arch.config())
+            write_outputs(a, model, rows)
         if out_of_time:
-            print(f"stopped at step {step + 1}: --max-minutes {a.max_minutes}")
+            print(f"stopped at step {done} (--max-minutes {a.max_minutes}, --stop-after {a.stop_after})")
             break
-    print(f"done: {a.out}/model.safetensors, loss.png ({time.time() - t0:.0f} s)")
+    dt = time.time() - t0
+    rate = (done - start) / dt if dt > 0 else 0.0
+    print(f"done: {a.out}/model.safetensors, loss.png ({dt:.0f} s, {rate:.2f} steps/s on {dev})")
+    return model
 
 
 if __name__ == "__main__":
