@@ -20,7 +20,8 @@ Detection (when the data has dataset.py --scenes): `nemo detect --intrinsics` on
 full scene of the object; recall = scenes whose target's amodal box is matched by a
 detection with box IoU >= 0.5, precision = matched / all detections; rotation error of the
 matched detections' poses after the same alignment.
-Writes DIR/metrics.json.
+Writes DIR/metrics.json. --device (cpu, cuda, cuda:N, auto) places the reference side of
+that check; the engine itself is the C++ binary.
 """
 import argparse
 import json
@@ -38,6 +39,9 @@ sys.path.insert(0, os.path.join(HERE, "..", "..", "..", "weights"))
 sys.path.insert(0, os.path.join(HERE, ".."))
 import nemo_ref as R  # noqa: E402
 import safetensors_io as st  # noqa: E402
+
+sys.path.insert(0, HERE)
+import runtime as rt  # noqa: E402
 
 TEMPLATES = 5
 
@@ -165,18 +169,20 @@ def detection_metrics(scenes):
             "detection_poses_evaluated": len(rot)}
 
 
-def engine_vs_reference(weights, nemo_path, outputs_path, images):
-    """Max abs difference of the engine's surface points and decoder maps from the reference."""
+def engine_vs_reference(weights, nemo_path, outputs_path, images, device=torch.device("cpu")):
+    """Max abs difference of the engine's surface points and decoder maps from the reference,
+    run on `device` in float32 (no autocast: this is a numerical check of the engine)."""
     W, meta, _ = st.load(weights)
     model = R.Model(R.Arch.from_weights(json.loads(meta["config"]), {k: v.shape for k, v in W.items()})).eval()
     model.load_state_dict(W)
+    model.to(device)
     nemo, _, _ = st.load(nemo_path)
     outs, _, _ = st.load(outputs_path)
-    x = torch.tensor(images / 255.0, dtype=torch.float32)
-    enc = model.encode(x[:TEMPLATES], nemo["sample_points"])
-    dec = model.decode(x, nemo["features_3d_updated"])
-    diff = {"surface_points": float((enc["surface_points"] - nemo["surface_points"]).abs().max())}
-    diff.update({k: float((dec[k] - outs[k]).abs().max()) for k in ("pts3d", "conf", "mask", "mask_full")})
+    x = torch.tensor(images / 255.0, dtype=torch.float32, device=device)
+    enc = model.encode(x[:TEMPLATES], nemo["sample_points"].to(device))
+    dec = model.decode(x, nemo["features_3d_updated"].to(device))
+    diff = {"surface_points": float((enc["surface_points"].cpu() - nemo["surface_points"]).abs().max())}
+    diff.update({k: float((dec[k].cpu() - outs[k]).abs().max()) for k in ("pts3d", "conf", "mask", "mask_full")})
     return diff
 
 
@@ -190,7 +196,10 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--pose-args", default="", help="extra `nemo pose` options, e.g. '--conf-threshold 1.1'")
     ap.add_argument("--min-area", type=int, default=256, help="`nemo detect --min-area` for the scenes")
+    rt.add_device_options(ap, amp=False, workers=False)
     a = ap.parse_args()
+    dev = rt.resolve_device(a.device)  # the reference side (engine_vs_reference); the alignment
+    # fits 4 numbers to 5 poses in float64 and stays on the CPU, the engine runs where it runs
     d = np.load(a.data)
     n_obj, n_views, S = d["rgb"].shape[0], d["rgb"].shape[1], d["rgb"].shape[2]
     common = ["--threads", str(a.threads), "--quiet"]
@@ -209,7 +218,7 @@ def main():
         run([a.nemo_bin, "decode", "--weights", a.weights, "--nemo", nemo, "--out-dir", od, *paths, *common])
         outs = st.load(os.path.join(od, "outputs.safetensors"))[0]
         if o == 0:
-            check = engine_vs_reference(a.weights, nemo, os.path.join(od, "outputs.safetensors"), d["rgb"][o])
+            check = engine_vs_reference(a.weights, nemo, os.path.join(od, "outputs.safetensors"), d["rgb"][o], dev)
             print(f"engine vs reference (object 0), max abs difference: {check}", flush=True)
         poses = []
         for v in range(n_views):
