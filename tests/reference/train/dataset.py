@@ -10,6 +10,7 @@ Everything is deterministic from the seed (numpy Generator per object).
 
   dataset.py OUT.npz --split train|heldout --objects N --views V --empties E --size S --seed K
              [--scenes N --scene-size W]   (held-out: full W x W scenes for detection)
+             [--workers N]                 (render in N processes; the same arrays for any N)
 """
 import argparse
 import math
@@ -84,15 +85,30 @@ def scene(rng, target, W):
     return dict(rgb=rgb, modal=modal, amodal=amodal, K=K, R=R, t=items[0][2], box=box)
 
 
-def make_scenes(objects, count, W, seed):
+def _map(fn, jobs, workers):
+    """[fn(j) for j in jobs], in `workers` processes when workers > 1 (results in order; every
+    job seeds its own generator, so the output does not depend on the worker count)."""
+    if workers <= 1:
+        return [fn(j) for j in jobs]
+    import multiprocessing as mp
+    with mp.get_context("fork").Pool(workers) as pool:
+        return pool.map(fn, jobs, chunksize=1)
+
+
+def _scenes_of(job):
+    o, child, count, W, seed = job
+    obj = rd.random_object(np.random.default_rng(child), rd.HELDOUT_TEXTURES)  # same draw as make_split
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 2, o]))
+    return [scene(rng, obj, W) for _ in range(count)]
+
+
+def make_scenes(objects, count, W, seed, workers=1):
     """`count` detection scenes of each held-out object (the objects of make_split's
     held-out split with the same seed, from a separate stream)."""
     base = np.random.SeedSequence([seed, 1])
     out = {k: [] for k in ("scene_rgb", "scene_K", "scene_R", "scene_t", "scene_box", "scene_visible")}
-    for o, child in enumerate(base.spawn(objects)):
-        obj = rd.random_object(np.random.default_rng(child), rd.HELDOUT_TEXTURES)  # same draw as make_split
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 2, o]))
-        sc = [scene(rng, obj, W) for _ in range(count)]
+    jobs = [(o, child, count, W, seed) for o, child in enumerate(base.spawn(objects))]
+    for sc in _map(_scenes_of, jobs, workers):
         out["scene_rgb"].append(np.stack([to_u8(x["rgb"]) for x in sc]))
         for k in ("K", "R", "t", "box"):
             out["scene_" + k].append(np.stack([x[k] for x in sc]))
@@ -100,29 +116,34 @@ def make_scenes(objects, count, W, seed):
     return {k: np.stack(v) for k, v in out.items()}
 
 
-def make_split(split, objects, views, empties, S, seed):
-    """Arrays of a split (uint8 images, bool masks, float16 pointmaps)."""
+def _split_object(job):
+    """One object of a split and its views (numpy generator from its own SeedSequence)."""
+    child, textures, views, empties, S = job
+    rng = np.random.default_rng(child)
+    obj = rd.random_object(rng, textures)
+    vs = []
+    while len(vs) < views:  # keep views where at least 40 % of the object is visible
+        v = view(rng, obj, S)
+        if v["amodal"].sum() > 0 and v["modal"].sum() >= 0.4 * v["amodal"].sum():
+            vs.append(v)
+    out = {k: np.stack([v[k] for v in vs]) for k in ("modal", "amodal", "K", "R", "t")}
+    out["rgb"] = np.stack([to_u8(v["rgb"]) for v in vs])
+    out["pointmap"] = np.stack([v["pointmap"] for v in vs]).astype(np.float16)
+    out["empty"] = (np.stack([to_u8(view(rng, obj, S, with_target=False)["rgb"]) for _ in range(empties)])
+                    if empties else np.zeros((0, S, S, 3), np.uint8))
+    out["surface"] = obj.sample_surface(SURFACE_SAMPLES, rng).astype(np.float32)
+    out["kind"] = obj.kind
+    return out
+
+
+def make_split(split, objects, views, empties, S, seed, workers=1):
+    """Arrays of a split (uint8 images, bool masks, float16 pointmaps); `workers` processes
+    render the objects (the same arrays for any count)."""
     textures = rd.TRAIN_TEXTURES if split == "train" else rd.HELDOUT_TEXTURES
     # Held-out objects come from another seed stream than any training object.
     base = np.random.SeedSequence([seed, 0 if split == "train" else 1])
-    out = {k: [] for k in ("rgb", "modal", "amodal", "pointmap", "K", "R", "t", "empty", "surface", "kind")}
-    for child in base.spawn(objects):
-        rng = np.random.default_rng(child)
-        obj = rd.random_object(rng, textures)
-        vs = []
-        while len(vs) < views:  # keep views where at least 40 % of the object is visible
-            v = view(rng, obj, S)
-            if v["amodal"].sum() > 0 and v["modal"].sum() >= 0.4 * v["amodal"].sum():
-                vs.append(v)
-        for k in ("modal", "amodal", "K", "R", "t"):
-            out[k].append(np.stack([v[k] for v in vs]))
-        out["rgb"].append(np.stack([to_u8(v["rgb"]) for v in vs]))
-        out["pointmap"].append(np.stack([v["pointmap"] for v in vs]).astype(np.float16))
-        out["empty"].append(np.stack([to_u8(view(rng, obj, S, with_target=False)["rgb"]) for _ in range(empties)])
-                            if empties else np.zeros((0, S, S, 3), np.uint8))
-        out["surface"].append(obj.sample_surface(SURFACE_SAMPLES, rng).astype(np.float32))
-        out["kind"].append(obj.kind)
-    return {k: np.stack(v) for k, v in out.items()}
+    per = _map(_split_object, [(c, textures, views, empties, S) for c in base.spawn(objects)], workers)
+    return {k: np.stack([o[k] for o in per]) for k in per[0]}
 
 
 def to_u8(rgb):
@@ -140,13 +161,14 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenes", type=int, default=0, help="held-out only: detection scenes per object")
     ap.add_argument("--scene-size", type=int, default=160)
+    ap.add_argument("--workers", type=int, default=1, help="render in N processes (same output for any N)")
     a = ap.parse_args()
     if a.scenes and a.split != "heldout":
         ap.error("--scenes is for the held-out split")
     t0 = time.time()
-    d = make_split(a.split, a.objects, a.views, a.empties, a.size, a.seed)
+    d = make_split(a.split, a.objects, a.views, a.empties, a.size, a.seed, a.workers)
     if a.scenes:
-        d.update(make_scenes(a.objects, a.scenes, a.scene_size, a.seed))
+        d.update(make_scenes(a.objects, a.scenes, a.scene_size, a.seed, a.workers))
     np.savez_compressed(a.out, **d, split=a.split, seed=a.seed)
     print(f"wrote {a.out}: {a.objects} objects x {a.views} views + {a.empties} empties, "
           f"S={a.size}, {time.time() - t0:.1f} s")
