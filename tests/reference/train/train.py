@@ -431,9 +431,6 @@ def parse_args(argv=None):
     a = ap.parse_args(argv)
     if a.workers < 0:
         rt.fail("--workers must be >= 0")
-    if a.amp == "bf16" and a.d != a.vit_dim and a.device == "cpu" and torch.__version__ < "2":
-        rt.fail("--amp bf16 on the CPU with torch < 2 needs --d equal to --vit-dim (its CPU autocast "
-                "has no bfloat16 LayerNorm for the backbone_out convolutions' output); CUDA has")
     return a
 
 
@@ -447,6 +444,9 @@ RESUME_KEYS = ("steps", "batch", "points", "lr", "weight_decay", "warmup", "seed
 def main(argv=None):
     a = parse_args(argv)
     dev = rt.resolve_device(a.device)
+    if a.amp == "bf16" and a.d != a.vit_dim and dev.type == "cpu" and torch.__version__ < "2":
+        rt.fail("--amp bf16 on the CPU with torch < 2 needs --d equal to --vit-dim (its CPU autocast "
+                "has no bfloat16 LayerNorm for the backbone_out convolutions' output); CUDA has")
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
     data = Sampler(a.data, (a.t_rotation_deg, a.t_scale, a.t_translation), a.objects, a.fixed_anchor,
