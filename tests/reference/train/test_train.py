@@ -7,7 +7,9 @@ against the reference's inference path, and the pose alignment on a known correc
 """
 import math
 import os
+import subprocess
 import sys
+import tempfile
 import unittest
 
 import numpy as np
@@ -19,6 +21,7 @@ import dataset as ds  # noqa: E402
 import evaluate as ev  # noqa: E402
 import pretrain_backbone as pb  # noqa: E402
 import render as rd  # noqa: E402
+import runtime as rt  # noqa: E402
 import train as tr  # noqa: E402
 
 R_ = tr.R
@@ -321,6 +324,170 @@ class AlignTest(unittest.TestCase):
             P = corr(E)
             self.assertLess(ev.rot_angle(P[:3, :3], G[:3, :3]), 0.1)
             self.assertLess(np.linalg.norm(P[:3, 3] - G[:3, 3]), 1e-3)
+
+
+class DeviceTest(unittest.TestCase):
+    """--device, --amp and the batched encoder, on the CPU (and on CUDA where there is one)."""
+
+    def setUp(self):
+        self.arch = tr.small_arch(S=32, patch=8, vit_dim=64, vit_depth=1, d=64)
+        path = os.path.join(tempfile.gettempdir(), "test_train_device.npz")
+        np.savez_compressed(path, **ds.make_split("train", 2, 10, 1, 32, seed=6))
+        self.data = tr.Sampler(path)
+        os.remove(path)
+
+    def test_resolve_device(self):
+        self.assertEqual(rt.resolve_device("cpu"), torch.device("cpu"))
+        self.assertEqual(rt.resolve_device("auto").type, "cuda" if torch.cuda.is_available() else "cpu")
+        import contextlib
+        import io
+        for bad in ("cuda:x", "tpu", "cuda:99"):
+            err = io.StringIO()
+            with self.assertRaises(SystemExit) as e, contextlib.redirect_stderr(err):
+                rt.resolve_device(bad)
+            self.assertEqual(e.exception.code, 2)
+            self.assertEqual(len(err.getvalue().strip().splitlines()), 1)
+
+    @unittest.skipIf(torch.cuda.is_available(), "CUDA is available here")
+    def test_cuda_unavailable_one_line_exit_2(self):
+        """Each script asked for CUDA where there is none: exit code 2 and one line, before
+        touching its (here nonexistent) input files."""
+        cmds = [["train.py", "--data", "none.npz", "--out", "none", "--device", "cuda"],
+                ["pretrain_backbone.py", "--data", "none.npz", "--out", "none.pt", "--device", "cuda:0"],
+                ["evaluate.py", "--weights", "w", "--data", "d", "--nemo-bin", "b", "--out", "o", "--device", "cuda"],
+                ["train.py", "--data", "none.npz", "--out", "none", "--device", "gpu"]]
+        procs = [subprocess.Popen([sys.executable, os.path.join(HERE, c[0]), *c[1:]], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True) for c in cmds]
+        for c, p in zip(cmds, procs):
+            out, err = p.communicate(timeout=120)
+            self.assertEqual(p.returncode, 2, (c, err))
+            self.assertEqual(len(err.strip().splitlines()), 1, err)
+            self.assertNotIn("Traceback", err)
+            self.assertIn(f"--device {c[-1]}", err)
+            if c[-1] != "gpu":
+                self.assertIn("CUDA is not available", err)
+
+    def test_batched_encoder(self):
+        """encode_train_batch on two objects = encode_train on each."""
+        model = tr.init_model(self.arch, 1)
+        b = tr.collate([self.data.sample(np.random.default_rng(k), 24) for k in range(2)])
+        surf, feats = tr.encode_train_batch(model, b["images"][:, :tr.TEMPLATES], b["points"])
+        for k in range(2):
+            s1, f1 = tr.encode_train(model, b["images"][k, :tr.TEMPLATES], b["points"][k])
+            torch.testing.assert_close(surf[k], s1, rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(feats[k], f1, rtol=1e-5, atol=1e-5)
+
+    def _step(self, device, amp):
+        model = tr.init_model(self.arch, 2).to(device)
+        batch = rt.to_device(tr.collate([self.data.sample(np.random.default_rng(0), 24)]), device)
+        L = tr.step_losses(model, batch, amp)
+        L["total"].backward()
+        return {k: float(v) for k, v in L.items()}, model
+
+    def test_amp_bf16_cpu(self):
+        """bf16 autocast runs a step on the CPU; its losses are near float32's; the encoder's
+        surface points (UDF gradient) stay float32 under autocast."""
+        cpu = torch.device("cpu")
+        f32, _ = self._step(cpu, "off")
+        b16, model = self._step(cpu, "bf16")
+        for k in f32:
+            self.assertTrue(math.isfinite(b16[k]), k)
+            self.assertAlmostEqual(b16[k], f32[k], delta=0.05 * abs(f32[k]) + 0.02, msg=k)
+        self.assertGreater(float(model.nemo.nudf.skip_mlp.input_layer.weight.grad.abs().sum()), 0)
+        b = tr.collate([self.data.sample(np.random.default_rng(0), 8)])
+        with rt.autocast(cpu, "bf16"):
+            surf, feats = tr.encode_train_batch(model, b["images"][:, :tr.TEMPLATES], b["points"], "bf16")
+        self.assertEqual((surf.dtype, feats.dtype), (torch.float32, torch.float32))
+
+    @unittest.skipUnless(torch.cuda.is_available(), "no CUDA here")
+    def test_cuda_step_matches_cpu(self):
+        cpu, _ = self._step(torch.device("cpu"), "off")
+        gpu, _ = self._step(torch.device("cuda"), "off")
+        b16, _ = self._step(torch.device("cuda"), "bf16")
+        for k in cpu:
+            self.assertAlmostEqual(gpu[k], cpu[k], delta=1e-3 * abs(cpu[k]) + 1e-4, msg=k)
+            self.assertTrue(math.isfinite(b16[k]), k)
+
+    def test_reference_side_of_evaluate(self):
+        """evaluate.engine_vs_reference on --device cpu, against files written from the
+        reference itself: every difference is 0."""
+        model = tr.init_model(self.arch, 3).eval()
+        d = tempfile.mkdtemp()
+        w, n, o = (os.path.join(d, x) for x in ("m.safetensors", "o.nemo", "out.safetensors"))
+        tr.save_weights(model, w, dtype="F32")
+        W = tr.st.load(w)[0]
+        model.load_state_dict(W)
+        imgs = (self.data.d["rgb"][0, :7]).astype(np.float64)
+        x = torch.tensor(imgs / 255.0, dtype=torch.float32)
+        enc = model.encode(x[:5], torch.rand(32, 3) * 2 - 1)
+        tr.st.save(n, {k: enc[k].contiguous() for k in ("sample_points", "surface_points", "features_3d_updated")})
+        dec = model.decode(x, enc["features_3d_updated"])
+        tr.st.save(o, {k: dec[k].contiguous() for k in ("pts3d", "conf", "mask", "mask_full")})
+        diff = ev.engine_vs_reference(w, n, o, self.data.d["rgb"][0, :7], torch.device("cpu"))
+        for f in (w, n, o):
+            os.remove(f)
+        os.rmdir(d)
+        self.assertEqual(max(diff.values()), 0.0, diff)
+
+
+class ResumeTest(unittest.TestCase):
+    """Checkpoints: k + m steps in one run and k steps, checkpoint, --resume, m steps give
+    bit-identical weights on the CPU, with and without data workers."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.dir = tempfile.mkdtemp(prefix="test_train_resume")
+        cls.data = os.path.join(cls.dir, "split.npz")
+        np.savez_compressed(cls.data, **ds.make_split("train", 2, 10, 1, 32, seed=8))
+
+    @classmethod
+    def tearDownClass(cls):
+        import shutil
+        shutil.rmtree(cls.dir, ignore_errors=True)
+
+    def _train(self, out, *extra):
+        args = ["--data", self.data, "--out", os.path.join(self.dir, out), "--steps", "3", "--warmup", "2",
+                "--batch", "1", "--points", "16", "--vit-depth", "1", "--threads", "1", "--log-every", "1",
+                "--save-every", "100", "--no-plot", "--device", "cpu", *extra]
+        tr.main(args)
+        return torch.load(os.path.join(self.dir, out, "checkpoint.pt"))
+
+    def test_train_resume_exact(self):
+        ref = self._train("once")
+        for workers in ("0", "2"):
+            out = "split" + workers
+            half = self._train(out, "--stop-after", "2", "--workers", workers)
+            self.assertEqual(half["step"], 2)
+            full = self._train(out, "--resume", "--workers", workers)
+            self.assertEqual(full["step"], 3)
+            for k, v in ref["model"].items():
+                self.assertTrue(torch.equal(v, full["model"][k]), (workers, k))
+            self.assertEqual([r["total"] for r in ref["rows"]], [r["total"] for r in full["rows"]])
+        # a resume with a different schedule is refused; a shipping copy has no optimizer
+        with self.assertRaises(SystemExit):
+            tr.main(["--data", self.data, "--out", os.path.join(self.dir, "once"), "--steps", "4", "--resume",
+                     "--vit-depth", "1", "--points", "16", "--batch", "1", "--warmup", "2", "--no-plot"])
+        src, dst = os.path.join(self.dir, "once", "checkpoint.pt"), os.path.join(self.dir, "ship.pt")
+        rt.strip_optimizer(src, dst)
+        self.assertNotIn("opt", torch.load(dst))
+        self.assertLess(os.path.getsize(dst), 0.5 * os.path.getsize(src))
+
+    def test_pretrain_resume_exact(self):
+        d = ds.make_split("train", 2, 4, 0, 32, seed=9)
+        path = os.path.join(self.dir, "pairs.npz")
+        np.savez_compressed(path, **d)
+        common = ["--data", path, "--steps", "3", "--pairs", "2", "--vit-depth", "1", "--log-every", "1",
+                  "--warmup", "2", "--device", "cpu"]
+        ref = os.path.join(self.dir, "bb_once.pt")
+        pb.main(common + ["--out", ref])
+        for workers in ("0", "2"):
+            out = os.path.join(self.dir, f"bb_split{workers}.pt")
+            pb.main(common + ["--out", out, "--stop-after", "2", "--workers", workers])
+            pb.main(common + ["--out", out, "--resume", "--workers", workers])
+            a, b = torch.load(ref), torch.load(out)
+            self.assertEqual(set(a), set(b))
+            for k in a:
+                self.assertTrue(torch.equal(a[k], b[k]), (workers, k))
 
 
 if __name__ == "__main__":
