@@ -1,7 +1,9 @@
 #!/usr/bin/python3
 """Tests of the training pipeline: renderer geometry, data determinism and splits, the
 initial NeMO frame, the losses against direct formulas, the training encoder/decoder
-against the reference's inference path, and the pose alignment on a known correction.
+against the reference's inference path, the pose alignment on a known correction, and
+(issue 21) the --device/--amp options on the CPU, the batched encoder, and exact resume
+from checkpoints with and without data workers.
 
   /usr/bin/python3 tests/reference/train/test_train.py
 """
@@ -329,11 +331,12 @@ class AlignTest(unittest.TestCase):
 class DeviceTest(unittest.TestCase):
     """--device, --amp and the batched encoder, on the CPU (and on CUDA where there is one)."""
 
-    def setUp(self):
-        self.arch = tr.small_arch(S=32, patch=8, vit_dim=64, vit_depth=1, d=64)
+    @classmethod
+    def setUpClass(cls):
+        cls.arch = tr.small_arch(S=32, patch=8, vit_dim=64, vit_depth=1, d=64)
         path = os.path.join(tempfile.gettempdir(), "test_train_device.npz")
         np.savez_compressed(path, **ds.make_split("train", 2, 10, 1, 32, seed=6))
-        self.data = tr.Sampler(path)
+        cls.data = tr.Sampler(path)
         os.remove(path)
 
     def test_resolve_device(self):
@@ -432,7 +435,8 @@ class DeviceTest(unittest.TestCase):
 
 class ResumeTest(unittest.TestCase):
     """Checkpoints: k + m steps in one run and k steps, checkpoint, --resume, m steps give
-    bit-identical weights on the CPU, with and without data workers."""
+    bit-identical weights on the CPU, with and without data workers (k = m = 1: short; one
+    resumed step already carries model, AdamW moments and step count, schedule and data)."""
 
     @classmethod
     def setUpClass(cls):
@@ -446,8 +450,8 @@ class ResumeTest(unittest.TestCase):
         shutil.rmtree(cls.dir, ignore_errors=True)
 
     def _train(self, out, *extra):
-        args = ["--data", self.data, "--out", os.path.join(self.dir, out), "--steps", "3", "--warmup", "2",
-                "--batch", "1", "--points", "16", "--vit-depth", "1", "--threads", "1", "--log-every", "1",
+        args = ["--data", self.data, "--out", os.path.join(self.dir, out), "--steps", "2", "--warmup", "2",
+                "--batch", "1", "--points", "8", "--vit-depth", "1", "--threads", "1", "--log-every", "1",
                 "--save-every", "100", "--no-plot", "--device", "cpu", *extra]
         tr.main(args)
         return torch.load(os.path.join(self.dir, out, "checkpoint.pt"))
@@ -456,17 +460,18 @@ class ResumeTest(unittest.TestCase):
         ref = self._train("once")
         for workers in ("0", "2"):
             out = "split" + workers
-            half = self._train(out, "--stop-after", "2", "--workers", workers)
-            self.assertEqual(half["step"], 2)
+            half = self._train(out, "--stop-after", "1", "--workers", workers)
+            self.assertEqual(half["step"], 1)
+            self.assertFalse(all(torch.equal(v, half["model"][k]) for k, v in ref["model"].items()))
             full = self._train(out, "--resume", "--workers", workers)
-            self.assertEqual(full["step"], 3)
+            self.assertEqual(full["step"], 2)
             for k, v in ref["model"].items():
                 self.assertTrue(torch.equal(v, full["model"][k]), (workers, k))
             self.assertEqual([r["total"] for r in ref["rows"]], [r["total"] for r in full["rows"]])
         # a resume with a different schedule is refused; a shipping copy has no optimizer
         with self.assertRaises(SystemExit):
-            tr.main(["--data", self.data, "--out", os.path.join(self.dir, "once"), "--steps", "4", "--resume",
-                     "--vit-depth", "1", "--points", "16", "--batch", "1", "--warmup", "2", "--no-plot"])
+            tr.main(["--data", self.data, "--out", os.path.join(self.dir, "once"), "--steps", "3", "--resume",
+                     "--vit-depth", "1", "--points", "8", "--batch", "1", "--warmup", "2", "--no-plot"])
         src, dst = os.path.join(self.dir, "once", "checkpoint.pt"), os.path.join(self.dir, "ship.pt")
         rt.strip_optimizer(src, dst)
         self.assertNotIn("opt", torch.load(dst))

@@ -229,11 +229,12 @@ def encode_train_batch(model, templates, q, amp="off"):
     With amp='bf16' only the backbone runs under autocast. The cross-view encoder, the
     lifting, the UDF, its gradient with respect to q and that gradient's backward (the
     double backward of L_chi) stay float32: the surface point is q - UDF(q) * grad/|grad|,
-    so it inherits the rounding of the UDF's gradient, and in bfloat16 (8 significant bits)
-    the direction of a small gradient, and its derivative with respect to the weights, would
-    be rounded by about 1 %, of the same order as the L_chi reached here (~0.05-0.1);
-    the positional encoding's sin(32 q) would also lose its finest frequency. They use the
-    math attention kernel, since the fused CUDA kernels have no second derivative."""
+    so L_chi is driven by the direction of a gradient and by its derivative with respect
+    to the weights; in bfloat16 (8 significant bits, about 0.4 % per operation) both would
+    be rounded through every lifting and UDF layer, forward and twice backward, and the
+    positional encoding's sin(32 q) would lose its finest band. (A judgement, not a
+    measurement; this part is small next to the backbone and the decoder.) It also uses
+    the math attention kernel, since the fused CUDA kernels have no second derivative."""
     B, t = templates.shape[:2]
     dev = templates.device
     with rt.autocast(dev, amp):
