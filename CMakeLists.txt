@@ -114,6 +114,8 @@ if(NEMO_BUILD_BENCH)
   if(NEMO_BENCH_SOURCES)
     add_executable(nemo_microbench ${NEMO_BENCH_SOURCES})
     target_link_libraries(nemo_microbench PRIVATE nemo benchmark::benchmark)
+    target_compile_definitions(nemo_microbench PRIVATE
+      NEMO_BUNDLED_WEIGHTS="${CMAKE_CURRENT_SOURCE_DIR}/weights/default/model.safetensors")
   endif()
 endif()
 

@@ -279,11 +279,27 @@ void BM_ModelLift(benchmark::State& state) {
     });
 }
 
+// Model::load of a whole weights file, warm page cache (the first, untimed load reads it):
+// NEMO_BENCH_WEIGHTS, and the bundled model (no variable needed).
+void load_model(benchmark::State& state, const char* path) {
+    if (!path) return state.SkipWithError("set NEMO_BENCH_WEIGHTS");
+    Model::load(path);
+    for (auto _ : state) {
+        Model m = Model::load(path);
+        benchmark::DoNotOptimize(&m);
+    }
+    state.counters["MB"] = double(weights::SafeTensorsFile::open(path).data_area().size()) * 1e-6;
+}
+void BM_ModelLoad(benchmark::State& state) { load_model(state, env("NEMO_BENCH_WEIGHTS")); }
+void BM_ModelLoadBundled(benchmark::State& state) { load_model(state, NEMO_BUNDLED_WEIGHTS); }
+
 // Process CPU time (all threads) as the CPU time: bench/compare's load-robust ratio.
 void model_args(benchmark::internal::Benchmark* b) {
     b->Unit(benchmark::kMillisecond)->UseRealTime()->MeasureProcessCPUTime()->Iterations(1);
 }
 
+BENCHMARK(BM_ModelLoad)->Unit(benchmark::kMillisecond)->UseRealTime()->MeasureProcessCPUTime()->Iterations(3);
+BENCHMARK(BM_ModelLoadBundled)->Unit(benchmark::kMillisecond)->UseRealTime()->MeasureProcessCPUTime()->Iterations(10);
 BENCHMARK(BM_ModelDecode)->Arg(1)->Arg(16)->Apply(model_args);
 BENCHMARK(BM_ModelEncode)->Arg(4)->Arg(8)->Apply(model_args);
 BENCHMARK(BM_ModelBackbone)->Apply(model_args);

@@ -10,6 +10,7 @@
 #include "core/error.hpp"
 #include "geometry/align.hpp"
 #include "geometry/reconstruct.hpp"
+#include "weights/config.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo::cli {
@@ -24,33 +25,50 @@ std::string file_fingerprint(const std::string& path) {
 }  // namespace
 
 int cmd_info(int argc, char** argv) {
-    const std::vector<OptionSpec> specs = {{"tensors", "", "list every tensor"}};
+    const std::vector<OptionSpec> specs = {
+        {"tensors", "", "list every tensor"},
+        {"fingerprint", "", "also a weights file's fingerprint (reads the whole file)"}};
     Args a("info", specs, argc, argv, 2);
-    if (show_help(a, "usage: nemo info [--tensors] FILE\n\nWhat a weights, NeMO or decoder-output "
-                     "file holds (all are safetensors files).", specs))
+    if (show_help(a, "usage: nemo info [--tensors] [--fingerprint] FILE\n\nWhat a weights, NeMO "
+                     "or decoder-output file holds (all are safetensors files). For weights it "
+                     "reads the header and config only, so it does not check the tensors' values "
+                     "(encode and decode do).", specs))
         return 0;
     NEMO_CHECK(a.positionals().size() == 1, "give exactly one FILE (see nemo info --help)");
     const std::string path = a.positionals()[0];
     const SafeTensorsFile f = SafeTensorsFile::open(path);
     const std::string format = f.metadata("format").value_or("(none)");
+    const bool weights = format == "nemo-model";
     std::printf("file:        %s\nformat:      %s\nfingerprint: %s\ntensors:     %zu\n",
-                path.c_str(), format.c_str(), f.fingerprint().c_str(), f.names().size());
-    if (format == "nemo-model") {
-        const Model m = Model::load(path);
-        const auto& c = m.config();
+                path.c_str(), format.c_str(),
+                weights && !a.flag("fingerprint") ? "(not computed: --fingerprint)"
+                                                  : f.fingerprint().c_str(),
+                f.names().size());
+    if (weights) {
+        const auto config = f.metadata("config");
+        NEMO_CHECK(config.has_value(), path, ": metadata has no \"config\"");
+        const auto c = weights::ModelConfig::from_json(*config, path);
         double params = 0;
         for (const auto& n : f.names()) {
             double k = 1;
             for (int64_t d : f.info(n).shape) k *= double(d);
             params += k;
         }
-        std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %lld px, grid %lld\n"
+        // Widths from shapes, as Model::load reads them.
+        const auto dim = [&](const char* name, size_t axis) -> long long {
+            if (!f.contains(name)) return 0;
+            const auto& s = f.info(name).shape;
+            return axis < s.size() ? (long long)s[axis] : 0;
+        };
+        const long long patch = dim("backbone.patch_embed.proj.weight", 2);
+        std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %d px, grid %lld\n"
                     "width d:     %lld\nencoder:     %d cross-view layers, lifting %d decoder + "
                     "%d cross + %d self, posenc %d\ndecoder:     %d decoder layers + %d cross/%d "
                     "self, head %s (%d channels), %s\n",
-                    params / 1e6, c.backbone_name.c_str(), c.backbone_type.c_str(),
-                    (long long)m.image_size(), (long long)m.token_grid(), (long long)m.width(),
-                    c.encoder_layers, c.lifting_decoder_layers, c.lifting_cross_attention_layers,
+                    params / 1e6, c.backbone_name.c_str(), c.backbone_type.c_str(), c.img_size,
+                    patch > 0 ? c.img_size / patch : 0,
+                    dim("point_encoder.skip_mlp.output_layer.weight", 0), c.encoder_layers,
+                    c.lifting_decoder_layers, c.lifting_cross_attention_layers,
                     c.lifting_self_attention_layers, c.pos_enc_length, c.decoder_layers,
                     c.cross_attention_layers, c.self_attention_layers, c.head_type.c_str(),
                     c.dpt_output_channel, c.norm_first ? "pre-norm" : "post-norm");

@@ -1,5 +1,9 @@
 #include "core/tensor.hpp"
 
+#include <sys/mman.h>
+
+#include <algorithm>
+#include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <new>
@@ -9,16 +13,43 @@
 namespace nemo {
 namespace {
 
-std::shared_ptr<float[]> allocate(int64_t n) {
-    // Round the byte count up to the alignment, as aligned_alloc requires; never 0.
+// Blocks this large start on a 2 MiB boundary and ask for transparent huge pages: a
+// model's weights and activations are touched once each, and a page fault per 4 KiB
+// otherwise costs more than writing them.
+constexpr size_t kHugePage = size_t(2) << 20;
+
+}  // namespace
+
+std::shared_ptr<float[]> allocate_floats(int64_t n) {
+    // Round the byte count up to the alignment; never 0.
     size_t bytes = std::max<size_t>(size_t(n) * sizeof(float), 1);
     bytes = (bytes + Tensor::kAlignment - 1) / Tensor::kAlignment * Tensor::kAlignment;
-    void* p = std::aligned_alloc(Tensor::kAlignment, bytes);
-    if (!p) fail("out of memory allocating a tensor of ", n, " floats (", bytes >> 20, " MiB)");
+    const size_t align = bytes >= kHugePage ? kHugePage : size_t(Tensor::kAlignment);
+    void* p = nullptr;
+    if (::posix_memalign(&p, align, bytes) != 0)
+        fail("out of memory allocating ", n, " floats (", bytes >> 20, " MiB)");
+#ifdef MADV_HUGEPAGE
+    if (align == kHugePage) ::madvise(p, bytes, MADV_HUGEPAGE);  // a hint: failure is harmless
+#endif
     return std::shared_ptr<float[]>(static_cast<float*>(p), [](float* q) { std::free(q); });
 }
 
-}  // namespace
+int64_t first_non_finite(std::span<const float> v) {
+    constexpr size_t kBlock = 1024;
+    for (size_t b = 0; b < v.size(); b += kBlock) {
+        const size_t e = std::min(v.size(), b + kBlock);
+        uint32_t all_ones_exponent = 0;
+        for (size_t i = b; i < e; ++i) {
+            uint32_t bits;
+            std::memcpy(&bits, &v[i], 4);
+            all_ones_exponent |= uint32_t((bits & 0x7f800000u) == 0x7f800000u);
+        }
+        if (all_ones_exponent)
+            for (size_t i = b; i < e; ++i)
+                if (!std::isfinite(v[i])) return int64_t(i);
+    }
+    return -1;
+}
 
 void Tensor::set_shape(std::span<const int64_t> shape) {
     NEMO_CHECK(shape.size() <= size_t(kMaxDims), "tensor shape ", nemo::shape_str(shape),
@@ -38,14 +69,24 @@ void Tensor::set_shape(std::span<const int64_t> shape) {
 
 Tensor::Tensor(std::span<const int64_t> shape) {
     set_shape(shape);
-    storage_ = allocate(numel_);
+    storage_ = allocate_floats(numel_);
     std::memset(storage_.get(), 0, size_t(numel_) * sizeof(float));
 }
 
 Tensor Tensor::empty(std::span<const int64_t> shape) {
     Tensor t;
     t.set_shape(shape);
-    t.storage_ = allocate(t.numel_);
+    t.storage_ = allocate_floats(t.numel_);
+    return t;
+}
+
+Tensor Tensor::alias(std::shared_ptr<const void> owner, const float* data,
+                     std::span<const int64_t> shape) {
+    Tensor t;
+    t.set_shape(shape);
+    // The aliasing constructor: shares ownership of `owner`, points at `data`.
+    t.storage_ = std::shared_ptr<float[]>(std::const_pointer_cast<void>(std::move(owner)),
+                                          const_cast<float*>(data));
     return t;
 }
 

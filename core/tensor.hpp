@@ -13,6 +13,14 @@
 
 namespace nemo {
 
+// 64-byte aligned storage for n floats, uninitialised (huge pages for large blocks);
+// what every Tensor and packed weight lives in. Throws nemo::Error when out of memory.
+std::shared_ptr<float[]> allocate_floats(int64_t n);
+
+// Index of the first NaN or Inf in v, or -1. Runs at memory speed (a blockwise exponent
+// test that vectorizes), since it passes over every weight of a model at load.
+int64_t first_non_finite(std::span<const float> v);
+
 class Tensor {
 public:
     static constexpr int kMaxDims = 5;
@@ -34,6 +42,10 @@ public:
     static Tensor empty(const std::vector<int64_t>& shape) {
         return empty(std::span<const int64_t>(shape.data(), shape.size()));
     }
+    // A tensor over memory it does not own (a weights file's mapping), which `owner` keeps
+    // alive as long as the tensor or a view of it lives. No copy is made.
+    static Tensor alias(std::shared_ptr<const void> owner, const float* data,
+                        std::span<const int64_t> shape);
     // A tensor holding a copy of `values` (size must match the shape).
     static Tensor from(std::initializer_list<int64_t> shape, std::span<const float> values);
     static Tensor from(const std::vector<int64_t>& shape, std::span<const float> values);

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "core/error.hpp"
+#include "core/tensor.hpp"
 #include "kernels/microkernels.hpp"
 
 namespace nemo::kernels {
@@ -58,9 +59,12 @@ void detail::pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n
                 std::fill(d + p * kPanel + w, d + (p + 1) * kPanel, 0.0f);
             }
         } else {
-            for (int64_t c = 0; c < kPanel; ++c)
-                for (int64_t p = 0; p < k; ++p)
-                    d[p * kPanel + c] = c < w ? alpha * b[p * sp + (j0 + c) * sj] : 0.0f;
+            // A row of the panel at a time: its kPanel source lines stay in L1 across
+            // consecutive p, where a column at a time would stride over k rows of the panel.
+            for (int64_t p = 0; p < k; ++p) {
+                for (int64_t c = 0; c < w; ++c) d[p * kPanel + c] = alpha * b[p * sp + (j0 + c) * sj];
+                std::fill(d + p * kPanel + w, d + (p + 1) * kPanel, 0.0f);
+            }
         }
     }
 }
@@ -134,7 +138,7 @@ struct PackedAccess {
         PackedWeights p;
         p.n_ = n;
         p.k_ = k;
-        p.data_ = std::shared_ptr<float[]>(new float[size_t(div_up(n, kPanel) * kPanel * k)]);
+        p.data_ = nemo::allocate_floats(div_up(n, kPanel) * kPanel * k);
         return p;
     }
     static float* data(PackedWeights& p) { return p.data_.get(); }

@@ -27,14 +27,14 @@ constexpr int kWinogradTile = 4;
 
 PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, int64_t cin,
                      int k, bool bias) {
-    const Tensor w = l.take(name + ".weight", {cout, cin, k, k});
+    const Tensor w = l.take_view(name + ".weight", {cout, cin, k, k});
     const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
     return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k);
 }
 
 kernels::Winograd3x3 take_winograd(weights::Loader& l, const std::string& name, int64_t cout,
                                    int64_t cin, bool bias) {
-    const Tensor w = l.take(name + ".weight", {cout, cin, 3, 3});
+    const Tensor w = l.take_view(name + ".weight", {cout, cin, 3, 3});
     const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
     return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1),
                                       kWinogradTile);
@@ -220,7 +220,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
     std::array<Tensor, 4> rn_w;
     for (int k = 0; k < 4; ++k) {
         rn_w[size_t(k)] =
-            l.take(p + "scratch.layer" + std::to_string(k + 1) + "_rn.weight", {f, d, 3, 3});
+            l.take_view(p + "scratch.layer" + std::to_string(k + 1) + "_rn.weight", {f, d, 3, 3});
         if (k >= 2)  // layer1_rn / layer2_rn are folded into fused_up_ below
             h.layer_rn_[size_t(k - 2)] =
                 kernels::Winograd3x3::pack(rn_w[size_t(k)].data(), nullptr, f, d, kWinogradTile);
@@ -228,7 +228,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
     for (int k = 0; k < 2; ++k) {
         const int s = strides[k];
         const std::string name = p + "act_" + std::to_string(k + 1) + "_prescale.1";
-        const Tensor w = l.take(name + ".weight", {d, d, s, s});
+        const Tensor w = l.take_view(name + ".weight", {d, d, s, s});
         const Tensor b = l.take(name + ".bias", {d});
         h.prescale_[size_t(k)].up =
             kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s);
@@ -248,11 +248,11 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         fu.out_conv = take_conv(l, rn + "out_conv", f, f, 1, true);
     }
     {
-        const Tensor w0 = l.take(p + "head.0.weight", {-1, f, 3, 3});
+        const Tensor w0 = l.take_view(p + "head.0.weight", {-1, f, 3, 3});
         const Tensor b0 = l.take(p + "head.0.bias", {w0.size(0)});
-        const Tensor w2 = l.take(p + "head.2.weight", {-1, w0.size(0), 3, 3});
+        const Tensor w2 = l.take_view(p + "head.2.weight", {-1, w0.size(0), 3, 3});
         const Tensor b2 = l.take(p + "head.2.bias", {w2.size(0)});
-        const Tensor wo = l.take(p + "scratch.refinenet1.out_conv.weight", {f, f, 1, 1});
+        const Tensor wo = l.take_view(p + "scratch.refinenet1.out_conv.weight", {f, f, 1, 1});
         const Tensor bo = l.take(p + "scratch.refinenet1.out_conv.bias", {f});
         h.head0_ = kernels::UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f,
                                                   wo.data(), bo.data(), f);
@@ -263,7 +263,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
     const int64_t c = h.head4_.cout();
     h.channels_ = c;
 
-    const Tensor pw = l.take(p + "patch_linear.weight", {-1, c * 256});
+    const Tensor pw = l.take_view(p + "patch_linear.weight", {-1, c * 256});
     const int64_t rows = pw.size(0);
     const int64_t ps = config.patch_size;
     NEMO_CHECK(ps > 0 && rows == c * ps * ps, p, "patch_linear.weight has ", rows,
@@ -436,7 +436,7 @@ LinearHead LinearHead::load(weights::Loader& l, const std::string& prefix,
     LinearHead h;
     h.patch_ = config.patch_size;
     NEMO_CHECK(h.patch_ > 0, "model config: patch_size ", h.patch_);
-    const Tensor w = l.take(prefix + "proj.weight", {-1, -1});
+    const Tensor w = l.take_view(prefix + "proj.weight", {-1, -1});
     const int64_t rows = w.size(0), pp = h.patch_ * h.patch_;
     NEMO_CHECK(rows % pp == 0 && rows / pp >= 3, prefix, "proj.weight has ", rows,
                " rows, expected (3 or 4) * P * P with P = ", h.patch_);

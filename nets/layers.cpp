@@ -36,7 +36,7 @@ Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp) {
 
 Linear Linear::load(weights::Loader& loader, const std::string& prefix, int64_t out, int64_t in,
                     bool vjp) {
-    const Tensor w = loader.take(prefix + ".weight", {out, in});
+    const Tensor w = loader.take_view(prefix + ".weight", {out, in});
     const Tensor b = loader.take(prefix + ".bias", {w.size(0)});
     return from(w, b, vjp);
 }

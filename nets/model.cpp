@@ -14,7 +14,7 @@
 namespace nemo {
 
 struct Model::Impl {
-    weights::SafeTensorsFile file;
+    std::string path;  // the weights file, which is not kept mapped once loaded
     weights::ModelConfig config;
     std::string fingerprint;
     nets::Backbone backbone;
@@ -36,10 +36,9 @@ const std::string kDense = "dense_xyz_mapping.";
 
 // NaN/Inf in an input would run silently into every map and the pose: refuse it by name.
 void check_finite(const Tensor& t, const std::string& what) {
-    const std::span<const float> v = t.values();
-    const auto bad = std::find_if(v.begin(), v.end(), [](float x) { return !std::isfinite(x); });
-    NEMO_CHECK(bad == v.end(), what, " holds a non-finite value (", *bad, " at flat index ",
-               bad - v.begin(), " of ", t.shape_str(), ")");
+    const int64_t bad = first_non_finite(t.values());
+    NEMO_CHECK(bad < 0, what, " holds a non-finite value (", bad < 0 ? 0.f : t.data()[bad],
+               " at flat index ", bad, " of ", t.shape_str(), ")");
 }
 
 void check_images_finite(std::span<const Tensor> images, const char* what) {
@@ -58,7 +57,7 @@ Model Model::load(const std::string& weights_path) {
     const auto config_json = file.metadata("config");
     NEMO_CHECK(config_json.has_value(), weights_path, ": metadata has no \"config\"");
 
-    auto impl = std::make_shared<Impl>(Impl{file, weights::ModelConfig::from_json(*config_json,
+    auto impl = std::make_shared<Impl>(Impl{weights_path, weights::ModelConfig::from_json(*config_json,
                                                                                   weights_path),
                                             file.fingerprint(), {}, {}, {}, {}, {}, 0});
     const weights::ModelConfig& cfg = impl->config;
@@ -67,8 +66,11 @@ Model Model::load(const std::string& weights_path) {
     NEMO_CHECK(cfg.head_type == "dpt" || cfg.head_type == "linear", weights_path,
                ": head_type \"", cfg.head_type, "\" is unsupported (dpt or linear)");
 
-    // Build every module, collecting what goes wrong, so one error lists it all.
-    weights::Loader loader(impl->file);
+    // Build every module, collecting what goes wrong, so one error lists it all. The weights
+    // are read once, straight from the mapping into their packed form; the mapping goes
+    // when `file` and the last view of it do, at the end of this function.
+    file.prefetch();
+    weights::Loader loader(file);
     std::vector<std::string> problems;
     auto build = [&](const char* what, auto&& fn) {
         try {
@@ -120,7 +122,7 @@ Model Model::load(const std::string& weights_path) {
     return m;
 }
 
-const std::string& Model::path() const { return impl_->file.path(); }
+const std::string& Model::path() const { return impl_->path; }
 const weights::ModelConfig& Model::config() const { return impl_->config; }
 const std::string& Model::fingerprint() const { return impl_->fingerprint; }
 int64_t Model::image_size() const { return impl_->config.img_size; }

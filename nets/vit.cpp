@@ -17,7 +17,7 @@ constexpr int64_t kHeadDim = 64;          // every DINOv2 hub model: heads = D /
 // A Linear whose output is multiplied by LayerScale gamma: rows of W and b scaled once.
 Linear load_scaled_linear(weights::Loader& loader, const std::string& prefix,
                           const std::string& gamma_name, int64_t out, int64_t in) {
-    Tensor w = loader.take(prefix + ".weight", {out, in}).clone();
+    Tensor w = loader.take_view(prefix + ".weight", {out, in}).clone();
     Tensor b = loader.take(prefix + ".bias", {out}).clone();
     const Tensor g = loader.take(gamma_name, {out});
     for (int64_t o = 0; o < out; ++o) {
@@ -33,7 +33,7 @@ kernels::PackedConv load_conv_bn(weights::Loader& loader, int conv_index, int64_
                                  int64_t& cout) {
     const std::string c = "backbone_out.out_conv." + std::to_string(conv_index);
     const std::string n = "backbone_out.out_conv." + std::to_string(conv_index + 1);
-    Tensor w = loader.take(c + ".weight", {cout, cin, 3, 3}).clone();
+    Tensor w = loader.take_view(c + ".weight", {cout, cin, 3, 3}).clone();
     cout = w.size(0);
     Tensor b = loader.take(c + ".bias", {cout}).clone();
     const Tensor gamma = loader.take(n + ".weight", {cout});
@@ -69,7 +69,7 @@ Backbone Backbone::load(weights::Loader& loader, int64_t out_dim, int64_t image_
                " is not a multiple of the head size ", kHeadDim);
     bb.heads_ = int(D / kHeadDim);
 
-    const Tensor pw = loader.take("backbone.patch_embed.proj.weight", {D, 3, -1, -1});
+    const Tensor pw = loader.take_view("backbone.patch_embed.proj.weight", {D, 3, -1, -1});
     bb.patch_ = pw.size(2);
     NEMO_CHECK(pw.size(3) == bb.patch_, file.path(),
                ": tensor backbone.patch_embed.proj.weight: non-square patch ", pw.shape_str());

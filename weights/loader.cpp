@@ -25,6 +25,14 @@ Tensor placeholder(std::vector<int64_t> shape) {
 }  // namespace
 
 Tensor Loader::take(const std::string& name, std::vector<int64_t> shape) {
+    return take(name, std::move(shape), false);
+}
+
+Tensor Loader::take_view(const std::string& name, std::vector<int64_t> shape) {
+    return take(name, std::move(shape), true);
+}
+
+Tensor Loader::take(const std::string& name, std::vector<int64_t> shape, bool view) {
     if (!file_.contains(name)) {
         problems_.push_back("missing tensor " + name + " (expected shape " + shape_str(shape) +
                             ")");
@@ -38,14 +46,12 @@ Tensor Loader::take(const std::string& name, std::vector<int64_t> shape) {
         return placeholder(std::move(shape));
     }
     try {
-        Tensor t = file_.load(name);
+        Tensor t = view ? file_.view(name, info.shape) : file_.load(name);
         // A NaN/Inf weight would run silently into every map and pose: refuse it by name.
-        const std::span<const float> v = t.values();
-        const auto bad = std::find_if(v.begin(), v.end(), [](float x) { return !std::isfinite(x); });
-        if (bad != v.end()) {
+        if (const int64_t bad = first_non_finite(t.values()); bad >= 0) {
             problems_.push_back("tensor " + name + " holds a non-finite value (" +
-                                std::to_string(*bad) + " at flat index " +
-                                std::to_string(bad - v.begin()) + ")");
+                                std::to_string(t.data()[bad]) + " at flat index " +
+                                std::to_string(bad) + ")");
             return placeholder(std::move(shape));
         }
         return t;

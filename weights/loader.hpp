@@ -18,6 +18,9 @@ public:
     // The tensor `name`, checked against `shape` (-1 matches any size). On a problem,
     // records it and returns a zero tensor of the expected shape (sizes -1 -> 1).
     Tensor take(const std::string& name, std::vector<int64_t> shape);
+    // As take(), without a copy where the file allows (SafeTensorsFile::view): for weights
+    // that are packed and dropped during loading; never keep the result in a module.
+    Tensor take_view(const std::string& name, std::vector<int64_t> shape);
     // The tensor if present (shape checked), else an undefined Tensor. Absence is no error.
     Tensor take_optional(const std::string& name, std::vector<int64_t> shape);
     // True if any tensor name starts with `prefix`.
@@ -31,6 +34,8 @@ public:
     const SafeTensorsFile& file() const { return file_; }
 
 private:
+    Tensor take(const std::string& name, std::vector<int64_t> shape, bool view);
+
     const SafeTensorsFile& file_;
     std::vector<std::string> problems_;
     std::set<std::string> used_;

@@ -322,7 +322,8 @@ SafeTensorsFile SafeTensorsFile::open(const std::string& path) {
     }
     impl->size = uint64_t(st.st_size);
     if (impl->size >= 8) {  // smaller files fail in parse(); mmap cannot map 0 bytes
-        void* m = ::mmap(nullptr, size_t(impl->size), PROT_READ, MAP_PRIVATE, fd, 0);
+        // Writable but private: a tensor aliasing the mapping (view()) can never write the file.
+        void* m = ::mmap(nullptr, size_t(impl->size), PROT_READ | PROT_WRITE, MAP_PRIVATE, fd, 0);
         const int err = errno;
         ::close(fd);
         NEMO_CHECK(m != MAP_FAILED, "safetensors file ", path, ": mmap failed (",
@@ -396,13 +397,36 @@ Tensor SafeTensorsFile::load(const std::string& name) const {
     return out;
 }
 
-Tensor SafeTensorsFile::load(const std::string& name, std::span<const int64_t> shape) const {
-    const TensorInfo& t = info(name);
+namespace {
+
+void check_shape(const TensorInfo& t, std::span<const int64_t> shape, const std::string& path) {
     bool ok = t.shape.size() == shape.size();
     for (size_t i = 0; ok && i < shape.size(); ++i) ok = shape[i] == -1 || shape[i] == t.shape[i];
-    NEMO_CHECK(ok, "safetensors file ", impl_->path, ": tensor ", name, " has shape ",
+    NEMO_CHECK(ok, "safetensors file ", path, ": tensor ", printable(t.name), " has shape ",
                shape_str(t.shape), ", expected ", shape_str(shape));
+}
+
+}  // namespace
+
+Tensor SafeTensorsFile::load(const std::string& name, std::span<const int64_t> shape) const {
+    check_shape(info(name), shape, impl_->path);
     return load(name);
+}
+
+Tensor SafeTensorsFile::view(const std::string& name, std::span<const int64_t> shape) const {
+    const TensorInfo& t = info(name);
+    check_shape(t, shape, impl_->path);
+    const uint8_t* src = impl_->data() + t.begin;
+    if (t.dtype != DType::F32 || reinterpret_cast<uintptr_t>(src) % alignof(float) != 0 ||
+        t.end == t.begin || t.shape.size() > size_t(Tensor::kMaxDims))
+        return load(name);
+    return Tensor::alias(impl_, reinterpret_cast<const float*>(src), t.shape);
+}
+
+void SafeTensorsFile::prefetch() const {
+#ifdef MADV_POPULATE_READ
+    if (impl_->map) ::madvise(impl_->map, impl_->map_len, MADV_POPULATE_READ);
+#endif
 }
 
 const std::map<std::string, std::string>& SafeTensorsFile::metadata() const {

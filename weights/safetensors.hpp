@@ -46,6 +46,15 @@ public:
     Tensor load(const std::string& name, std::initializer_list<int64_t> shape) const {
         return load(name, std::span<const int64_t>(shape.begin(), shape.size()));
     }
+    // As load(name, shape), but an F32 tensor stored 4-byte aligned comes without a copy:
+    // it aliases the file's mapping and keeps it mapped while it lives (the mapping is
+    // private, so a write to it never reaches the file). For weights that are packed at
+    // load and then dropped, so the file is read once and not held after loading.
+    Tensor view(const std::string& name, std::span<const int64_t> shape) const;
+    // Maps every page of the file now, in one system call rather than a page fault per
+    // page: for a reader about to read all of it (a model load). A hint; a no-op where the
+    // kernel lacks it.
+    void prefetch() const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
