@@ -10,7 +10,9 @@
 #include "cli/common.hpp"
 #include "cli/pictures.hpp"
 #include "core/error.hpp"
+#include "core/image.hpp"
 #include "geometry/detect.hpp"
+#include "geometry/icp.hpp"
 #include "geometry/reconstruct.hpp"
 #include "weights/safetensors.hpp"
 
@@ -60,6 +62,43 @@ geometry::DecodeFn decoder_for(const Model& m, const NemoObject& obj, bool force
     };
 }
 
+// --depth and its companions: the depth image in metres, the ICP source and model.
+struct DepthInput {
+    Tensor depth;
+    geometry::IcpSource source = geometry::IcpSource::nemo;
+    geometry::IcpParams params;
+};
+
+std::optional<DepthInput> depth_input(const Args& a, bool have_nemo) {
+    if (!a.get("depth")) {
+        NEMO_CHECK(!a.get("depth-scale") && !a.get("icp-source") && !a.flag("icp-rigid"),
+                   "--depth-scale, --icp-source and --icp-rigid need --depth");
+        return std::nullopt;
+    }
+    DepthInput d;
+    const std::string src = a.get("icp-source").value_or(have_nemo ? "nemo" : "pointmap");
+    NEMO_CHECK(src == "nemo" || src == "pointmap", "--icp-source must be nemo or pointmap, got '", src, "'");
+    NEMO_CHECK(src == "pointmap" || have_nemo,
+               "--icp-source nemo needs the NeMO's points: with --outputs use --icp-source pointmap");
+    d.source = src == "nemo" ? geometry::IcpSource::nemo : geometry::IcpSource::pointmap;
+    d.params.estimate_scale = !a.flag("icp-rigid");
+    d.depth = load_depth_png(*a.get("depth"), a.get_double("depth-scale", 0.001));
+    return d;
+}
+
+nlohmann::json icp_json(const geometry::IcpResult& r, const geometry::Pose4& before) {
+    nlohmann::json j = {{"ok", r.ok},
+                        {"T_before", matrix_json(before)},
+                        {"scale", r.scale},
+                        {"inlier_rmse", r.inlier_rmse},
+                        {"inliers", r.inliers},
+                        {"correspondences", r.correspondences},
+                        {"depth_points", r.target_points},
+                        {"iterations", r.iterations}};
+    if (!r.ok) j["reason"] = r.reason;
+    return j;
+}
+
 std::string pose_summary(const std::vector<geometry::PoseResult>& poses) {
     int ok = 0;
     for (const auto& p : poses) ok += p.ok;
@@ -81,6 +120,11 @@ int cmd_pose(int argc, char** argv) {
             {"json", "OUT", "where the poses go (JSON)"},
             {"picture", "PNG", "also draw the pose(s) over the image"},
             {"force", "", "use a NeMO encoded with other weights"},
+            {"depth", "PNG", "16-bit depth image registered to the colour image: refine by ICP"},
+            {"depth-scale", "S", "metres per depth unit (default 0.001)"},
+            {"icp-source", "nemo|pointmap", "ICP source: the NeMO's surface points (default with "
+                                            "--nemo) or the confident pointmap pixels"},
+            {"icp-rigid", "", "rigid ICP instead of a similarity (when --nemo-scale is metric)"},
         },
         pose_options()));
     Args a("pose", specs, argc, argv, 2);
@@ -90,15 +134,23 @@ int cmd_pose(int argc, char** argv) {
                      "--json OUT.json\n\n6DoF object-to-camera pose(s) by PnP (SQPnP + RANSAC) on the "
                      "confident pixels of the decoded pointmap. The JSON holds \"poses\": one entry "
                      "per crop with \"ok\", \"T\" (4x4 row-major), \"inlier_ratio\", "
-                     "\"valid_points\" and \"reason\" when not ok.", specs))
+                     "\"valid_points\" and \"reason\" when not ok. With --depth each pose is "
+                     "refined by robust point-to-plane ICP (\"T\" is then the refined pose, "
+                     "\"icp\" holds the PnP pose, scale, inlier RMSE, iterations).", specs))
         return 0;
     const Reporter r = start(a);
     const std::string json_path = a.require("json");
     const geometry::Intrinsics K = parse_intrinsics(a);
     check_writable_parent(json_path);
     if (auto pic = a.get("picture")) check_writable_parent(*pic);
+    const std::optional<DepthInput> depth = depth_input(a, !a.get("outputs"));
     nlohmann::json j;
     std::vector<geometry::PoseResult> poses;
+    std::vector<geometry::DecodedMaps> maps;  // per pose, for ICP
+    std::vector<geometry::Box> boxes;
+    geometry::PoseParams params;
+    Tensor image, nemo_points;
+    std::optional<NemoObject> obj;
     if (auto outputs = a.get("outputs")) {
         NEMO_CHECK(!a.get("image") && !a.get("nemo"),
                    "--outputs works on saved maps: give no --image or --nemo with it");
@@ -108,36 +160,44 @@ int cmd_pose(int argc, char** argv) {
                    ": not a decoder-output file (format is '",
                    f.metadata("format").value_or("none"), "')");
         const Tensor pts = f.load("pts3d", {-1, -1, -1, 3});
-        const Tensor conf = f.load("conf", {pts.size(0), pts.size(1), pts.size(2)});
+        const int64_t rows = pts.size(0), S = pts.size(1);
+        const Tensor conf = f.load("conf", {rows, S, pts.size(2)});
         const int row = a.get_int("row", 0);
-        NEMO_CHECK(row >= 0 && row < pts.size(0), "--row ", row, " out of range: ", *outputs,
-                   " has ", pts.size(0), " rows");
+        NEMO_CHECK(row >= 0 && row < rows, "--row ", row, " out of range: ", *outputs, " has ",
+                   rows, " rows");
         auto num = [&](const char* key) {
             return parse_double(f.metadata(key).value_or("nan"), *outputs + " metadata " + key);
         };
-        const auto params = pose_params(a, f.metadata("conf_mode").value_or(""),
-                                        f.metadata("conf_min") ? num("conf_min") : 0,
-                                        f.metadata("conf_max") ? num("conf_max") : 0);
+        params = pose_params(a, f.metadata("conf_mode").value_or(""),
+                             f.metadata("conf_min") ? num("conf_min") : 0,
+                             f.metadata("conf_max") ? num("conf_max") : 0);
+        // Only ICP needs the modal mask (older output files may lack nothing else).
+        maps.push_back({pts[row], conf[row], depth ? f.load("mask", {rows, S, S})[row] : Tensor(), Tensor()});
+        boxes.push_back(box);
         poses.push_back(geometry::estimate_pose(pts[row], conf[row], box, K, params));
-        j["boxes"] = {{box.x0, box.y0, box.x1, box.y1}};
     } else {
         const std::string image_path = a.require("image");
         std::optional<geometry::Box> box;
         if (a.get("box")) box = parse_box(a, "box");
-        const Tensor image = load_images({image_path})[0];
-        const NemoObject obj = load_nemo(a.require("nemo"));
+        image = load_images({image_path})[0];
+        if (depth)
+            NEMO_CHECK(depth->depth.size(0) == image.size(0) && depth->depth.size(1) == image.size(1),
+                       "--depth ", *a.get("depth"), " is ", depth->depth.size(1), " x ", depth->depth.size(0),
+                       " pixels, the image ", image.size(1), " x ", image.size(0),
+                       ": the depth must be registered to the colour image");
+        obj = load_nemo(a.require("nemo"));
+        nemo_points = obj->surface_points;
         const Model m = load_model(a, r);
         const auto& cm = m.config().dpt_conf_mode;
-        const auto params = pose_params(a, cm.name, cm.vmin, cm.vmax);
-        const geometry::DecodeFn decode = decoder_for(m, obj, a.flag("force"));
-        std::vector<geometry::Box> boxes;
+        params = pose_params(a, cm.name, cm.vmin, cm.vmax);
+        const geometry::DecodeFn decode = decoder_for(m, *obj, a.flag("force"));
         if (box) {
             boxes.push_back(*box);
             const auto& b = *box;
             const Tensor crop = geometry::crop_square(image, int(std::floor(b.x0)),
                                                       int(std::floor(b.y0)), int(std::lround(b.width())));
-            const geometry::DecodedMaps maps = decode({crop})[0];
-            poses.push_back(geometry::estimate_pose(maps.pts3d, maps.conf, b, K, params));
+            maps.push_back(decode({crop})[0]);
+            poses.push_back(geometry::estimate_pose(maps[0].pts3d, maps[0].conf, b, K, params));
         } else {
             r.progress("no --box: detecting instances first");
             const auto det = geometry::detect(image, decode, {}, [&](int done, int total) {
@@ -146,30 +206,45 @@ int cmd_pose(int argc, char** argv) {
             std::vector<geometry::Instance> inst = det.instances;
             for (const auto& i : inst)
                 boxes.push_back(geometry::square_box_around(i.box, int(image.size(1)), int(image.size(0))));
-            poses = geometry::instance_poses(image, inst, decode, K, params);
+            poses = geometry::instance_poses(image, inst, decode, K, params, 8, &maps);
         }
-        nlohmann::json jb = nlohmann::json::array();
-        for (const auto& b : boxes) jb.push_back({b.x0, b.y0, b.x1, b.y1});
-        j["boxes"] = jb;
         j["model_fingerprint"] = m.fingerprint();
-        if (auto pic = a.get("picture")) {
-            RgbImage img = to_rgb8(image);
-            std::array<double, 3> lo, hi;
-            nemo_bounds(obj, params.nemo_scale, lo, hi);
-            const double axis = 0.5 * std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
-            for (const auto& p : poses)
-                if (p.ok) draw_pose(img, p.T, K, axis, lo, hi);
-            draw_boxes(img, boxes, {});
-            save_png(*pic, img);
-        }
     }
     nlohmann::json jp = nlohmann::json::array();
-    for (const auto& p : poses) jp.push_back(pose_json(p));
+    int refined = 0;
+    for (size_t i = 0; i < poses.size(); ++i) {
+        nlohmann::json e = pose_json(poses[i]);
+        if (depth) {
+            const geometry::IcpResult icp = geometry::refine_crop_pose(
+                poses[i], maps[i], boxes[i], K, depth->depth, depth->source, nemo_points, params, depth->params);
+            e["icp"] = icp_json(icp, poses[i].T);
+            if (icp.ok) {
+                poses[i].T = icp.T;
+                e["T"] = matrix_json(icp.T);
+                ++refined;
+            }
+        }
+        jp.push_back(e);
+    }
+    nlohmann::json jb = nlohmann::json::array();
+    for (const auto& b : boxes) jb.push_back({b.x0, b.y0, b.x1, b.y1});
+    j["boxes"] = jb;
+    if (auto pic = a.get("picture"); pic && obj) {
+        RgbImage img = to_rgb8(image);
+        std::array<double, 3> lo, hi;
+        nemo_bounds(*obj, params.nemo_scale, lo, hi);
+        const double axis = 0.5 * std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
+        for (const auto& p : poses)
+            if (p.ok) draw_pose(img, p.T, K, axis, lo, hi);
+        draw_boxes(img, boxes, {});
+        save_png(*pic, img);
+    }
     j["poses"] = jp;
     j["intrinsics"] = {K.fx, K.fy, K.cx, K.cy};
     j["timings"] = {{"total_s", r.total.seconds()}};
     write_json(json_path, j);
-    r.summary("pose", pose_summary(poses) + " -> " + json_path);
+    r.summary("pose", pose_summary(poses) + (depth ? ", " + std::to_string(refined) + " refined by ICP" : "") +
+                          " -> " + json_path);
     return 0;
 }
 

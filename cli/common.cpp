@@ -117,16 +117,20 @@ geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i) {
     return {maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]};
 }
 
+nlohmann::json matrix_json(const geometry::Pose4& T) {
+    nlohmann::json j = nlohmann::json::array();
+    for (int r = 0; r < 4; ++r) {
+        nlohmann::json row = nlohmann::json::array();
+        for (int c = 0; c < 4; ++c) row.push_back(T[r * 4 + c]);
+        j.push_back(row);
+    }
+    return j;
+}
+
 nlohmann::json pose_json(const geometry::PoseResult& p) {
     nlohmann::json j;
     j["ok"] = p.ok;
-    nlohmann::json T = nlohmann::json::array();
-    for (int r = 0; r < 4; ++r) {
-        nlohmann::json row = nlohmann::json::array();
-        for (int c = 0; c < 4; ++c) row.push_back(p.T[r * 4 + c]);
-        T.push_back(row);
-    }
-    j["T"] = T;
+    j["T"] = matrix_json(p.T);
     j["inlier_ratio"] = p.inlier_ratio;
     j["valid_points"] = p.valid_points;
     j["inliers"] = p.inliers;

@@ -50,6 +50,8 @@ geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side);
 // Row i of batched decoder maps as the per-crop maps geometry works on.
 geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i);
 
+// A 4x4 row-major pose as nested lists.
+nlohmann::json matrix_json(const geometry::Pose4& T);
 // Pose result as the interfaces' JSON entry ("ok", "T", "inlier_ratio", ...).
 nlohmann::json pose_json(const geometry::PoseResult& p);
 void write_json(const std::string& path, const nlohmann::json& j);

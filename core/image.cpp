@@ -6,6 +6,7 @@
 
 #include <cerrno>
 #include <climits>
+#include <cmath>
 #include <cstring>
 #include <fstream>
 
@@ -100,9 +101,10 @@ std::vector<uint8_t> png_without_empty_idat(std::span<const uint8_t> b) {
     return out;
 }
 
-}  // namespace
-
-RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source) {
+// The checks every decode runs before stb allocates: the size limits and the workarounds
+// above. Returns the bytes to decode (maybe a cleaned copy in `storage`) and the size.
+std::span<const uint8_t> checked_header(std::span<const uint8_t> bytes, const std::string& source,
+                                        std::vector<uint8_t>& storage, int& w, int& h, int& c) {
     NEMO_CHECK(!bytes.empty(), "image ", source, ": file is empty");
     NEMO_CHECK(bytes.size() <= size_t(INT_MAX), "image ", source, ": file too large (",
                bytes.size(), " bytes)");
@@ -111,17 +113,38 @@ RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source)
         const std::string why = jpeg_table_problem(bytes);
         NEMO_CHECK(why.empty(), "image ", source, ": corrupt JPEG (", why, ")");
     }
-    const std::vector<uint8_t> cleaned = png_without_empty_idat(bytes);
-    if (!cleaned.empty()) bytes = cleaned;
-    const int len = int(bytes.size());
-    int w = 0, h = 0, c = 0;
+    storage = png_without_empty_idat(bytes);
+    if (!storage.empty()) bytes = storage;
     // The header first: refuse absurd sizes before the decoder allocates for them.
-    if (!stbi_info_from_memory(bytes.data(), len, &w, &h, &c))
+    if (!stbi_info_from_memory(bytes.data(), int(bytes.size()), &w, &h, &c))
         fail("image ", source, ": not a readable image (", stbi_failure_reason(), ")");
     NEMO_CHECK(w > 0 && h > 0, "image ", source, ": zero size (", w, " x ", h, ")");
     NEMO_CHECK(w <= kMaxImageSide && h <= kMaxImageSide && int64_t(w) * h <= kMaxImagePixels,
                "image ", source, ": ", w, " x ", h, " pixels exceeds the limit (", kMaxImageSide,
                " per side, ", kMaxImagePixels, " pixels)");
+    return bytes;
+}
+
+std::vector<uint8_t> read_file_bytes(const std::string& path) {
+    struct stat st {};
+    NEMO_CHECK(::stat(path.c_str(), &st) == 0, "image ", path, ": cannot open (",
+               std::strerror(errno), ")");
+    NEMO_CHECK(S_ISREG(st.st_mode), "image ", path, ": not a regular file");
+    std::ifstream in(path, std::ios::binary);
+    NEMO_CHECK(in, "image ", path, ": cannot open (", std::strerror(errno), ")");
+    std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)),
+                               std::istreambuf_iterator<char>());
+    NEMO_CHECK(!in.bad(), "image ", path, ": read error");
+    return bytes;
+}
+
+}  // namespace
+
+RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source) {
+    std::vector<uint8_t> storage;
+    int w = 0, h = 0, c = 0;
+    bytes = checked_header(bytes, source, storage, w, h, c);
+    const int len = int(bytes.size());
     stbi_uc* px = stbi_load_from_memory(bytes.data(), len, &w, &h, &c, 3);
     if (!px) fail("image ", source, ": cannot decode (", stbi_failure_reason(), ")");
     RgbImage img;
@@ -132,17 +155,25 @@ RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source)
     return img;
 }
 
-RgbImage load_image(const std::string& path) {
-    struct stat st {};
-    NEMO_CHECK(::stat(path.c_str(), &st) == 0, "image ", path, ": cannot open (",
-               std::strerror(errno), ")");
-    NEMO_CHECK(S_ISREG(st.st_mode), "image ", path, ": not a regular file");
-    std::ifstream in(path, std::ios::binary);
-    NEMO_CHECK(in, "image ", path, ": cannot open (", std::strerror(errno), ")");
-    std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(in)),
-                               std::istreambuf_iterator<char>());
-    NEMO_CHECK(!in.bad(), "image ", path, ": read error");
-    return decode_image(bytes, path);
+RgbImage load_image(const std::string& path) { return decode_image(read_file_bytes(path), path); }
+
+Tensor load_depth_png(const std::string& path, double scale) {
+    NEMO_CHECK(std::isfinite(scale) && scale > 0, "depth image ", path, ": scale must be positive, is ",
+               scale);
+    const std::vector<uint8_t> raw = read_file_bytes(path);
+    std::vector<uint8_t> storage;
+    int w = 0, h = 0, c = 0;
+    const std::span<const uint8_t> bytes = checked_header(raw, path, storage, w, h, c);
+    // stb would widen 8-bit values to 16 bits (x 257), which is no depth unit.
+    const bool is16 = stbi_is_16_bit_from_memory(bytes.data(), int(bytes.size()));
+    NEMO_CHECK(is16 && c == 1, "depth image ", path, ": expected a 16-bit single-channel PNG, it has ",
+               c, " channel(s) of ", is16 ? 16 : 8, " bits");
+    stbi_us* px = stbi_load_16_from_memory(bytes.data(), int(bytes.size()), &w, &h, &c, 1);
+    if (!px) fail("depth image ", path, ": cannot decode (", stbi_failure_reason(), ")");
+    Tensor t = Tensor::empty({h, w});
+    for (int64_t i = 0; i < int64_t(w) * h; ++i) t.data()[i] = float(double(px[i]) * scale);
+    stbi_image_free(px);
+    return t;
 }
 
 Tensor image_to_tensor(const RgbImage& image) {

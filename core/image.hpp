@@ -27,6 +27,10 @@ RgbImage load_image(const std::string& path);
 // As load_image, from encoded bytes in memory; `source` names them in errors.
 RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source);
 
+// A 16-bit single-channel PNG (as depth cameras and BOP write depth) as [H, W] floats
+// raw * scale, e.g. metres with scale = metres per unit. Throws naming the file.
+Tensor load_depth_png(const std::string& path, double scale);
+
 // [H, W, 3] float tensor with values v / 255 in [0, 1].
 Tensor image_to_tensor(const RgbImage& image);
 

@@ -216,7 +216,8 @@ Box square_box_around(const Box& box, int width, int height) {
 
 std::vector<PoseResult> instance_poses(const Tensor& image, const std::vector<Instance>& instances,
                                        const DecodeFn& decode, const Intrinsics& K,
-                                       const PoseParams& params, int batch_size) {
+                                       const PoseParams& params, int batch_size,
+                                       std::vector<DecodedMaps>* maps_out) {
     check_image(image, "instance_poses");
     NEMO_CHECK(batch_size >= 1, "instance_poses: batch_size ", batch_size, " must be >= 1");
     NEMO_CHECK(decode, "instance_poses: no decoder given");
@@ -235,6 +236,7 @@ std::vector<PoseResult> instance_poses(const Tensor& image, const std::vector<In
                    " results for ", crops.size(), " crops");
         for (size_t i = b0; i < b1; ++i)
             out.push_back(estimate_pose(maps[i - b0].pts3d, maps[i - b0].conf, boxes[i], K, params));
+        if (maps_out) maps_out->insert(maps_out->end(), maps.begin(), maps.end());
     }
     return out;
 }

@@ -79,9 +79,11 @@ Tensor crop_square(const Tensor& image, int x0, int y0, int side);
 Box square_box_around(const Box& box, int width, int height);
 
 // Pose per instance: crop square_box_around(instance box), decode (batches of batch_size
-// crops), estimate_pose on each. Results are in the order of `instances`.
+// crops), estimate_pose on each. Results are in the order of `instances`; `maps`, when
+// given, receives each crop's decoded maps (for a depth refinement).
 std::vector<PoseResult> instance_poses(const Tensor& image, const std::vector<Instance>& instances,
                                        const DecodeFn& decode, const Intrinsics& K,
-                                       const PoseParams& params, int batch_size = 8);
+                                       const PoseParams& params, int batch_size = 8,
+                                       std::vector<DecodedMaps>* maps = nullptr);
 
 }  // namespace nemo::geometry

@@ -20,6 +20,11 @@ foreach(src ${NEMO_TEST_SOURCES})
     NEMO_TESTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
     NEMO_BUILD_DIR="${CMAKE_BINARY_DIR}")
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST)
+  # These also run the built nemo command (test_util.hpp run_nemo).
+  if(TARGET nemo_cli AND name MATCHES "^test_(icp|mesh|bop)$")
+    target_compile_definitions(${name} PRIVATE NEMO_CLI="$<TARGET_FILE:nemo_cli>")
+    add_dependencies(${name} nemo_cli)
+  endif()
 endforeach()
 
 # Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
