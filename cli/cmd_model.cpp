@@ -3,12 +3,14 @@
 #include <cstdio>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <optional>
 
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/pictures.hpp"
 #include "core/error.hpp"
 #include "geometry/align.hpp"
+#include "geometry/mesh.hpp"
 #include "geometry/reconstruct.hpp"
 #include "weights/safetensors.hpp"
 
@@ -84,37 +86,68 @@ int cmd_encode(int argc, char** argv) {
         {"num-points", "N", "sample N points uniformly in [-1,1]^3"},
         {"seed", "S", "random seed for --num-points (default 0)"},
         {"points", "P", "safetensors file with sample_points [n,3] instead"},
+        {"mesh", "M.ply", "sample the points on a CAD model's surface (PLY or OBJ; --num-points, "
+                          "default 1500), in the anchor's NeMO frame"},
+        {"anchor-pose", "R11,..,R33,T1,T2,T3", "with --mesh: the anchor template's mesh-to-camera "
+                                               "pose (R row-major, t in mesh units)"},
         {"out", "OBJ", "the NeMO file to write"},
         {"ply", "PLY", "also write the NeMO's surface points as a PLY point cloud"},
     });
     Args a("encode", specs, argc, argv, 2);
-    if (show_help(a, "usage: nemo encode [--weights W] (--num-points N [--seed S] | --points P) "
-                     "--out OBJ IMAGE...\n\nBuilds a NeMO from template images; the first image "
-                     "is the anchor (it fixes the NeMO frame).", specs))
+    if (show_help(a, "usage: nemo encode [--weights W] (--num-points N [--seed S] | --points P | "
+                     "--mesh M.ply --anchor-pose R,T [--num-points N]) --out OBJ IMAGE...\n\nBuilds "
+                     "a NeMO from template images; the first image is the anchor (it fixes the NeMO "
+                     "frame). With --mesh the NeMO keeps \"mesh_to_nemo\" (p_nemo = s R p_mesh + t).",
+                     specs))
         return 0;
     const Reporter r = start(a);
     const std::string out = a.require("out");
-    NEMO_CHECK(a.get("num-points").has_value() != a.get("points").has_value(),
-               "give exactly one of --num-points and --points");
+    const bool mesh = a.get("mesh").has_value();
+    NEMO_CHECK(mesh == a.get("anchor-pose").has_value(), "--mesh and --anchor-pose go together");
+    NEMO_CHECK(mesh ? !a.get("points") : a.get("num-points").has_value() != a.get("points").has_value(),
+               mesh ? "give --mesh or --points, not both" : "give exactly one of --num-points and --points");
     NEMO_CHECK(!a.positionals().empty(), "no template images given (see nemo encode --help)");
     check_writable_parent(out);
     if (auto ply = a.get("ply")) check_writable_parent(*ply);
     // Everything the user typed is checked before the (slow) model load.
     Tensor points;
     int n = 0, seed = 0;
+    std::optional<geometry::MeshToNemo> frame;
     if (auto p = a.get("points")) {
         points = SafeTensorsFile::open(*p).load("sample_points", {-1, 3});
     } else {
-        n = a.get_int("num-points", 0);
+        n = a.get_int("num-points", mesh ? 1500 : 0);
         NEMO_CHECK(n >= 1, "--num-points must be >= 1, got ", n);
         seed = a.get_int("seed", 0);
         NEMO_CHECK(seed >= 0, "--seed must be >= 0, got ", seed);
     }
+    if (mesh) {
+        const auto v = a.get_list("anchor-pose", 12);
+        std::array<double, 9> R;
+        std::copy(v.begin(), v.begin() + 9, R.begin());
+        nets::check_rotation(R, "--anchor-pose: R");
+        const geometry::Mesh M = geometry::read_mesh(*a.get("mesh"));
+        frame = geometry::anchor_nemo_frame(M, R, {v[9], v[10], v[11]});
+        points = Tensor::empty({n, 3});
+        const auto samples = geometry::sample_surface(M, n, uint64_t(seed));
+        for (int i = 0; i < n; ++i)
+            for (int k = 0; k < 3; ++k) {
+                double q = frame->t[k];
+                for (int c = 0; c < 3; ++c) q += frame->scale * R[k * 3 + c] * samples[i][c];
+                points.data()[i * 3 + k] = float(q);
+            }
+    }
     const std::vector<Tensor> images = load_images(a.positionals());
     const Model m = load_model(a, r);
     r.progress("encoding " + std::to_string(images.size()) + " template(s)");
-    const NemoObject obj = points.defined() ? m.encode(images, points)
-                                            : m.encode(images, n, uint64_t(seed));
+    NemoObject obj = points.defined() ? m.encode(images, points) : m.encode(images, n, uint64_t(seed));
+    if (frame) {
+        Similarity s;
+        s.scale = float(frame->scale);
+        for (int i = 0; i < 9; ++i) s.rotation[i] = float(frame->R[i]);
+        for (int i = 0; i < 3; ++i) s.translation[i] = float(frame->t[i]);
+        obj.mesh_to_nemo = s;
+    }
     obj.save(out);
     if (auto ply = a.get("ply")) {
         geometry::PointCloud cloud;
@@ -237,18 +270,9 @@ int cmd_transform(int argc, char** argv) {
     if (a.get("rotation")) {
         const auto v = a.get_list("rotation", 9);
         for (int i = 0; i < 9; ++i) T.rotation[i] = float(v[i]);
-        // R^T R must be the identity and det R = 1, else features would be moved wrongly.
-        double err = 0;
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j) {
-                double s = 0;
-                for (int k = 0; k < 3; ++k) s += v[k * 3 + i] * v[k * 3 + j];
-                err = std::max(err, std::abs(s - (i == j)));
-            }
-        const double det = v[0] * (v[4] * v[8] - v[5] * v[7]) - v[1] * (v[3] * v[8] - v[5] * v[6]) +
-                           v[2] * (v[3] * v[7] - v[4] * v[6]);
-        NEMO_CHECK(err < 1e-4 && det > 0, "--rotation is not a rotation matrix (|R^T R - I| = ",
-                   err, ", det = ", det, ")");
+        std::array<double, 9> R;
+        std::copy(v.begin(), v.end(), R.begin());
+        nets::check_rotation(R, "--rotation");
     } else if (a.get("axis-angle")) {
         const auto r3 = a.get_list("axis-angle", 3);
         const auto R = geometry::axis_angle_to_rotation({r3[0], r3[1], r3[2]});

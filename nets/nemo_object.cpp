@@ -1,6 +1,7 @@
 #include "nets/nemo_object.hpp"
 
 #include <cmath>
+#include <nlohmann/json.hpp>
 
 #include "core/error.hpp"
 #include "weights/safetensors.hpp"
@@ -36,7 +37,48 @@ int parse_positive(const std::string& source, const char* key, const std::string
     return int(x);
 }
 
+std::string mesh_to_nemo_json(const Similarity& m) {
+    nlohmann::json j;
+    j["scale"] = m.scale;
+    j["R"] = m.rotation;
+    j["t"] = m.translation;
+    return j.dump();
+}
+
+Similarity parse_mesh_to_nemo(const std::string& source, const std::string& text) {
+    const std::string what = "NeMO object " + source + ": metadata \"mesh_to_nemo\"";
+    Similarity m;
+    try {
+        const auto j = nlohmann::json::parse(text);
+        m.scale = j.at("scale").get<float>();
+        m.rotation = j.at("R").get<std::array<float, 9>>();
+        m.translation = j.at("t").get<std::array<float, 3>>();
+    } catch (const nlohmann::json::exception&) {
+        fail(what, " must be {\"scale\": s, \"R\": [9 numbers], \"t\": [3 numbers]}, is ", text);
+    }
+    NEMO_CHECK(std::isfinite(m.scale) && m.scale > 0, what, ": scale must be positive, is ", m.scale);
+    for (float v : m.translation) NEMO_CHECK(std::isfinite(v), what, ": t is not finite");
+    std::array<double, 9> R;
+    for (int i = 0; i < 9; ++i) R[size_t(i)] = m.rotation[size_t(i)];
+    check_rotation(R, what + ": R");
+    return m;
+}
+
 }  // namespace
+
+void check_rotation(const std::array<double, 9>& R, const std::string& what) {
+    double worst = 0;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) {
+            double s = 0;
+            for (int k = 0; k < 3; ++k) s += R[size_t(i * 3 + k)] * R[size_t(j * 3 + k)];
+            worst = std::max(worst, std::abs(s - (i == j ? 1.0 : 0.0)));
+        }
+    const double det = R[0] * (R[4] * R[8] - R[5] * R[7]) - R[1] * (R[3] * R[8] - R[5] * R[6]) +
+                       R[2] * (R[3] * R[7] - R[4] * R[6]);
+    NEMO_CHECK(worst < 1e-4 && det > 0, what, " is not a rotation (|R R^T - I| = ", worst,
+               ", det = ", det, ")");
+}
 
 void NemoObject::validate(const std::string& source) const {
     NEMO_CHECK(surface_points.defined(), "NeMO object ", source, ": tensor surface_points is missing");
@@ -70,6 +112,7 @@ void NemoObject::save(const std::string& path) const {
     w.set_metadata("model_fingerprint", model_fingerprint);
     w.set_metadata("num_templates", std::to_string(num_templates));
     w.set_metadata("image_size", std::to_string(image_size));
+    if (mesh_to_nemo) w.set_metadata("mesh_to_nemo", mesh_to_nemo_json(*mesh_to_nemo));
     w.write(path);
 }
 
@@ -97,6 +140,7 @@ NemoObject NemoObject::read(const weights::SafeTensorsFile& file, const std::str
     o.model_fingerprint = meta("model_fingerprint");
     o.num_templates = parse_positive(path, "num_templates", meta("num_templates"));
     o.image_size = parse_positive(path, "image_size", meta("image_size"));
+    if (auto m = file.metadata("mesh_to_nemo")) o.mesh_to_nemo = parse_mesh_to_nemo(path, *m);
     o.validate(path);
     return o;
 }
@@ -132,6 +176,12 @@ NemoObject concatenate(const NemoObject& a, const NemoObject& b) {
         const Tensor parts[] = {a.*f.member, b.*f.member};
         o.*f.member = cat0(parts);
     }
+    if (a.mesh_to_nemo && b.mesh_to_nemo)
+        NEMO_CHECK(mesh_to_nemo_json(*a.mesh_to_nemo) == mesh_to_nemo_json(*b.mesh_to_nemo),
+                   "cannot concatenate NeMO objects with different mesh_to_nemo (",
+                   mesh_to_nemo_json(*a.mesh_to_nemo), " and ", mesh_to_nemo_json(*b.mesh_to_nemo),
+                   "): not the same anchor frame");
+    o.mesh_to_nemo = a.mesh_to_nemo ? a.mesh_to_nemo : b.mesh_to_nemo;
     o.model_fingerprint = a.model_fingerprint;
     o.num_templates = a.num_templates + b.num_templates;
     o.image_size = a.image_size;

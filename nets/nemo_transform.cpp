@@ -12,19 +12,9 @@ namespace nemo::nets {
 NemoObject transformed(const NemoObject& obj, const Similarity& T, const Encoder& encoder) {
     obj.validate("(to transform)");
     const auto& R = T.rotation;
-    // R R^T = I and det R = +1, to float precision.
-    double worst = 0;
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j) {
-            double s = 0;
-            for (int k = 0; k < 3; ++k) s += double(R[i * 3 + k]) * R[j * 3 + k];
-            worst = std::max(worst, std::abs(s - (i == j ? 1.0 : 0.0)));
-        }
-    const double det = double(R[0]) * (R[4] * R[8] - R[5] * R[7]) -
-                       double(R[1]) * (R[3] * R[8] - R[5] * R[6]) +
-                       double(R[2]) * (R[3] * R[7] - R[4] * R[6]);
-    NEMO_CHECK(worst < 1e-4 && det > 0, "NeMO transform: the 3x3 matrix is not a rotation (|R R^T - I| = ",
-               worst, ", det = ", det, ")");
+    std::array<double, 9> Rd;
+    for (int i = 0; i < 9; ++i) Rd[size_t(i)] = R[size_t(i)];
+    check_rotation(Rd, "NeMO transform: the 3x3 matrix");
     NEMO_CHECK(T.scale > 0 && std::isfinite(T.scale), "NeMO transform: scale must be positive, is ",
                T.scale);
 
@@ -46,6 +36,22 @@ NemoObject transformed(const NemoObject& obj, const Similarity& T, const Encoder
     o.distances = obj.distances.clone();
     for (float& v : o.distances.values()) v *= T.scale;
     o.features_3d_updated = encoder.update_features(obj.features_3d, o.surface_points);
+    if (obj.mesh_to_nemo) {  // p_nemo' = sT RT (s R p + t) + tT
+        const Similarity& m = *obj.mesh_to_nemo;
+        Similarity c;
+        c.scale = T.scale * m.scale;
+        for (int r = 0; r < 3; ++r) {
+            float tr = 0;
+            for (int k = 0; k < 3; ++k) {
+                tr += R[r * 3 + k] * m.translation[k];
+                float rr = 0;
+                for (int q = 0; q < 3; ++q) rr += R[r * 3 + q] * m.rotation[q * 3 + k];
+                c.rotation[r * 3 + k] = rr;
+            }
+            c.translation[r] = T.scale * tr + T.translation[r];
+        }
+        o.mesh_to_nemo = c;
+    }
     return o;
 }
 
