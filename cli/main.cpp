@@ -28,6 +28,7 @@ const std::vector<Command>& commands() {
         {"reconstruct", "fused coloured point cloud (PLY) and camera poses from views", cmd_reconstruct},
         {"merge", "concatenate NeMOs of the same object and anchor", cmd_merge},
         {"transform", "rotate, translate and scale a NeMO", cmd_transform},
+        {"bop", "BOP19 results (CSV), 2D detections and failures for a BOP dataset's targets", cmd_bop},
     };
     return list;
 }

@@ -358,4 +358,20 @@ MeshToNemo anchor_nemo_frame(const Mesh& mesh, const std::array<double, 9>& R,
     return f;
 }
 
+Pose4 mesh_pose(const Pose4& T, const MeshToNemo& m) {
+    Pose4 out{};
+    for (int i = 0; i < 3; ++i) {
+        double t = T[size_t(i * 4 + 3)];
+        for (int j = 0; j < 3; ++j) {
+            double r = 0;
+            for (int k = 0; k < 3; ++k) r += T[size_t(i * 4 + k)] * m.R[size_t(k * 3 + j)];
+            out[size_t(i * 4 + j)] = r;
+            t += T[size_t(i * 4 + j)] * m.t[size_t(j)] / m.scale;
+        }
+        out[size_t(i * 4 + 3)] = t;
+    }
+    out[15] = 1;
+    return out;
+}
+
 }  // namespace nemo::geometry

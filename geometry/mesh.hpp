@@ -14,6 +14,8 @@
 #include <string>
 #include <vector>
 
+#include "geometry/pose.hpp"
+
 namespace nemo::geometry {
 
 struct Mesh {
@@ -41,5 +43,10 @@ struct MeshToNemo {
 // image shows the whole object, unoccluded. Throws if a vertex is not in front of the camera.
 MeshToNemo anchor_nemo_frame(const Mesh& mesh, const std::array<double, 9>& R,
                              const std::array<double, 3>& t, int resolution = 256);
+
+// The mesh-to-camera pose from T, the pose of NeMO points times 1 / m.scale (nemo_scale that
+// makes NeMO units mesh units): p_cam = R p_nemo / s + t with p_nemo = s Rm p_mesh + tm is
+// [R Rm | R tm / s + t], translation in mesh units.
+Pose4 mesh_pose(const Pose4& T, const MeshToNemo& m);
 
 }  // namespace nemo::geometry
