@@ -259,7 +259,7 @@ IcpResult refine_pose_icp(const Tensor& source, bool visible_only, const Pose4& 
         s *= es;
         R = dR * R;
         t = m + es * (dR * (t - m)) + tau;
-        if (angle < 1e-5 && tau.norm() < 1e-5 * m.norm() && std::abs(sigma) < 1e-5) {  // IRLS jitters below
+        if (angle < 1e-4 && tau.norm() < 1e-4 * m.norm() && std::abs(sigma) < 1e-4) {  // IRLS jitters below
             ++res.iterations;
             break;
         }

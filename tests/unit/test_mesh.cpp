@@ -192,6 +192,7 @@ TEST_CASE("mesh: the anchor's NeMO frame is the training's normalisation", "[geo
 
 TEST_CASE("mesh: mesh_to_nemo metadata survives save, load and transform", "[nets][mesh]") {
     const fs::path d = scratch();
+    set_num_threads(1);  // a 16-point encode: threads only wait for each other
     const Model model = Model::load(std::string(NEMO_TESTS_DIR) + "/../weights/default/model.safetensors");
     std::vector<Tensor> t = {image_to_tensor(load_image(std::string(NEMO_TESTS_DIR) +
                                                          "/../weights/default/demo/templates/template_0.png"))};
