@@ -190,6 +190,32 @@ TEST_CASE("mesh: the anchor's NeMO frame is the training's normalisation", "[geo
                       Catch::Contains("not in front of the anchor camera"));
 }
 
+TEST_CASE("mesh: mesh_pose turns a pose of NeMO points into the mesh's pose", "[geometry][mesh]") {
+    // mesh -> NeMO: s = 0.004, R = 90 degrees about z; mesh -> camera: 90 degrees about x.
+    MeshToNemo m;
+    m.scale = 0.004;
+    m.R = {0, -1, 0, 1, 0, 0, 0, 0, 1};
+    m.t = {0.1, -0.2, 0.3};
+    const std::array<double, 9> Rc{1, 0, 0, 0, 0, -1, 0, 1, 0};
+    const std::array<double, 3> tc{20, -10, 600};
+    // What PnP finds on NeMO points times 1 / s: p_cam = R q + t for q = (s Rm p + tm) / s,
+    // i.e. R = Rc Rm^T and t = tc - R tm / s.
+    Pose4 T{};
+    for (int i = 0; i < 3; ++i) {
+        for (int j = 0; j < 3; ++j)
+            for (int k = 0; k < 3; ++k) T[size_t(i * 4 + j)] += Rc[size_t(i * 3 + k)] * m.R[size_t(j * 3 + k)];
+        T[size_t(i * 4 + 3)] = tc[size_t(i)];
+        for (int j = 0; j < 3; ++j) T[size_t(i * 4 + 3)] -= T[size_t(i * 4 + j)] * m.t[size_t(j)] / m.scale;
+    }
+    T[15] = 1;
+    const Pose4 P = mesh_pose(T, m);
+    for (int i = 0; i < 3; ++i) {
+        for (int j = 0; j < 3; ++j) CHECK(P[size_t(i * 4 + j)] == Approx(Rc[size_t(i * 3 + j)]).margin(1e-12));
+        CHECK(P[size_t(i * 4 + 3)] == Approx(tc[size_t(i)]).epsilon(1e-12));
+    }
+    CHECK(P[15] == 1);
+}
+
 TEST_CASE("mesh: mesh_to_nemo metadata survives save, load and transform", "[nets][mesh]") {
     const fs::path d = scratch();
     set_num_threads(1);  // a 16-point encode: threads only wait for each other
