@@ -466,11 +466,57 @@ geometry::MeshToNemo mesh_frame(const Similarity& s) {
 // The BOP image file of a scene: rgb/ (PNG or JPEG as datasets store them) or gray/.
 std::string bop_image(const std::string& scene_dir, int im) {
     for (const char* sub : {"rgb", "gray"})
-        for (const char* ext : {".png", ".jpg", ".tif"}) {
+        for (const char* ext : {".png", ".jpg"}) {
             const std::string p = scene_dir + "/" + sub + "/" + six(im) + ext;
             if (std::filesystem::exists(p)) return p;
         }
     fail("BOP dataset: no image ", six(im), " in ", scene_dir, "/rgb or gray");
+}
+
+// Detection, pose (and ICP with depth) of one target: a CSV line without its time per
+// pose, the 2D detections, a failure entry per instance without a pose.
+void bop_target(const BopTarget& t, const Tensor& image, const std::optional<Tensor>& depth,
+                const geometry::Intrinsics& K, const Model& m, const NemoObject& obj,
+                const geometry::PoseParams& base, const geometry::DetectParams& dp, bool force,
+                std::vector<std::string>& rows, std::vector<nlohmann::json>& dets, nlohmann::json& fails) {
+    const geometry::MeshToNemo frame = mesh_frame(*obj.mesh_to_nemo);
+    geometry::PoseParams params = base;
+    params.nemo_scale = 1 / frame.scale;  // PnP in mesh units (mm for BOP models)
+    const auto decode = decoder_for(m, obj, force);
+    std::vector<geometry::Instance> inst = geometry::detect(image, decode, dp).instances;
+    for (const auto& in : inst)
+        dets.push_back({{"scene_id", t.scene}, {"image_id", t.image}, {"category_id", t.obj}, {"score", in.score},
+                        {"bbox", {in.box.x0, in.box.y0, in.box.width(), in.box.height()}}});
+    const auto fail_entry = [&](const std::string& reason) {
+        fails.push_back({{"scene_id", t.scene}, {"im_id", t.image}, {"obj_id", t.obj}, {"reason", reason}});
+    };
+    const int found = int(inst.size());
+    if (found > t.count) inst.resize(size_t(t.count));  // by descending score
+    std::vector<geometry::DecodedMaps> maps;
+    const auto poses = geometry::instance_poses(image, inst, decode, K, params, dp.batch_size, &maps);
+    geometry::IcpParams icp_params;
+    icp_params.estimate_scale = false;  // the CAD model's size is metric
+    for (size_t i = 0; i < poses.size(); ++i) {
+        if (!poses[i].ok) {
+            fail_entry("pose: " + poses[i].reason);
+            continue;
+        }
+        geometry::Pose4 T = poses[i].T;
+        if (depth) {
+            const auto box = geometry::square_box_around(inst[i].box, int(image.size(1)), int(image.size(0)));
+            const auto icp = geometry::refine_crop_pose(poses[i], maps[i], box, K, *depth, geometry::IcpSource::nemo,
+                                                        obj.surface_points, params, icp_params);
+            if (icp.ok) T = icp.T;
+        }
+        const geometry::Pose4 P = geometry::mesh_pose(T, frame);
+        char row[512];
+        std::snprintf(row, sizeof row, "%d,%d,%d,%.6g,%.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g,%.6f %.6f %.6f,",
+                      t.scene, t.image, t.obj, inst[i].score, P[0], P[1], P[2], P[4], P[5], P[6], P[8], P[9], P[10],
+                      P[3], P[7], P[11]);
+        rows.push_back(row);
+    }
+    for (int k = found; k < t.count; ++k)
+        fail_entry("not detected (" + std::to_string(found) + " of " + std::to_string(t.count) + " instances found)");
 }
 
 }  // namespace
@@ -523,8 +569,6 @@ int cmd_bop(int argc, char** argv) {
     const Model m = load_model(a, r);
     const auto& cm = m.config().dpt_conf_mode;
     const geometry::PoseParams base = pose_params(a, cm.name, cm.vmin, cm.vmax);
-    geometry::IcpParams icp_params;
-    icp_params.estimate_scale = false;
 
     // Images in the targets' order, each with its targets.
     std::vector<std::pair<std::pair<int, int>, std::vector<BopTarget>>> images;
@@ -554,7 +598,9 @@ int cmd_bop(int argc, char** argv) {
         const Tensor image = load_images({bop_image(scene_dir, im)})[0];
         std::optional<Tensor> depth;
         const std::string depth_path = scene_dir + "/depth/" + six(im) + ".png";
-        if (a.flag("icp") && std::filesystem::exists(depth_path)) {
+        if (a.flag("icp") && !std::filesystem::exists(depth_path))
+            r.progress("  no " + depth_path + ": this image's poses are not refined");
+        else if (a.flag("icp")) {
             // BOP: depth in mm = raw * depth_scale; the CAD models are in mm too.
             depth = load_depth_png(depth_path, cams[key].value("depth_scale", 1.0));
             NEMO_CHECK(depth->size(0) == image.size(0) && depth->size(1) == image.size(1), depth_path,
@@ -564,48 +610,8 @@ int cmd_bop(int argc, char** argv) {
                    std::to_string(ii + 1) + "/" + std::to_string(images.size()) + ")");
         std::vector<std::string> rows;
         std::vector<nlohmann::json> image_dets;
-        for (const BopTarget& t : images[ii].second) {
-            const NemoObject& obj = nemos.at(t.obj);
-            const geometry::MeshToNemo frame = mesh_frame(*obj.mesh_to_nemo);
-            geometry::PoseParams params = base;
-            params.nemo_scale = 1 / frame.scale;  // PnP in mesh units (mm for BOP models)
-            const auto decode = decoder_for(m, obj, a.flag("force"));
-            std::vector<geometry::Instance> inst = geometry::detect(image, decode, dp).instances;
-            for (const auto& in : inst)
-                image_dets.push_back({{"scene_id", scene}, {"image_id", im}, {"category_id", t.obj},
-                                      {"score", in.score},
-                                      {"bbox", {in.box.x0, in.box.y0, in.box.width(), in.box.height()}}});
-            const auto fail_entry = [&](const std::string& reason) {
-                fails.push_back({{"scene_id", scene}, {"im_id", im}, {"obj_id", t.obj}, {"reason", reason}});
-            };
-            const int found = int(inst.size());
-            if (found > t.count) inst.resize(size_t(t.count));  // by descending score
-            std::vector<geometry::DecodedMaps> maps;
-            const auto poses = geometry::instance_poses(image, inst, decode, K, params, dp.batch_size, &maps);
-            for (size_t i = 0; i < poses.size(); ++i) {
-                if (!poses[i].ok) {
-                    fail_entry("pose: " + poses[i].reason);
-                    continue;
-                }
-                geometry::Pose4 T = poses[i].T;
-                if (depth) {
-                    const auto box = geometry::square_box_around(inst[i].box, int(image.size(1)), int(image.size(0)));
-                    const auto icp = geometry::refine_crop_pose(poses[i], maps[i], box, K, *depth,
-                                                                geometry::IcpSource::nemo, obj.surface_points,
-                                                                params, icp_params);
-                    if (icp.ok) T = icp.T;
-                }
-                const geometry::Pose4 P = geometry::mesh_pose(T, frame);
-                char row[512];
-                std::snprintf(row, sizeof row, "%d,%d,%d,%.6g,%.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g,%.6f %.6f %.6f,",
-                              scene, im, t.obj, inst[i].score, P[0], P[1], P[2], P[4], P[5], P[6], P[8], P[9],
-                              P[10], P[3], P[7], P[11]);
-                rows.push_back(row);
-            }
-            for (int k = found; k < t.count; ++k)
-                fail_entry("not detected (" + std::to_string(found) + " of " + std::to_string(t.count) +
-                           " instances found)");
-        }
+        for (const BopTarget& t : images[ii].second)
+            bop_target(t, image, depth, K, m, nemos.at(t.obj), base, dp, a.flag("force"), rows, image_dets, fails);
         // BOP19: every estimate of an image carries the same time, the image's whole run.
         const double seconds = w.seconds();
         char tbuf[32];
