@@ -64,6 +64,9 @@ int cmd_info(int argc, char** argv) {
                     "model:       %s\nbounds:      [%.3f, %.3f] x [%.3f, %.3f] x [%.3f, %.3f]\n",
                     (long long)o.num_points(), (long long)o.dim(), o.num_templates, o.image_size,
                     o.model_fingerprint.c_str(), lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]);
+        if (const auto& mt = o.mesh_to_nemo)
+            std::printf("mesh_to_nemo: scale %.6g, t (%.4f, %.4f, %.4f) (p_nemo = s R p_mesh + t)\n",
+                        mt->scale, mt->translation[0], mt->translation[1], mt->translation[2]);
     } else if (format == "nemo-outputs") {
         const auto& s = f.info("pts3d").shape;
         std::printf("queries:     %lld\ncrop size:   %lld\nmodel:       %s\n",

@@ -301,6 +301,33 @@ TEST_CASE("icp: nemo pose --outputs --depth --icp-source pointmap", "[cli][icp]"
     CHECK(r.status != 0);
     CHECK_THAT(r.err, Catch::Contains("nope.png"));
     CHECK_FALSE(fs::exists(json));
+
+    // With a model: the depth must be the colour image's size; with it, every pose has "icp".
+    const std::string demo = std::string(NEMO_TESTS_DIR) + "/../weights/default/demo/";
+    const std::string nemo = (dir / "a.nemo").string();
+    r = test_util::run_nemo("encode --quiet --threads 2 --num-points 64 --out " + nemo + " " + demo +
+                                "templates/template_0.png " + demo + "templates/template_1.png",
+                            dir.string());
+    REQUIRE(r.status == 0);
+    const std::string with_model = "pose --quiet --threads 2 --nemo " + nemo + " --image " + demo +
+                                   "scene.png --intrinsics 156.2,156.2,80,80 --box 66,76,127,137 "
+                                   "--conf-threshold 0 --min-inlier-ratio 0 --json " + json;
+    r = test_util::run_nemo(with_model + dep, dir.string());
+    CHECK(r.status != 0);
+    CHECK(one_line(r.err));
+    CHECK_THAT(r.err, Catch::Contains("registered to the colour image"));
+    CHECK_FALSE(fs::exists(json));
+    test_util::write_png16((dir / "flat.png").string(), 160, 160, std::vector<uint16_t>(160 * 160, 3600));
+    r = test_util::run_nemo(with_model + " --depth " + (dir / "flat.png").string(), dir.string());
+    INFO(r.err);
+    REQUIRE(r.status == 0);
+    std::ifstream in2(json);
+    const auto j2 = nlohmann::json::parse(in2);
+    REQUIRE(j2["poses"].size() == 1);
+    const auto& icp = j2["poses"][0]["icp"];
+    CHECK(icp.contains("ok"));
+    CHECK(icp.contains("T_before"));
+    CHECK((icp["ok"] == true || icp.contains("reason")));
     fs::remove_all(dir);
 }
 #endif

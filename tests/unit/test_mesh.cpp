@@ -263,6 +263,10 @@ TEST_CASE("mesh: nemo encode --mesh --anchor-pose", "[cli][mesh]") {
                                  d.string());
     INFO(r.err);
     REQUIRE(r.status == 0);
+    r = test_util::run_nemo("info " + out + " > " + (d / "info.txt").string(), d.string());
+    std::ifstream info(d / "info.txt");
+    CHECK_THAT(std::string(std::istreambuf_iterator<char>(info), std::istreambuf_iterator<char>()),
+               Catch::Contains("mesh_to_nemo: scale 0.33"));
     const NemoObject o = NemoObject::load(out);
     REQUIRE(o.num_points() == 300);
     REQUIRE(o.mesh_to_nemo);
