@@ -67,9 +67,8 @@ Model Model::load(const std::string& weights_path) {
                ": head_type \"", cfg.head_type, "\" is unsupported (dpt or linear)");
 
     // Build every module, collecting what goes wrong, so one error lists it all. The weights
-    // are read once, straight from the mapping into their packed form; the mapping goes
-    // when `file` and the last view of it do, at the end of this function.
-    file.prefetch();
+    // are read once, straight from the mapping into their packed form (Loader::take_view);
+    // the mapping goes with `file` at the end of this function.
     weights::Loader loader(file);
     std::vector<std::string> problems;
     auto build = [&](const char* what, auto&& fn) {

@@ -399,6 +399,36 @@ Tensor SafeTensorsFile::load(const std::string& name) const {
 
 namespace {
 
+// The pages of one tensor's bytes in the mapping, held by the views of it: mapped in one
+// call (MADV_POPULATE_READ, not a fault per page) when made, dropped from this process
+// (MADV_DONTNEED) when the last view goes. Only pages wholly inside the range are touched,
+// so neighbouring tensors are unaffected; the mapping is private and never written, so a
+// later read simply maps the page again.
+class MappedRange {
+public:
+    MappedRange(std::shared_ptr<const SafeTensorsFile::Impl> file, const uint8_t* p, uint64_t n)
+        : file_(std::move(file)) {
+        const auto page = uintptr_t(::sysconf(_SC_PAGESIZE));
+        const uintptr_t lo = (uintptr_t(p) + page - 1) / page * page;
+        const uintptr_t hi = (uintptr_t(p) + n) / page * page;
+        begin_ = reinterpret_cast<void*>(lo);
+        len_ = hi > lo ? size_t(hi - lo) : 0;
+#ifdef MADV_POPULATE_READ
+        if (len_) ::madvise(begin_, len_, MADV_POPULATE_READ);  // a hint: failure is harmless
+#endif
+    }
+    ~MappedRange() {
+        if (len_) ::madvise(begin_, len_, MADV_DONTNEED);
+    }
+    MappedRange(const MappedRange&) = delete;
+    MappedRange& operator=(const MappedRange&) = delete;
+
+private:
+    std::shared_ptr<const SafeTensorsFile::Impl> file_;  // keeps the mapping alive
+    void* begin_ = nullptr;
+    size_t len_ = 0;
+};
+
 void check_shape(const TensorInfo& t, std::span<const int64_t> shape, const std::string& path) {
     bool ok = t.shape.size() == shape.size();
     for (size_t i = 0; ok && i < shape.size(); ++i) ok = shape[i] == -1 || shape[i] == t.shape[i];
@@ -420,13 +450,10 @@ Tensor SafeTensorsFile::view(const std::string& name, std::span<const int64_t> s
     if (t.dtype != DType::F32 || reinterpret_cast<uintptr_t>(src) % alignof(float) != 0 ||
         t.end == t.begin || t.shape.size() > size_t(Tensor::kMaxDims))
         return load(name);
-    return Tensor::alias(impl_, reinterpret_cast<const float*>(src), t.shape);
-}
-
-void SafeTensorsFile::prefetch() const {
-#ifdef MADV_POPULATE_READ
-    if (impl_->map) ::madvise(impl_->map, impl_->map_len, MADV_POPULATE_READ);
-#endif
+    const auto* values = reinterpret_cast<const float*>(src);
+    if (!impl_->map) return Tensor::alias(impl_, values, t.shape);  // from_bytes: not a mapping
+    return Tensor::alias(std::make_shared<const MappedRange>(impl_, src, t.end - t.begin), values,
+                         t.shape);
 }
 
 const std::map<std::string, std::string>& SafeTensorsFile::metadata() const {

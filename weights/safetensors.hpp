@@ -48,13 +48,10 @@ public:
     }
     // As load(name, shape), but an F32 tensor stored 4-byte aligned comes without a copy:
     // it aliases the file's mapping and keeps it mapped while it lives (the mapping is
-    // private, so a write to it never reaches the file). For weights that are packed at
-    // load and then dropped, so the file is read once and not held after loading.
+    // private, so a write to it never reaches the file). Its pages are mapped in one call
+    // when the view is made and given back when the last copy of it goes, so a model load
+    // that packs and drops each weight holds about one tensor of the file at a time.
     Tensor view(const std::string& name, std::span<const int64_t> shape) const;
-    // Maps every page of the file now, in one system call rather than a page fault per
-    // page: for a reader about to read all of it (a model load). A hint; a no-op where the
-    // kernel lacks it.
-    void prefetch() const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
