@@ -24,11 +24,25 @@ endforeach()
 
 # Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
 if(TARGET nemo_cli)
+  set(NEMO_CLI_BINARY $<TARGET_FILE:nemo_cli>)
+  if(CMAKE_CROSSCOMPILING_EMULATOR)  # the scripts call one program: nemo under the emulator
+    list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " emulator)
+    set(NEMO_CLI_BINARY ${CMAKE_BINARY_DIR}/nemo-emulated)
+    file(GENERATE OUTPUT ${NEMO_CLI_BINARY}
+         CONTENT "#!/bin/sh\nexec ${emulator} $<TARGET_FILE:nemo_cli> \"$@\"\n"
+         FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE)
+  endif()
   file(GLOB NEMO_CLI_TESTS CONFIGURE_DEPENDS cli/test_*.sh)
   foreach(script ${NEMO_CLI_TESTS})
     get_filename_component(name ${script} NAME_WE)
-    add_test(NAME cli_${name} COMMAND bash ${script} $<TARGET_FILE:nemo_cli> ${CMAKE_SOURCE_DIR})
+    add_test(NAME cli_${name} COMMAND bash ${script} ${NEMO_CLI_BINARY} ${CMAKE_SOURCE_DIR})
   endforeach()
+endif()
+
+# What follows checks the host's build and the Python reference: a cross build (run under
+# an emulator, scripts/test --aarch64) has the tests above only.
+if(CMAKE_CROSSCOMPILING)
+  return()
 endif()
 
 # find_package(nemo CONFIG) from an installed tree, as a user's project does.
