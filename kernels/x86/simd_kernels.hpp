@@ -109,6 +109,9 @@ void tile_m(const TileArgs& t) {
 #pragma GCC unroll 16
     for (int r = 0; r < M; ++r) {
         float* c = t.c + r * t.ldc;
+        // Unrolled so acc[r][v] has constant indices: otherwise (NEON's NV = 4) GCC keeps
+        // acc in memory and stores it in every k step.
+#pragma GCC unroll 8
         for (int v = 0; v < NV; ++v) {
             const int n = nv_cols[v];
             if (!n) continue;
