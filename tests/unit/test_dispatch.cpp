@@ -47,3 +47,13 @@ TEST_CASE("x86 builds detect AVX2/AVX-512 from the CPU", "[dispatch]") {
     SUCCEED("not an x86 build");
 #endif
 }
+
+// Without NEMO_ARM (CMAKE_SYSTEM_PROCESSOR not matched) the kernel tests would test the
+// generic table only.
+TEST_CASE("aarch64 builds have the NEON kernels", "[dispatch]") {
+#if defined(__aarch64__)
+    CHECK(available_isas().back() == Isa::neon);
+#else
+    SUCCEED("not an aarch64 build");
+#endif
+}

@@ -1,6 +1,7 @@
 // linear() and gemm() against naive double-precision products, on every ISA this CPU has.
 #include <catch2/catch.hpp>
 
+#include <array>
 #include <cmath>
 #include <random>
 #include <vector>
@@ -189,6 +190,24 @@ TEST_CASE("gemm with k == 0 scales C by beta", "[gemm]") {
     CHECK(c == std::vector<float>{0.5f, 1.0f, 1.5f, 2.0f});
     gemm(false, false, 2, 2, 0, 1.0f, nullptr, 1, nullptr, 2, 0.0f, c.data(), 2);
     CHECK(c == std::vector<float>{0, 0, 0, 0});
+}
+
+// Nothing sets flush-to-zero (x86 MXCSR, AArch64 FPCR): subnormal inputs and results
+// count on every ISA, as in the reference. Sums of equal powers of two are exact.
+TEST_CASE("gemm keeps subnormal inputs and products on every ISA", "[gemm]") {
+    const int64_t m = 7, n = 20, k = 8;
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        // {a, b, k a b}: subnormal products 2^-140; a subnormal input 2^-130 times 2^4.
+        for (auto [av, bv, want] : {std::array{0x1p-70f, 0x1p-70f, 0x1p-137f},
+                                    std::array{0x1p-130f, 0x1p4f, 0x1p-123f}}) {
+            INFO("isa " << isa_name(isa) << " a " << av << " b " << bv);
+            const std::vector<float> a(size_t(m * k), av), b(size_t(k * n), bv);
+            std::vector<float> c(size_t(m * n), 1.0f);
+            gemm(false, false, m, n, k, 1.0f, a.data(), k, b.data(), n, 0.0f, c.data(), n);
+            for (float v : c) REQUIRE(v == want);
+        }
+    }
 }
 
 TEST_CASE("vectorised erf matches std::erf to 1e-6 relative on every ISA", "[gemm][erf]") {
