@@ -151,6 +151,22 @@ PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k) {
     return p;
 }
 
+PackedWeights PackedWeights::transposed() const {
+    NEMO_CHECK(!empty() && k_ > 0, "PackedWeights::transposed: empty weights");
+    // Unpack W [n, k] (panel q holds W[q*kPanel + c, p] at q*k*kPanel + p*kPanel + c), then
+    // pack W' = W^T, whose B' = W'^T is W itself: B'(p, j) = W[p, j], a row-major read.
+    std::vector<float> w(size_t(n_ * k_));
+    const float* src = data_.get();
+#pragma omp parallel for schedule(static)
+    for (int64_t q = 0; q < div_up(n_, kPanel); ++q)
+        for (int64_t c = 0; c < std::min<int64_t>(kPanel, n_ - q * kPanel); ++c)
+            for (int64_t p = 0; p < k_; ++p)
+                w[size_t((q * kPanel + c) * k_ + p)] = src[(q * k_ + p) * kPanel + c];
+    PackedWeights t = PackedAccess::make(k_, n_);
+    detail::pack_b(w.data(), k_, 1, n_, k_, 1.0f, PackedAccess::data(t));
+    return t;
+}
+
 void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, const float* bias,
             float* y, int64_t ldy, Epilogue ep, const float* residual, int64_t ldr) {
     NEMO_CHECK(!w.empty(), "linear: weights are not packed");

@@ -23,6 +23,8 @@ class PackedWeights {
 public:
     PackedWeights() = default;
     static PackedWeights pack(const float* w, int64_t n, int64_t k);
+    // The packed form of W^T [k, n], made from this one (W itself need not be kept).
+    PackedWeights transposed() const;
     int64_t n() const { return n_; }
     int64_t k() const { return k_; }
     bool empty() const { return n_ == 0; }

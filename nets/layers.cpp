@@ -19,18 +19,7 @@ Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp) {
     l.in = w.size(1);
     l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in);
     l.bias = b;
-    if (vjp) {
-        // Transposed in 32x32 tiles: a plain strided loop dominates model loading.
-        Tensor wt = Tensor::empty({l.in, l.out});
-        constexpr int64_t T = 32;
-#pragma omp parallel for collapse(2)
-        for (int64_t o0 = 0; o0 < l.out; o0 += T)
-            for (int64_t i0 = 0; i0 < l.in; i0 += T)
-                for (int64_t o = o0; o < std::min(o0 + T, l.out); ++o)
-                    for (int64_t i = i0; i < std::min(i0 + T, l.in); ++i)
-                        wt.data()[i * l.out + o] = w.data()[o * l.in + i];
-        l.packed_t = kernels::PackedWeights::pack(wt.data(), l.in, l.out);
-    }
+    if (vjp) l.packed_t = std::make_shared<Transposed>();
     return l;
 }
 
@@ -57,9 +46,10 @@ Tensor Linear::forward(const Tensor& x, kernels::Epilogue ep) const {
 
 void Linear::backward(const float* dy, int64_t m, int64_t lddy, float* dx, int64_t lddx,
                       bool accumulate) const {
-    NEMO_CHECK(!packed_t.empty(), "Linear::backward: weights were loaded without vjp=true");
+    NEMO_CHECK(packed_t != nullptr, "Linear::backward: weights were loaded without vjp=true");
+    std::call_once(packed_t->once, [&] { packed_t->w = packed.transposed(); });
     // y = x W^T  =>  dx = dy W = dy (W^T)^T: a linear() with the packed transpose.
-    kernels::linear(dy, m, lddy, packed_t, nullptr, dx, lddx, kernels::Epilogue::none,
+    kernels::linear(dy, m, lddy, packed_t->w, nullptr, dx, lddx, kernels::Epilogue::none,
                     accumulate ? dx : nullptr, lddx);
 }
 

@@ -4,6 +4,8 @@
 // Buffers are row-major; ld* are row strides in elements. Each forward has its
 // vector-Jacobian product (w.r.t. the input only: nothing is trained here) next to it.
 #include <cstdint>
+#include <memory>
+#include <mutex>
 #include <string>
 
 #include "core/tensor.hpp"
@@ -15,12 +17,18 @@ namespace nemo::nets {
 // torch.nn.Linear: y = x W^T + b, W [out, in].
 struct Linear {
     kernels::PackedWeights packed;    // W, packed for kernels::linear
-    kernels::PackedWeights packed_t;  // W^T [in, out] packed, for backward(); only with vjp
+    // W^T [in, out] packed for backward(), made from `packed` on the first backward() (so a
+    // process that only decodes never holds it); null unless loaded with vjp=true.
+    struct Transposed {
+        std::once_flag once;
+        kernels::PackedWeights w;
+    };
+    std::shared_ptr<Transposed> packed_t;
     Tensor bias;                    // [out]
     int64_t in = 0, out = 0;
 
     // `<prefix>.weight` [out, in], `<prefix>.bias` [out]; -1 takes the size from the file.
-    // vjp=true also packs W^T for backward().
+    // vjp=true allows backward().
     static Linear load(weights::Loader& loader, const std::string& prefix, int64_t out = -1,
                        int64_t in = -1, bool vjp = false);
     // From already-loaded W [out, in] and b [out] (e.g. row blocks of an MHA in_proj).

@@ -107,6 +107,24 @@ TEST_CASE("linear matches a double reference for every epilogue, size and ISA", 
     }
 }
 
+TEST_CASE("PackedWeights::transposed packs W^T exactly (linear with it is x W)", "[gemm]") {
+    std::mt19937 rng(13);
+    for (int64_t n : {int64_t(1), int64_t(31), int64_t(33), int64_t(70)})
+        for (int64_t k : {int64_t(1), int64_t(17), int64_t(65)}) {
+            INFO("n " << n << " k " << k);
+            const auto w = random_vec(size_t(n * k), rng);
+            const PackedWeights t = PackedWeights::pack(w.data(), n, k).transposed();
+            REQUIRE((t.n() == k && t.k() == n));
+            // Packing is a copy, so the transpose of the pack equals the pack of the transpose.
+            std::vector<float> wt(size_t(n * k));
+            for (int64_t j = 0; j < n; ++j)
+                for (int64_t p = 0; p < k; ++p) wt[size_t(p * n + j)] = w[size_t(j * k + p)];
+            const PackedWeights direct = PackedWeights::pack(wt.data(), k, n);
+            const int64_t floats = (k + detail::kPanel - 1) / detail::kPanel * detail::kPanel * n;
+            REQUIRE(std::equal(t.data(), t.data() + floats, direct.data()));
+        }
+}
+
 TEST_CASE("linear adds an in-place residual (residual == y)", "[gemm]") {
     std::mt19937 rng(11);
     for (Isa isa : available_isas()) {
