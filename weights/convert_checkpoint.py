@@ -2,22 +2,30 @@
 """Convert published NeMO files into nemo.cpp's safetensors formats.
 
   convert_checkpoint.py IN.pth OUT.safetensors [--dtype f32|f16|bf16]
-      a PyTorch Lightning checkpoint (dict with `state_dict`, every key prefixed `model.`,
-      and `hyper_parameters.config`, an OmegaConf DictConfig) -> weights file
-      (format nemo-model; tensor names without `model.`; config as JSON metadata).
+      a PyTorch Lightning checkpoint (dict with `state_dict`, the model's keys prefixed
+      `model.`, and `hyper_parameters.config`, an OmegaConf DictConfig or a dict) -> weights
+      file (format nemo-model; tensor names without `model.`; config as JSON metadata).
+      Like the published loader (strict=False), tensors the model does not use are listed
+      and skipped; a tensor it needs and the file lacks is an error.
   convert_checkpoint.py NeMO.pt OUT.nemo [--fingerprint HEX] [--num-templates N] [--image-size S]
       a published NeMO dict (surface_points, features_3d, features_3d_updated, sample_points,
       distances, gradients [, scale_factor]) -> NeMO object file (format nemo-object).
 
-Runs with Debian's python3-torch and python3-omegaconf. Anything unexpected ends the
+Runs with Debian's python3-torch (1.13; it reads files saved by torch 2.x) and
+python3-omegaconf. Classes the file names but this Python lacks (Lightning's, say) are
+stood in for while reading; only where the model needs them is that an error. Anything
+unexpected ends the
 program with one line on stderr and exit status 1. The output is written to a temporary
 file next to OUT and renamed into place.
 """
 import argparse
+import collections.abc
 import json
 import math
 import os
+import pickle
 import sys
+import types
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import safetensors_io  # noqa: E402  (the project's pure-Python safetensors reader/writer)
@@ -29,6 +37,61 @@ class ConvertError(Exception):
 
 def fail(msg):
     raise ConvertError(msg)
+
+
+class Absent(dict):
+    """Stands in for a class or function a file names that cannot be imported here. A dict,
+    so that dict subclasses (Lightning's AttributeDict) keep their items."""
+    def __init__(self, *args, **kwargs):
+        self.args = args
+
+    def __setstate__(self, state):
+        self.state = state
+
+    def append(self, item):
+        self.setdefault("items", []).append(item)
+
+
+def tolerant_pickle_module(absent):
+    """A pickle module for torch.load whose unpickler records each global it cannot import in
+    `absent` and returns an Absent subclass named after it instead."""
+    class Unpickler(pickle.Unpickler):
+        def find_class(self, module, name):
+            try:
+                return super().find_class(module, name)
+            except (ImportError, AttributeError):
+                full = f"{module}.{name}"
+                absent.add(full)
+                return type(f"{full} (not importable here)", (Absent,), {})
+    mod = types.ModuleType("tolerant_pickle")
+    mod.Unpickler, mod.load = Unpickler, pickle.load  # load: the pre-1.6 format's header
+    return mod
+
+
+def refuse_absent(obj, what):
+    if isinstance(obj, Absent):
+        fail(f"{what} is a {type(obj).__name__}; install the module that defines it")
+
+
+def load_file(path):
+    """What torch.load does on the CPU, with the tolerant unpickler; returns the object and
+    the globals stood in for. torch 1.13's torch.load replaces any pickle_module by `pickle`
+    unless weights_only, so this calls the two readers it dispatches to (zip since 1.6,
+    legacy before), which take the module as given (the same in torch 2.x)."""
+    import torch
+    absent = set()
+    module = tolerant_pickle_module(absent)
+    s = torch.serialization
+    try:
+        with open(path, "rb") as f:
+            if s._is_zipfile(f):
+                with s._open_zipfile_reader(f) as z:
+                    obj = s._load(z, "cpu", module, encoding="utf-8")
+            else:
+                obj = s._legacy_load(f, "cpu", module, encoding="utf-8")
+    except Exception as e:  # a non-checkpoint file raises many kinds
+        fail(f"cannot read {path} as a PyTorch file: {type(e).__name__}: {e}")
+    return obj, sorted(absent)
 
 
 NEMO_KEYS = ("surface_points", "features_3d", "features_3d_updated", "sample_points", "distances", "gradients")
@@ -68,6 +131,7 @@ def plain_config(cfg):
         from omegaconf import DictConfig, ListConfig, OmegaConf
     except ImportError:
         DictConfig = ListConfig = None
+    refuse_absent(cfg, "hyper_parameters.config")
     if DictConfig is not None and isinstance(cfg, (DictConfig, ListConfig)):
         try:
             cfg = OmegaConf.to_container(cfg, resolve=True)
@@ -124,8 +188,6 @@ def check_tensors(sd, cfg):
     for k, v in sd.items():
         if not isinstance(v, torch.Tensor):
             fail(f"state_dict entry {k} is a {type(v).__name__}, not a tensor")
-        if not k.startswith(TOP_PREFIXES):
-            fail(f"unexpected tensor {k} (not part of the NeMO model)")
         if v.is_floating_point():
             if v.dtype not in (torch.float32, torch.float16, torch.bfloat16, torch.float64):
                 fail(f"tensor {k} has unsupported dtype {v.dtype}")
@@ -173,29 +235,51 @@ def check_tensors(sd, cfg):
                         ("nemo.lifting.self_attention_layer.", "lifting_self_attention_layers"),
                         ("dense_xyz_mapping.decoder.", "decoder_layers"),
                         ("dense_xyz_mapping.cross_attention.", "cross_attention_layers"),
-                        ("dense_xyz_mapping.self_attention.", "self_attention_layers")):
-        n = len({k[len(prefix):].split(".")[0] for k in sd if k.startswith(prefix)})
-        if n != m[key]:
-            fail(f"checkpoint has {n} layers {prefix}*, config {key} = {m[key]}")
+                        ("dense_xyz_mapping.self_attention.", "self_attention_layers"),
+                        ("backbone.blocks.", None)):
+        layers = {}
+        for k in sd:
+            if k.startswith(prefix):
+                index, _, rest = k[len(prefix):].partition(".")
+                layers.setdefault(index, set()).add(rest)
+        if key is not None and len(layers) != m[key]:
+            fail(f"checkpoint has {len(layers)} layers {prefix}*, config {key} = {m[key]}")
+        # Every layer of a stack has the same tensors: one missing from a layer is named.
+        every = set().union(*layers.values()) if layers else set()
+        for index in sorted(layers, key=lambda i: (len(i), i)):
+            for rest in sorted(every - layers[index]):
+                fail(f"checkpoint lacks tensor {prefix}{index}.{rest} (the other layers have it)")
 
 
 DTYPES = {"f32": "F32", "f16": "F16", "bf16": "BF16"}
 
 
-def convert_checkpoint(ckpt, out, dtype):
-    import torch
-    if "hyper_parameters" not in ckpt or not isinstance(ckpt["hyper_parameters"], dict) \
-            or "config" not in ckpt["hyper_parameters"]:
-        fail("checkpoint lacks hyper_parameters.config")
-    sd_in = ckpt["state_dict"]
-    if not isinstance(sd_in, dict) or not sd_in:
+def model_tensors(state_dict):
+    """The model's tensors (names without `model.`) and the names of the entries it does not
+    use: keys without the `model.` prefix or outside the model's top-level modules."""
+    refuse_absent(state_dict, "checkpoint state_dict")
+    if not isinstance(state_dict, collections.abc.Mapping) or not state_dict:
         fail("checkpoint state_dict is empty or not a dict")
-    sd = {}
-    for k, v in sd_in.items():
-        if not isinstance(k, str) or not k.startswith("model."):
-            fail(f"state_dict key {k!r} lacks the 'model.' prefix")
-        sd[k[len("model."):]] = v
-    cfg = plain_config(ckpt["hyper_parameters"]["config"])
+    sd, unused = {}, []
+    for k, v in state_dict.items():
+        name = k[len("model."):] if isinstance(k, str) and k.startswith("model.") else None
+        if name is not None and name.startswith(TOP_PREFIXES):
+            sd[name] = v
+        else:
+            unused.append(str(k))
+    if not sd:
+        fail(f"state_dict lacks the 'model.' prefix on all {len(state_dict)} keys, or none is part of the NeMO model")
+    return sd, unused
+
+
+def convert_checkpoint(ckpt, out, dtype):
+    """Writes the weights file; returns the number of tensors written and the unused names."""
+    import torch
+    hp = ckpt.get("hyper_parameters")
+    if not isinstance(hp, collections.abc.Mapping) or "config" not in hp:
+        fail("checkpoint lacks hyper_parameters.config")
+    sd, unused = model_tensors(ckpt["state_dict"])
+    cfg = plain_config(hp["config"])
     check_config(cfg)
     check_tensors(sd, cfg)
     target = DTYPES[dtype]
@@ -211,7 +295,7 @@ def convert_checkpoint(ckpt, out, dtype):
         tensors.append((k, v.to(torch.float32)))
     safetensors_io.save(out, tensors, dtypes=dts,
                         metadata={"format": "nemo-model", "config": config_json(cfg)})
-    return len(tensors)
+    return len(tensors), unused
 
 
 def convert_nemo(obj, out, fingerprint, num_templates, image_size):
@@ -265,17 +349,17 @@ def main(argv=None):
     ap.add_argument("--image-size", type=int, default=224, help="NeMO: image side S used to encode it")
     args = ap.parse_args(argv)
     try:
-        import torch
-        try:
-            obj = torch.load(args.input, map_location="cpu")
-        except ModuleNotFoundError as e:
-            fail(f"cannot unpickle {args.input}: needs module {e.name} (python3-omegaconf?)")
-        except Exception as e:  # torch.load raises many kinds for a non-checkpoint file
-            fail(f"cannot read {args.input} as a PyTorch file: {type(e).__name__}: {e}")
+        obj, absent = load_file(args.input)
         if not isinstance(obj, dict):
             fail(f"{args.input} holds a {type(obj).__name__}, expected a checkpoint or NeMO dict")
         if "state_dict" in obj:
-            n = convert_checkpoint(obj, args.output, args.dtype)
+            n, unused = convert_checkpoint(obj, args.output, args.dtype)
+            if unused:
+                shown = ", ".join(unused[:8]) + (f", ... ({len(unused) - 8} more)" if len(unused) > 8 else "")
+                print(f"skipped {len(unused)} state_dict entries the model does not use: {shown}")
+            if absent:
+                print(f"parts of {args.input} the model does not use name what is not installed here: "
+                      f"{', '.join(absent)}")
             print(f"wrote {args.output}: {n} tensors ({args.dtype})")
         elif any(k in obj for k in NEMO_KEYS):
             n = convert_nemo(obj, args.output, args.fingerprint, args.num_templates, args.image_size)

@@ -119,8 +119,8 @@ class Convert(unittest.TestCase):
         good = lambda: lightning_checkpoint(model, arch)  # noqa: E731
 
         c = good()
-        c["state_dict"]["backbone.norm.weight"] = c["state_dict"].pop("model.backbone.norm.weight")
-        self.expect_failure(c, "lacks the 'model.' prefix")
+        c["state_dict"] = {k[len("model."):]: v for k, v in c["state_dict"].items()}
+        self.expect_failure(c, "lacks the 'model.' prefix on all")
         c = good()
         del c["hyper_parameters"]["config"].model.norm_first
         self.expect_failure(c, "config lacks model.norm_first")
@@ -136,9 +136,6 @@ class Convert(unittest.TestCase):
         c = good()
         c["state_dict"]["model.nemo.point_encoder.skip_mlp.input_layer.bias"] += 1
         self.expect_failure(c, "point encoder is shared")
-        c = good()
-        c["state_dict"]["model.extra.weight"] = torch.ones(2)
-        self.expect_failure(c, "unexpected tensor extra.weight")
         c = good()
         del c["state_dict"]["model.dense_xyz_mapping.regression_head.dpt.head.4.weight"]
         self.expect_failure(c, "lacks tensor dense_xyz_mapping.regression_head.dpt.head.4.weight")
