@@ -173,37 +173,60 @@ void Model::check_nemo(const NemoObject& nemo, bool force, const char* what) con
     check_finite(nemo.features_3d_updated, std::string(what) + ": the NeMO's features_3d_updated");
 }
 
-DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,
-                                       bool force) const {
-    NEMO_CHECK(!nemos.empty(), "decode: no NeMO given");
-    const int64_t S = image_size(), g = impl_->grid;
+Model::Memory Model::project(const NemoObject& nemo, bool force) const {
+    check_nemo(nemo, force, "decode");
+    return impl_->decoder.project_memory(nemo.features_3d_updated);
+}
+
+void Model::check_queries(const Tensor& queries) const {
+    const int64_t S = image_size();
     NEMO_CHECK(queries.dim() == 4 && queries.size(0) > 0 && queries.size(1) == S &&
                    queries.size(2) == S && queries.size(3) == 3,
                "decode: queries must be [Q, ", S, ", ", S, ", 3], got ", queries.shape_str());
     check_finite(queries, "decode: queries");
-    for (const NemoObject& n : nemos) check_nemo(n, force, "decode");
+}
 
-    // The backbone runs once per query; each NeMO's K/V once for all its queries.
+DecodedMaps Model::decode_preprocessed(const Tensor& queries, std::span<const Memory* const> memories,
+                                       std::span<const int64_t> query_of) const {
+    check_queries(queries);
+    const int64_t g = impl_->grid;
+    NEMO_CHECK(!memories.empty() && memories.size() == query_of.size(),
+               "decode: ", memories.size(), " memories for ", query_of.size(), " query blocks");
+    const int64_t Q = queries.size(0), B = int64_t(query_of.size());
+    for (int64_t q : query_of)
+        NEMO_CHECK(q >= 0 && q < Q, "decode: query index ", q, " out of range (", Q, " queries)");
+
+    // The backbone runs once per query; blocks that reuse a query copy its tokens.
     const Tensor tokens = impl_->backbone.forward(queries);  // [Q, g*g, d]
-    std::vector<nets::TokenDecoder::Memory> memories;
-    memories.reserve(nemos.size());
-    for (const NemoObject& n : nemos)
-        memories.push_back(impl_->decoder.project_memory(n.features_3d_updated));
-
-    // NeMO-major batch: block k * Q + q = query q against NeMO k.
-    const int64_t Q = queries.size(0), K = int64_t(nemos.size());
+    bool identity = B == Q;
+    for (int64_t b = 0; identity && b < B; ++b) identity = query_of[size_t(b)] == b;
     Tensor batch = tokens;
-    if (K > 1) {
-        batch = Tensor::empty({K * Q, g * g, width()});
-        for (int64_t k = 0; k < K; ++k)
-            std::memcpy(batch.data() + k * tokens.numel(), tokens.data(),
-                        size_t(tokens.numel()) * sizeof(float));
+    if (!identity) {
+        const int64_t block = g * g * width();
+        batch = Tensor::empty({B, g * g, width()});
+        for (int64_t b = 0; b < B; ++b)
+            std::memcpy(batch.data() + b * block, tokens.data() + query_of[size_t(b)] * block,
+                        size_t(block) * sizeof(float));
     }
-    std::vector<const nets::TokenDecoder::Memory*> per_block;
-    for (int64_t k = 0; k < K; ++k)
-        for (int64_t q = 0; q < Q; ++q) per_block.push_back(&memories[size_t(k)]);
-    const std::vector<Tensor> kept = impl_->decoder.forward(batch, per_block);
-    return impl_->head(kept);
+    return impl_->head(impl_->decoder.forward(batch, memories));
+}
+
+DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,
+                                       bool force) const {
+    NEMO_CHECK(!nemos.empty(), "decode: no NeMO given");
+    check_queries(queries);
+    std::vector<Memory> memories;
+    memories.reserve(nemos.size());
+    for (const NemoObject& n : nemos) memories.push_back(project(n, force));
+    // NeMO-major batch: block k * Q + q = query q against NeMO k.
+    std::vector<const Memory*> per_block;
+    std::vector<int64_t> query_of;
+    for (const Memory& m : memories)
+        for (int64_t q = 0; q < queries.size(0); ++q) {
+            per_block.push_back(&m);
+            query_of.push_back(q);
+        }
+    return decode_preprocessed(queries, per_block, query_of);
 }
 
 DecodedMaps Model::decode(std::span<const NemoObject> nemos, std::span<const Tensor> queries,

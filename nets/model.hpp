@@ -59,6 +59,15 @@ public:
     DecodedMaps decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,
                                     bool force = false) const;
 
+    // What a stream (nets/stream.hpp) keeps across frames: a NeMO's K/V for every decoder
+    // layer that attends to it, projected once (the NeMO is checked as in decode()).
+    using Memory = nets::TokenDecoder::Memory;
+    Memory project(const NemoObject& nemo, bool force = false) const;
+    // Preprocessed queries [Q, S, S, 3]; result row b decodes query query_of[b] against
+    // *memories[b] (memories.size() == query_of.size(), every index < Q).
+    DecodedMaps decode_preprocessed(const Tensor& queries, std::span<const Memory* const> memories,
+                                    std::span<const int64_t> query_of) const;
+
     // NeMO operations that need the model (features_3d_updated is recomputed with its
     // point encoder) or check that the objects belong to it. `force` as in decode().
     NemoObject transform(const NemoObject& nemo, const Similarity& T, bool force = false) const;
@@ -84,6 +93,7 @@ private:
     struct Impl;
     std::shared_ptr<const Impl> impl_;
     void check_nemo(const NemoObject& nemo, bool force, const char* what) const;
+    void check_queries(const Tensor& queries) const;
 };
 
 }  // namespace nemo

@@ -14,4 +14,5 @@
 #include "nets/model.hpp"
 #include "nets/nemo_object.hpp"
 #include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 #include "weights/config.hpp"
