@@ -44,6 +44,10 @@ Args::Args(const std::string& command, const std::vector<OptionSpec>& specs, int
                            spec->value, ")");
                 value = argv[++i];
             }
+            if (spec->repeatable) {
+                repeated_[name].push_back(value);
+                continue;
+            }
             NEMO_CHECK(!values_.count(name), "nemo ", command_, ": --", name, " given twice");
             values_[name] = value;
             continue;
@@ -56,6 +60,11 @@ std::optional<std::string> Args::get(const std::string& name) const {
     auto it = values_.find(name);
     if (it == values_.end()) return std::nullopt;
     return it->second;
+}
+
+std::vector<std::string> Args::get_all(const std::string& name) const {
+    auto it = repeated_.find(name);
+    return it == repeated_.end() ? std::vector<std::string>{} : it->second;
 }
 
 std::string Args::require(const std::string& name) const {

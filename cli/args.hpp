@@ -12,6 +12,7 @@ struct OptionSpec {
     std::string name;   // without the leading "--"
     std::string value;  // metavariable shown in --help; empty for a boolean flag
     std::string help;
+    bool repeatable = false;  // may be given several times (Args::get_all)
 };
 
 class Args {
@@ -24,6 +25,8 @@ public:
     bool flag(const std::string& name) const { return flags_.count(name) > 0; }
     std::optional<std::string> get(const std::string& name) const;
     std::string require(const std::string& name) const;
+    // Every value of a repeatable option, in the order given.
+    std::vector<std::string> get_all(const std::string& name) const;
     int get_int(const std::string& name, int fallback) const;
     double get_double(const std::string& name, double fallback) const;
     // Comma-separated numbers, exactly `count` of them ("fx,fy,cx,cy").
@@ -34,6 +37,7 @@ private:
     std::string command_;
     bool help_ = false;
     std::map<std::string, std::string> values_;
+    std::map<std::string, std::vector<std::string>> repeated_;
     std::map<std::string, bool> flags_;
     std::vector<std::string> positionals_;
 };

@@ -9,13 +9,13 @@
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/pictures.hpp"
+#include "cli/pose_options.hpp"
 #include "core/error.hpp"
 #include "geometry/detect.hpp"
 #include "geometry/reconstruct.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo::cli {
-namespace {
 
 std::vector<OptionSpec> pose_options() {
     return {
@@ -50,6 +50,8 @@ geometry::PoseParams pose_params(const Args& a, const std::string& conf_mode, do
                "error > 0, 0 <= inlier ratio <= 1, nemo scale > 0)");
     return p;
 }
+
+namespace {
 
 geometry::DecodeFn decoder_for(const Model& m, const NemoObject& obj, bool force) {
     return [&m, &obj, force](const std::vector<Tensor>& crops) {

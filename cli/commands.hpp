@@ -12,5 +12,6 @@ int cmd_detect(int argc, char** argv);
 int cmd_reconstruct(int argc, char** argv);
 int cmd_merge(int argc, char** argv);
 int cmd_transform(int argc, char** argv);
+int cmd_track(int argc, char** argv);
 
 }  // namespace nemo::cli

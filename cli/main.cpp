@@ -28,6 +28,7 @@ const std::vector<Command>& commands() {
         {"reconstruct", "fused coloured point cloud (PLY) and camera poses from views", cmd_reconstruct},
         {"merge", "concatenate NeMOs of the same object and anchor", cmd_merge},
         {"transform", "rotate, translate and scale a NeMO", cmd_transform},
+        {"track", "masks and poses of NeMOs on every frame of a video, camera or image sequence", cmd_track},
     };
     return list;
 }

@@ -72,18 +72,40 @@ RgbImage pointmap_rgb(const Tensor& pts3d, const Tensor& conf) {
     return out;
 }
 
+void draw_box(RgbImage& img, const geometry::Box& b, const std::string& label,
+              const std::array<uint8_t, 3>& colour) {
+    cv::Mat m = as_mat(img);
+    const cv::Scalar c(colour[0], colour[1], colour[2]);
+    cv::rectangle(m, cv::Point(int(b.x0), int(b.y0)), cv::Point(int(b.x1) - 1, int(b.y1) - 1), c, 2);
+    cv::putText(m, label, cv::Point(int(b.x0) + 2, std::max(int(b.y0) - 4, 12)),
+                cv::FONT_HERSHEY_SIMPLEX, 0.5, c, 1, cv::LINE_AA);
+}
+
 void draw_boxes(RgbImage& img, const std::vector<geometry::Box>& boxes,
                 const std::vector<double>& scores) {
-    cv::Mat m = as_mat(img);
     for (size_t i = 0; i < boxes.size(); ++i) {
-        const auto& b = boxes[i];
-        cv::rectangle(m, cv::Point(int(b.x0), int(b.y0)), cv::Point(int(b.x1) - 1, int(b.y1) - 1),
-                      cv::Scalar(255, 220, 0), 2);
         char text[32];
         std::snprintf(text, sizeof text, "%.2f", i < scores.size() ? scores[i] : 0.0);
-        cv::putText(m, text, cv::Point(int(b.x0) + 2, std::max(int(b.y0) - 4, 12)),
-                    cv::FONT_HERSHEY_SIMPLEX, 0.5, cv::Scalar(255, 220, 0), 1, cv::LINE_AA);
+        draw_box(img, boxes[i], text, {255, 220, 0});
     }
+}
+
+void tint_mask(RgbImage& img, const Tensor& mask, const geometry::Box& box,
+               const std::array<uint8_t, 3>& colour) {
+    NEMO_CHECK(mask.dim() == 2 && mask.size(0) == mask.size(1), "picture: expected an S x S mask, got ",
+               mask.shape_str());
+    const int64_t S = mask.size(0);
+    const double scale = double(S) / box.width();
+    const int y0 = std::max(0, int(std::floor(box.y0))), y1 = std::min(img.height, int(std::ceil(box.y1)));
+    const int x0 = std::max(0, int(std::floor(box.x0))), x1 = std::min(img.width, int(std::ceil(box.x1)));
+    for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) {
+            const int64_t v = std::clamp(int64_t((y - box.y0) * scale), int64_t(0), S - 1);
+            const int64_t u = std::clamp(int64_t((x - box.x0) * scale), int64_t(0), S - 1);
+            if (mask.data()[v * S + u] <= 0.5f) continue;
+            uint8_t* p = &img.pixels[(size_t(y) * img.width + x) * 3];
+            for (int c = 0; c < 3; ++c) p[c] = uint8_t((p[c] + colour[c]) / 2);
+        }
 }
 
 void draw_pose(RgbImage& img, const std::array<double, 16>& T, const geometry::Intrinsics& K,

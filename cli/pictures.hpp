@@ -23,6 +23,13 @@ RgbImage pointmap_rgb(const Tensor& pts3d, const Tensor& conf);
 // Draws boxes with their score as text.
 void draw_boxes(RgbImage& img, const std::vector<geometry::Box>& boxes,
                 const std::vector<double>& scores);
+// Draws one box in `colour` (RGB) with `label` above it.
+void draw_box(RgbImage& img, const geometry::Box& box, const std::string& label,
+              const std::array<uint8_t, 3>& colour);
+// Tints `img` with `colour` where an S x S crop mask decoded from the square `box` exceeds
+// 0.5 (the mask stretched over the box, nearest; outside the image is skipped).
+void tint_mask(RgbImage& img, const Tensor& mask, const geometry::Box& box,
+               const std::array<uint8_t, 3>& colour);
 // Draws the object frame's axes (x red, y green, z blue, `axis_length` long) and the
 // 3D box [lo, hi] of the NeMO points projected with K and the object-to-camera T.
 void draw_pose(RgbImage& img, const std::array<double, 16>& T, const geometry::Intrinsics& K,

@@ -24,10 +24,15 @@ public:
     // crop: decoded against every NeMO, row k = NeMO k. size() crops: crop k against NeMO k
     // only, row k (each object cropped around its own box).
     DecodedMaps decode(std::span<const Tensor> crops) const;
+    // Crop i against NeMO nemo_of[i], row i (objects that have a box this frame).
+    DecodedMaps decode(std::span<const Tensor> crops, std::span<const int64_t> nemo_of) const;
     // Crops against NeMO k alone, row i = crop i (detection windows of one object).
     DecodedMaps decode_with(int64_t k, std::span<const Tensor> crops) const;
 
 private:
+    DecodedMaps run(std::span<const Tensor> crops, std::span<const int64_t> nemo_of,
+                    std::span<const int64_t> query_of) const;
+
     Model model_;
     std::vector<NemoObject> nemos_;
     std::vector<Model::Memory> memories_;

@@ -70,6 +70,12 @@ TEST_CASE("stream: frame by frame equals per-image decodes", "[stream]") {
         for (int64_t k = 0; k < 3; ++k)
             CHECK(max_row_diff(each, k, model.decode(nemos[size_t(k)], {&crops[size_t(k)], 1}), 0) <=
                   1e-6f);
+        // Some NeMOs only, each with its crop, in any order.
+        const std::vector<Tensor> two = {crops[2], crops[0]};
+        const int64_t which[] = {2, 0};
+        const nemo::DecodedMaps some = stream.decode(two, which);
+        CHECK(max_row_diff(some, 0, model.decode(nemos[2], {&two[0], 1}), 0) <= 1e-6f);
+        CHECK(max_row_diff(some, 1, model.decode(nemos[0], {&two[1], 1}), 0) <= 1e-6f);
         // Several crops against one NeMO (detection windows).
         const nemo::DecodedMaps with = stream.decode_with(1, crops);
         const nemo::DecodedMaps ref = model.decode(nemos[1], crops);

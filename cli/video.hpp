@@ -1,0 +1,54 @@
+#pragma once
+// Frames in and out for `nemo track` (OpenCV videoio; only the command line uses it, the
+// library does not). In: a video file, a camera, or the images of a directory or of a glob
+// pattern in name order. Out: an annotated video written to a temporary file next to the
+// target and renamed onto it by commit(), so a failed run leaves no partial video.
+#include <memory>
+#include <string>
+
+#include "core/image.hpp"
+#include "core/tensor.hpp"
+
+namespace nemo::cli {
+
+struct Frame {
+    Tensor rgb;          // [H, W, 3] in [0, 1]
+    double time_s = 0;   // video position, seconds since the first camera frame, or index / fps
+};
+
+class FrameSource {
+public:
+    virtual ~FrameSource() = default;
+    // The next frame; false at the end of the stream. Throws naming the source when a
+    // frame cannot be decoded.
+    virtual bool next(Frame& frame) = 0;
+    virtual double fps() const = 0;  // for the output video
+    virtual const std::string& name() const = 0;
+};
+
+// A directory (its PNG/JPEG/BMP images), a glob pattern (contains *, ? or [), or a video
+// file. Images carry time stamps index / image_fps. Throws one clear line when there is
+// nothing to read: no such file, no images, a video no frame of which decodes.
+std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fps);
+// Camera N (V4L2 /dev/videoN); throws when it cannot be opened or gives no frame.
+std::unique_ptr<FrameSource> open_camera(int index);
+
+class VideoSink {
+public:
+    // .mp4 / .mov (MPEG-4 part 2) or .avi / .mkv (Motion JPEG); others are refused here.
+    VideoSink(const std::string& path, double fps);
+    ~VideoSink();
+    VideoSink(const VideoSink&) = delete;
+    VideoSink& operator=(const VideoSink&) = delete;
+    // Opens the video at the first frame's size; every frame must have that size.
+    void write(const RgbImage& frame);
+    int frames() const { return frames_; }
+    void commit();
+
+private:
+    struct Impl;
+    std::unique_ptr<Impl> impl_;
+    int frames_ = 0;
+};
+
+}  // namespace nemo::cli
