@@ -21,6 +21,9 @@ foreach(src ${NEMO_TEST_SOURCES})
     NEMO_BUILD_DIR="${CMAKE_BINARY_DIR}")
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST)
 endforeach()
+if(TARGET test_track)  # writes its own test video and runs the nemo binary on it
+  target_link_libraries(test_track PRIVATE opencv_videoio)
+endif()
 
 # Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
 if(TARGET nemo_cli)
