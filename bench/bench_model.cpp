@@ -184,6 +184,22 @@ void BM_ModelDecode(benchmark::State& state) {
     });
 }
 
+// One frame of a stream (nemo::Stream, `nemo track`): query 0 against K NeMOs whose K/V
+// were projected before, as a stream keeps them across frames (no preprocessing).
+void BM_StreamFrame(benchmark::State& state) {
+    const Setup* s = setup(state);
+    if (!s) return;
+    const int64_t k = state.range(0);
+    const Tensor query = s->queries.slice(0, 1);
+    const std::vector<const Model::Memory*> memories(size_t(k), &s->memory);
+    const std::vector<int64_t> query_of(size_t(k), 0);
+    const auto f = s->model.decode_flops(k, 1, s->nemo.surface_points.size(0));
+    run(state, f.total() - f.memory, [&] {
+        auto maps = s->model.decode_preprocessed(query, memories, query_of);
+        benchmark::DoNotOptimize(maps.pts3d.data());
+    });
+}
+
 void BM_ModelEncode(benchmark::State& state) {
     const Setup* s = setup(state);
     const int64_t t = state.range(0);
@@ -285,6 +301,7 @@ void model_args(benchmark::internal::Benchmark* b) {
 }
 
 BENCHMARK(BM_ModelDecode)->Arg(1)->Arg(16)->Apply(model_args);
+BENCHMARK(BM_StreamFrame)->Arg(1)->Arg(3)->Apply(model_args);
 BENCHMARK(BM_ModelEncode)->Arg(4)->Arg(8)->Apply(model_args);
 BENCHMARK(BM_ModelBackbone)->Apply(model_args);
 BENCHMARK(BM_ModelDecoderTokens)->Apply(model_args);

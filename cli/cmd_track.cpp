@@ -93,7 +93,7 @@ int cmd_track(int argc, char** argv) {
     NEMO_CHECK(a.get("video").has_value() != a.get("camera").has_value(),
                "give exactly one of --video or --camera (see nemo track --help)");
     const std::vector<std::string> nemo_paths = a.get_all("nemo");
-    NEMO_CHECK(!nemo_paths.empty(), "nemo track: missing --nemo (see nemo track --help)");
+    NEMO_CHECK(!nemo_paths.empty(), "missing --nemo (see nemo track --help)");
     NEMO_CHECK(!(a.get("box") && a.flag("detect")), "give --box or --detect, not both");
     NEMO_CHECK(!a.get("detect-every") || a.flag("detect"), "--detect-every needs --detect");
     const int detect_every = a.get_int("detect-every", 1);
