@@ -101,6 +101,17 @@ private:
     std::chrono::steady_clock::time_point start_;
 };
 
+// A backend that throws on a bad source counts as one that does not open it.
+template <class Source>
+cv::VideoCapture open_capture(const Source& source, int api) {
+    cv::VideoCapture cap;
+    try {
+        cap.open(source, api);
+    } catch (const cv::Exception&) {
+    }
+    return cap;
+}
+
 std::vector<std::string> glob_files(const std::string& pattern) {
     glob_t g{};
     const int rc = ::glob(pattern.c_str(), 0, nullptr, &g);
@@ -132,11 +143,7 @@ std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fp
         NEMO_CHECK(!files.empty(), spec, ": the directory holds no PNG, JPEG or BMP images");
         return std::make_unique<ImageSequence>(spec, files, image_fps);
     }
-    cv::VideoCapture cap;
-    try {
-        cap.open(spec, cv::CAP_FFMPEG);
-    } catch (const cv::Exception&) {
-    }
+    cv::VideoCapture cap = open_capture(spec, cv::CAP_FFMPEG);
     NEMO_CHECK(cap.isOpened(), spec, ": cannot open as a video (damaged, or a format FFmpeg does not read)");
     return std::make_unique<Capture>(spec, std::move(cap), false);
 }
@@ -145,11 +152,7 @@ std::unique_ptr<FrameSource> open_camera(int index) {
     quiet_opencv();
     NEMO_CHECK(index >= 0, "--camera ", index, ": camera numbers start at 0");
     const std::string name = "camera " + std::to_string(index) + " (/dev/video" + std::to_string(index) + ")";
-    cv::VideoCapture cap;
-    try {
-        cap.open(index, cv::CAP_V4L2);
-    } catch (const cv::Exception&) {
-    }
+    cv::VideoCapture cap = open_capture(index, cv::CAP_V4L2);
     NEMO_CHECK(cap.isOpened(), name, ": cannot open the camera (does it exist? is it in use?)");
     return std::make_unique<Capture>(name, std::move(cap), true);
 }

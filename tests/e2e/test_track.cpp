@@ -59,11 +59,18 @@ Run run(const std::string& args, const fs::path& dir) {
     return r;
 }
 
-std::vector<nlohmann::json> read_lines(const fs::path& path) {
-    std::ifstream f(path);
-    std::vector<nlohmann::json> out;
-    for (std::string line; std::getline(f, line);) out.push_back(nlohmann::json::parse(line));
-    return out;
+// `nemo track ARGS --intrinsics ... --out DIR/track.jsonl`, which must succeed with one
+// line per frame; the lines.
+std::vector<nlohmann::json> track_lines(const std::string& args, const fs::path& dir, size_t frames) {
+    const fs::path out = dir / "track.jsonl";
+    const Run r = run("track --quiet " + args + " --intrinsics " + kIntrinsics + " --out " + out.string(), dir);
+    INFO((r.err.empty() ? std::string() : r.err[0]));
+    REQUIRE(r.status == 0);
+    std::ifstream f(out);
+    std::vector<nlohmann::json> lines;
+    for (std::string line; std::getline(f, line);) lines.push_back(nlohmann::json::parse(line));
+    REQUIRE(lines.size() == frames);
+    return lines;
 }
 
 // Pixels of the truth mask inside the box (frame pixels).
@@ -115,14 +122,9 @@ TEST_CASE("track: a video, an image glob, and the inputs that fail", "[e2e][trac
     const size_t n_frames = kShifts.size() + 1;
 
     SECTION("video with a fixed box: masks follow the object, pictures come out") {
-        const fs::path out = dir / "track.jsonl", pictures = dir / "track.mp4";
-        const Run r = run("track --quiet --video " + video + " --nemo " + obj + " --box " + kBox +
-                              " --intrinsics " + kIntrinsics + " --out " + out.string() +
-                              " --out-video " + pictures.string(), dir);
-        INFO((r.err.empty() ? std::string() : r.err[0]));
-        REQUIRE(r.status == 0);
-        const auto lines = read_lines(out);
-        REQUIRE(lines.size() == n_frames);
+        const fs::path pictures = dir / "track.mp4";
+        const auto lines = track_lines("--video " + video + " --nemo " + obj + " --box " + kBox +
+                                           " --out-video " + pictures.string(), dir, n_frames);
         for (size_t i = 0; i < n_frames; ++i) {
             INFO("frame " << i);
             const auto& l = lines[i];
@@ -152,14 +154,9 @@ TEST_CASE("track: a video, an image glob, and the inputs that fail", "[e2e][trac
     }
 
     SECTION("glob of images, two NeMOs, detection every other frame") {
-        const fs::path out = dir / "glob.jsonl";
-        const Run r = run("track --quiet --video '" + (dir / "frames").string() + "/f*.png' --nemo " + obj +
-                              " --nemo " + obj + " --detect --detect-every 2 --min-area 200 --fps 5 "
-                              "--intrinsics " + kIntrinsics + " --out " + out.string(), dir);
-        INFO((r.err.empty() ? std::string() : r.err[0]));
-        REQUIRE(r.status == 0);
-        const auto lines = read_lines(out);
-        REQUIRE(lines.size() == n_frames);
+        const auto lines = track_lines("--video '" + (dir / "frames").string() + "/f*.png' --nemo " + obj +
+                                           " --nemo " + obj + " --detect --detect-every 2 --min-area 200 --fps 5",
+                                       dir, n_frames);
         for (size_t i = 0; i < n_frames; ++i) {
             INFO("frame " << i);
             CHECK(lines[i]["t"].get<double>() == Approx(i / 5.0));
