@@ -3,13 +3,16 @@
 #include <cstdio>
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <optional>
 
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/pictures.hpp"
 #include "core/error.hpp"
 #include "geometry/align.hpp"
+#include "geometry/mesh.hpp"
 #include "geometry/reconstruct.hpp"
+#include "weights/config.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo::cli {
@@ -24,33 +27,50 @@ std::string file_fingerprint(const std::string& path) {
 }  // namespace
 
 int cmd_info(int argc, char** argv) {
-    const std::vector<OptionSpec> specs = {{"tensors", "", "list every tensor"}};
+    const std::vector<OptionSpec> specs = {
+        {"tensors", "", "list every tensor"},
+        {"fingerprint", "", "also a weights file's fingerprint (reads the whole file)"}};
     Args a("info", specs, argc, argv, 2);
-    if (show_help(a, "usage: nemo info [--tensors] FILE\n\nWhat a weights, NeMO or decoder-output "
-                     "file holds (all are safetensors files).", specs))
+    if (show_help(a, "usage: nemo info [--tensors] [--fingerprint] FILE\n\nWhat a weights, NeMO "
+                     "or decoder-output file holds (all are safetensors files). For weights it "
+                     "reads the header and config only, so it does not check the tensors' values "
+                     "(encode and decode do).", specs))
         return 0;
     NEMO_CHECK(a.positionals().size() == 1, "give exactly one FILE (see nemo info --help)");
     const std::string path = a.positionals()[0];
     const SafeTensorsFile f = SafeTensorsFile::open(path);
     const std::string format = f.metadata("format").value_or("(none)");
+    const bool weights = format == "nemo-model";
     std::printf("file:        %s\nformat:      %s\nfingerprint: %s\ntensors:     %zu\n",
-                path.c_str(), format.c_str(), f.fingerprint().c_str(), f.names().size());
-    if (format == "nemo-model") {
-        const Model m = Model::load(path);
-        const auto& c = m.config();
+                path.c_str(), format.c_str(),
+                weights && !a.flag("fingerprint") ? "(not computed: --fingerprint)"
+                                                  : f.fingerprint().c_str(),
+                f.names().size());
+    if (weights) {
+        const auto config = f.metadata("config");
+        NEMO_CHECK(config.has_value(), path, ": metadata has no \"config\"");
+        const auto c = weights::ModelConfig::from_json(*config, path);
         double params = 0;
         for (const auto& n : f.names()) {
             double k = 1;
             for (int64_t d : f.info(n).shape) k *= double(d);
             params += k;
         }
-        std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %lld px, grid %lld\n"
+        // Widths from shapes, as Model::load reads them.
+        const auto dim = [&](const char* name, size_t axis) -> long long {
+            if (!f.contains(name)) return 0;
+            const auto& s = f.info(name).shape;
+            return axis < s.size() ? (long long)s[axis] : 0;
+        };
+        const long long patch = dim("backbone.patch_embed.proj.weight", 2);
+        std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %d px, grid %lld\n"
                     "width d:     %lld\nencoder:     %d cross-view layers, lifting %d decoder + "
                     "%d cross + %d self, posenc %d\ndecoder:     %d decoder layers + %d cross/%d "
                     "self, head %s (%d channels), %s\n",
-                    params / 1e6, c.backbone_name.c_str(), c.backbone_type.c_str(),
-                    (long long)m.image_size(), (long long)m.token_grid(), (long long)m.width(),
-                    c.encoder_layers, c.lifting_decoder_layers, c.lifting_cross_attention_layers,
+                    params / 1e6, c.backbone_name.c_str(), c.backbone_type.c_str(), c.img_size,
+                    patch > 0 ? c.img_size / patch : 0,
+                    dim("point_encoder.skip_mlp.output_layer.weight", 0), c.encoder_layers,
+                    c.lifting_decoder_layers, c.lifting_cross_attention_layers,
                     c.lifting_self_attention_layers, c.pos_enc_length, c.decoder_layers,
                     c.cross_attention_layers, c.self_attention_layers, c.head_type.c_str(),
                     c.dpt_output_channel, c.norm_first ? "pre-norm" : "post-norm");
@@ -62,6 +82,9 @@ int cmd_info(int argc, char** argv) {
                     "model:       %s\nbounds:      [%.3f, %.3f] x [%.3f, %.3f] x [%.3f, %.3f]\n",
                     (long long)o.num_points(), (long long)o.dim(), o.num_templates, o.image_size,
                     o.model_fingerprint.c_str(), lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]);
+        if (const auto& mt = o.mesh_to_nemo)
+            std::printf("mesh_to_nemo: scale %.6g, t (%.4f, %.4f, %.4f) (p_nemo = s R p_mesh + t)\n",
+                        mt->scale, mt->translation[0], mt->translation[1], mt->translation[2]);
     } else if (format == "nemo-outputs") {
         const auto& s = f.info("pts3d").shape;
         std::printf("queries:     %lld\ncrop size:   %lld\nmodel:       %s\n",
@@ -84,37 +107,68 @@ int cmd_encode(int argc, char** argv) {
         {"num-points", "N", "sample N points uniformly in [-1,1]^3"},
         {"seed", "S", "random seed for --num-points (default 0)"},
         {"points", "P", "safetensors file with sample_points [n,3] instead"},
+        {"mesh", "M.ply", "sample the points on a CAD model's surface (PLY or OBJ; --num-points, "
+                          "default 1500), in the anchor's NeMO frame"},
+        {"anchor-pose", "R11,..,R33,T1,T2,T3", "with --mesh: the anchor template's mesh-to-camera "
+                                               "pose (R row-major, t in mesh units)"},
         {"out", "OBJ", "the NeMO file to write"},
         {"ply", "PLY", "also write the NeMO's surface points as a PLY point cloud"},
     });
     Args a("encode", specs, argc, argv, 2);
-    if (show_help(a, "usage: nemo encode [--weights W] (--num-points N [--seed S] | --points P) "
-                     "--out OBJ IMAGE...\n\nBuilds a NeMO from template images; the first image "
-                     "is the anchor (it fixes the NeMO frame).", specs))
+    if (show_help(a, "usage: nemo encode [--weights W] (--num-points N [--seed S] | --points P | "
+                     "--mesh M.ply --anchor-pose R,T [--num-points N]) --out OBJ IMAGE...\n\nBuilds "
+                     "a NeMO from template images; the first image is the anchor (it fixes the NeMO "
+                     "frame). With --mesh the NeMO keeps \"mesh_to_nemo\" (p_nemo = s R p_mesh + t).",
+                     specs))
         return 0;
     const Reporter r = start(a);
     const std::string out = a.require("out");
-    NEMO_CHECK(a.get("num-points").has_value() != a.get("points").has_value(),
-               "give exactly one of --num-points and --points");
+    const bool mesh = a.get("mesh").has_value();
+    NEMO_CHECK(mesh == a.get("anchor-pose").has_value(), "--mesh and --anchor-pose go together");
+    NEMO_CHECK(mesh ? !a.get("points") : a.get("num-points").has_value() != a.get("points").has_value(),
+               mesh ? "give --mesh or --points, not both" : "give exactly one of --num-points and --points");
     NEMO_CHECK(!a.positionals().empty(), "no template images given (see nemo encode --help)");
     check_writable_parent(out);
     if (auto ply = a.get("ply")) check_writable_parent(*ply);
     // Everything the user typed is checked before the (slow) model load.
     Tensor points;
     int n = 0, seed = 0;
+    std::optional<geometry::MeshToNemo> frame;
     if (auto p = a.get("points")) {
         points = SafeTensorsFile::open(*p).load("sample_points", {-1, 3});
     } else {
-        n = a.get_int("num-points", 0);
+        n = a.get_int("num-points", mesh ? 1500 : 0);
         NEMO_CHECK(n >= 1, "--num-points must be >= 1, got ", n);
         seed = a.get_int("seed", 0);
         NEMO_CHECK(seed >= 0, "--seed must be >= 0, got ", seed);
     }
+    if (mesh) {
+        const auto v = a.get_list("anchor-pose", 12);
+        std::array<double, 9> R;
+        std::copy(v.begin(), v.begin() + 9, R.begin());
+        nets::check_rotation(R, "--anchor-pose: R");
+        const geometry::Mesh M = geometry::read_mesh(*a.get("mesh"));
+        frame = geometry::anchor_nemo_frame(M, R, {v[9], v[10], v[11]});
+        points = Tensor::empty({n, 3});
+        const auto samples = geometry::sample_surface(M, n, uint64_t(seed));
+        for (int i = 0; i < n; ++i)
+            for (int k = 0; k < 3; ++k) {
+                double q = frame->t[k];
+                for (int c = 0; c < 3; ++c) q += frame->scale * R[k * 3 + c] * samples[i][c];
+                points.data()[i * 3 + k] = float(q);
+            }
+    }
     const std::vector<Tensor> images = load_images(a.positionals());
     const Model m = load_model(a, r);
     r.progress("encoding " + std::to_string(images.size()) + " template(s)");
-    const NemoObject obj = points.defined() ? m.encode(images, points)
-                                            : m.encode(images, n, uint64_t(seed));
+    NemoObject obj = points.defined() ? m.encode(images, points) : m.encode(images, n, uint64_t(seed));
+    if (frame) {
+        Similarity s;
+        s.scale = float(frame->scale);
+        for (int i = 0; i < 9; ++i) s.rotation[i] = float(frame->R[i]);
+        for (int i = 0; i < 3; ++i) s.translation[i] = float(frame->t[i]);
+        obj.mesh_to_nemo = s;
+    }
     obj.save(out);
     if (auto ply = a.get("ply")) {
         geometry::PointCloud cloud;
@@ -237,18 +291,9 @@ int cmd_transform(int argc, char** argv) {
     if (a.get("rotation")) {
         const auto v = a.get_list("rotation", 9);
         for (int i = 0; i < 9; ++i) T.rotation[i] = float(v[i]);
-        // R^T R must be the identity and det R = 1, else features would be moved wrongly.
-        double err = 0;
-        for (int i = 0; i < 3; ++i)
-            for (int j = 0; j < 3; ++j) {
-                double s = 0;
-                for (int k = 0; k < 3; ++k) s += v[k * 3 + i] * v[k * 3 + j];
-                err = std::max(err, std::abs(s - (i == j)));
-            }
-        const double det = v[0] * (v[4] * v[8] - v[5] * v[7]) - v[1] * (v[3] * v[8] - v[5] * v[6]) +
-                           v[2] * (v[3] * v[7] - v[4] * v[6]);
-        NEMO_CHECK(err < 1e-4 && det > 0, "--rotation is not a rotation matrix (|R^T R - I| = ",
-                   err, ", det = ", det, ")");
+        std::array<double, 9> R;
+        std::copy(v.begin(), v.end(), R.begin());
+        nets::check_rotation(R, "--rotation");
     } else if (a.get("axis-angle")) {
         const auto r3 = a.get_list("axis-angle", 3);
         const auto R = geometry::axis_angle_to_rotation({r3[0], r3[1], r3[2]});

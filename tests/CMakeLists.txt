@@ -20,6 +20,11 @@ foreach(src ${NEMO_TEST_SOURCES})
     NEMO_TESTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
     NEMO_BUILD_DIR="${CMAKE_BINARY_DIR}")
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST)
+  # These also run the built nemo command (test_util.hpp run_nemo).
+  if(TARGET nemo_cli AND name MATCHES "^test_(icp|mesh|bop)$")
+    target_compile_definitions(${name} PRIVATE NEMO_CLI="$<TARGET_FILE:nemo_cli>")
+    add_dependencies(${name} nemo_cli)
+  endif()
 endforeach()
 if(TARGET test_track)  # writes its own test video and runs the nemo binary on it
   target_link_libraries(test_track PRIVATE opencv_videoio)
@@ -27,11 +32,25 @@ endif()
 
 # Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
 if(TARGET nemo_cli)
+  set(NEMO_CLI_BINARY $<TARGET_FILE:nemo_cli>)
+  if(CMAKE_CROSSCOMPILING_EMULATOR)  # the scripts call one program: nemo under the emulator
+    list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " emulator)
+    set(NEMO_CLI_BINARY ${CMAKE_BINARY_DIR}/nemo-emulated)
+    file(GENERATE OUTPUT ${NEMO_CLI_BINARY}
+         CONTENT "#!/bin/sh\nexec ${emulator} $<TARGET_FILE:nemo_cli> \"$@\"\n"
+         FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE)
+  endif()
   file(GLOB NEMO_CLI_TESTS CONFIGURE_DEPENDS cli/test_*.sh)
   foreach(script ${NEMO_CLI_TESTS})
     get_filename_component(name ${script} NAME_WE)
-    add_test(NAME cli_${name} COMMAND bash ${script} $<TARGET_FILE:nemo_cli> ${CMAKE_SOURCE_DIR})
+    add_test(NAME cli_${name} COMMAND bash ${script} ${NEMO_CLI_BINARY} ${CMAKE_SOURCE_DIR})
   endforeach()
+endif()
+
+# What follows checks the host's build and the Python reference: a cross build (run under
+# an emulator, scripts/test --aarch64) has the tests above only.
+if(CMAKE_CROSSCOMPILING)
+  return()
 endif()
 
 # find_package(nemo CONFIG) from an installed tree, as a user's project does.
@@ -55,6 +74,9 @@ if(NEMO_HAVE_TORCH EQUAL 0)
     add_test(NAME reference_${name} COMMAND /usr/bin/python3 ${script}
              WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   endforeach()
+  # The same numbers under every other BLAS installed here (skipped when there is none).
+  add_test(NAME reference_other_blas COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/reference/other_blas.sh)
+  set_tests_properties(reference_other_blas PROPERTIES SKIP_RETURN_CODE 77)
 else()
   message(STATUS "python3-torch not found: the PyTorch reference tests are skipped")
 endif()

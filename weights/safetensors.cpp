@@ -205,12 +205,12 @@ void SafeTensorsFile::Impl::parse() {
     try {
         j = json::parse(bytes + 8, bytes + 8 + n, std::ref(dup));
     } catch (const json::exception& e) {
-        fail("safetensors file ", P, ": header is not valid JSON (", e.what(), ")");
+        fail("safetensors file ", P, ": header is not valid JSON (", printable(e.what()), ")");
     }
     if (!dup.first.empty()) {
-        if (dup.top_level) fail("safetensors file ", P, ": duplicate tensor name ", dup.first);
-        fail("safetensors file ", P, ": entry of tensor ", dup.entry, " repeats the key \"",
-             dup.first, "\"");
+        if (dup.top_level) fail("safetensors file ", P, ": duplicate tensor name ", printable(dup.first));
+        fail("safetensors file ", P, ": entry of tensor ", printable(dup.entry),
+             " repeats the key \"", printable(dup.first), "\"");
     }
     NEMO_CHECK(j.is_object(), "safetensors file ", P, ": header is JSON ", j.type_name(),
                ", not an object");
@@ -223,7 +223,7 @@ void SafeTensorsFile::Impl::parse() {
         NEMO_CHECK(v.is_object(), "safetensors file ", P, ": __metadata__ is ", v.type_name(),
                    ", not an object");
         for (const auto& [k, s] : v.items()) {
-            NEMO_CHECK(s.is_string(), "safetensors file ", P, ": __metadata__ value of \"", k,
+            NEMO_CHECK(s.is_string(), "safetensors file ", P, ": __metadata__ value of \"", printable(k),
                        "\" is ", s.type_name(), ", not a string");
             metadata[k] = s.get<std::string>();
         }
@@ -255,26 +255,27 @@ void SafeTensorsFile::Impl::parse() {
 
 void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) {
     const std::string& P = path;
-    NEMO_CHECK(v.is_object(), "safetensors file ", P, ": entry of tensor ", name, " is ",
+    const std::string N = printable(name);  // the name as messages show it
+    NEMO_CHECK(v.is_object(), "safetensors file ", P, ": entry of tensor ", N, " is ",
                v.type_name(), ", not an object");
     for (const char* key : {"dtype", "shape", "data_offsets"})
-        NEMO_CHECK(v.contains(key), "safetensors file ", P, ": tensor ", name, " has no ", key);
+        NEMO_CHECK(v.contains(key), "safetensors file ", P, ": tensor ", N, " has no ", key);
     TensorInfo t;
     t.name = name;
 
     const json& dt = v["dtype"];
-    NEMO_CHECK(dt.is_string(), "safetensors file ", P, ": tensor ", name, ": dtype is ",
+    NEMO_CHECK(dt.is_string(), "safetensors file ", P, ": tensor ", N, ": dtype is ",
                dt.type_name(), ", not a string");
     NEMO_CHECK(parse_dtype(dt.get<std::string>(), &t.dtype), "safetensors file ", P,
-               ": tensor ", name, " has unsupported dtype ", dt.get<std::string>(),
+               ": tensor ", N, " has unsupported dtype ", dt.get<std::string>(),
                " (supported: F32, F16, BF16)");
 
     const json& sh = v["shape"];
-    NEMO_CHECK(sh.is_array(), "safetensors file ", P, ": tensor ", name, ": shape is ",
+    NEMO_CHECK(sh.is_array(), "safetensors file ", P, ": tensor ", N, ": shape is ",
                sh.type_name(), ", not a list");
     for (const json& d : sh) {
         NEMO_CHECK(d.is_number_unsigned() && d.get<uint64_t>() <= uint64_t(INT64_MAX),
-                   "safetensors file ", P, ": tensor ", name, ": shape ", sh.dump(),
+                   "safetensors file ", P, ": tensor ", N, ": shape ", sh.dump(),
                    " has an entry that is not a non-negative integer");
         t.shape.push_back(int64_t(d.get<uint64_t>()));
     }
@@ -282,14 +283,14 @@ void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) 
     const json& off = v["data_offsets"];
     NEMO_CHECK(off.is_array() && off.size() == 2 && off[0].is_number_unsigned() &&
                    off[1].is_number_unsigned(),
-               "safetensors file ", P, ": tensor ", name, ": data_offsets ", off.dump(),
+               "safetensors file ", P, ": tensor ", N, ": data_offsets ", off.dump(),
                " is not a list [begin, end] of two non-negative integers");
     t.begin = off[0].get<uint64_t>();
     t.end = off[1].get<uint64_t>();
     const std::string what = std::string(dtype_name(t.dtype)) + ", shape " + shape_str(t.shape);
-    NEMO_CHECK(t.begin <= t.end, "safetensors file ", P, ": tensor ", name, " (", what,
+    NEMO_CHECK(t.begin <= t.end, "safetensors file ", P, ": tensor ", N, " (", what,
                "): data_offsets [", t.begin, ", ", t.end, "] end before they begin");
-    NEMO_CHECK(t.end <= data_size(), "safetensors file ", P, ": tensor ", name, " (", what,
+    NEMO_CHECK(t.end <= data_size(), "safetensors file ", P, ": tensor ", N, " (", what,
                "): data_offsets [", t.begin, ", ", t.end, "] run past the end of the data area (",
                data_size(), " bytes)");
 
@@ -298,12 +299,12 @@ void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) 
     const bool empty = std::find(t.shape.begin(), t.shape.end(), 0) != t.shape.end();
     for (int64_t d : t.shape) {
         if (empty) break;
-        NEMO_CHECK(need <= UINT64_MAX / uint64_t(d), "safetensors file ", P, ": tensor ", name,
+        NEMO_CHECK(need <= UINT64_MAX / uint64_t(d), "safetensors file ", P, ": tensor ", N,
                    " (", what, "): the shape's byte size overflows 64 bits");
         need *= uint64_t(d);
     }
     if (empty) need = 0;
-    NEMO_CHECK(need == t.end - t.begin, "safetensors file ", P, ": tensor ", name, " (", what,
+    NEMO_CHECK(need == t.end - t.begin, "safetensors file ", P, ": tensor ", N, " (", what,
                "): data_offsets [", t.begin, ", ", t.end, "] hold ", t.end - t.begin,
                " bytes but the shape needs ", need);
     tensors.emplace(name, std::move(t));
@@ -321,7 +322,8 @@ SafeTensorsFile SafeTensorsFile::open(const std::string& path) {
     }
     impl->size = uint64_t(st.st_size);
     if (impl->size >= 8) {  // smaller files fail in parse(); mmap cannot map 0 bytes
-        void* m = ::mmap(nullptr, size_t(impl->size), PROT_READ, MAP_PRIVATE, fd, 0);
+        // Writable but private: a tensor aliasing the mapping (view()) can never write the file.
+        void* m = ::mmap(nullptr, size_t(impl->size), PROT_READ | PROT_WRITE, MAP_PRIVATE, fd, 0);
         const int err = errno;
         ::close(fd);
         NEMO_CHECK(m != MAP_FAILED, "safetensors file ", path, ": mmap failed (",
@@ -395,13 +397,63 @@ Tensor SafeTensorsFile::load(const std::string& name) const {
     return out;
 }
 
-Tensor SafeTensorsFile::load(const std::string& name, std::span<const int64_t> shape) const {
-    const TensorInfo& t = info(name);
+namespace {
+
+// The pages of one tensor's bytes in the mapping, held by the views of it: mapped in one
+// call (MADV_POPULATE_READ, not a fault per page) when made, dropped from this process
+// (MADV_DONTNEED) when the last view goes. Only pages wholly inside the range are touched,
+// so neighbouring tensors are unaffected; the mapping is private and never written, so a
+// later read simply maps the page again.
+class MappedRange {
+public:
+    MappedRange(std::shared_ptr<const SafeTensorsFile::Impl> file, const uint8_t* p, uint64_t n)
+        : file_(std::move(file)) {
+        const auto page = uintptr_t(::sysconf(_SC_PAGESIZE));
+        const uintptr_t lo = (uintptr_t(p) + page - 1) / page * page;
+        const uintptr_t hi = (uintptr_t(p) + n) / page * page;
+        begin_ = reinterpret_cast<void*>(lo);
+        len_ = hi > lo ? size_t(hi - lo) : 0;
+#ifdef MADV_POPULATE_READ
+        if (len_) ::madvise(begin_, len_, MADV_POPULATE_READ);  // a hint: failure is harmless
+#endif
+    }
+    ~MappedRange() {
+        if (len_) ::madvise(begin_, len_, MADV_DONTNEED);
+    }
+    MappedRange(const MappedRange&) = delete;
+    MappedRange& operator=(const MappedRange&) = delete;
+
+private:
+    std::shared_ptr<const SafeTensorsFile::Impl> file_;  // keeps the mapping alive
+    void* begin_ = nullptr;
+    size_t len_ = 0;
+};
+
+void check_shape(const TensorInfo& t, std::span<const int64_t> shape, const std::string& path) {
     bool ok = t.shape.size() == shape.size();
     for (size_t i = 0; ok && i < shape.size(); ++i) ok = shape[i] == -1 || shape[i] == t.shape[i];
-    NEMO_CHECK(ok, "safetensors file ", impl_->path, ": tensor ", name, " has shape ",
+    NEMO_CHECK(ok, "safetensors file ", path, ": tensor ", printable(t.name), " has shape ",
                shape_str(t.shape), ", expected ", shape_str(shape));
+}
+
+}  // namespace
+
+Tensor SafeTensorsFile::load(const std::string& name, std::span<const int64_t> shape) const {
+    check_shape(info(name), shape, impl_->path);
     return load(name);
+}
+
+Tensor SafeTensorsFile::view(const std::string& name, std::span<const int64_t> shape) const {
+    const TensorInfo& t = info(name);
+    check_shape(t, shape, impl_->path);
+    const uint8_t* src = impl_->data() + t.begin;
+    if (t.dtype != DType::F32 || reinterpret_cast<uintptr_t>(src) % alignof(float) != 0 ||
+        t.end == t.begin || t.shape.size() > size_t(Tensor::kMaxDims))
+        return load(name);
+    const auto* values = reinterpret_cast<const float*>(src);
+    if (!impl_->map) return Tensor::alias(impl_, values, t.shape);  // from_bytes: not a mapping
+    return Tensor::alias(std::make_shared<const MappedRange>(impl_, src, t.end - t.begin), values,
+                         t.shape);
 }
 
 const std::map<std::string, std::string>& SafeTensorsFile::metadata() const {
@@ -457,7 +509,7 @@ void SafeTensorsWriter::write(const std::string& path) const {
         text = header.dump();
     } catch (const nlohmann::json::exception& e) {
         fail("cannot write ", path, ": a tensor name or metadata string is not UTF-8 (",
-             e.what(), ")");
+             printable(e.what()), ")");
     }
     text.append((8 - text.size() % 8) % 8, ' ');  // the data area starts 8-byte aligned
     const uint64_t len = text.size();

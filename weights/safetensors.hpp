@@ -46,6 +46,12 @@ public:
     Tensor load(const std::string& name, std::initializer_list<int64_t> shape) const {
         return load(name, std::span<const int64_t>(shape.begin(), shape.size()));
     }
+    // As load(name, shape), but an F32 tensor stored 4-byte aligned comes without a copy:
+    // it aliases the file's mapping and keeps it mapped while it lives (the mapping is
+    // private, so a write to it never reaches the file). Its pages are mapped in one call
+    // when the view is made and given back when the last copy of it goes, so a model load
+    // that packs and drops each weight holds about one tensor of the file at a time.
+    Tensor view(const std::string& name, std::span<const int64_t> shape) const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
