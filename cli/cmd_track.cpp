@@ -68,7 +68,6 @@ int cmd_track(int argc, char** argv) {
             {"box", "X0,Y0,X1,Y1", "fixed square crop box for every NeMO (default: the frame's centre square)"},
             {"detect", "", "find each NeMO by detection, then crop around its last box"},
             {"detect-every", "K", "with --detect: detect on every K-th frame (default 1)"},
-            {"min-area", "PX", "with --detect: drop smaller components (default 1024)"},
             {"intrinsics", "FX,FY,CX,CY", "camera intrinsics of the frames, pixels"},
             {"out", "FILE.jsonl", "one JSON object per line and frame"},
             {"out-video", "FILE", "the annotated frames as a video (.mp4, .mov, .avi, .mkv)"},
@@ -76,7 +75,7 @@ int cmd_track(int argc, char** argv) {
             {"max-frames", "N", "stop after N frames"},
             {"force", "", "use NeMOs encoded with other weights"},
         },
-        pose_options()));
+        concat(detect_options(), pose_options())));
     Args a("track", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo track [--weights W] (--video FILE|DIR|GLOB | --camera N) --nemo A.nemo "
                      "[--nemo B.nemo ...] [--box X0,Y0,X1,Y1 | --detect [--detect-every K]] "
@@ -102,9 +101,7 @@ int cmd_track(int argc, char** argv) {
     NEMO_CHECK(!a.get("max-frames") || max_frames >= 1, "--max-frames must be >= 1");
     const double image_fps = a.get_double("fps", 30.0);
     NEMO_CHECK(image_fps > 0, "--fps must be > 0");
-    geometry::DetectParams dp;
-    dp.min_area = a.get_int("min-area", dp.min_area);
-    NEMO_CHECK(dp.min_area >= 0, "--min-area must be >= 0");
+    const geometry::DetectParams dp = detect_params(a);
     std::optional<geometry::Box> fixed_box;
     if (a.get("box")) fixed_box = parse_box(a, "box");
     const geometry::Intrinsics K = parse_intrinsics(a);

@@ -1,9 +1,10 @@
 #pragma once
-// The PnP options the pose-estimating commands share (pose, detect, reconstruct, track).
+// The PnP and detection options the commands share (pose, detect, reconstruct, bop, track).
 #include <string>
 #include <vector>
 
 #include "cli/args.hpp"
+#include "geometry/detect.hpp"
 #include "geometry/pose.hpp"
 
 namespace nemo::cli {
@@ -16,5 +17,8 @@ std::vector<OptionSpec> concat(std::vector<OptionSpec> a, const std::vector<Opti
 // The options' values; the default conf threshold follows the model's conf mode.
 geometry::PoseParams pose_params(const Args& a, const std::string& conf_mode, double vmin,
                                  double vmax);
+// --window-divisors, --stride-divisor, --batch, --min-area, --keep-border and their values.
+std::vector<OptionSpec> detect_options();
+geometry::DetectParams detect_params(const Args& a);
 
 }  // namespace nemo::cli

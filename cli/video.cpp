@@ -7,7 +7,9 @@
 #include <glob.h>
 #include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgproc.hpp>
+#ifdef NEMO_HAVE_VIDEOIO
 #include <opencv2/videoio.hpp>
+#endif
 #include <unistd.h>
 #include <vector>
 
@@ -16,6 +18,10 @@
 namespace nemo::cli {
 namespace fs = std::filesystem;
 namespace {
+
+// Builds whose OpenCV lacks videoio (the aarch64 cross build) read image sequences only.
+[[maybe_unused]] constexpr const char* kNoVideoio =
+    "this nemo is built without OpenCV's videoio (no video files, cameras or --out-video)";
 
 // OpenCV's backends and FFmpeg print warnings of their own on stderr; errors here are ours,
 // one line. OpenCV reads OPENCV_FFMPEG_LOGLEVEL when it first uses FFmpeg (-8: quiet).
@@ -64,6 +70,7 @@ private:
     size_t next_ = 0;
 };
 
+#ifdef NEMO_HAVE_VIDEOIO
 class Capture : public FrameSource {
 public:
     // Reads the first frame now, so that a source that gives none fails before any work.
@@ -112,6 +119,8 @@ cv::VideoCapture open_capture(const Source& source, int api) {
     return cap;
 }
 
+#endif  // NEMO_HAVE_VIDEOIO
+
 std::vector<std::string> glob_files(const std::string& pattern) {
     glob_t g{};
     const int rc = ::glob(pattern.c_str(), 0, nullptr, &g);
@@ -143,19 +152,29 @@ std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fp
         NEMO_CHECK(!files.empty(), spec, ": the directory holds no PNG, JPEG or BMP images");
         return std::make_unique<ImageSequence>(spec, files, image_fps);
     }
+#ifdef NEMO_HAVE_VIDEOIO
     cv::VideoCapture cap = open_capture(spec, cv::CAP_FFMPEG);
     NEMO_CHECK(cap.isOpened(), spec, ": cannot open as a video (damaged, or a format FFmpeg does not read)");
     return std::make_unique<Capture>(spec, std::move(cap), false);
+#else
+    throw Error(spec + ": " + kNoVideoio + "; give a directory or glob of images");
+#endif
 }
 
 std::unique_ptr<FrameSource> open_camera(int index) {
     quiet_opencv();
     NEMO_CHECK(index >= 0, "--camera ", index, ": camera numbers start at 0");
     const std::string name = "camera " + std::to_string(index) + " (/dev/video" + std::to_string(index) + ")";
+#ifdef NEMO_HAVE_VIDEOIO
     cv::VideoCapture cap = open_capture(index, cv::CAP_V4L2);
     NEMO_CHECK(cap.isOpened(), name, ": cannot open the camera (does it exist? is it in use?)");
     return std::make_unique<Capture>(name, std::move(cap), true);
+#else
+    throw Error(name + ": " + kNoVideoio);
+#endif
 }
+
+#ifdef NEMO_HAVE_VIDEOIO
 
 struct VideoSink::Impl {
     std::string path, tmp;
@@ -220,5 +239,15 @@ void VideoSink::commit() {
     NEMO_CHECK(!ec, s.path, ": cannot rename the finished video into place (", ec.message(), ")");
     s.committed = true;
 }
+
+#else  // no videoio: every VideoSink is refused where it is made
+
+struct VideoSink::Impl {};
+VideoSink::VideoSink(const std::string& path, double) { throw Error(path + ": " + kNoVideoio); }
+VideoSink::~VideoSink() = default;
+void VideoSink::write(const RgbImage&) {}
+void VideoSink::commit() {}
+
+#endif  // NEMO_HAVE_VIDEOIO
 
 }  // namespace nemo::cli
