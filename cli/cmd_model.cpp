@@ -29,9 +29,10 @@ std::string file_fingerprint(const std::string& path) {
 int cmd_info(int argc, char** argv) {
     const std::vector<OptionSpec> specs = {
         {"tensors", "", "list every tensor"},
-        {"fingerprint", "", "also a weights file's fingerprint (reads the whole file)"}};
+        {"fingerprint", "", "also a weights file's fingerprint (reads the whole file)"},
+        {"check", "", "weights: also build the model, naming every missing or mis-shaped tensor"}};
     Args a("info", specs, argc, argv, 2);
-    if (show_help(a, "usage: nemo info [--tensors] [--fingerprint] FILE\n\nWhat a weights, NeMO "
+    if (show_help(a, "usage: nemo info [--tensors] [--fingerprint] [--check] FILE\n\nWhat a weights, NeMO "
                      "or decoder-output file holds (all are safetensors files). For weights it "
                      "reads the header and config only, so it does not check the tensors' values "
                      "(encode and decode do).", specs))
@@ -41,6 +42,7 @@ int cmd_info(int argc, char** argv) {
     const SafeTensorsFile f = SafeTensorsFile::open(path);
     const std::string format = f.metadata("format").value_or("(none)");
     const bool weights = format == "nemo-model";
+    if (weights && a.flag("check")) Model::load(path);  // throws listing every problem
     std::printf("file:        %s\nformat:      %s\nfingerprint: %s\ntensors:     %zu\n",
                 path.c_str(), format.c_str(),
                 weights && !a.flag("fingerprint") ? "(not computed: --fingerprint)"
