@@ -13,6 +13,7 @@
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/pictures.hpp"
+#include "cli/pose_options.hpp"
 #include "core/error.hpp"
 #include "core/image.hpp"
 #include "geometry/detect.hpp"
@@ -22,7 +23,6 @@
 #include "weights/safetensors.hpp"
 
 namespace nemo::cli {
-namespace {
 
 std::vector<OptionSpec> pose_options() {
     return {
@@ -88,6 +88,8 @@ geometry::DetectParams detect_params(const Args& a) {
                "--stride-divisor and --batch must be >= 1, --min-area >= 0");
     return dp;
 }
+
+namespace {
 
 geometry::DecodeFn decoder_for(const Model& m, const NemoObject& obj, bool force) {
     return [&m, &obj, force](const std::vector<Tensor>& crops) {

@@ -10,6 +10,9 @@ target_link_libraries(nemo_catch_main PUBLIC Catch2::Catch2)
 file(GLOB NEMO_TEST_SOURCES CONFIGURE_DEPENDS unit/test_*.cpp golden/test_*.cpp)
 if(NEMO_WITH_OPENCV)  # tests/e2e runs the bundled trained model through pose and detection
   file(GLOB NEMO_E2E_SOURCES CONFIGURE_DEPENDS e2e/test_*.cpp)
+  if(NOT TARGET opencv_videoio)  # test_track writes a video (not in the aarch64 sysroot)
+    list(FILTER NEMO_E2E_SOURCES EXCLUDE REGEX "test_track\\.cpp$")
+  endif()
   list(APPEND NEMO_TEST_SOURCES ${NEMO_E2E_SOURCES})
 endif()
 foreach(src ${NEMO_TEST_SOURCES})
@@ -26,6 +29,9 @@ foreach(src ${NEMO_TEST_SOURCES})
     add_dependencies(${name} nemo_cli)
   endif()
 endforeach()
+if(TARGET test_track)  # writes its own test video and runs the nemo binary on it
+  target_link_libraries(test_track PRIVATE opencv_videoio)
+endif()
 
 # Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
 if(TARGET nemo_cli)
