@@ -34,8 +34,8 @@ int cmd_info(int argc, char** argv) {
     Args a("info", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo info [--tensors] [--fingerprint] [--check] FILE\n\nWhat a weights, NeMO "
                      "or decoder-output file holds (all are safetensors files). For weights it "
-                     "reads the header and config only, so it does not check the tensors' values "
-                     "(encode and decode do).", specs))
+                     "reads the header and config only, unless --check builds the model (encode "
+                     "and decode check every tensor too).", specs))
         return 0;
     NEMO_CHECK(a.positionals().size() == 1, "give exactly one FILE (see nemo info --help)");
     const std::string path = a.positionals()[0];
