@@ -16,7 +16,8 @@ grep -q "^format: *nemo-model" "$TMP/out" && grep -q "skipped 4 state_dict entri
   pass "get-published-model: converts and prints nemo info" || bad "output: $(cat "$TMP/out")"
 [ "$(ls -A "$TMP/model")" = model.safetensors ] && pass "only model.safetensors left" ||
   bad "left in OUT_DIR: $(ls -A "$TMP/model")"
-"$NEMO" info "$TMP/model/model.safetensors" | grep -q "fingerprint" && pass "model loads" || bad "model does not load"
+"$NEMO" info --check "$TMP/model/model.safetensors" >/dev/null && pass "model loads (info --check builds it)" ||
+  bad "model does not load"
 
 # A missing shard, a truncated shard, a truncated last shard: one line, exit 1, no output.
 broken() {  # broken NAME PATTERN EDIT...: copy the clone, apply EDIT in its checkpoints, run
