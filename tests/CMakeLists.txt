@@ -15,6 +15,19 @@ if(NEMO_WITH_OPENCV)  # tests/e2e runs the bundled trained model through pose an
   endif()
   list(APPEND NEMO_TEST_SOURCES ${NEMO_E2E_SOURCES})
 endif()
+# The nemo command as tests run it: in a cross build (scripts/test --aarch64) a wrapper that
+# starts it under the emulator, since a test's child process is not emulated by itself.
+if(TARGET nemo_cli)
+  set(NEMO_CLI_BINARY $<TARGET_FILE:nemo_cli>)
+  if(CMAKE_CROSSCOMPILING_EMULATOR)  # the scripts call one program: nemo under the emulator
+    list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " emulator)
+    set(NEMO_CLI_BINARY ${CMAKE_BINARY_DIR}/nemo-emulated)
+    file(GENERATE OUTPUT ${NEMO_CLI_BINARY}
+         CONTENT "#!/bin/sh\nexec ${emulator} $<TARGET_FILE:nemo_cli> \"$@\"\n"
+         FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE)
+  endif()
+endif()
+
 foreach(src ${NEMO_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src} $<TARGET_OBJECTS:nemo_catch_main>)
@@ -25,7 +38,7 @@ foreach(src ${NEMO_TEST_SOURCES})
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST)
   # These also run the built nemo command (test_util.hpp run_nemo).
   if(TARGET nemo_cli AND name MATCHES "^test_(icp|mesh|bop)$")
-    target_compile_definitions(${name} PRIVATE NEMO_CLI="$<TARGET_FILE:nemo_cli>")
+    target_compile_definitions(${name} PRIVATE NEMO_CLI="${NEMO_CLI_BINARY}")
     add_dependencies(${name} nemo_cli)
   endif()
 endforeach()
@@ -35,14 +48,6 @@ endif()
 
 # Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
 if(TARGET nemo_cli)
-  set(NEMO_CLI_BINARY $<TARGET_FILE:nemo_cli>)
-  if(CMAKE_CROSSCOMPILING_EMULATOR)  # the scripts call one program: nemo under the emulator
-    list(JOIN CMAKE_CROSSCOMPILING_EMULATOR " " emulator)
-    set(NEMO_CLI_BINARY ${CMAKE_BINARY_DIR}/nemo-emulated)
-    file(GENERATE OUTPUT ${NEMO_CLI_BINARY}
-         CONTENT "#!/bin/sh\nexec ${emulator} $<TARGET_FILE:nemo_cli> \"$@\"\n"
-         FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE)
-  endif()
   file(GLOB NEMO_CLI_TESTS CONFIGURE_DEPENDS cli/test_*.sh)
   foreach(script ${NEMO_CLI_TESTS})
     get_filename_component(name ${script} NAME_WE)
