@@ -24,14 +24,36 @@ std::shared_ptr<float[]> allocate_floats(int64_t n) {
     // Round the byte count up to the alignment; never 0.
     size_t bytes = std::max<size_t>(size_t(n) * sizeof(float), 1);
     bytes = (bytes + Tensor::kAlignment - 1) / Tensor::kAlignment * Tensor::kAlignment;
-    const size_t align = bytes >= kHugePage ? kHugePage : size_t(Tensor::kAlignment);
-    void* p = nullptr;
-    if (::posix_memalign(&p, align, bytes) != 0)
-        fail("out of memory allocating ", n, " floats (", bytes >> 20, " MiB)");
-#ifdef MADV_HUGEPAGE
-    if (align == kHugePage) ::madvise(p, bytes, MADV_HUGEPAGE);  // a hint: failure is harmless
+#ifdef __SANITIZE_ADDRESS__
+    constexpr bool kHeapOnly = true;  // so ASan checks the bounds of every block
+#else
+    constexpr bool kHeapOnly = false;
 #endif
-    return std::shared_ptr<float[]>(static_cast<float*>(p), [](float* q) { std::free(q); });
+    if (bytes < kHugePage || kHeapOnly) {
+        void* p = nullptr;
+        if (::posix_memalign(&p, Tensor::kAlignment, bytes) != 0)
+            fail("out of memory allocating ", n, " floats (", bytes >> 10, " KiB)");
+        return std::shared_ptr<float[]>(static_cast<float*>(p), [](float* q) { std::free(q); });
+    }
+    // A big block is its own mapping, given back to the system when freed: from the heap,
+    // blocks freed between long-lived ones (a load's temporaries between packed weights)
+    // stay in the process. Over-mapped by 2 MiB to start on a huge-page boundary.
+    // Whole small pages only: the tail past the last 2 MiB boundary takes no huge page.
+    constexpr size_t kPage = 4096;
+    bytes = (bytes + kPage - 1) / kPage * kPage;
+    void* m = ::mmap(nullptr, bytes + kHugePage, PROT_READ | PROT_WRITE,
+                     MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+    if (m == MAP_FAILED) fail("out of memory allocating ", n, " floats (", bytes >> 20, " MiB)");
+    const uintptr_t base = uintptr_t(m);
+    const uintptr_t start = (base + kHugePage - 1) / kHugePage * kHugePage;
+    if (start > base) ::munmap(m, start - base);
+    if (const uintptr_t end = start + bytes, map_end = base + bytes + kHugePage; map_end > end)
+        ::munmap(reinterpret_cast<void*>(end), map_end - end);
+#ifdef MADV_HUGEPAGE
+    ::madvise(reinterpret_cast<void*>(start), bytes, MADV_HUGEPAGE);  // a hint: failure is harmless
+#endif
+    return std::shared_ptr<float[]>(reinterpret_cast<float*>(start),
+                                    [bytes](float* q) { ::munmap(q, bytes); });
 }
 
 int64_t first_non_finite(std::span<const float> v) {

@@ -13,8 +13,9 @@
 
 namespace nemo {
 
-// 64-byte aligned storage for n floats, uninitialised (huge pages for large blocks);
-// what every Tensor and packed weight lives in. Throws nemo::Error when out of memory.
+// 64-byte aligned storage for n floats, uninitialised (blocks of 2 MiB and more: their
+// own huge-page mapping, returned to the system when freed); what every Tensor and
+// packed weight lives in. Throws nemo::Error when out of memory.
 std::shared_ptr<float[]> allocate_floats(int64_t n);
 
 // Index of the first NaN or Inf in v, or -1. Runs at memory speed (a blockwise exponent

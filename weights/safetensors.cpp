@@ -13,7 +13,9 @@
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <set>
+#include <utility>
 
+#include "core/bf16.hpp"
 #include "core/error.hpp"
 #include "core/image.hpp"
 
@@ -75,38 +77,59 @@ const float* f16_table() {
     return table.data();
 }
 
-float bf16_to_f32(uint16_t b) { return std::bit_cast<float>(uint32_t(b) << 16); }
-
-uint16_t f32_to_bf16(float f) {
-    const uint32_t x = std::bit_cast<uint32_t>(f);
-    if ((x & 0x7fffffffu) > 0x7f800000u) return uint16_t((x >> 16) | 0x40);  // quiet NaN
-    return uint16_t((x + 0x7fffu + ((x >> 16) & 1u)) >> 16);
-}
-
 // "nemo-fp1", see SafeTensorsFile::fingerprint(). Lanes make it run at memory speed
 // on a model-sized data area; the rotations mix high bits back into low ones.
 constexpr uint64_t kP1 = 0x9E3779B185EBCA87ull, kP2 = 0xC2B2AE3D27D4EB4Full;
 
-uint64_t hash64(std::span<const uint8_t> bytes, uint64_t seed) {
-    uint64_t v[4] = {seed + kP1, seed + 2 * kP1, seed + 3 * kP1, seed + 4 * kP1};
-    const uint8_t* p = bytes.data();
-    size_t n = bytes.size();
-    for (; n >= 32; n -= 32, p += 32) {
-        for (int i = 0; i < 4; ++i) {
-            uint64_t w;
-            std::memcpy(&w, p + 8 * i, 8);
-            v[i] = std::rotl(v[i] + w * kP2, 31) * kP1;
+// The pages wholly inside [p, p + n): what may be dropped or populated without touching
+// a neighbouring tensor's bytes.
+std::pair<void*, size_t> inner_pages(const void* p, uint64_t n) {
+    const auto page = uintptr_t(::sysconf(_SC_PAGESIZE));
+    const uintptr_t lo = (uintptr_t(p) + page - 1) / page * page;
+    const uintptr_t hi = (uintptr_t(p) + n) / page * page;
+    return {reinterpret_cast<void*>(lo), hi > lo ? size_t(hi - lo) : 0};
+}
+
+// Drops those pages of a private, never-written file mapping from this process; a later
+// read maps them again from the page cache.
+void release_pages(const void* p, uint64_t n) {
+    const auto [begin, len] = inner_pages(p, n);
+    if (len) ::madvise(begin, len, MADV_DONTNEED);
+}
+
+// The hash as a stream: whole 32-byte blocks through add_blocks, in order, then finish()
+// with the bytes left over; the same value as one pass (hash64).
+struct Hash64 {
+    uint64_t v[4];
+    explicit Hash64(uint64_t seed) : v{seed + kP1, seed + 2 * kP1, seed + 3 * kP1, seed + 4 * kP1} {}
+    // n must be a multiple of 32.
+    void add_blocks(const uint8_t* p, size_t n) {
+        for (; n >= 32; n -= 32, p += 32) {
+            for (int i = 0; i < 4; ++i) {
+                uint64_t w;
+                std::memcpy(&w, p + 8 * i, 8);
+                v[i] = std::rotl(v[i] + w * kP2, 31) * kP1;
+            }
         }
     }
-    uint64_t h = std::rotl(v[0], 1) + std::rotl(v[1], 7) + std::rotl(v[2], 12) + std::rotl(v[3], 18);
-    for (; n > 0; --n, ++p) h = (h ^ *p) * kP1;
-    h ^= uint64_t(bytes.size());
-    h ^= h >> 33;
-    h *= kP2;
-    h ^= h >> 29;
-    h *= kP1;
-    h ^= h >> 32;
-    return h;
+    uint64_t finish(const uint8_t* tail, size_t n, uint64_t total) const {
+        uint64_t h = std::rotl(v[0], 1) + std::rotl(v[1], 7) + std::rotl(v[2], 12) + std::rotl(v[3], 18);
+        for (; n > 0; --n, ++tail) h = (h ^ *tail) * kP1;
+        h ^= total;
+        h ^= h >> 33;
+        h *= kP2;
+        h ^= h >> 29;
+        h *= kP1;
+        h ^= h >> 32;
+        return h;
+    }
+};
+
+uint64_t hash64(std::span<const uint8_t> bytes, uint64_t seed) {
+    Hash64 s(seed);
+    const size_t whole = bytes.size() / 32 * 32;
+    s.add_blocks(bytes.data(), whole);
+    return s.finish(bytes.data() + whole, bytes.size() - whole, bytes.size());
 }
 
 bool parse_dtype(const std::string& s, DType* d) {
@@ -394,6 +417,8 @@ Tensor SafeTensorsFile::load(const std::string& name) const {
             dst[i] = table[h];
         }
     }
+    // The copy is what stays: the file's pages need not (a model loads tensor by tensor).
+    if (impl_->map) release_pages(src, t.end - t.begin);
     return out;
 }
 
@@ -407,26 +432,20 @@ namespace {
 class MappedRange {
 public:
     MappedRange(std::shared_ptr<const SafeTensorsFile::Impl> file, const uint8_t* p, uint64_t n)
-        : file_(std::move(file)) {
-        const auto page = uintptr_t(::sysconf(_SC_PAGESIZE));
-        const uintptr_t lo = (uintptr_t(p) + page - 1) / page * page;
-        const uintptr_t hi = (uintptr_t(p) + n) / page * page;
-        begin_ = reinterpret_cast<void*>(lo);
-        len_ = hi > lo ? size_t(hi - lo) : 0;
+        : file_(std::move(file)), p_(p), n_(n) {
 #ifdef MADV_POPULATE_READ
-        if (len_) ::madvise(begin_, len_, MADV_POPULATE_READ);  // a hint: failure is harmless
+        const auto [begin, len] = inner_pages(p, n);
+        if (len) ::madvise(begin, len, MADV_POPULATE_READ);  // a hint: failure is harmless
 #endif
     }
-    ~MappedRange() {
-        if (len_) ::madvise(begin_, len_, MADV_DONTNEED);
-    }
+    ~MappedRange() { release_pages(p_, n_); }
     MappedRange(const MappedRange&) = delete;
     MappedRange& operator=(const MappedRange&) = delete;
 
 private:
     std::shared_ptr<const SafeTensorsFile::Impl> file_;  // keeps the mapping alive
-    void* begin_ = nullptr;
-    size_t len_ = 0;
+    const uint8_t* p_;
+    uint64_t n_;
 };
 
 void check_shape(const TensorInfo& t, std::span<const int64_t> shape, const std::string& path) {
@@ -473,7 +492,18 @@ std::span<const uint8_t> SafeTensorsFile::data_area() const {
 std::string SafeTensorsFile::fingerprint() const {
     std::call_once(impl_->fingerprint_once, [&] {
         const uint64_t h = hash64({impl_->bytes + 8, size_t(impl_->header_len)}, 0);
-        const uint64_t d = hash64(data_area(), h);
+        // In chunks, each chunk's pages dropped from this process once hashed (they stay
+        // in the page cache), so hashing a mapped file never holds all of it.
+        const std::span<const uint8_t> area = data_area();
+        constexpr size_t kChunk = size_t(64) << 20;  // a multiple of 32 and of the page
+        Hash64 s(h);
+        const size_t whole = area.size() / 32 * 32;
+        for (size_t off = 0; off < whole; off += kChunk) {
+            const size_t n = std::min(kChunk, whole - off);
+            s.add_blocks(area.data() + off, n);
+            if (impl_->map) release_pages(area.data() + off, n);
+        }
+        const uint64_t d = s.finish(area.data() + whole, area.size() - whole, area.size());
         char buf[17];
         std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(d));
         impl_->fingerprint = buf;
