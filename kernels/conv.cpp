@@ -50,7 +50,7 @@ void fold_batchnorm(float* w, float* bias, int64_t cout, int64_t per_out, const 
 }
 
 PackedConv PackedConv::pack(const float* w_oihw, const float* bias, int64_t cout, int64_t cin,
-                            int kh, int kw) {
+                            int kh, int kw, Precision precision) {
     NEMO_CHECK(cout > 0 && cin > 0 && kh > 0 && kw > 0, "PackedConv::pack: bad shape [", cout,
                ", ", cin, ", ", kh, ", ", kw, "]");
     const int64_t k = int64_t(kh) * kw * cin;
@@ -66,7 +66,7 @@ PackedConv PackedConv::pack(const float* w_oihw, const float* bias, int64_t cout
     c.cin_ = cin;
     c.kh_ = kh;
     c.kw_ = kw;
-    c.w_ = PackedWeights::pack(w.data(), cout, k);
+    c.w_ = PackedWeights::pack(w.data(), cout, k, precision);
     if (bias) c.bias_.assign(bias, bias + cout);
     return c;
 }
@@ -134,7 +134,8 @@ void conv2d(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& c
 }
 
 PackedConvTranspose PackedConvTranspose::pack(const float* w_iohw, const float* bias,
-                                              int64_t cin, int64_t cout, int k) {
+                                              int64_t cin, int64_t cout, int k,
+                                              Precision precision) {
     NEMO_CHECK(cin > 0 && cout > 0 && k > 0, "PackedConvTranspose::pack: bad shape [", cin,
                ", ", cout, ", ", k, ", ", k, "]");
     const int64_t rows = int64_t(k) * k * cout;
@@ -149,7 +150,7 @@ PackedConvTranspose PackedConvTranspose::pack(const float* w_iohw, const float* 
     c.cin_ = cin;
     c.cout_ = cout;
     c.k_ = k;
-    c.w_ = PackedWeights::pack(w.data(), rows, cin);
+    c.w_ = PackedWeights::pack(w.data(), rows, cin, precision);
     if (bias) c.bias_.assign(bias, bias + cout);
     return c;
 }

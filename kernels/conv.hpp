@@ -18,7 +18,7 @@ class PackedConv {
 public:
     PackedConv() = default;
     static PackedConv pack(const float* w_oihw, const float* bias, int64_t cout, int64_t cin,
-                           int kh, int kw);
+                           int kh, int kw, Precision precision = Precision::f32);
     int64_t cout() const { return cout_; }
     int64_t cin() const { return cin_; }
     int kh() const { return kh_; }
@@ -52,7 +52,7 @@ class PackedConvTranspose {
 public:
     PackedConvTranspose() = default;
     static PackedConvTranspose pack(const float* w_iohw, const float* bias, int64_t cin,
-                                    int64_t cout, int k);
+                                    int64_t cout, int k, Precision precision = Precision::f32);
     int64_t cin() const { return cin_; }
     int64_t cout() const { return cout_; }
     int k() const { return k_; }

@@ -8,6 +8,7 @@
 #include <cstring>
 #include <string>
 
+#include "core/bf16.hpp"
 #include "core/error.hpp"
 #include "kernels/microkernels.hpp"
 
@@ -54,9 +55,15 @@ float activate(Epilogue act, float v) {
 // whatever SIMD the baseline target has.
 void generic_tile(const TileArgs& t) {
     float acc[kGenericMr][kPanel] = {};
+    float wide[kPanel];  // one k row of a bf16 panel, widened
     for (int64_t p = 0; p < t.kc; ++p) {
         const float* a = t.a + p * t.a_stride;
         const float* b = t.b + p * t.b_stride;
+        if (t.b16) {
+            const uint16_t* h = t.b16 + (p / 2) * 2 * kPanel + p % 2;
+            for (int j = 0; j < t.n; ++j) wide[j] = bf16_to_f32(h[2 * j]);
+            b = wide;
+        }
         for (int r = 0; r < t.m; ++r) {
             const float ar = a[r * t.a_rstride];
 #pragma omp simd
@@ -126,6 +133,8 @@ bool cpu_supports(Isa isa) {
             return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
                    __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") &&
                    __builtin_cpu_supports("fma");
+        case Isa::avx512_bf16:
+            return cpu_supports(Isa::avx512) && __builtin_cpu_supports("avx512bf16");
 #endif
 #if NEMO_ARM
         case Isa::neon: return true;  // AArch64 always has Advanced SIMD
@@ -139,6 +148,7 @@ const IsaKernels& table_for(Isa isa) {
 #if NEMO_X86
         case Isa::avx2: return avx2_kernels();
         case Isa::avx512: return avx512_kernels();
+        case Isa::avx512_bf16: return avx512_bf16_kernels();
 #endif
 #if NEMO_ARM
         case Isa::neon: return neon_kernels();
@@ -163,8 +173,8 @@ const IsaKernels& choose() {
 }  // namespace
 
 const IsaKernels& generic_kernels() {
-    static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, generic_erf,
-                              generic_softmax_cols, generic_fma_peak};
+    static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, generic_erf,
+                              generic_softmax_cols, generic_fma_peak, nullptr};
     return k;
 }
 
@@ -184,6 +194,7 @@ const char* isa_name(Isa isa) {
         case Isa::generic: return "generic";
         case Isa::avx2: return "avx2";
         case Isa::avx512: return "avx512";
+        case Isa::avx512_bf16: return "avx512bf16";
         case Isa::neon: return "neon";
     }
     return "unknown";
@@ -192,7 +203,7 @@ const char* isa_name(Isa isa) {
 // Ordered from least to most capable.
 std::vector<Isa> available_isas() {
     std::vector<Isa> out;
-    for (Isa isa : {Isa::generic, Isa::avx2, Isa::avx512, Isa::neon})
+    for (Isa isa : {Isa::generic, Isa::avx2, Isa::avx512, Isa::avx512_bf16, Isa::neon})
         if (detail::cpu_supports(isa)) out.push_back(isa);
     return out;
 }

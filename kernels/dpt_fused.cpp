@@ -34,7 +34,7 @@ float* scratch(int64_t floats) {
 
 FusedUpConv3x3 FusedUpConv3x3::pack(const float* wt_iohw, const float* bt, int64_t cin,
                                     int64_t cmid, int s, const float* w3_oihw, const float* b3,
-                                    int64_t cout) {
+                                    int64_t cout, Precision precision) {
     NEMO_CHECK(cin > 0 && cmid > 0 && cout > 0 && s > 0, "FusedUpConv3x3::pack: bad shape cin ",
                cin, ", cmid ", cmid, ", cout ", cout, ", stride ", s);
     FusedUpConv3x3 f;
@@ -94,7 +94,7 @@ FusedUpConv3x3 FusedUpConv3x3::pack(const float* wt_iohw, const float* bt, int64
                     }
                 }
         }
-    f.weights_ = PackedWeights::pack(w.data(), nb * cout, cin);
+    f.weights_ = PackedWeights::pack(w.data(), nb * cout, cin, precision);
     f.out_bias_.assign(size_t(cout), 0.0f);
     if (b3) std::copy(b3, b3 + cout, f.out_bias_.begin());
     return f;
@@ -169,7 +169,7 @@ std::vector<Lerp> lerp_up2(int64_t in) {
 
 UpsampleConv3x3 UpsampleConv3x3::pack(const float* w3_oihw, const float* b3, int64_t cout,
                                       int64_t cmid, const float* w1_oi, const float* b1,
-                                      int64_t cin) {
+                                      int64_t cin, Precision precision) {
     NEMO_CHECK(cout > 0 && cmid > 0 && cin > 0, "UpsampleConv3x3::pack: bad shape cout ", cout,
                ", cmid ", cmid, ", cin ", cin);
     NEMO_CHECK(w1_oi || cin == cmid, "UpsampleConv3x3::pack: without a 1x1, cin ", cin,
@@ -195,7 +195,7 @@ UpsampleConv3x3 UpsampleConv3x3::pack(const float* w3_oihw, const float* b3, int
                 u.tap_bias_[size_t(t * cout + o)] = float(acc);
             }
     }
-    u.weights_ = PackedWeights::pack(w.data(), 9 * cout, cin);
+    u.weights_ = PackedWeights::pack(w.data(), 9 * cout, cin, precision);
     u.bias_.assign(size_t(cout), 0.0f);
     if (b3) std::copy(b3, b3 + cout, u.bias_.begin());
     return u;
@@ -315,7 +315,7 @@ void combine(const double* mat, int rows, int cols, const float* in, int64_t str
 }  // namespace
 
 Winograd3x3 Winograd3x3::pack(const float* w_oihw, const float* bias, int64_t cout,
-                              int64_t cin, int tile) {
+                              int64_t cin, int tile, Precision precision) {
     NEMO_CHECK(cout > 0 && cin > 0, "Winograd3x3::pack: bad shape [", cout, ", ", cin,
                ", 3, 3]");
     const WinogradMatrices wm = winograd_matrices(tile);
@@ -341,7 +341,7 @@ Winograd3x3 Winograd3x3::pack(const float* w_oihw, const float* bias, int64_t co
                               gg[r][2] * wm.g[c * 3 + 2]);
         }
     for (int k = 0; k < a * a; ++k)
-        wg.weights_.push_back(PackedWeights::pack(u[size_t(k)].data(), cout, cin));
+        wg.weights_.push_back(PackedWeights::pack(u[size_t(k)].data(), cout, cin, precision));
     wg.bias_.assign(size_t(cout), 0.0f);
     if (bias) std::copy(bias, bias + cout, wg.bias_.begin());
     return wg;

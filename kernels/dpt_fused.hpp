@@ -26,7 +26,7 @@ public:
     // or null (torch layouts).
     static FusedUpConv3x3 pack(const float* wt_iohw, const float* bt, int64_t cin,
                                int64_t cmid, int s, const float* w3_oihw, const float* b3,
-                               int64_t cout);
+                               int64_t cout, Precision precision = Precision::f32);
     int64_t cin() const { return cin_; }
     int64_t cout() const { return cout_; }
     int stride() const { return s_; }
@@ -63,7 +63,8 @@ public:
     // w3_oihw [cout, cmid, 3, 3], b3 [cout] or null; w1_oi [cmid, cin] and b1 [cmid] or
     // null (no 1x1; then cin must equal cmid).
     static UpsampleConv3x3 pack(const float* w3_oihw, const float* b3, int64_t cout,
-                                int64_t cmid, const float* w1_oi, const float* b1, int64_t cin);
+                                int64_t cmid, const float* w1_oi, const float* b1, int64_t cin,
+                                Precision precision = Precision::f32);
     int64_t cin() const { return cin_; }
     int64_t cout() const { return cout_; }
     // x [n, h, w, cin] -> y [n, 2h, 2w, cout]; ep is none or relu.
@@ -90,7 +91,7 @@ public:
     Winograd3x3() = default;
     // w_oihw [cout, cin, 3, 3], bias [cout] or null (torch layout); tile m = 2 or 4.
     static Winograd3x3 pack(const float* w_oihw, const float* bias, int64_t cout, int64_t cin,
-                            int tile);
+                            int tile, Precision precision = Precision::f32);
     int64_t cin() const { return cin_; }
     int64_t cout() const { return cout_; }
     int tile() const { return m_; }

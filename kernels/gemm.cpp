@@ -8,6 +8,7 @@
 #include <cstring>
 #include <vector>
 
+#include "core/bf16.hpp"
 #include "core/error.hpp"
 #include "core/tensor.hpp"
 #include "kernels/microkernels.hpp"
@@ -18,11 +19,13 @@ namespace {
 using detail::IsaKernels;
 using detail::kPanel;
 using detail::TileArgs;
+using detail::bf16_panel_k;
 
 // K block: the model's K (<= 768) runs as one block, so C is written once, epilogue
 // included; measured faster than 384 or 512 on Zen 5 (A micro-panel 43 KB in L1, B
 // panels from L2).
 constexpr int64_t kKc = 768;
+static_assert(kKc % 2 == 0, "a K block must start on a bf16 pair");
 // Rows and columns of one thread's output tile (rows rounded to the ISA's mr).
 constexpr int64_t kMcTarget = 112;
 constexpr int64_t kNc = 16 * kPanel;
@@ -45,6 +48,8 @@ float* detail::scratch(Scratch slot, size_t n) {
     }
     return b.p.get();
 }
+
+const char* precision_name(Precision p) { return p == Precision::bf16 ? "bf16" : "f32"; }
 
 void detail::pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float alpha,
                     float* dst) {
@@ -69,7 +74,44 @@ void detail::pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n
     }
 }
 
+void detail::pack_b16(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n,
+                      uint16_t* dst) {
+    const int64_t panels = div_up(n, kPanel), kp = bf16_panel_k(k);
+#pragma omp parallel for schedule(static)
+    for (int64_t q = 0; q < panels; ++q) {
+        uint16_t* d = dst + q * kp * kPanel;
+        const int64_t j0 = q * kPanel, w = std::min<int64_t>(kPanel, n - j0);
+        std::fill(d, d + kp * kPanel, uint16_t(0));
+        for (int64_t p = 0; p < k; ++p) {
+            uint16_t* row = d + (p / 2) * 2 * kPanel + (p % 2);
+            for (int64_t c = 0; c < w; ++c) row[2 * c] = f32_to_bf16(b[p * sp + (j0 + c) * sj]);
+        }
+    }
+}
+
 namespace {
+
+// A [m, k] (row stride lda) rounded to bf16 rows of kp = bf16_panel_k(k) values, the
+// last padded with a zero: the A operand of tile_bf16. In a per-thread scratch buffer.
+const uint16_t* round_rows_bf16(const float* a, int64_t m, int64_t k, int64_t lda) {
+    const int64_t kp = bf16_panel_k(k);
+    auto* dst = reinterpret_cast<uint16_t*>(
+        detail::scratch(detail::Scratch::gemm_a16, size_t(div_up(m * kp, 2))));
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < m; ++i) {
+        uint16_t* row = dst + i * kp;
+        for (int64_t p = 0; p < k; ++p) row[p] = f32_to_bf16(a[i * lda + p]);
+        if (kp > k) row[k] = 0;
+    }
+    return dst;
+}
+
+// The right operand of run(): f32 panels (f) or bf16 panels (h) of kp rows each.
+struct BPanels {
+    const float* f = nullptr;
+    const uint16_t* h = nullptr;
+    int64_t kp = 0;
+};
 
 struct Epi {
     const float* bias = nullptr;
@@ -80,11 +122,15 @@ struct Epi {
 
 // C[m, n] (+)= A B with the epilogue applied once, after the last K block; A element
 // (i, p) is a[i * a_si + p * a_sp], read in place by the tile (no packing), B is packed.
+// a16 (rows of round_rows_bf16) instead of a: bf16 arithmetic with tile_bf16.
 // accumulate: add to the existing C instead of overwriting it.
 void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t a_sp,
-         const float* bpack, float* c, int64_t ldc, bool accumulate, const Epi& epi) {
+         const uint16_t* a16, const BPanels& bp, float* c, int64_t ldc, bool accumulate,
+         const Epi& epi) {
     const IsaKernels& K = detail::active_kernels();
+    const auto tile = a16 ? K.tile_bf16 : K.tile;
     const int mr = K.mr;
+    const int64_t lda16 = bf16_panel_k(k);
     // Even row blocks, so threads get similar work.
     const int64_t blocks_m = div_up(m, kMcTarget);
     const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
@@ -104,9 +150,14 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
                         const int64_t i = i0 + ii;
                         TileArgs t;
                         t.kc = kc;
-                        t.a = a + i * a_si + p0 * a_sp;
-                        t.a_stride = a_sp;
-                        t.a_rstride = a_si;
+                        if (a16) {
+                            t.a16 = a16 + i * lda16 + p0;
+                            t.a16_rstride = lda16;
+                        } else {
+                            t.a = a + i * a_si + p0 * a_sp;
+                            t.a_stride = a_sp;
+                            t.a_rstride = a_si;
+                        }
                         t.ldc = ldc;
                         t.m = int(std::min<int64_t>(mr, rows - ii));
                         t.accumulate = accumulate || p0 > 0;
@@ -116,14 +167,17 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
                         }
                         for (int64_t jj = 0; jj < cols; jj += kPanel) {
                             const int64_t j = j0 + jj;
-                            t.b = bpack + (j / kPanel) * k * kPanel + p0 * kPanel;
+                            // p0 is even (kKc is), so the bf16 offset is the same formula.
+                            const int64_t off = (j / kPanel) * bp.kp * kPanel + p0 * kPanel;
+                            if (bp.h) t.b16 = bp.h + off;
+                            else t.b = bp.f + off;
                             t.c = c + i * ldc + j;
                             t.n = int(std::min<int64_t>(kPanel, n - j));
                             if (last) {
                                 t.bias = epi.bias ? epi.bias + j : nullptr;
                                 t.residual = epi.residual ? epi.residual + i * epi.ldr + j : nullptr;
                             }
-                            K.tile(t);
+                            tile(t);
                         }
                     }
                     if (last) break;
@@ -134,36 +188,64 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
 }  // namespace
 
 struct PackedAccess {
-    static PackedWeights make(int64_t n, int64_t k) {
+    static PackedWeights make(int64_t n, int64_t k, bool bf16, Precision precision) {
         PackedWeights p;
         p.n_ = n;
         p.k_ = k;
-        p.data_ = nemo::allocate_floats(div_up(n, kPanel) * kPanel * k);
+        p.precision_ = precision;
+        const int64_t panels = div_up(n, kPanel);
+        if (bf16) {
+            // Two bf16 per float of the one allocator (huge pages for big blocks).
+            std::shared_ptr<float[]> f = allocate_floats(panels * kPanel * bf16_panel_k(k) / 2);
+            p.data16_ = std::shared_ptr<uint16_t[]>(f, reinterpret_cast<uint16_t*>(f.get()));
+        } else {
+            p.data_ = allocate_floats(panels * kPanel * k);
+        }
         return p;
     }
-    static float* data(PackedWeights& p) { return p.data_.get(); }
+    // B(p, j) = src[p * sp + j * sj], k x n, into p's storage.
+    static void fill(PackedWeights& p, const float* src, int64_t sp, int64_t sj) {
+        // B has k' = p.k_ rows and n' = p.n_ columns.
+        if (p.data16_) detail::pack_b16(src, sp, sj, p.k_, p.n_, p.data16_.get());
+        else detail::pack_b(src, sp, sj, p.k_, p.n_, 1.0f, p.data_.get());
+    }
 };
 
-PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k) {
+size_t PackedWeights::bytes() const {
+    const int64_t panels = div_up(n_, kPanel);
+    return data16_ ? size_t(panels * kPanel * bf16_panel_k(k_)) * 2
+                   : size_t(panels * kPanel * k_) * 4;
+}
+
+PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k, Precision precision) {
     NEMO_CHECK(n > 0 && k >= 0, "PackedWeights::pack: bad weight shape [", n, ", ", k, "]");
-    PackedWeights p = PackedAccess::make(n, k);
-    detail::pack_b(w, 1, k, k, n, 1.0f, PackedAccess::data(p));  // B = W^T: B(p, j) = w[j * k + p]
+    bool bf16 = precision == Precision::bf16;
+    if (!bf16) {
+        bf16 = true;
+#pragma omp parallel for reduction(&& : bf16) schedule(static)
+        for (int64_t i = 0; i < n * k; ++i) bf16 = bf16 && is_bf16_exact(w[i]);
+    }
+    PackedWeights p = PackedAccess::make(n, k, bf16, precision);
+    PackedAccess::fill(p, w, 1, k);  // B = W^T: B(p, j) = w[j * k + p]
     return p;
 }
 
 PackedWeights PackedWeights::transposed() const {
     NEMO_CHECK(!empty() && k_ > 0, "PackedWeights::transposed: empty weights");
-    // Unpack W [n, k] (panel q holds W[q*kPanel + c, p] at q*k*kPanel + p*kPanel + c), then
-    // pack W' = W^T, whose B' = W'^T is W itself: B'(p, j) = W[p, j], a row-major read.
+    // Unpack W [n, k] (panel q holds W[q*kPanel + c, p]), then pack W' = W^T, whose
+    // B' = W'^T is W itself: B'(p, j) = W[p, j], a row-major read. bf16 values stay
+    // bf16 values, so the storage carries over exactly.
     std::vector<float> w(size_t(n_ * k_));
-    const float* src = data_.get();
+    const int64_t kp = bf16_panel_k(k_);
 #pragma omp parallel for schedule(static)
     for (int64_t q = 0; q < div_up(n_, kPanel); ++q)
         for (int64_t c = 0; c < std::min<int64_t>(kPanel, n_ - q * kPanel); ++c)
             for (int64_t p = 0; p < k_; ++p)
-                w[size_t((q * kPanel + c) * k_ + p)] = src[(q * k_ + p) * kPanel + c];
-    PackedWeights t = PackedAccess::make(k_, n_);
-    detail::pack_b(w.data(), k_, 1, n_, k_, 1.0f, PackedAccess::data(t));
+                w[size_t((q * kPanel + c) * k_ + p)] =
+                    data16_ ? bf16_to_f32(data16_[(q * kp + p / 2 * 2) * kPanel + 2 * c + p % 2])
+                            : data_[(q * k_ + p) * kPanel + c];
+    PackedWeights t = PackedAccess::make(k_, n_, bf16_storage(), Precision::f32);
+    PackedAccess::fill(t, w.data(), k_, 1);
     return t;
 }
 
@@ -195,7 +277,11 @@ void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, cons
             epi.ldr = n;
         }
     }
-    run(m, n, k, x, ldx, 1, w.data(), y, ldy, accumulate, epi);
+    const BPanels bp{w.data(), w.data16(), w.bf16_storage() ? bf16_panel_k(k) : k};
+    const bool bf16_dot = w.precision() == Precision::bf16 && w.bf16_storage() &&
+                          detail::active_kernels().tile_bf16 != nullptr;
+    const uint16_t* a16 = bf16_dot ? round_rows_bf16(x, m, k, ldx) : nullptr;
+    run(m, n, k, x, ldx, 1, a16, bp, y, ldy, accumulate, epi);
 }
 
 void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,
@@ -218,8 +304,8 @@ void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alp
     }
     float* bpack = detail::scratch(detail::Scratch::gemm_b, size_t(div_up(n, kPanel) * kPanel * k));
     detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, alpha, bpack);
-    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, bpack, c, ldc,
-        beta != 0.0f, Epi{});
+    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, nullptr, BPanels{bpack, nullptr, k},
+        c, ldc, beta != 0.0f, Epi{});
 }
 
 }  // namespace nemo::kernels

@@ -18,25 +18,44 @@ enum class Epilogue {
     leaky_relu,  // slope 0.01 (torch default), used by backbone_out
 };
 
-// W [n, k] row-major, rearranged once into the layout the microkernel streams.
+// The arithmetic of a product with packed weights (a load option, docs/usage.md):
+//   f32:  float products and sums, exact up to summation order.
+//   bf16: weights rounded to bf16, and on CPUs with bf16 dot products (AVX-512 BF16) the
+//         activations too, where they enter the product; sums in float.
+enum class Precision { f32, bf16 };
+
+const char* precision_name(Precision p);
+
+// W [n, k] row-major, rearranged once into the layout the microkernel streams: 32-bit
+// float panels, or 16-bit bf16 panels (half the memory) when the precision is bf16 or
+// every weight is a bf16 value already (as in a BF16 weights file), which loses nothing.
+// The kernels widen bf16 panels exactly, so f32 results do not depend on the storage.
 class PackedWeights {
 public:
     PackedWeights() = default;
-    static PackedWeights pack(const float* w, int64_t n, int64_t k);
-    // The packed form of W^T [k, n], made from this one (W itself need not be kept).
+    static PackedWeights pack(const float* w, int64_t n, int64_t k,
+                              Precision precision = Precision::f32);
+    // The packed form of W^T [k, n], made from this one (W itself need not be kept), in
+    // the same storage, with f32 arithmetic (what the VJPs need).
     PackedWeights transposed() const;
     int64_t n() const { return n_; }
     int64_t k() const { return k_; }
     bool empty() const { return n_ == 0; }
-    const float* data() const { return data_.get(); }
+    Precision precision() const { return precision_; }
+    bool bf16_storage() const { return data16_ != nullptr; }
+    size_t bytes() const;
+    const float* data() const { return data_.get(); }          // f32 storage
+    const uint16_t* data16() const { return data16_.get(); }   // bf16 storage
 
 private:
     int64_t n_ = 0, k_ = 0;
+    Precision precision_ = Precision::f32;
     std::shared_ptr<float[]> data_;
+    std::shared_ptr<uint16_t[]> data16_;
     friend struct PackedAccess;
 };
 
-// Y = epilogue(X W^T + bias) + residual. bias and residual may be null.
+// Y = epilogue(X W^T + bias) + residual, in w's precision. bias and residual may be null.
 // residual may alias y (in-place residual add); x must not alias y.
 void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, const float* bias,
             float* y, int64_t ldy, Epilogue ep = Epilogue::none, const float* residual = nullptr,

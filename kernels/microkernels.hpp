@@ -14,6 +14,13 @@ namespace nemo::kernels::detail {
 // once stay valid when set_isa() switches kernels; narrower ISAs split a panel.
 inline constexpr int kPanel = 32;
 
+// A 16-bit (bf16) B panel holds pairs of consecutive k: element (p, j) of the panel is
+// b16[(p / 2) * 2 * kPanel + 2 * j + p % 2], k padded with zeros to an even count. One
+// 32-bit lane is then a (p, p + 1) pair, the operand layout of the bf16 dot-product
+// instructions (vdpbf16ps, BFDOT), and widening a lane to two floats is two bit
+// operations (bf16 is the upper half of a float), so every ISA reads the same panels.
+inline int64_t bf16_panel_k(int64_t k) { return (k + 1) / 2 * 2; }
+
 // One register tile: C[m, n] (+)= A[m, kc] B[kc, n], m <= mr, n <= kPanel.
 // A element (p, r) is a[p * a_stride + r * a_rstride] (packed panels: a_stride == mr,
 // a_rstride == 1; a row-major matrix read in place: a_stride == 1, a_rstride == ld).
@@ -26,6 +33,13 @@ struct TileArgs {
     int64_t a_rstride = 1;
     const float* b = nullptr;
     int64_t b_stride = kPanel;
+    // When set, B is this bf16 panel instead of b (b_stride unused), read from k pair
+    // kc0 / 2 on (the tile's first k must be even).
+    const uint16_t* b16 = nullptr;
+    // tile_bf16 only: A as bf16, element (p, r) at a16[r * a16_rstride + p], each row
+    // padded with a zero to an even kc (a and the strides above unused).
+    const uint16_t* a16 = nullptr;
+    int64_t a16_rstride = 0;
     float* c = nullptr;
     int64_t ldc = 0;
     int m = 0, n = 0;
@@ -43,7 +57,11 @@ struct TileArgs {
 struct IsaKernels {
     Isa isa;
     int mr;  // rows of the register tile
+    // f32 arithmetic; B f32 or a bf16 panel (t.b16), widened exactly in the kernel.
     void (*tile)(const TileArgs& t);
+    // bf16 arithmetic (t.a16 x t.b16, f32 accumulation) where the CPU has a bf16 dot
+    // product; null otherwise (callers then widen: tile with f32 A).
+    void (*tile_bf16)(const TileArgs& t);
     // y = erf(x) over n floats (y may alias x); within ~1e-6 relative of std::erf.
     void (*erf)(const float* x, float* y, int64_t n);
     // Online-softmax step over the columns of s[rows, cols] (row stride ld), in the
@@ -55,6 +73,8 @@ struct IsaKernels {
     // FMAs at the ISA's widest vector; returns the flops done (and a sum, so the work
     // cannot be optimised away, through *sink).
     double (*fma_peak)(int64_t rounds, float* sink);
+    // The same for bf16 dot products (2 flops per bf16 pair and lane); null without them.
+    double (*bf16_peak)(int64_t rounds, float* sink);
 };
 
 // Packs alpha * op(B)[k, n], element (p, j) = b[p * sp + j * sj], into ceil(n / 32)
@@ -63,10 +83,14 @@ struct IsaKernels {
 void pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float alpha,
             float* dst);
 
+// The same (alpha = 1) into bf16 panels (layout above: ceil(n / 32) panels of
+// bf16_panel_k(k) x kPanel), each value rounded to the nearest bf16, ties to even.
+void pack_b16(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, uint16_t* dst);
+
 // Grow-only per-thread scratch buffers (uninitialised), so hot calls pay for neither
 // allocation nor page faults. A slot's pointer stays valid until the same thread asks
 // that slot for more; each caller uses its own slots.
-enum class Scratch { gemm_b, attn_tile, count };
+enum class Scratch { gemm_b, gemm_a16, attn_tile, count };
 float* scratch(Scratch slot, size_t n);
 
 // The table of the active ISA (set by set_isa or chosen from the CPU at first use).
@@ -76,6 +100,7 @@ const IsaKernels& generic_kernels();
 #if NEMO_X86
 const IsaKernels& avx2_kernels();
 const IsaKernels& avx512_kernels();
+const IsaKernels& avx512_bf16_kernels();
 #endif
 #if NEMO_ARM
 const IsaKernels& neon_kernels();

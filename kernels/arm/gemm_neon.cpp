@@ -58,6 +58,14 @@ struct Neon {
     static reg copysign(reg mag, reg sign) {
         return vbslq_f32(vdupq_n_u32(0x80000000u), sign, mag);
     }
+    // The even / odd k of W bf16 pairs (a bf16 panel row), widened exactly.
+    static reg bf16_even(const uint16_t* p) {
+        return vreinterpretq_f32_u32(vshlq_n_u32(vreinterpretq_u32_u16(vld1q_u16(p)), 16));
+    }
+    static reg bf16_odd(const uint16_t* p) {
+        return vreinterpretq_f32_u32(
+            vandq_u32(vreinterpretq_u32_u16(vld1q_u16(p)), vdupq_n_u32(0xffff0000u)));
+    }
     // a < b ? x : y
     static reg select_lt(reg a, reg b, reg x, reg y) { return vbslq_f32(vcltq_f32(a, b), x, y); }
 };
@@ -67,8 +75,8 @@ constexpr int kMr = 5;
 }  // namespace
 
 const IsaKernels& neon_kernels() {
-    static const IsaKernels k{Isa::neon, kMr, tile<Neon, kMr, 4>, erf_n<Neon>,
-                              softmax_cols<Neon>, fma_peak<Neon>};
+    static const IsaKernels k{Isa::neon, kMr, tile<Neon, kMr, 4>, nullptr, erf_n<Neon>,
+                              softmax_cols<Neon>, fma_peak<Neon>, nullptr};
     return k;
 }
 

@@ -46,6 +46,16 @@ struct Avx2 {
         const reg s = _mm256_set1_ps(-0.0f);
         return _mm256_or_ps(_mm256_andnot_ps(s, mag), _mm256_and_ps(s, sign));
     }
+    // The even / odd k of W bf16 pairs (a bf16 panel row), widened exactly.
+    static reg bf16_even(const uint16_t* p) {
+        return _mm256_castsi256_ps(
+            _mm256_slli_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p)), 16));
+    }
+    static reg bf16_odd(const uint16_t* p) {
+        return _mm256_castsi256_ps(
+            _mm256_and_si256(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p)),
+                             _mm256_set1_epi32(int(0xffff0000u))));
+    }
     // a < b ? x : y
     static reg select_lt(reg a, reg b, reg x, reg y) {
         return _mm256_blendv_ps(y, x, _mm256_cmp_ps(a, b, _CMP_LT_OQ));
@@ -57,8 +67,8 @@ constexpr int kMr = 6;
 }  // namespace
 
 const IsaKernels& avx2_kernels() {
-    static const IsaKernels k{Isa::avx2, kMr, tile<Avx2, kMr, 2>, erf_n<Avx2>,
-                              softmax_cols<Avx2>, fma_peak<Avx2>};
+    static const IsaKernels k{Isa::avx2, kMr, tile<Avx2, kMr, 2>, nullptr, erf_n<Avx2>,
+                              softmax_cols<Avx2>, fma_peak<Avx2>, nullptr};
     return k;
 }
 

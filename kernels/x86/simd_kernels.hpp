@@ -85,25 +85,44 @@ inline void tile_loop(const TileArgs& t, typename V::reg (&acc)[M][NV]) {
     }
 }
 
-// M rows x NV vectors of the register tile; columns past t.n are neither read from B nor
-// stored.
-template <class V, int M, int NV>
-void tile_m(const TileArgs& t) {
+// The k loop over a bf16 B panel (t.b16), widened exactly: per k pair, one load of W
+// lanes gives W columns of both k (V::bf16_even / bf16_odd split them). Each accumulator
+// sees p, then p + 1, as in tile_loop, so the results equal f32 panels' bit for bit. The
+// odd half is widened after the even half's FMAs, from L1, so no more than NV widened
+// vectors are live beside the accumulators.
+template <class V, int M, int NV, bool ARows>
+inline void tile_loop_b16(const TileArgs& t, typename V::reg (&acc)[M][NV]) {
     using R = typename V::reg;
-    R acc[M][NV];
-#pragma GCC unroll 16
-    for (int r = 0; r < M; ++r)
+    const float* a = t.a;
+    const uint16_t* b = t.b16;
+    const int64_t rs = ARows ? t.a_rstride : 1;
+    auto step = [&](const float* ap, auto widen) {
+        R bv[NV];
 #pragma GCC unroll 4
-        for (int v = 0; v < NV; ++v) acc[r][v] = V::zero();
-    const bool arows = t.a_rstride != 1, mask_b = t.n < NV * V::W;
-    if (arows) {
-        if (mask_b) tile_loop<V, M, NV, true, true>(t, acc);
-        else tile_loop<V, M, NV, true, false>(t, acc);
-    } else {
-        if (mask_b) tile_loop<V, M, NV, false, true>(t, acc);
-        else tile_loop<V, M, NV, false, false>(t, acc);
+        for (int v = 0; v < NV; ++v) bv[v] = widen(b + v * 2 * V::W);
+#pragma GCC unroll 16
+        for (int r = 0; r < M; ++r) {
+            const R ar = V::set1(ap[r * rs]);
+#pragma GCC unroll 4
+            for (int v = 0; v < NV; ++v) acc[r][v] = V::fmadd(ar, bv[v], acc[r][v]);
+        }
+    };
+    const auto even = [](const uint16_t* p) { return V::bf16_even(p); };
+    const auto odd = [](const uint16_t* p) { return V::bf16_odd(p); };
+    for (int64_t p = 0; p + 1 < t.kc; p += 2) {
+        step(a, even);
+        step(a + t.a_stride, odd);
+        a += 2 * t.a_stride;
+        b += 2 * kPanel;
     }
+    if (t.kc % 2) step(a, even);
+}
 
+// Stores an M x NV-vector tile: columns past t.n are not stored; accumulation, bias,
+// activation and residual as TileArgs says.
+template <class V, int M, int NV>
+inline void store_tile(const TileArgs& t, typename V::reg (&acc)[M][NV]) {
+    using R = typename V::reg;
     int nv_cols[NV];
     for (int v = 0; v < NV; ++v) nv_cols[v] = std::clamp(t.n - v * V::W, 0, V::W);
 #pragma GCC unroll 16
@@ -128,6 +147,30 @@ void tile_m(const TileArgs& t) {
     }
 }
 
+// M rows x NV vectors of the register tile; columns past t.n are neither read from an
+// f32 B nor stored (a bf16 B is always a zero-padded panel).
+template <class V, int M, int NV>
+void tile_m(const TileArgs& t) {
+    using R = typename V::reg;
+    R acc[M][NV];
+#pragma GCC unroll 16
+    for (int r = 0; r < M; ++r)
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v) acc[r][v] = V::zero();
+    const bool arows = t.a_rstride != 1, mask_b = t.n < NV * V::W;
+    if (t.b16) {
+        if (arows) tile_loop_b16<V, M, NV, true>(t, acc);
+        else tile_loop_b16<V, M, NV, false>(t, acc);
+    } else if (arows) {
+        if (mask_b) tile_loop<V, M, NV, true, true>(t, acc);
+        else tile_loop<V, M, NV, true, false>(t, acc);
+    } else {
+        if (mask_b) tile_loop<V, M, NV, false, true>(t, acc);
+        else tile_loop<V, M, NV, false, false>(t, acc);
+    }
+    store_tile<V, M, NV>(t, acc);
+}
+
 // tile() for m = 1..MR rows, picked by a table so a tail row block runs no padding rows.
 template <class V, int MR, int NV, size_t... I>
 constexpr auto make_tiles(std::index_sequence<I...>) {
@@ -143,7 +186,8 @@ void tile(const TileArgs& t) {
     } else {  // a narrower tile walks the panel in column slices
         for (int j0 = 0; j0 < t.n; j0 += width) {
             TileArgs s = t;
-            s.b += j0;
+            if (s.b16) s.b16 += 2 * j0;  // two k per column in a bf16 panel row
+            else s.b += j0;
             s.c += j0;
             if (s.bias) s.bias += j0;
             if (s.residual) s.residual += j0;

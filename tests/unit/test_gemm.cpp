@@ -2,10 +2,12 @@
 #include <catch2/catch.hpp>
 
 #include <array>
+#include <bit>
 #include <cmath>
 #include <random>
 #include <vector>
 
+#include "core/bf16.hpp"
 #include "kernels/dispatch.hpp"
 #include "kernels/gemm.hpp"
 #include "kernels/microkernels.hpp"
@@ -123,6 +125,135 @@ TEST_CASE("PackedWeights::transposed packs W^T exactly (linear with it is x W)",
             const int64_t floats = (k + detail::kPanel - 1) / detail::kPanel * detail::kPanel * n;
             REQUIRE(std::equal(t.data(), t.data() + floats, direct.data()));
         }
+}
+
+namespace {
+
+std::vector<float> rounded_bf16(std::vector<float> v) {
+    for (float& x : v) x = nemo::bf16_to_f32(nemo::f32_to_bf16(x));
+    return v;
+}
+
+}  // namespace
+
+TEST_CASE("bf16 rounding is to nearest even, NaN stays NaN", "[gemm]") {
+    using nemo::f32_to_bf16;
+    CHECK(f32_to_bf16(1.0f) == 0x3f80);
+    CHECK(f32_to_bf16(std::bit_cast<float>(0x3f808000u)) == 0x3f80);  // tie, even stays
+    CHECK(f32_to_bf16(std::bit_cast<float>(0x3f818000u)) == 0x3f82);  // tie, odd goes up
+    CHECK(f32_to_bf16(std::bit_cast<float>(0x3f808001u)) == 0x3f81);  // above the tie
+    CHECK(f32_to_bf16(std::bit_cast<float>(0x7f7fffffu)) == 0x7f80);  // FLT_MAX -> inf
+    CHECK(std::isnan(nemo::bf16_to_f32(f32_to_bf16(std::nanf("")))));
+    CHECK(std::isnan(nemo::bf16_to_f32(f32_to_bf16(std::bit_cast<float>(0x7f800001u)))));
+    CHECK(nemo::is_bf16_exact(-0.375f));
+    CHECK_FALSE(nemo::is_bf16_exact(0.1f));
+}
+
+// Weights that are bf16 values are stored as bf16 panels and widened exactly in the
+// kernel (f32 arithmetic); Precision::bf16 rounds the weights and, on CPUs with a bf16 dot
+// product, the activations. Each is checked against a double product of exactly the
+// operands the kernel multiplies.
+TEST_CASE("linear with bf16 panels matches a double reference of the rounded operands",
+          "[gemm][bf16]") {
+    std::mt19937 rng(17);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        const bool bf16_dot = detail::active_kernels().tile_bf16 != nullptr;
+        for (Precision prec : {Precision::f32, Precision::bf16})
+            for (int64_t m : {int64_t(1), int64_t(15), int64_t(33)})
+                for (int64_t n : {int64_t(1), int64_t(17), int64_t(65)})
+                    for (int64_t k : {int64_t(1), int64_t(2), int64_t(17), int64_t(400),
+                                      int64_t(801), int64_t(1537)})
+                        for (Epilogue ep : {Epilogue::none, Epilogue::gelu}) {
+                            const bool with_res = (m + n + k) % 2 == 0;
+                            INFO("isa " << isa_name(isa) << " precision " << precision_name(prec)
+                                        << " m " << m << " n " << n << " k " << k << " ep "
+                                        << int(ep) << " res " << with_res);
+                            const int64_t ldx = k + 3, ldy = n + 5;
+                            auto x = random_vec(size_t(m * ldx), rng);
+                            auto w = random_vec(size_t(n * k), rng);
+                            if (prec == Precision::f32) w = rounded_bf16(w);  // exact storage
+                            auto b = random_vec(size_t(n), rng);
+                            auto r = random_vec(size_t(m * ldy), rng);
+                            std::vector<float> y(size_t(m * ldy), 123.0f);
+                            const PackedWeights pw = PackedWeights::pack(w.data(), n, k, prec);
+                            REQUIRE(pw.bf16_storage());
+                            REQUIRE(pw.bytes() == size_t((n + 31) / 32 * 32 * ((k + 1) / 2 * 2) * 2));
+                            linear(x.data(), m, ldx, pw, b.data(), y.data(), ldy, ep,
+                                   with_res ? r.data() : nullptr, ldy);
+                            const auto wr = rounded_bf16(w);
+                            const auto xr = prec == Precision::bf16 && bf16_dot ? rounded_bf16(x) : x;
+                            Ref ref(size_t(m * n));
+                            for (int64_t i = 0; i < m; ++i)
+                                for (int64_t j = 0; j < n; ++j) {
+                                    double s = b[j], g = std::fabs(b[j]);
+                                    for (int64_t p = 0; p < k; ++p) {
+                                        const double t = double(xr[i * ldx + p]) * wr[j * k + p];
+                                        s += t;
+                                        g += std::fabs(t);
+                                    }
+                                    s = act_ref(ep, s);
+                                    if (with_res) {
+                                        s += r[i * ldy + j];
+                                        g += std::fabs(r[i * ldy + j]);
+                                    }
+                                    ref.val[size_t(i * n + j)] = s;
+                                    ref.mag[size_t(i * n + j)] = g;
+                                }
+                            CHECK(rel_err(ref, y.data(), m, n, ldy) <= tolerance(k));
+                            for (int64_t i = 0; i < m; ++i)
+                                for (int64_t j = n; j < ldy; ++j) REQUIRE(y[i * ldy + j] == 123.0f);
+                        }
+    }
+}
+
+TEST_CASE("bf16 storage of bf16 values gives the f32 panels' results bit for bit",
+          "[gemm][bf16]") {
+    std::mt19937 rng(19);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        for (int64_t k : {int64_t(7), int64_t(768), int64_t(1001), int64_t(1540)}) {
+            INFO("isa " << isa_name(isa) << " k " << k);
+            const int64_t m = 29, n = 70;
+            const auto x = random_vec(size_t(m * k), rng);
+            auto w = rounded_bf16(random_vec(size_t(n * k), rng));
+            const PackedWeights exact = PackedWeights::pack(w.data(), n, k);
+            // One weight off the bf16 grid keeps the whole matrix in f32 panels; it only
+            // enters the last column, so the other columns must agree exactly.
+            w.back() = std::nextafter(w.back(), 2.0f);
+            const PackedWeights f32 = PackedWeights::pack(w.data(), n, k);
+            REQUIRE(exact.bf16_storage());
+            REQUIRE_FALSE(f32.bf16_storage());
+            if (k % 2 == 0) REQUIRE(exact.bytes() * 2 == f32.bytes());  // odd k pads a row
+            std::vector<float> y1(size_t(m * n)), y2(size_t(m * n));
+            linear(x.data(), m, k, exact, nullptr, y1.data(), n, Epilogue::gelu);
+            linear(x.data(), m, k, f32, nullptr, y2.data(), n, Epilogue::gelu);
+            for (int64_t i = 0; i < m; ++i)
+                for (int64_t j = 0; j + 1 < n; ++j)
+                    REQUIRE(y1[size_t(i * n + j)] == y2[size_t(i * n + j)]);
+        }
+    }
+}
+
+TEST_CASE("PackedWeights::transposed keeps bf16 panels exact, with f32 arithmetic", "[gemm][bf16]") {
+    std::mt19937 rng(23);
+    for (Precision prec : {Precision::f32, Precision::bf16})
+        for (int64_t n : {int64_t(1), int64_t(33), int64_t(70)})
+            for (int64_t k : {int64_t(1), int64_t(17), int64_t(66)}) {
+                INFO("precision " << precision_name(prec) << " n " << n << " k " << k);
+                auto w = random_vec(size_t(n * k), rng);
+                if (prec == Precision::f32) w = rounded_bf16(w);
+                const PackedWeights t = PackedWeights::pack(w.data(), n, k, prec).transposed();
+                REQUIRE((t.bf16_storage() && t.precision() == Precision::f32));
+                const auto wr = rounded_bf16(w);
+                std::vector<float> wt(size_t(n * k));
+                for (int64_t j = 0; j < n; ++j)
+                    for (int64_t p = 0; p < k; ++p) wt[size_t(p * n + j)] = wr[size_t(j * k + p)];
+                const PackedWeights direct = PackedWeights::pack(wt.data(), k, n);
+                REQUIRE(direct.bf16_storage());
+                REQUIRE(t.bytes() == direct.bytes());
+                REQUIRE(std::equal(t.data16(), t.data16() + t.bytes() / 2, direct.data16()));
+            }
 }
 
 TEST_CASE("linear adds an in-place residual (residual == y)", "[gemm]") {

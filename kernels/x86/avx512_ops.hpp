@@ -1,0 +1,68 @@
+#pragma once
+// The AVX-512 vector operations of the kernels written once in simd_kernels.hpp, shared by
+// gemm_avx512.cpp and gemm_avx512bf16.cpp (each compiled with its own flags; internal
+// linkage, so the two copies never merge).
+#include <immintrin.h>
+
+#include <cstdint>
+
+namespace nemo::kernels::detail {
+namespace {
+
+// Rows of the register tile: 28 zmm accumulators, 2 for B, 1 broadcast (of 32).
+constexpr int kAvx512Mr = 14;
+
+struct Avx512 {
+    using reg = __m512;
+    static constexpr int W = 16;
+    static __mmask16 mask(int n) { return __mmask16((1u << n) - 1u); }
+    static reg zero() { return _mm512_setzero_ps(); }
+    static reg set1(float x) { return _mm512_set1_ps(x); }
+    static reg load(const float* p) { return _mm512_loadu_ps(p); }
+    static void store(float* p, reg v) { _mm512_storeu_ps(p, v); }
+    static reg load_n(const float* p, int n) {
+        return n >= W ? _mm512_loadu_ps(p) : _mm512_maskz_loadu_ps(mask(n), p);
+    }
+    static void store_n(float* p, reg v, int n) {
+        if (n >= W) _mm512_storeu_ps(p, v);
+        else _mm512_mask_storeu_ps(p, mask(n), v);
+    }
+    static reg add(reg a, reg b) { return _mm512_add_ps(a, b); }
+    static reg sub(reg a, reg b) { return _mm512_sub_ps(a, b); }
+    static reg mul(reg a, reg b) { return _mm512_mul_ps(a, b); }
+    static reg div(reg a, reg b) { return _mm512_div_ps(a, b); }
+    static reg fmadd(reg a, reg b, reg c) { return _mm512_fmadd_ps(a, b, c); }
+    static reg fmsub(reg a, reg b, reg c) { return _mm512_fmsub_ps(a, b, c); }
+    static reg fnmadd(reg a, reg b, reg c) { return _mm512_fnmadd_ps(a, b, c); }
+    static reg min(reg a, reg b) { return _mm512_min_ps(a, b); }
+    static reg max(reg a, reg b) { return _mm512_max_ps(a, b); }
+    static reg abs(reg a) { return _mm512_abs_ps(a); }
+    static reg round(reg a) {
+        return _mm512_roundscale_ps(a, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+    }
+    // a * 2^n for integral n in the normal range.
+    static reg scale_pow2(reg a, reg n) {
+        const __m512i e = _mm512_slli_epi32(_mm512_cvtps_epi32(n), 23);
+        return _mm512_castsi512_ps(_mm512_add_epi32(_mm512_castps_si512(a), e));
+    }
+    static reg copysign(reg mag, reg sign) {
+        const __m512i s = _mm512_set1_epi32(int(0x80000000u));
+        return _mm512_castsi512_ps(_mm512_ternarylogic_epi32(
+            _mm512_castps_si512(mag), _mm512_castps_si512(sign), s, 0xD8));  // bit = s ? sign : mag
+    }
+    // The even / odd k of W bf16 pairs (a bf16 panel row), widened exactly.
+    static reg bf16_even(const uint16_t* p) {
+        return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_loadu_si512(p), 16));
+    }
+    static reg bf16_odd(const uint16_t* p) {
+        return _mm512_castsi512_ps(
+            _mm512_and_si512(_mm512_loadu_si512(p), _mm512_set1_epi32(int(0xffff0000u))));
+    }
+    // a < b ? x : y
+    static reg select_lt(reg a, reg b, reg x, reg y) {
+        return _mm512_mask_blend_ps(_mm512_cmp_ps_mask(a, b, _CMP_LT_OQ), y, x);
+    }
+};
+
+}  // namespace
+}  // namespace nemo::kernels::detail

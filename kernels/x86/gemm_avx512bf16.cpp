@@ -1,0 +1,81 @@
+// AVX-512 BF16 kernels (vdpbf16ps: per float lane, the dot product of two bf16 pairs
+// added to the lane in float). The same 14 x 32 tile as gemm_avx512.cpp: 28 accumulators,
+// each B register 16 columns x one k pair of a bf16 panel, A broadcast one (p, p + 1)
+// pair at a time. Everything else of this ISA's table is the AVX-512 one.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#include <cstring>
+
+#include "kernels/x86/avx512_ops.hpp"
+#include "kernels/x86/simd_kernels.hpp"
+
+namespace nemo::kernels::detail {
+namespace {
+
+__m512bh as_bh(__m512i x) { return reinterpret_cast<__m512bh&>(x); }
+
+template <int M>
+void tile_bf16_m(const TileArgs& t) {
+    __m512 acc[M][2];
+#pragma GCC unroll 16
+    for (int r = 0; r < M; ++r) acc[r][0] = acc[r][1] = _mm512_setzero_ps();
+    const uint16_t* a = t.a16;
+    const uint16_t* b = t.b16;
+    const int64_t pairs = (t.kc + 1) / 2;  // an odd kc ends on A's and B's zero padding
+    for (int64_t q = 0; q < pairs; ++q) {
+        const __m512bh b0 = as_bh(_mm512_loadu_si512(b));
+        const __m512bh b1 = as_bh(_mm512_loadu_si512(b + 2 * Avx512::W));
+#pragma GCC unroll 16
+        for (int r = 0; r < M; ++r) {
+            int32_t pair;
+            std::memcpy(&pair, a + r * t.a16_rstride + 2 * q, 4);
+            const __m512bh ar = as_bh(_mm512_set1_epi32(pair));
+            acc[r][0] = _mm512_dpbf16_ps(acc[r][0], ar, b0);
+            acc[r][1] = _mm512_dpbf16_ps(acc[r][1], ar, b1);
+        }
+        b += 2 * kPanel;
+    }
+    store_tile<Avx512, M, 2>(t, acc);
+}
+
+template <size_t... I>
+constexpr auto make_bf16_tiles(std::index_sequence<I...>) {
+    return std::array<void (*)(const TileArgs&), kAvx512Mr>{&tile_bf16_m<int(I) + 1>...};
+}
+
+void tile_bf16(const TileArgs& t) {
+    static constexpr auto tiles = make_bf16_tiles(std::make_index_sequence<kAvx512Mr>());
+    tiles[t.m - 1](t);
+}
+
+// As fma_peak: 12 independent chains, each vdpbf16ps 2 multiply-adds per lane.
+double bf16_peak(int64_t rounds, float* sink) {
+    constexpr int kChains = 12;
+    __m512 acc[kChains];
+    for (int i = 0; i < kChains; ++i) acc[i] = _mm512_set1_ps(float(i) * 1e-3f);
+    const __m512bh x = _mm512_cvtne2ps_pbh(_mm512_set1_ps(0.999f), _mm512_set1_ps(1e-3f));
+    for (int64_t r = 0; r < rounds; ++r) {
+#pragma GCC unroll 16
+        for (int i = 0; i < kChains; ++i) acc[i] = _mm512_dpbf16_ps(acc[i], x, x);
+    }
+    __m512 sum = _mm512_setzero_ps();
+    for (int i = 0; i < kChains; ++i) sum = _mm512_add_ps(sum, acc[i]);
+    float lanes[Avx512::W];
+    _mm512_storeu_ps(lanes, sum);
+    *sink = lanes[0];
+    return 4.0 * kChains * Avx512::W * double(rounds);
+}
+
+}  // namespace
+
+const IsaKernels& avx512_bf16_kernels() {
+    static const IsaKernels k = [] {
+        IsaKernels t = avx512_kernels();
+        t.isa = Isa::avx512_bf16;
+        t.tile_bf16 = tile_bf16;
+        t.bf16_peak = bf16_peak;
+        return t;
+    }();
+    return k;
+}
+
+}  // namespace nemo::kernels::detail
