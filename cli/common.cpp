@@ -1,5 +1,6 @@
 #include "cli/common.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -25,6 +26,14 @@ void check_writable_parent(const std::string& path) {
 }
 
 std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs) {
+    // A command that loads a model (it has --weights) takes its arithmetic beside it.
+    const auto w = std::find_if(specs.begin(), specs.end(),
+                                [](const OptionSpec& s) { return s.name == "weights"; });
+    if (w != specs.end())
+        specs.insert(w + 1, {"precision", "f32|bf16",
+                             "arithmetic of the weight products (default f32: PyTorch's "
+                             "numbers; bf16: weights and, where the CPU has bf16 dot "
+                             "products, activations rounded to bf16, faster)"});
     specs.push_back({"threads", "N", "threads to use (default: all cores)"});
     specs.push_back({"quiet", "", "no progress or timing lines on stderr"});
     return specs;
@@ -62,15 +71,26 @@ std::string weights_path(const Args& args) {
     return std::string(NEMO_SOURCE_DIR) + "/weights/default/model.safetensors";
 }
 
+LoadOptions load_options(const Args& args) {
+    LoadOptions o;
+    if (const auto p = args.get("precision")) {
+        NEMO_CHECK(*p == "f32" || *p == "bf16", "--precision must be f32 or bf16, got \"",
+                   printable(*p), "\"");
+        o.precision = *p == "bf16" ? kernels::Precision::bf16 : kernels::Precision::f32;
+    }
+    return o;
+}
+
 Model load_model(const Args& args, const Reporter& r) {
     const std::string path = weights_path(args);
     NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
                args.get("weights") ? "" : " (the bundled default; pass --weights)");
     Stopwatch w;
-    Model m = Model::load(path);
+    Model m = Model::load(path, load_options(args));
     char line[256];
-    std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld) in %.2f s", path.c_str(),
-                  (long long)m.image_size(), (long long)m.width(), w.seconds());
+    std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld, %s) in %.2f s", path.c_str(),
+                  (long long)m.image_size(), (long long)m.width(),
+                  kernels::precision_name(m.precision()), w.seconds());
     r.progress(line);
     return m;
 }

@@ -18,7 +18,8 @@ bool show_help(const Args& a, const char* usage, const std::vector<OptionSpec>& 
 // Fails before any long computation when an output could not be written later.
 void check_writable_parent(const std::string& path);
 
-// Options every command accepts.
+// Options every command accepts (--threads, --quiet), and --precision after --weights
+// where a command has it.
 std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs);
 // Applies --threads; returns the reporter that honours --quiet.
 struct Reporter {
@@ -32,6 +33,8 @@ Reporter start(const Args& args);
 
 // --weights, or the bundled default model (weights/default/model.safetensors).
 std::string weights_path(const Args& args);
+// --precision (f32 when absent).
+LoadOptions load_options(const Args& args);
 Model load_model(const Args& args, const Reporter& r);
 NemoObject load_nemo(const std::string& path);
 // Images as [H, W, 3] floats in [0, 1]; throws naming the file.

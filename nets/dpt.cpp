@@ -29,7 +29,8 @@ PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, 
                      int k, bool bias) {
     const Tensor w = l.take_view(name + ".weight", {cout, cin, k, k});
     const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
-    return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k);
+    return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k,
+                            l.precision());
 }
 
 kernels::Winograd3x3 take_winograd(weights::Loader& l, const std::string& name, int64_t cout,
@@ -37,7 +38,7 @@ kernels::Winograd3x3 take_winograd(weights::Loader& l, const std::string& name, 
     const Tensor w = l.take_view(name + ".weight", {cout, cin, 3, 3});
     const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
     return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1),
-                                      kWinogradTile);
+                                      kWinogradTile, l.precision());
 }
 
 // Output width of a conv weight [cout, cin, k, k] in the file, or 1 if it is missing or
@@ -223,7 +224,8 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
             l.take_view(p + "scratch.layer" + std::to_string(k + 1) + "_rn.weight", {f, d, 3, 3});
         if (k >= 2)  // layer1_rn / layer2_rn are folded into fused_up_ below
             h.layer_rn_[size_t(k - 2)] =
-                kernels::Winograd3x3::pack(rn_w[size_t(k)].data(), nullptr, f, d, kWinogradTile);
+                kernels::Winograd3x3::pack(rn_w[size_t(k)].data(), nullptr, f, d, kWinogradTile,
+                                           l.precision());
     }
     for (int k = 0; k < 2; ++k) {
         const int s = strides[k];
@@ -231,9 +233,9 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         const Tensor w = l.take_view(name + ".weight", {d, d, s, s});
         const Tensor b = l.take(name + ".bias", {d});
         h.prescale_[size_t(k)].up =
-            kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s);
+            kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s, l.precision());
         h.fused_up_[size_t(k)] = kernels::FusedUpConv3x3::pack(
-            w.data(), b.data(), d, d, s, rn_w[size_t(k)].data(), nullptr, f);
+            w.data(), b.data(), d, d, s, rn_w[size_t(k)].data(), nullptr, f, l.precision());
     }
     for (int k = 0; k < 4; ++k) {
         const std::string rn = p + "scratch.refinenet" + std::to_string(k + 1) + ".";
@@ -255,9 +257,9 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         const Tensor wo = l.take_view(p + "scratch.refinenet1.out_conv.weight", {f, f, 1, 1});
         const Tensor bo = l.take(p + "scratch.refinenet1.out_conv.bias", {f});
         h.head0_ = kernels::UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f,
-                                                  wo.data(), bo.data(), f);
+                                                  wo.data(), bo.data(), f, l.precision());
         h.head2_ = kernels::UpsampleConv3x3::pack(w2.data(), b2.data(), w2.size(0), w0.size(0),
-                                                  nullptr, nullptr, w0.size(0));
+                                                  nullptr, nullptr, w0.size(0), l.precision());
     }
     h.head4_ = take_conv(l, p + "head.4", -1, h.head2_.cout(), 1, true);
     const int64_t c = h.head4_.cout();
@@ -284,7 +286,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
                     wperm[size_t(dst_row * c * 256 + r * c + ic)] =
                         pw.data()[src_row * c * 256 + ic * 256 + r];
         }
-    h.patch_linear_ = kernels::PackedWeights::pack(wperm.data(), rows, c * 256);
+    h.patch_linear_ = kernels::PackedWeights::pack(wperm.data(), rows, c * 256, l.precision());
     return h;
 }
 
@@ -453,7 +455,7 @@ LinearHead LinearHead::load(weights::Loader& l, const std::string& prefix,
             std::memcpy(wperm.data() + dst * h.dim_, w.data() + src * h.dim_,
                         size_t(h.dim_) * sizeof(float));
         }
-    h.proj_ = kernels::PackedWeights::pack(wperm.data(), rows, h.dim_);
+    h.proj_ = kernels::PackedWeights::pack(wperm.data(), rows, h.dim_, l.precision());
     return h;
 }
 

@@ -13,11 +13,11 @@ int64_t rows_of(const Tensor& x, int64_t cols, const char* what) {
     return x.numel() / cols;
 }
 
-Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp) {
+Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp, kernels::Precision precision) {
     Linear l;
     l.out = w.size(0);
     l.in = w.size(1);
-    l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in);
+    l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in, precision);
     l.bias = b;
     if (vjp) l.packed_t = std::make_shared<Transposed>();
     return l;
@@ -27,7 +27,7 @@ Linear Linear::load(weights::Loader& loader, const std::string& prefix, int64_t 
                     bool vjp) {
     const Tensor w = loader.take_view(prefix + ".weight", {out, in});
     const Tensor b = loader.take(prefix + ".bias", {w.size(0)});
-    return from(w, b, vjp);
+    return from(w, b, vjp, loader.precision());
 }
 
 void Linear::forward(const float* x, int64_t m, int64_t ldx, float* y, int64_t ldy,

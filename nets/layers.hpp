@@ -32,7 +32,9 @@ struct Linear {
     static Linear load(weights::Loader& loader, const std::string& prefix, int64_t out = -1,
                        int64_t in = -1, bool vjp = false);
     // From already-loaded W [out, in] and b [out] (e.g. row blocks of an MHA in_proj).
-    static Linear from(const Tensor& w, const Tensor& b, bool vjp);
+    // precision: how W is packed (kernels::Precision); the VJP is f32 arithmetic always.
+    static Linear from(const Tensor& w, const Tensor& b, bool vjp,
+                       kernels::Precision precision = kernels::Precision::f32);
 
     // y[m, out] = ep(x[m, in] W^T + b) (+ residual[m, out]). residual may alias y.
     void forward(const float* x, int64_t m, int64_t ldx, float* y, int64_t ldy,

@@ -1,5 +1,7 @@
 #include "nets/model.hpp"
 
+#include <malloc.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -23,6 +25,7 @@ struct Model::Impl {
     std::optional<nets::DptHead> dpt;        // head_type dpt
     std::optional<nets::LinearHead> linear;  // head_type linear
     int64_t grid = 0;
+    kernels::Precision precision = kernels::Precision::f32;
 
     DecodedMaps head(std::span<const Tensor> kept) const {
         return dpt ? dpt->forward(kept, grid) : linear->forward(kept, grid);
@@ -48,7 +51,7 @@ void check_images_finite(std::span<const Tensor> images, const char* what) {
 
 }  // namespace
 
-Model Model::load(const std::string& weights_path) {
+Model Model::load(const std::string& weights_path, const LoadOptions& options) {
     auto file = weights::SafeTensorsFile::open(weights_path);
     const auto format = file.metadata("format");
     NEMO_CHECK(format && *format == kModelFormat, weights_path, ": not a nemo model file (metadata "
@@ -69,7 +72,8 @@ Model Model::load(const std::string& weights_path) {
     // Build every module, collecting what goes wrong, so one error lists it all. The weights
     // are read once, straight from the mapping into their packed form (Loader::take_view);
     // the mapping goes with `file` at the end of this function.
-    weights::Loader loader(file);
+    impl->precision = options.precision;
+    weights::Loader loader(file, options.precision);
     std::vector<std::string> problems;
     auto build = [&](const char* what, auto&& fn) {
         try {
@@ -116,6 +120,11 @@ Model Model::load(const std::string& weights_path) {
         throw Error(msg);
     }
     impl->grid = cfg.img_size / impl->backbone.patch_size();
+#ifdef __GLIBC__
+    // Loading freed many temporaries between the packed weights; give the heap's free
+    // pages back (about 25 MB at vitb14).
+    malloc_trim(0);
+#endif
     Model m;
     m.impl_ = std::move(impl);
     return m;
@@ -123,6 +132,7 @@ Model Model::load(const std::string& weights_path) {
 
 const std::string& Model::path() const { return impl_->path; }
 const weights::ModelConfig& Model::config() const { return impl_->config; }
+kernels::Precision Model::precision() const { return impl_->precision; }
 const std::string& Model::fingerprint() const { return impl_->fingerprint; }
 int64_t Model::image_size() const { return impl_->config.img_size; }
 int64_t Model::token_grid() const { return impl_->grid; }

@@ -22,15 +22,27 @@ using nets::DecodedMaps;
 using nets::NemoObject;
 using nets::Similarity;
 
+struct LoadOptions {
+    // The arithmetic of every product with weights (kernels::Precision). f32, the default
+    // for every weights dtype, computes what PyTorch computes with the file's values: a
+    // BF16 file's weights still stay bf16 in memory (widened exactly in the kernels), so
+    // its memory saving needs no option. bf16 also rounds F32/F16 weights to bf16 and, on
+    // CPUs with bf16 dot products, the activations entering each product: faster, less
+    // exact (docs/performance.md, "bf16"). The encoder's UDF gradient (the VJPs) is f32
+    // arithmetic in both.
+    kernels::Precision precision = kernels::Precision::f32;
+};
+
 class Model {
 public:
     // Opens a weights file (safetensors, metadata format "nemo-model" with the checkpoint
     // config as JSON) and builds every module. All missing, mis-shaped, unexpected or
     // inconsistent tensors are reported together in one nemo::Error naming the file.
-    static Model load(const std::string& weights_path);
+    static Model load(const std::string& weights_path, const LoadOptions& options = {});
 
     const std::string& path() const;
     const weights::ModelConfig& config() const;
+    kernels::Precision precision() const;
     // SafeTensorsFile::fingerprint() of the weights file; stored in every NeMO it encodes.
     const std::string& fingerprint() const;
     int64_t image_size() const;  // S

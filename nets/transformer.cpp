@@ -22,8 +22,8 @@ MultiheadAttention MultiheadAttention::load(weights::Loader& loader, const std::
     a.d = d;
     const Tensor w = loader.take_view(prefix + ".in_proj_weight", {3 * d, d});
     const Tensor b = loader.take(prefix + ".in_proj_bias", {3 * d});
-    a.q_proj = Linear::from(w.slice(0, d), b.slice(0, d), vjp);
-    a.kv_proj = Linear::from(w.slice(d, 3 * d), b.slice(d, 3 * d), vjp);
+    a.q_proj = Linear::from(w.slice(0, d), b.slice(0, d), vjp, loader.precision());
+    a.kv_proj = Linear::from(w.slice(d, 3 * d), b.slice(d, 3 * d), vjp, loader.precision());
     a.out_proj = Linear::load(loader, prefix + ".out_proj", d, d, vjp);
     return a;
 }

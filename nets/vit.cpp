@@ -25,7 +25,7 @@ Linear load_scaled_linear(weights::Loader& loader, const std::string& prefix,
         for (int64_t i = 0; i < in; ++i) w.data()[o * in + i] *= s;
         b.data()[o] *= s;
     }
-    return Linear::from(w, b, false);
+    return Linear::from(w, b, false, loader.precision());
 }
 
 // conv3x3 + BatchNorm (eval) folded into one conv: `backbone_out.out_conv.{conv, conv+1}`.
@@ -43,7 +43,7 @@ kernels::PackedConv load_conv_bn(weights::Loader& loader, int conv_index, int64_
     if (loader.file().contains(n + ".num_batches_tracked")) loader.ignore(n + ".num_batches_tracked");
     kernels::fold_batchnorm(w.data(), b.data(), cout, cin * 9, gamma.data(), beta.data(),
                             mean.data(), var.data(), kBatchNormEps);
-    return kernels::PackedConv::pack(w.data(), b.data(), cout, cin, 3, 3);
+    return kernels::PackedConv::pack(w.data(), b.data(), cout, cin, 3, 3, loader.precision());
 }
 
 }  // namespace
@@ -75,7 +75,7 @@ Backbone Backbone::load(weights::Loader& loader, int64_t out_dim, int64_t image_
                ": tensor backbone.patch_embed.proj.weight: non-square patch ", pw.shape_str());
     const Tensor pb = loader.take("backbone.patch_embed.proj.bias", {D});
     bb.patch_embed_ = kernels::PackedConv::pack(pw.data(), pb.data(), D, 3, int(bb.patch_),
-                                                int(bb.patch_));
+                                                int(bb.patch_), loader.precision());
 
     bb.pos_embed_ = loader.take("backbone.pos_embed", {1, -1, D}).reshape({-1, D});
     const int64_t slots = bb.pos_embed_.size(0) - 1;

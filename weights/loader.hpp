@@ -7,13 +7,17 @@
 #include <vector>
 
 #include "core/tensor.hpp"
+#include "kernels/gemm.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo::weights {
 
 class Loader {
 public:
-    explicit Loader(const SafeTensorsFile& file) : file_(file) {}
+    // precision: how the modules pack their weights (the model's load option).
+    explicit Loader(const SafeTensorsFile& file,
+                    kernels::Precision precision = kernels::Precision::f32)
+        : file_(file), precision_(precision) {}
 
     // The tensor `name`, checked against `shape` (-1 matches any size). On a problem,
     // records it and returns a zero tensor of the expected shape (sizes -1 -> 1).
@@ -32,11 +36,13 @@ public:
     // Throws one nemo::Error listing every problem recorded; no-op when there were none.
     void finish() const;
     const SafeTensorsFile& file() const { return file_; }
+    kernels::Precision precision() const { return precision_; }
 
 private:
     Tensor take(const std::string& name, std::vector<int64_t> shape, bool view);
 
     const SafeTensorsFile& file_;
+    kernels::Precision precision_;
     std::vector<std::string> problems_;
     std::set<std::string> used_;
 };
