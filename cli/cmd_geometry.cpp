@@ -246,7 +246,7 @@ int cmd_pose(int argc, char** argv) {
                 boxes.push_back(geometry::square_box_around(i.box, int(image.size(1)), int(image.size(0))));
             poses = geometry::instance_poses(image, inst, decode, K, params, 8, &maps);
         }
-        j["model_fingerprint"] = m.fingerprint();
+        j["model_fingerprint"] = m.identity();
     }
     nlohmann::json jp = nlohmann::json::array();
     int refined = 0;
@@ -351,7 +351,7 @@ int cmd_detect(int argc, char** argv) {
     nlohmann::json j = {{"image", a.require("image")},
                         {"instances", ji},
                         {"windows", windows.size()},
-                        {"model_fingerprint", m.fingerprint()},
+                        {"model_fingerprint", m.identity()},
                         {"timings", {{"detect_s", detect_s}, {"total_s", r.total.seconds()}}}};
     write_json(dir + "/detections.json", j);
     r.summary("detect", std::to_string(det.instances.size()) + " instance(s) -> " + dir);

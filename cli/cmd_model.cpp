@@ -13,6 +13,7 @@
 #include "geometry/mesh.hpp"
 #include "geometry/reconstruct.hpp"
 #include "weights/config.hpp"
+#include "weights/identity.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo::cli {
@@ -43,12 +44,18 @@ int cmd_info(int argc, char** argv) {
     const std::string format = f.metadata("format").value_or("(none)");
     const bool weights = format == "nemo-model";
     if (weights && a.flag("check")) Model::load(path);  // throws listing every problem
+    // What NeMOs encoded with this file record and decode compares (weights/identity.hpp);
+    // a malformed checkpoint_id is refused before anything is printed.
+    const auto id = weights ? weights::checkpoint_id(f, path) : std::nullopt;
     std::printf("file:        %s\nformat:      %s\nfingerprint: %s\ntensors:     %zu\n",
                 path.c_str(), format.c_str(),
                 weights && !a.flag("fingerprint") ? "(not computed: --fingerprint)"
                                                   : f.fingerprint().c_str(),
                 f.names().size());
     if (weights) {
+        std::printf("identity:    %s\n",
+                    id ? (weights::kCheckpointIdentityPrefix + *id).c_str()
+                       : "the file fingerprint (no checkpoint_id in the metadata)");
         const auto config = f.metadata("config");
         NEMO_CHECK(config.has_value(), path, ": metadata has no \"config\"");
         const auto c = weights::ModelConfig::from_json(*config, path);
@@ -219,7 +226,7 @@ int cmd_decode(int argc, char** argv) {
     out.add("mask", maps.mask);
     out.add("mask_full", maps.mask_full);
     out.set_metadata("format", "nemo-outputs");
-    out.set_metadata("model_fingerprint", m.fingerprint());
+    out.set_metadata("model_fingerprint", m.identity());
     out.set_metadata("conf_mode", m.config().dpt_conf_mode.name);
     out.set_metadata("conf_min", std::to_string(m.config().dpt_conf_mode.vmin));
     out.set_metadata("conf_max", std::to_string(m.config().dpt_conf_mode.vmax));
@@ -228,7 +235,7 @@ int cmd_decode(int argc, char** argv) {
     nlohmann::json j;
     j["outputs"] = dir + "/outputs.safetensors";
     j["images"] = a.positionals();
-    j["model_fingerprint"] = m.fingerprint();
+    j["model_fingerprint"] = m.identity();
     j["nemo_fingerprint"] = file_fingerprint(nemo_path);
     j["timings"] = {{"decode_s", decode_s}, {"total_s", r.total.seconds()}};
     if (!a.flag("no-pictures"))

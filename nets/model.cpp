@@ -8,6 +8,7 @@
 
 #include "core/error.hpp"
 #include "nets/preprocess.hpp"
+#include "weights/identity.hpp"
 #include "weights/loader.hpp"
 #include "weights/safetensors.hpp"
 
@@ -16,7 +17,7 @@ namespace nemo {
 struct Model::Impl {
     std::string path;  // the weights file, which is not kept mapped once loaded
     weights::ModelConfig config;
-    std::string fingerprint;
+    std::string identity;  // weights/identity.hpp: checkpoint:<id> or the file fingerprint
     nets::Backbone backbone;
     nets::Encoder encoder;
     nets::TokenDecoder decoder;
@@ -59,7 +60,8 @@ Model Model::load(const std::string& weights_path) {
 
     auto impl = std::make_shared<Impl>(Impl{weights_path, weights::ModelConfig::from_json(*config_json,
                                                                                   weights_path),
-                                            file.fingerprint(), {}, {}, {}, {}, {}, 0});
+                                            weights::model_identity(file, weights_path), {}, {},
+                                            {}, {}, {}, 0});
     const weights::ModelConfig& cfg = impl->config;
     NEMO_CHECK(cfg.backbone_name == "dinov2", weights_path, ": backbone_name \"",
                cfg.backbone_name, "\" is unsupported (only dinov2)");
@@ -123,7 +125,8 @@ Model Model::load(const std::string& weights_path) {
 
 const std::string& Model::path() const { return impl_->path; }
 const weights::ModelConfig& Model::config() const { return impl_->config; }
-const std::string& Model::fingerprint() const { return impl_->fingerprint; }
+const std::string& Model::identity() const { return impl_->identity; }
+const std::string& Model::fingerprint() const { return impl_->identity; }
 int64_t Model::image_size() const { return impl_->config.img_size; }
 int64_t Model::token_grid() const { return impl_->grid; }
 int64_t Model::width() const { return impl_->encoder.d; }
@@ -144,7 +147,7 @@ NemoObject Model::encode_preprocessed(const Tensor& templates, const Tensor& sam
     check_finite(sample_points, "encode: sample_points");
     const Tensor tokens = impl_->backbone.forward(templates);
     const nets::EncoderOutput out = impl_->encoder.encode(tokens, sample_points);
-    return nets::make_nemo_object(out, impl_->fingerprint, int(templates.size(0)),
+    return nets::make_nemo_object(out, impl_->identity, int(templates.size(0)),
                                   int(image_size()));
 }
 
@@ -160,12 +163,11 @@ NemoObject Model::encode(std::span<const Tensor> templates, int64_t num_points,
 }
 
 void Model::check_nemo(const NemoObject& nemo, bool force, const char* what) const {
-    // The fingerprint first: a NeMO of other weights is the likely cause of any mismatch.
-    NEMO_CHECK(force || nemo.model_fingerprint == impl_->fingerprint, what,
-               ": the NeMO was encoded with other weights (model fingerprint ",
-               nemo.model_fingerprint.empty() ? std::string("none") : nemo.model_fingerprint,
-               ", these weights ", impl_->fingerprint, " from ", path(),
-               "); force to decode anyway");
+    // The identity first: a NeMO of other weights is the likely cause of any mismatch.
+    NEMO_CHECK(force || nemo.model_fingerprint == impl_->identity, what,
+               ": the NeMO was encoded with other weights (its model: ",
+               weights::describe_identity(nemo.model_fingerprint), "; these weights ", path(),
+               ": ", weights::describe_identity(impl_->identity), "); force to decode anyway");
     NEMO_CHECK(nemo.features_3d_updated.defined() && nemo.features_3d_updated.dim() == 2 &&
                    nemo.features_3d_updated.size(1) == width(),
                what, ": the NeMO's features_3d_updated must be [n, ", width(), "], got ",

@@ -31,8 +31,12 @@ public:
 
     const std::string& path() const;
     const weights::ModelConfig& config() const;
-    // SafeTensorsFile::fingerprint() of the weights file; stored in every NeMO it encodes.
-    const std::string& fingerprint() const;
+    // What every NeMO it encodes records (model_fingerprint) and decode, transform and concat
+    // compare (weights/identity.hpp): "checkpoint:<id>" when the file has metadata
+    // checkpoint_id (shared by the F32/F16/BF16 files of one checkpoint; the file is then not
+    // hashed at load), else SafeTensorsFile::fingerprint() of the file.
+    const std::string& identity() const;
+    const std::string& fingerprint() const;  // the same as identity() (its earlier name)
     int64_t image_size() const;  // S
     int64_t token_grid() const;  // g = S / P
     int64_t width() const;       // d, the NeMO feature width
@@ -47,7 +51,7 @@ public:
     // Every query image against every NeMO, in one batch: result row k * Q + q for NeMO k
     // and query q (Q = queries.size()). Queries: RGB [H, W, 3] in [0, 1], any size. Each
     // NeMO's K/V are projected once and shared by its Q queries; the backbone runs once per
-    // query. A NeMO encoded with other weights (model_fingerprint differs) is an error
+    // query. A NeMO encoded with other weights (model_fingerprint is not identity()) is an error
     // unless `force`.
     DecodedMaps decode(std::span<const NemoObject> nemos, std::span<const Tensor> queries,
                        bool force = false) const;

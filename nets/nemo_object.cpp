@@ -4,6 +4,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/error.hpp"
+#include "weights/identity.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo::nets {
@@ -165,8 +166,9 @@ NemoObject concatenate(const NemoObject& a, const NemoObject& b) {
     a.validate("(first of the concatenation)");
     b.validate("(second of the concatenation)");
     NEMO_CHECK(a.model_fingerprint == b.model_fingerprint,
-               "cannot concatenate NeMO objects encoded with different weights (fingerprints ",
-               a.model_fingerprint, " and ", b.model_fingerprint, ")");
+               "cannot concatenate NeMO objects encoded with different weights (",
+               weights::describe_identity(a.model_fingerprint), " and ",
+               weights::describe_identity(b.model_fingerprint), ")");
     NEMO_CHECK(a.dim() == b.dim(), "cannot concatenate NeMO objects of widths ", a.dim(), " and ",
                b.dim());
     NEMO_CHECK(a.image_size == b.image_size, "cannot concatenate NeMO objects of image sizes ",

@@ -36,7 +36,7 @@ struct NemoObject {
     Tensor sample_points;        // [n,3]
     Tensor distances;            // [n,1]
     Tensor gradients;            // [n,3], unit length
-    std::string model_fingerprint;  // of the weights it was encoded with
+    std::string model_fingerprint;  // Model::identity() of the weights it was encoded with
     int num_templates = 0;
     int image_size = 0;
     // Encoded from CAD-model points: p_nemo = scale * R p_mesh + t, so poses can be given in
