@@ -4,7 +4,8 @@
   convert_checkpoint.py IN.pth OUT.safetensors [--dtype f32|f16|bf16]
       a PyTorch Lightning checkpoint (dict with `state_dict`, the model's keys prefixed
       `model.`, and `hyper_parameters.config`, an OmegaConf DictConfig or a dict) -> weights
-      file (format nemo-model; tensor names without `model.`; config as JSON metadata).
+      file (format nemo-model; tensor names without `model.`; config as JSON metadata;
+      checkpoint_id, the same for every --dtype of one checkpoint, see checkpoint_id()).
       Like the published loader (strict=False), tensors the model does not use are listed
       and skipped; a tensor it needs and the file lacks is an error.
   convert_checkpoint.py NeMO.pt OUT.nemo [--fingerprint HEX] [--num-templates N] [--image-size S]
@@ -20,6 +21,7 @@ file next to OUT and renamed into place.
 """
 import argparse
 import collections.abc
+import hashlib
 import json
 import math
 import os
@@ -272,6 +274,29 @@ def model_tensors(state_dict):
     return sd, unused
 
 
+CHECKPOINT_ID_DIGITS = 32  # hex digits (128 bits) of the SHA-256 kept
+
+
+def checkpoint_id(tensors, config_text):
+    """The checkpoint's identity, metadata `checkpoint_id`: the first 32 hex digits of a
+    SHA-256 over a version tag, the config JSON and, in name order, each tensor's name,
+    shape and float32 little-endian values -- taken BEFORE the cast to the output dtype.
+    The file's own fingerprint (nemo-fp1 over its bytes) differs between the F32, F16 and
+    BF16 files of one checkpoint, and the engine would refuse a NeMO encoded with one of
+    them when decoding with another; this digest is the same for all of them, and the
+    engine takes it as the model's identity instead of hashing the whole file at load.
+    `tensors`: (name, float32 tensor) pairs."""
+    import numpy as np
+    h = hashlib.sha256(b"nemo-checkpoint-id-1\0")
+    h.update(config_text.encode("utf-8") + b"\0")
+    for name, v in sorted(tensors, key=lambda kv: kv[0]):
+        a = np.ascontiguousarray(v.detach().cpu().contiguous().numpy(), dtype="<f4")
+        h.update(name.encode("utf-8") + b"\0")
+        h.update(json.dumps([int(d) for d in a.shape]).encode("ascii") + b"\0")
+        h.update(a.reshape(-1))  # the buffer itself, no copy
+    return h.hexdigest()[:CHECKPOINT_ID_DIGITS]
+
+
 def convert_checkpoint(ckpt, out, dtype):
     """Writes the weights file; returns the number of tensors written and the unused names."""
     import torch
@@ -293,8 +318,10 @@ def convert_checkpoint(ckpt, out, dtype):
         else:
             dts[k] = "F32"  # num_batches_tracked: a count, unused at inference
         tensors.append((k, v.to(torch.float32)))
+    text = config_json(cfg)
     safetensors_io.save(out, tensors, dtypes=dts,
-                        metadata={"format": "nemo-model", "config": config_json(cfg)})
+                        metadata={"format": "nemo-model", "config": text,
+                                  "checkpoint_id": checkpoint_id(tensors, text)})
     return len(tensors), unused
 
 

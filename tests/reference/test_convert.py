@@ -75,7 +75,44 @@ class Convert(unittest.TestCase):
                 out = self.path(f"{name}.safetensors")
                 rc, err = self.run_main(self.save_ckpt(ckpt), out, "--dtype", "bf16")
                 self.assertEqual(rc, 0, err)
-                self.assertEqual(read_bytes(out), read_bytes(os.path.join(G.GOLDEN, name, "model.safetensors")))
+                # The golden file (make_golden.py writes it without checkpoint_id) plus the
+                # converter's checkpoint_id, byte for byte.
+                golden = os.path.join(G.GOLDEN, name, "model.safetensors")
+                tensors, meta, dts = st.load(golden)
+                cid = st.load(out)[1]["checkpoint_id"]
+                want = self.path(f"{name}.want.safetensors")
+                st.save(want, tensors, dtypes=dts, metadata={**meta, "checkpoint_id": cid})
+                self.assertEqual(read_bytes(out), read_bytes(want))
+
+    def test_checkpoint_id_is_shared_by_every_dtype(self):
+        ids = {}
+        for name, (model, _) in self.models.items():
+            p = self.save_ckpt(lightning_checkpoint(model, G.MODELS[name]["arch"]), f"{name}.pth")
+            for dtype in ("f32", "bf16", "f16"):
+                out = self.path(f"{name}.{dtype}.safetensors")
+                rc, err = self.run_main(p, out, "--dtype", dtype)
+                self.assertEqual(rc, 0, err)
+                ids[name, dtype] = st.load(out)[1]["checkpoint_id"]
+        for name in self.models:
+            with self.subTest(model=name):
+                cid = ids[name, "f32"]
+                self.assertRegex(cid, r"^[0-9a-f]{32}$")
+                self.assertEqual({ids[name, d] for d in ("f32", "bf16", "f16")}, {cid})
+        self.assertEqual(len({ids[name, "f32"] for name in self.models}), len(self.models))
+        # Any changed value or config changes it; the order of the state dict does not.
+        name = next(iter(self.models))
+        model, _ = self.models[name]
+        ckpt = lightning_checkpoint(model, G.MODELS[name]["arch"])
+        sd = ckpt["state_dict"]
+        tensors = [(k[len("model."):], v.float()) for k, v in sd.items()]
+        text = C.config_json(G.MODELS[name]["arch"].config())
+        base = C.checkpoint_id(tensors, text)
+        self.assertEqual(base, ids[name, "f32"])
+        self.assertEqual(C.checkpoint_id(list(reversed(tensors)), text), base)
+        bumped = [(k, v.clone()) for k, v in tensors]
+        bumped[0][1].view(-1)[0] += 1e-3
+        self.assertNotEqual(C.checkpoint_id(bumped, text), base)
+        self.assertNotEqual(C.checkpoint_id(tensors, text + " "), base)
 
     def test_f32_conversion_reproduces_reference(self):
         name = "prenorm_bnout"
