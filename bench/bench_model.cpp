@@ -141,7 +141,7 @@ const Setup* setup(benchmark::State& state) {
         o.sample_points = in.load("nemo.sample_points");
         o.distances = in.load("nemo.distances");
         o.gradients = in.load("nemo.gradients");
-        o.model_fingerprint = p->model.fingerprint();
+        o.model_fingerprint = p->model.identity();
         o.num_templates = int(kStageTemplates);
         o.image_size = int(p->model.image_size());
         const auto& td = p->model.token_decoder();

@@ -36,7 +36,7 @@ nemo::NemoObject reference_nemo(const std::string& model_name, const nemo::Model
     o.sample_points = inputs.load("sample_points");
     o.distances = enc.load("distances");
     o.gradients = enc.load("gradients");
-    o.model_fingerprint = model.fingerprint();
+    o.model_fingerprint = model.identity();
     o.num_templates = int(inputs.info("template_images").shape[0]);
     o.image_size = int(model.image_size());
     return o;
@@ -55,7 +55,7 @@ TEST_CASE("golden model: load checks the whole weights file", "[golden][model]")
     for (const char* name : golden::kModels) {
         const nemo::Model model = nemo::Model::load(golden::model_file(name, "model.safetensors"));
         INFO(name);
-        CHECK(model.fingerprint().size() == 16);
+        CHECK(model.identity().size() == 16);
         CHECK(model.image_size() == model.config().img_size);
         CHECK(model.token_grid() * model.backbone().patch_size() == model.image_size());
     }
@@ -71,7 +71,7 @@ TEST_CASE("golden model: encode raw templates -> NeMO", "[golden][model]") {
         const auto enc = golden::open(name, "encoder.safetensors");
         const nemo::NemoObject obj = model.encode(golden::images_of(inputs.load("template_images")),
                                                   inputs.load("sample_points"));
-        CHECK(obj.model_fingerprint == model.fingerprint());
+        CHECK(obj.model_fingerprint == model.identity());
         CHECK(obj.num_templates == int(inputs.info("template_images").shape[0]));
         golden::check(name, "encode", "features_3d", obj.features_3d, enc.load("features_3d"),
                       kBound);
@@ -132,7 +132,7 @@ TEST_CASE("golden model: a NeMO of other weights needs force", "[golden][model]"
     } catch (const nemo::Error& e) {
         const std::string msg = e.what();
         CHECK(msg.find("0123456789abcdef") != std::string::npos);
-        CHECK(msg.find(model.fingerprint()) != std::string::npos);
+        CHECK(msg.find(model.identity()) != std::string::npos);
     }
     check_maps(name, "decode (forced)", model.decode(obj, queries, /*force=*/true), dec, kBound);
 }
