@@ -17,7 +17,11 @@ Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp, kernels::Precisi
     Linear l;
     l.out = w.size(0);
     l.in = w.size(1);
-    l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in, precision);
+    // The encoder's gradient path (the layers with a VJP) stays f32 in both directions:
+    // bf16 there moves the surface points 6x more (docs/performance.md, "bf16") for no
+    // measurable time.
+    l.packed = kernels::PackedWeights::pack(w.data(), l.out, l.in,
+                                            vjp ? kernels::Precision::f32 : precision);
     l.bias = b;
     if (vjp) l.packed_t = std::make_shared<Transposed>();
     return l;

@@ -32,7 +32,7 @@ struct Linear {
     static Linear load(weights::Loader& loader, const std::string& prefix, int64_t out = -1,
                        int64_t in = -1, bool vjp = false);
     // From already-loaded W [out, in] and b [out] (e.g. row blocks of an MHA in_proj).
-    // precision: how W is packed (kernels::Precision); the VJP is f32 arithmetic always.
+    // precision: how W is packed (kernels::Precision), f32 whenever vjp.
     static Linear from(const Tensor& w, const Tensor& b, bool vjp,
                        kernels::Precision precision = kernels::Precision::f32);
 

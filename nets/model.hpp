@@ -28,8 +28,9 @@ struct LoadOptions {
     // BF16 file's weights still stay bf16 in memory (widened exactly in the kernels), so
     // its memory saving needs no option. bf16 also rounds F32/F16 weights to bf16 and, on
     // CPUs with bf16 dot products, the activations entering each product: faster, less
-    // exact (docs/performance.md, "bf16"). The encoder's UDF gradient (the VJPs) is f32
-    // arithmetic in both.
+    // exact (docs/performance.md, "bf16"). The layers the encoder's UDF gradient flows
+    // through (point encoder, lifting, UDF) stay f32 in both: bf16 there moves the surface
+    // points 6x more.
     kernels::Precision precision = kernels::Precision::f32;
 };
 
