@@ -19,22 +19,30 @@ std::vector<float> random_vec(size_t n) {
 }
 
 void conv_bench(benchmark::State& state, int64_t h, int64_t w, int64_t cin, int64_t cout, int k,
-                int stride, int pad) {
+                int stride, int pad, kernels::Precision p = kernels::Precision::f32) {
     const auto x = random_vec(size_t(h * w * cin));
     const auto wt = random_vec(size_t(cout * cin * k * k)), b = random_vec(size_t(cout));
-    const auto conv = kernels::PackedConv::pack(wt.data(), b.data(), cout, cin, k, k);
+    const auto conv = kernels::PackedConv::pack(wt.data(), b.data(), cout, cin, k, k, p);
     const int64_t ho = kernels::conv_out_size(h, k, stride, pad);
     const int64_t wo = kernels::conv_out_size(w, k, stride, pad);
     std::vector<float> y(size_t(ho * wo * cout));
-    run_flops(state, 2.0 * double(ho * wo * cout) * double(k * k * cin), [&] {
-        kernels::conv2d(x.data(), 1, h, w, conv, stride, pad, y.data());
-        benchmark::DoNotOptimize(y.data());
-    });
+    run_flops(
+        state, 2.0 * double(ho * wo * cout) * double(k * k * cin),
+        [&] {
+            kernels::conv2d(x.data(), 1, h, w, conv, stride, pad, y.data());
+            benchmark::DoNotOptimize(y.data());
+        },
+        p);
 }
 
 // Args: h, w, cin, cout.
 void BM_Conv3x3(benchmark::State& state) {
     conv_bench(state, state.range(0), state.range(1), state.range(2), state.range(3), 3, 1, 1);
+}
+// Precision::bf16 (fraction of the bf16 peak).
+void BM_Conv3x3Bf16(benchmark::State& state) {
+    conv_bench(state, state.range(0), state.range(1), state.range(2), state.range(3), 3, 1, 1,
+               kernels::Precision::bf16);
 }
 void BM_Conv3x3s2(benchmark::State& state) {
     conv_bench(state, state.range(0), state.range(1), state.range(2), state.range(3), 3, 2, 1);
@@ -67,6 +75,11 @@ BENCHMARK(BM_Conv3x3)
     ->Args({64, 64, 768, 256})
     ->Args({64, 64, 256, 256})
     ->Args({128, 128, 256, 256})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Conv3x3Bf16)
+    ->Args({64, 64, 768, 256})
+    ->Args({64, 64, 256, 256})
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Conv3x3s2)->Args({16, 16, 768, 768})->UseRealTime()->Unit(benchmark::kMillisecond);

@@ -17,28 +17,37 @@ std::vector<float> random_vec(size_t n) {
     return v;
 }
 
-void BM_Gemm(benchmark::State& state) {
+void gemm_bench(benchmark::State& state, kernels::Precision p) {
     const int64_t m = state.range(0), k = state.range(1), n = state.range(2);
     const auto x = random_vec(size_t(m * k)), w = random_vec(size_t(n * k)),
                b = random_vec(size_t(n));
     std::vector<float> y(size_t(m * n));
-    const auto pw = kernels::PackedWeights::pack(w.data(), n, k);
-    run_flops(state, 2.0 * double(m) * double(n) * double(k), [&] {
-        kernels::linear(x.data(), m, k, pw, b.data(), y.data(), n);
-        benchmark::DoNotOptimize(y.data());
-    });
+    const auto pw = kernels::PackedWeights::pack(w.data(), n, k, p);
+    run_flops(
+        state, 2.0 * double(m) * double(n) * double(k),
+        [&] {
+            kernels::linear(x.data(), m, k, pw, b.data(), y.data(), n);
+            benchmark::DoNotOptimize(y.data());
+        },
+        p);
 }
-BENCHMARK(BM_Gemm)
-    ->Args({256, 768, 3072})
-    ->Args({256, 3072, 768})
-    ->Args({256, 768, 768})
-    ->Args({256, 768, 2304})
-    ->Args({1500, 768, 2304})
-    ->Args({1500, 768, 3072})
-    ->Args({1500, 512, 512})
-    ->Args({1500, 512, 2048})
-    ->UseRealTime()
-    ->Unit(benchmark::kMillisecond);
+// BM_GemmBf16: the same with Precision::bf16 (bf16 panels; fraction of the bf16 peak).
+void BM_Gemm(benchmark::State& state) { gemm_bench(state, kernels::Precision::f32); }
+void BM_GemmBf16(benchmark::State& state) { gemm_bench(state, kernels::Precision::bf16); }
+void gemm_shapes(benchmark::internal::Benchmark* b) {
+    b->Args({256, 768, 3072})
+        ->Args({256, 3072, 768})
+        ->Args({256, 768, 768})
+        ->Args({256, 768, 2304})
+        ->Args({1500, 768, 2304})
+        ->Args({1500, 768, 3072})
+        ->Args({1500, 512, 512})
+        ->Args({1500, 512, 2048})
+        ->UseRealTime()
+        ->Unit(benchmark::kMillisecond);
+}
+BENCHMARK(BM_Gemm)->Apply(gemm_shapes);
+BENCHMARK(BM_GemmBf16)->Apply(gemm_shapes);
 
 // gemm() packs B on every call (the backward passes' path).
 void BM_GemmUnpacked(benchmark::State& state) {

@@ -6,6 +6,7 @@
 //                       queries [Q,S,S,3] (preprocessed, channels last), sample_points [n,3],
 //                       and one NeMO (nemo.<key> for the NeMO object's six tensors) that the
 //                       decode benchmarks decode against
+//   NEMO_BENCH_PRECISION f32 (default) or bf16: the load option (LoadOptions::precision)
 // Unset, every benchmark stops with SkipWithError. Each benchmark makes one untimed call
 // first (first touch of the activation buffers, the position-table cache), then times
 // one iteration per repetition (bench/compare alternates processes with PyTorch).
@@ -125,9 +126,12 @@ const Setup* setup(benchmark::State& state) {
         const char* weights = env("NEMO_BENCH_WEIGHTS");
         const char* inputs = env("NEMO_BENCH_INPUTS");
         if (!weights || !inputs) return nullptr;
-        auto p = std::make_unique<Setup>(Setup{Model::load(weights)});
+        LoadOptions options;
+        if (const char* prec = env("NEMO_BENCH_PRECISION"); prec && std::string(prec) == "bf16")
+            options.precision = kernels::Precision::bf16;
+        auto p = std::make_unique<Setup>(Setup{Model::load(weights, options)});
         const auto file = weights::SafeTensorsFile::open(weights);
-        weights::Loader loader(file);
+        weights::Loader loader(file, options.precision);
         p->head.emplace(
             nets::DptHead::load(loader, "dense_xyz_mapping.regression_head.", p->model.config()));
         const auto in = weights::SafeTensorsFile::open(inputs);

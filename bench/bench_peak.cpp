@@ -1,8 +1,11 @@
 // BM_PeakFma: fp32 FMA throughput of the active ISA on all engine threads, the yardstick
-// for every other benchmark's peak_fraction (see bench/peak.hpp).
+// for every other benchmark's peak_fraction (see bench/peak.hpp); BM_PeakBf16: the same
+// for bf16 dot products (the bf16 benchmarks' yardstick).
 #include <omp.h>
 
+#include <algorithm>
 #include <ctime>
+#include <mutex>
 
 #include "bench/peak.hpp"
 #include "core/timer.hpp"
@@ -11,14 +14,17 @@
 namespace nemo::bench {
 namespace {
 
+using kernels::Precision;
+
 // Every thread runs `rounds` rounds; returns the total flops.
-double fma_all_threads(int64_t rounds) {
+double fma_all_threads(int64_t rounds, Precision p) {
     const auto& k = kernels::detail::active_kernels();
+    const auto probe = p == Precision::bf16 && k.bf16_peak ? k.bf16_peak : k.fma_peak;
     double flops = 0;
 #pragma omp parallel reduction(+ : flops)
     {
         float sink = 0;
-        flops += k.fma_peak(rounds, &sink);
+        flops += probe(rounds, &sink);
         benchmark::DoNotOptimize(sink);
     }
     return flops;
@@ -26,17 +32,20 @@ double fma_all_threads(int64_t rounds) {
 
 constexpr int64_t kRounds = 1 << 20;
 
-void BM_PeakFma(benchmark::State& state) {
+void peak_bench(benchmark::State& state, Precision p) {
     double flops = 0;
     const double cpu0 = process_cpu_time();
-    for (auto _ : state) flops = fma_all_threads(kRounds);
+    for (auto _ : state) flops = fma_all_threads(kRounds, p);
     const double cpu = (process_cpu_time() - cpu0) / engine_threads();
     state.counters["GFLOPS"] =
         benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
     state.counters["GFLOPS_cpu"] = flops * 1e-9 * double(state.iterations()) / cpu;
     state.counters["threads"] = engine_threads();
 }
+void BM_PeakFma(benchmark::State& state) { peak_bench(state, Precision::f32); }
+void BM_PeakBf16(benchmark::State& state) { peak_bench(state, Precision::bf16); }
 BENCHMARK(BM_PeakFma)->UseRealTime()->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_PeakBf16)->UseRealTime()->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
@@ -48,33 +57,32 @@ double process_cpu_time() {
 
 int engine_threads() { return omp_get_max_threads(); }
 
-double peak_gflops_cpu_time() {
-    static const double peak = [] {
-        fma_all_threads(kRounds / 4);
-        double best = 0;
-        for (int i = 0; i < 3; ++i) {
+namespace {
+
+// Best of 3 probes after a warm-up (threads and clocks), once per precision and clock:
+// flops per wall second, or per CPU second per thread.
+double measured_peak(Precision p, bool cpu_time) {
+    static double peak[2][2] = {};
+    static std::once_flag once[2][2];
+    const int i = p == Precision::bf16, j = cpu_time;
+    std::call_once(once[i][j], [&] {
+        fma_all_threads(kRounds / 4, p);
+        for (int r = 0; r < 3; ++r) {
             const double cpu0 = process_cpu_time();
-            const double flops = fma_all_threads(kRounds);
-            const double cpu = (process_cpu_time() - cpu0) / engine_threads();
-            best = std::max(best, flops * 1e-9 / cpu);
+            Stopwatch w;
+            // The CPU clock of the other threads advances at scheduler ticks: a probe of
+            // a few ms reads about half their time, so it runs 32x longer.
+            const double flops = fma_all_threads(cpu_time ? 32 * kRounds : kRounds, p);
+            const double secs = cpu_time ? (process_cpu_time() - cpu0) / engine_threads() : w.seconds();
+            peak[i][j] = std::max(peak[i][j], flops * 1e-9 / secs);
         }
-        return best;
-    }();
-    return peak;
+    });
+    return peak[i][j];
 }
 
-double peak_gflops() {
-    static const double peak = [] {
-        fma_all_threads(kRounds / 4);  // warm up the threads and clocks
-        double best = 0;
-        for (int i = 0; i < 3; ++i) {
-            Stopwatch w;
-            const double flops = fma_all_threads(kRounds);
-            best = std::max(best, flops * 1e-9 / w.seconds());
-        }
-        return best;
-    }();
-    return peak;
-}
+}  // namespace
+
+double peak_gflops_cpu_time(Precision p) { return measured_peak(p, true); }
+double peak_gflops(Precision p) { return measured_peak(p, false); }
 
 }  // namespace nemo::bench

@@ -10,22 +10,27 @@
 
 #include <chrono>
 
+#include "kernels/gemm.hpp"
+
 namespace nemo::bench {
 
-// Peak GFLOP/s of the active ISA on all engine threads, wall clock, measured once.
-double peak_gflops();
+// Peak GFLOP/s of the active ISA on all engine threads, wall clock, measured once per
+// precision: f32 FMAs, or bf16 dot products (f32 FMAs where the ISA has none, since bf16
+// products then run as f32 arithmetic).
+double peak_gflops(kernels::Precision p = kernels::Precision::f32);
 // The same probe per CPU-second per thread, times the thread count; measured once.
-double peak_gflops_cpu_time();
+double peak_gflops_cpu_time(kernels::Precision p = kernels::Precision::f32);
 // Seconds of CPU time used by this process so far (all threads).
 double process_cpu_time();
 int engine_threads();
 
 // Runs fn() in the benchmark loop and sets GFLOPS (rate counter), peak_fraction,
-// GFLOPS_cpu and peak_fraction_cpu for `flops` per iteration. Register with
-// ->UseRealTime(): the work is multi-threaded.
+// GFLOPS_cpu and peak_fraction_cpu for `flops` per iteration, against the peak of
+// precision p. Register with ->UseRealTime(): the work is multi-threaded.
 template <class Fn>
-void run_flops(benchmark::State& state, double flops, Fn&& fn) {
-    const double peak = peak_gflops(), peak_cpu = peak_gflops_cpu_time();
+void run_flops(benchmark::State& state, double flops, Fn&& fn,
+               kernels::Precision p = kernels::Precision::f32) {
+    const double peak = peak_gflops(p), peak_cpu = peak_gflops_cpu_time(p);
     const double cpu0 = process_cpu_time();
     const auto start = std::chrono::steady_clock::now();
     for (auto _ : state) fn();

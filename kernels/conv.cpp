@@ -10,9 +10,11 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 
 #include <omp.h>
 
+#include "core/bf16.hpp"
 #include "core/error.hpp"
 
 namespace nemo::kernels {
@@ -88,31 +90,29 @@ void conv2d(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& c
 
     const int64_t k = int64_t(kh) * kw * cin;
     const int64_t pixels = n * ho * wo;
-    // Patch rows [p0, p0 + np) in (ky, kx, ci) order, zeros where the kernel hangs over
-    // the border; a kx run inside the image is one contiguous NHWC copy.
-    auto im2col = [&](int64_t p0, int64_t np, float* dst) {
-        for (int64_t p = 0; p < np; ++p, dst += k) {
+    // Patch rows [p0, p0 + np) of src (x, or x rounded to bf16) in (ky, kx, ci) order, row
+    // stride ld, zeros where the kernel hangs over the border and in the padding past k; a
+    // kx run inside the image is one contiguous NHWC copy.
+    auto im2col = [&](const auto* src, int64_t p0, int64_t np, auto* dst, int64_t ld) {
+        using T = std::remove_cv_t<std::remove_pointer_t<decltype(dst)>>;
+        for (int64_t p = 0; p < np; ++p, dst += ld) {
             const int64_t q = p0 + p, ox = q % wo, oy = (q / wo) % ho, b = q / (wo * ho);
-            const float* img = x + b * h * w * cin;
+            const auto* img = src + b * h * w * cin;
             const int64_t x0 = ox * stride - pad;  // valid kx: [lo, hi)
             const int64_t lo = std::max<int64_t>(0, -x0), hi = std::min<int64_t>(kw, w - x0);
-            float* d = dst;
+            T* d = dst;
             for (int ky = 0; ky < kh; ++ky, d += kw * cin) {
                 const int64_t iy = oy * stride - pad + ky;
                 if (iy < 0 || iy >= h || lo >= hi) {
-                    std::memset(d, 0, size_t(kw * cin) * sizeof(float));
+                    std::fill_n(d, kw * cin, T(0));
                     continue;
                 }
-                if (lo > 0) std::memset(d, 0, size_t(lo * cin) * sizeof(float));
-                std::memcpy(d + lo * cin, img + (iy * w + x0 + lo) * cin,
-                            size_t((hi - lo) * cin) * sizeof(float));
-                if (hi < kw) std::memset(d + hi * cin, 0, size_t((kw - hi) * cin) * sizeof(float));
+                std::fill_n(d, lo * cin, T(0));
+                std::copy_n(img + (iy * w + x0 + lo) * cin, (hi - lo) * cin, d + lo * cin);
+                std::fill_n(d + hi * cin, (kw - hi) * cin, T(0));
             }
+            std::fill(dst + k, dst + ld, T(0));
         }
-    };
-    auto multiply = [&](const float* patches, int64_t p0, int64_t np) {
-        linear(patches, np, k, conv.weights(), conv.bias(), y + p0 * cout, cout, ep,
-               residual ? residual + p0 * cout : nullptr, cout);
     };
 
     // The same number of pixel chunks per thread, each small enough for a per-thread
@@ -123,13 +123,33 @@ void conv2d(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& c
     const int64_t max_chunk = std::max<int64_t>(1, kPatchFloats / k);
     const int64_t chunks = threads * div_up(pixels, threads * max_chunk);
     const int64_t chunk = div_up(pixels, chunks);
+    const PackedWeights& wt = conv.weights();
+    if (wt.precision() == Precision::bf16 && wt.bf16_storage() && bf16_dot_available()) {
+        // bf16 arithmetic: x rounded once (not each of its kh * kw copies in the patches),
+        // patches of half the bytes.
+        const int64_t ld = (k + 1) / 2 * 2, in = n * h * w * cin;
+        std::vector<uint16_t> xr(static_cast<size_t>(in));
+#pragma omp parallel for schedule(static)
+        for (int64_t i = 0; i < in; ++i) xr[size_t(i)] = f32_to_bf16(x[i]);
+#pragma omp parallel for schedule(dynamic, 1)
+        for (int64_t c = 0; c < chunks; ++c) {
+            const int64_t p0 = c * chunk, np = std::min(chunk, pixels - p0);
+            if (np <= 0) continue;
+            auto* patches = reinterpret_cast<uint16_t*>(scratch(div_up(chunk * ld, 2)));
+            im2col(xr.data(), p0, np, patches, ld);
+            linear_bf16(patches, np, ld, wt, conv.bias(), y + p0 * cout, cout, ep,
+                        residual ? residual + p0 * cout : nullptr, cout);
+        }
+        return;
+    }
 #pragma omp parallel for schedule(dynamic, 1)
     for (int64_t c = 0; c < chunks; ++c) {
         const int64_t p0 = c * chunk, np = std::min(chunk, pixels - p0);
         if (np <= 0) continue;
         float* patches = scratch(chunk * k);
-        im2col(p0, np, patches);
-        multiply(patches, p0, np);
+        im2col(x, p0, np, patches, k);
+        linear(patches, np, k, wt, conv.bias(), y + p0 * cout, cout, ep,
+               residual ? residual + p0 * cout : nullptr, cout);
     }
 }
 

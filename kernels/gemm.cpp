@@ -122,15 +122,15 @@ struct Epi {
 
 // C[m, n] (+)= A B with the epilogue applied once, after the last K block; A element
 // (i, p) is a[i * a_si + p * a_sp], read in place by the tile (no packing), B is packed.
-// a16 (rows of round_rows_bf16) instead of a: bf16 arithmetic with tile_bf16.
+// a16 (bf16 rows of stride lda16, as round_rows_bf16 makes them) instead of a: bf16
+// arithmetic with tile_bf16.
 // accumulate: add to the existing C instead of overwriting it.
 void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t a_sp,
-         const uint16_t* a16, const BPanels& bp, float* c, int64_t ldc, bool accumulate,
-         const Epi& epi) {
+         const uint16_t* a16, int64_t lda16, const BPanels& bp, float* c, int64_t ldc,
+         bool accumulate, const Epi& epi) {
     const IsaKernels& K = detail::active_kernels();
     const auto tile = a16 ? K.tile_bf16 : K.tile;
     const int mr = K.mr;
-    const int64_t lda16 = bf16_panel_k(k);
     // Even row blocks, so threads get similar work.
     const int64_t blocks_m = div_up(m, kMcTarget);
     const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
@@ -249,13 +249,17 @@ PackedWeights PackedWeights::transposed() const {
     return t;
 }
 
-void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, const float* bias,
-            float* y, int64_t ldy, Epilogue ep, const float* residual, int64_t ldr) {
-    NEMO_CHECK(!w.empty(), "linear: weights are not packed");
+bool bf16_dot_available() { return detail::active_kernels().tile_bf16 != nullptr; }
+
+namespace {
+
+// linear() and linear_bf16(): A is x (f32) or a16 (bf16 rows), checked by the callers.
+void linear_any(const float* x, int64_t ldx, const uint16_t* a16, int64_t lda16, int64_t m,
+                const PackedWeights& w, const float* bias, float* y, int64_t ldy, Epilogue ep,
+                const float* residual, int64_t ldr) {
     const int64_t n = w.n(), k = w.k();
-    NEMO_CHECK(m >= 0 && ldx >= k && ldy >= n && (!residual || ldr >= n),
-               "linear: bad strides for x [", m, ", ", k, "] (ldx ", ldx, "), y [", m, ", ", n,
-               "] (ldy ", ldy, "), ldr ", ldr);
+    NEMO_CHECK(m >= 0 && ldy >= n && (!residual || ldr >= n), "linear: bad strides for y [",
+               m, ", ", n, "] (ldy ", ldy, "), ldr ", ldr);
     if (m == 0) return;
     Epi epi{bias, ep, residual, ldr};
     bool accumulate = false;
@@ -278,10 +282,31 @@ void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, cons
         }
     }
     const BPanels bp{w.data(), w.data16(), w.bf16_storage() ? bf16_panel_k(k) : k};
-    const bool bf16_dot = w.precision() == Precision::bf16 && w.bf16_storage() &&
-                          detail::active_kernels().tile_bf16 != nullptr;
-    const uint16_t* a16 = bf16_dot ? round_rows_bf16(x, m, k, ldx) : nullptr;
-    run(m, n, k, x, ldx, 1, a16, bp, y, ldy, accumulate, epi);
+    if (!a16 && w.precision() == Precision::bf16 && w.bf16_storage() && bf16_dot_available()) {
+        a16 = round_rows_bf16(x, m, k, ldx);
+        lda16 = bf16_panel_k(k);
+    }
+    run(m, n, k, x, ldx, 1, a16, lda16, bp, y, ldy, accumulate, epi);
+}
+
+}  // namespace
+
+void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, const float* bias,
+            float* y, int64_t ldy, Epilogue ep, const float* residual, int64_t ldr) {
+    NEMO_CHECK(!w.empty(), "linear: weights are not packed");
+    NEMO_CHECK(ldx >= w.k(), "linear: row stride ", ldx, " of x [", m, ", ", w.k(), "] too small");
+    linear_any(x, ldx, nullptr, 0, m, w, bias, y, ldy, ep, residual, ldr);
+}
+
+void linear_bf16(const uint16_t* a16, int64_t m, int64_t lda16, const PackedWeights& w,
+                 const float* bias, float* y, int64_t ldy, Epilogue ep, const float* residual,
+                 int64_t ldr) {
+    NEMO_CHECK(!w.empty() && w.bf16_storage() && w.precision() == Precision::bf16,
+               "linear_bf16: the weights are not packed with Precision::bf16");
+    NEMO_CHECK(bf16_dot_available(), "linear_bf16: this CPU has no bf16 dot products");
+    NEMO_CHECK(lda16 >= bf16_panel_k(w.k()) && lda16 % 2 == 0, "linear_bf16: row stride ",
+               lda16, " of a16 [", m, ", ", w.k(), "] too small or odd");
+    linear_any(nullptr, 0, a16, lda16, m, w, bias, y, ldy, ep, residual, ldr);
 }
 
 void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,
@@ -304,7 +329,7 @@ void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alp
     }
     float* bpack = detail::scratch(detail::Scratch::gemm_b, size_t(div_up(n, kPanel) * kPanel * k));
     detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, alpha, bpack);
-    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, nullptr, BPanels{bpack, nullptr, k},
+    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, nullptr, 0, BPanels{bpack, nullptr, k},
         c, ldc, beta != 0.0f, Epi{});
 }
 

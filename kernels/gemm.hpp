@@ -61,6 +61,16 @@ void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, cons
             float* y, int64_t ldy, Epilogue ep = Epilogue::none, const float* residual = nullptr,
             int64_t ldr = 0);
 
+// True when this CPU multiplies bf16 activations (Isa avx512bf16): then linear() with
+// Precision::bf16 weights rounds x to bf16, and linear_bf16() may be called.
+bool bf16_dot_available();
+// linear() on activations already rounded to bf16, for producers that build their rows
+// in bf16 (conv2d's patches): a16 [m, k] with row stride lda16 >= k, even, and a zero at
+// column k when k is odd; w packed with Precision::bf16. Needs bf16_dot_available().
+void linear_bf16(const uint16_t* a16, int64_t m, int64_t lda16, const PackedWeights& w,
+                 const float* bias, float* y, int64_t ldy, Epilogue ep = Epilogue::none,
+                 const float* residual = nullptr, int64_t ldr = 0);
+
 // C[m,n] = alpha * op(A) op(B) + beta * C, op(A) is [m,k], op(B) is [k,n].
 // beta == 0 overwrites C without reading it.
 void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,

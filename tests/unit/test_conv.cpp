@@ -5,6 +5,7 @@
 #include <random>
 #include <vector>
 
+#include "core/bf16.hpp"
 #include "core/error.hpp"
 #include "kernels/conv.hpp"
 #include "kernels/dispatch.hpp"
@@ -85,7 +86,14 @@ struct ConvCase {
     bool residual;
 };
 
-void run_conv(const ConvCase& c, uint32_t seed) {
+std::vector<float> rounded_bf16(std::vector<float> v) {
+    for (float& x : v) x = nemo::bf16_to_f32(nemo::f32_to_bf16(x));
+    return v;
+}
+
+// Precision::bf16 is checked against the double convolution of the operands the kernel
+// multiplies: bf16 weights, and bf16 inputs where the ISA has bf16 dot products.
+void run_conv(const ConvCase& c, uint32_t seed, Precision prec = Precision::f32) {
     const auto x = randn(size_t(c.n * c.h * c.w * c.cin), seed);
     const auto wt = randn(size_t(c.cout * c.cin * c.k * c.k), seed + 1);
     const auto b = randn(size_t(c.cout), seed + 2);
@@ -93,18 +101,20 @@ void run_conv(const ConvCase& c, uint32_t seed) {
     const int64_t wo = conv_out_size(c.w, c.k, c.stride, c.pad);
     const auto res = randn(size_t(c.n * ho * wo * c.cout), seed + 3);
     const PackedConv pc =
-        PackedConv::pack(wt.data(), c.bias ? b.data() : nullptr, c.cout, c.cin, c.k, c.k);
-    const Ref r = conv_ref(x, c.n, c.h, c.w, c.cin, wt, c.bias ? b.data() : nullptr, c.cout, c.k,
-                           c.stride, c.pad, c.ep, c.residual ? res.data() : nullptr);
+        PackedConv::pack(wt.data(), c.bias ? b.data() : nullptr, c.cout, c.cin, c.k, c.k, prec);
+    const bool bf16 = prec == Precision::bf16;
     const Isa active = active_isa();
     for (Isa isa : available_isas()) {
         set_isa(isa);
+        const Ref r = conv_ref(bf16 && bf16_dot_available() ? rounded_bf16(x) : x, c.n, c.h, c.w,
+                               c.cin, bf16 ? rounded_bf16(wt) : wt, c.bias ? b.data() : nullptr,
+                               c.cout, c.k, c.stride, c.pad, c.ep, c.residual ? res.data() : nullptr);
         std::vector<float> y(size_t(c.n * ho * wo * c.cout), NAN);
         conv2d(x.data(), c.n, c.h, c.w, pc, c.stride, c.pad, y.data(), c.ep,
                c.residual ? res.data() : nullptr);
-        INFO(isa_name(isa) << " conv " << c.k << "x" << c.k << " s" << c.stride << " p" << c.pad
-                           << " [" << c.n << ", " << c.h << ", " << c.w << ", " << c.cin << "] -> "
-                           << c.cout);
+        INFO(isa_name(isa) << " " << precision_name(prec) << " conv " << c.k << "x" << c.k << " s"
+                           << c.stride << " p" << c.pad << " [" << c.n << ", " << c.h << ", " << c.w
+                           << ", " << c.cin << "] -> " << c.cout);
         require_close(y, r, "conv2d");
     }
     set_isa(active);
@@ -120,6 +130,15 @@ TEST_CASE("conv2d 3x3 stride 1 pad 1, odd sizes, bias on/off, epilogues, residua
                 run_conv({2, 7, 9, 5, 11, 3, 1, 1, bias, ep, residual}, seed++);
     run_conv({1, 1, 1, 3, 4, 3, 1, 1, true, Epilogue::none, false}, seed++);  // all padding
     run_conv({1, 5, 3, 33, 17, 3, 1, 1, true, Epilogue::relu, true}, seed++);
+}
+
+TEST_CASE("conv2d with Precision::bf16: 3x3 s1/s2 (odd and even k), 1x1, residual", "[conv][bf16]") {
+    uint32_t seed = 70;
+    run_conv({2, 7, 9, 5, 11, 3, 1, 1, true, Epilogue::relu, true}, seed++, Precision::bf16);  // k 45
+    run_conv({1, 5, 3, 34, 17, 3, 1, 1, false, Epilogue::none, false}, seed++, Precision::bf16);
+    run_conv({2, 7, 8, 7, 13, 3, 2, 1, true, Epilogue::gelu, true}, seed++, Precision::bf16);
+    run_conv({1, 1, 1, 3, 4, 3, 1, 1, true, Epilogue::none, false}, seed++, Precision::bf16);
+    run_conv({1, 6, 5, 33, 40, 1, 1, 0, true, Epilogue::none, true}, seed++, Precision::bf16);
 }
 
 TEST_CASE("conv2d 3x3 stride 2 pad 1 with odd sizes", "[conv]") {
