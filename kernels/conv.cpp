@@ -14,8 +14,8 @@
 
 #include <omp.h>
 
-#include "core/bf16.hpp"
 #include "core/error.hpp"
+#include "kernels/microkernels.hpp"
 
 namespace nemo::kernels {
 
@@ -129,8 +129,11 @@ void conv2d(const float* x, int64_t n, int64_t h, int64_t w, const PackedConv& c
         // patches of half the bytes.
         const int64_t ld = (k + 1) / 2 * 2, in = n * h * w * cin;
         std::vector<uint16_t> xr(static_cast<size_t>(in));
+        const auto round = detail::active_kernels().round_bf16;
+        const int64_t block = 1 << 14;
 #pragma omp parallel for schedule(static)
-        for (int64_t i = 0; i < in; ++i) xr[size_t(i)] = f32_to_bf16(x[i]);
+        for (int64_t i = 0; i < in; i += block)
+            round(x + i, xr.data() + i, std::min(block, in - i));
 #pragma omp parallel for schedule(dynamic, 1)
         for (int64_t c = 0; c < chunks; ++c) {
             const int64_t p0 = c * chunk, np = std::min(chunk, pixels - p0);

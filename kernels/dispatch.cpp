@@ -173,7 +173,7 @@ const IsaKernels& choose() {
 }  // namespace
 
 const IsaKernels& generic_kernels() {
-    static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, generic_erf,
+    static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, nullptr, generic_erf,
                               generic_softmax_cols, generic_fma_peak, nullptr};
     return k;
 }

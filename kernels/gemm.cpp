@@ -97,10 +97,11 @@ const uint16_t* round_rows_bf16(const float* a, int64_t m, int64_t k, int64_t ld
     const int64_t kp = bf16_panel_k(k);
     auto* dst = reinterpret_cast<uint16_t*>(
         detail::scratch(detail::Scratch::gemm_a16, size_t(div_up(m * kp, 2))));
+    const auto round = detail::active_kernels().round_bf16;
 #pragma omp parallel for schedule(static)
     for (int64_t i = 0; i < m; ++i) {
         uint16_t* row = dst + i * kp;
-        for (int64_t p = 0; p < k; ++p) row[p] = f32_to_bf16(a[i * lda + p]);
+        round(a + i * lda, row, k);
         if (kp > k) row[k] = 0;
     }
     return dst;

@@ -62,6 +62,9 @@ struct IsaKernels {
     // bf16 arithmetic (t.a16 x t.b16, f32 accumulation) where the CPU has a bf16 dot
     // product; null otherwise (callers then widen: tile with f32 A).
     void (*tile_bf16)(const TileArgs& t);
+    // y = x rounded to bf16 (nearest even) over n values, where tile_bf16 is; null otherwise.
+    // Subnormals may flush to zero, as tile_bf16's dot products treat them.
+    void (*round_bf16)(const float* x, uint16_t* y, int64_t n);
     // y = erf(x) over n floats (y may alias x); within ~1e-6 relative of std::erf.
     void (*erf)(const float* x, float* y, int64_t n);
     // Online-softmax step over the columns of s[rows, cols] (row stride ld), in the

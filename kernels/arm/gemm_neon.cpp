@@ -75,7 +75,7 @@ constexpr int kMr = 5;
 }  // namespace
 
 const IsaKernels& neon_kernels() {
-    static const IsaKernels k{Isa::neon, kMr, tile<Neon, kMr, 4>, nullptr, erf_n<Neon>,
+    static const IsaKernels k{Isa::neon, kMr, tile<Neon, kMr, 4>, nullptr, nullptr, erf_n<Neon>,
                               softmax_cols<Neon>, fma_peak<Neon>, nullptr};
     return k;
 }

@@ -47,6 +47,19 @@ void tile_bf16(const TileArgs& t) {
     tiles[t.m - 1](t);
 }
 
+void round_bf16(const float* x, uint16_t* y, int64_t n) {
+    int64_t i = 0;
+    for (; i + 16 <= n; i += 16) {
+        const __m256bh r = _mm512_cvtneps_pbh(_mm512_loadu_ps(x + i));
+        _mm256_storeu_si256(reinterpret_cast<__m256i*>(y + i), reinterpret_cast<const __m256i&>(r));
+    }
+    if (i < n) {
+        const __mmask16 k = __mmask16((1u << (n - i)) - 1u);
+        const __m256bh r = _mm512_cvtneps_pbh(_mm512_maskz_loadu_ps(k, x + i));
+        _mm256_mask_storeu_epi16(y + i, k, reinterpret_cast<const __m256i&>(r));
+    }
+}
+
 // As fma_peak: 12 independent chains, each vdpbf16ps 2 multiply-adds per lane.
 double bf16_peak(int64_t rounds, float* sink) {
     constexpr int kChains = 12;
@@ -72,6 +85,7 @@ const IsaKernels& avx512_bf16_kernels() {
         IsaKernels t = avx512_kernels();
         t.isa = Isa::avx512_bf16;
         t.tile_bf16 = tile_bf16;
+        t.round_bf16 = round_bf16;
         t.bf16_peak = bf16_peak;
         return t;
     }();
