@@ -1,5 +1,6 @@
 // BM_Attention/Nq/Nk/heads/head_dim: attention() forward; FLOPs = 4 Nq Nk d heads
-// (the two products; softmax not counted).
+// (the two products; softmax not counted). BM_AttentionBf16: with Precision::bf16, as a
+// fraction of the bf16 peak.
 // BM_AttentionBackward/Nq/Nk/heads/head_dim/kv: attention_backward(), dQ, dK, dV when
 // kv = 1 (self-attention), dQ only when kv = 0 (cross-attention). Counted FLOPs are the
 // products at 2 Nq Nk d heads each: with kv the recomputed S, dP, dV, dK, dQ (5, i.e.
@@ -22,7 +23,7 @@ std::vector<float> random_vec(size_t n) {
     return v;
 }
 
-void BM_Attention(benchmark::State& state) {
+void attention_bench(benchmark::State& state, kernels::Precision p) {
     const int64_t nq = state.range(0), nk = state.range(1);
     const int heads = int(state.range(2)), d = int(state.range(3));
     const int64_t w = int64_t(heads) * d;
@@ -30,20 +31,28 @@ void BM_Attention(benchmark::State& state) {
                v = random_vec(size_t(nk * w));
     std::vector<float> o(size_t(nq * w)), lse(size_t(heads * nq));
     const float scale = 1.0f / std::sqrt(float(d));
-    run_flops(state, 4.0 * double(nq) * double(nk) * double(w), [&] {
-        kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d, scale,
-                           o.data(), w, lse.data());
-        benchmark::DoNotOptimize(o.data());
-    });
+    run_flops(
+        state, 4.0 * double(nq) * double(nk) * double(w),
+        [&] {
+            kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d, scale,
+                               o.data(), w, lse.data(), p);
+            benchmark::DoNotOptimize(o.data());
+        },
+        p);
 }
-BENCHMARK(BM_Attention)
-    ->Args({256, 1500, 8, 96})
-    ->Args({256, 256, 8, 96})
-    ->Args({1500, 1024, 8, 96})
-    ->Args({256, 1500, 12, 64})
-    ->Args({1500, 1500, 12, 64})
-    ->UseRealTime()
-    ->Unit(benchmark::kMillisecond);
+void BM_Attention(benchmark::State& state) { attention_bench(state, kernels::Precision::f32); }
+void BM_AttentionBf16(benchmark::State& state) { attention_bench(state, kernels::Precision::bf16); }
+void attention_shapes(benchmark::internal::Benchmark* b) {
+    b->Args({256, 1500, 8, 96})
+        ->Args({256, 256, 8, 96})
+        ->Args({1500, 1024, 8, 96})
+        ->Args({256, 1500, 12, 64})
+        ->Args({1500, 1500, 12, 64})
+        ->UseRealTime()
+        ->Unit(benchmark::kMillisecond);
+}
+BENCHMARK(BM_Attention)->Apply(attention_shapes);
+BENCHMARK(BM_AttentionBf16)->Apply(attention_shapes);
 
 void BM_AttentionBackward(benchmark::State& state) {
     const int64_t nq = state.range(0), nk = state.range(1);

@@ -17,6 +17,7 @@
 
 #include <omp.h>
 
+#include "core/bf16.hpp"
 #include "core/error.hpp"
 #include "kernels/microkernels.hpp"
 
@@ -44,12 +45,129 @@ void check_args(const char* fn, int64_t nq, int64_t nk, int heads, int head_dim,
 
 }  // namespace
 
+namespace {
+
+// O rows = acc / l; lse = (m + log2 l) ln 2 (base-2 running max and sum).
+void finish_rows(const float* acc, const float* m, const float* l, int64_t rows, int64_t d,
+                 float* o, int64_t ldo, float* lse) {
+    for (int64_t i = 0; i < rows; ++i) {
+        const float inv = 1.0f / l[i];
+        for (int64_t c = 0; c < d; ++c) o[i * ldo + c] = acc[i * d + c] * inv;
+        if (lse) lse[i] = (m[i] + std::log2(l[i])) * 0.69314718055994531f;
+    }
+}
+
+// The forward with bf16 products (Precision::bf16 on a CPU with tile_bf16). Unlike the
+// f32 forward, scores are computed with queries as rows, S = Q_blk K_blk^T, so that after
+// the online softmax along the rows (softmax_rows) each query's probabilities are one
+// contiguous row, rounded to bf16 by the vector kernel for P V (a transposed P would be
+// rounded element by element). Q (scaled) is rounded per block of queries; K and V are
+// rounded once into bf16 panels of each (head, key block). Scores, softmax and the output
+// accumulate in float.
+void attention_bf16(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
+                    int64_t ldv, int64_t nq, int64_t nk, int heads, int64_t d, float qscale,
+                    float* o, int64_t ldo, float* lse) {
+    const IsaKernels& K = detail::active_kernels();
+    const int mr = K.mr;
+    const int64_t bk = kBkTarget;
+    const int64_t dp = detail::bf16_panel_k(d), kp = detail::bf16_panel_k(bk);
+    const int64_t q_blocks = div_up(nq, kBq), k_blocks = div_up(nk, bk);
+    // Per (head, key block): K^T as bf16 panels (d x keys), then V as bf16 panels (keys x d).
+    const int64_t kblock = div_up(bk, kPanel) * dp * kPanel, vblock = div_up(d, kPanel) * kp * kPanel;
+    // In the calling thread's scratch, which the other threads only read.
+    auto* kv16 = reinterpret_cast<uint16_t*>(detail::scratch(
+        detail::Scratch::attn_kv, size_t(div_up(heads * k_blocks * (kblock + vblock), 2))));
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int h = 0; h < heads; ++h)
+        for (int64_t kb = 0; kb < k_blocks; ++kb) {
+            const int64_t k0 = kb * bk, keys = std::min(bk, nk - k0);
+            uint16_t* dst = kv16 + (h * k_blocks + kb) * (kblock + vblock);
+            detail::pack_b16(k + k0 * ldk + h * d, 1, ldk, d, keys, dst);  // B(p, j) = K[j, p]
+            detail::pack_b16(v + k0 * ldv + h * d, ldv, 1, keys, d, dst + kblock);
+        }
+#pragma omp parallel
+    {
+        // Float scratch: scores [kBq, bk], output accumulator, m, l, corr, the scaled Q
+        // block; then bf16 Q rows and P rows (two per float).
+        const size_t floats = size_t(kBq * bk + kBq * d + 3 * kBq + kBq * d);
+        const size_t halves = size_t(kBq * dp + kBq * kp);
+        float* s = detail::scratch(detail::Scratch::attn_tile, floats + (halves + 1) / 2);
+        float* acc = s + kBq * bk;
+        float* m = acc + kBq * d;
+        float* l = m + kBq;
+        float* corr = l + kBq;
+        float* qs = corr + kBq;
+        auto* q16 = reinterpret_cast<uint16_t*>(qs + kBq * d);
+        uint16_t* p16 = q16 + kBq * dp;
+#pragma omp for collapse(2) schedule(dynamic, 1)
+        for (int h = 0; h < heads; ++h)
+            for (int64_t qb = 0; qb < q_blocks; ++qb) {
+                const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
+                for (int64_t i = 0; i < bq; ++i) {
+                    for (int64_t c = 0; c < d; ++c) qs[i * d + c] = q[(q0 + i) * ldq + h * d + c] * qscale;
+                    K.round_bf16(qs + i * d, q16 + i * dp, d);
+                    if (dp > d) q16[i * dp + d] = 0;
+                }
+                std::fill_n(m, kBq, -std::numeric_limits<float>::infinity());
+                std::fill_n(l, kBq, 0.0f);
+                for (int64_t kb = 0; kb < k_blocks; ++kb) {
+                    const int64_t k0 = kb * bk, keys = std::min(bk, nk - k0);
+                    const int64_t keys_p = detail::bf16_panel_k(keys);
+                    const uint16_t* kt = kv16 + (h * k_blocks + kb) * (kblock + vblock);
+                    for (int64_t i0 = 0; i0 < bq; i0 += mr) {
+                        TileArgs t;  // S = Q_blk K_blk^T
+                        t.kc = d;
+                        t.a16 = q16 + i0 * dp;
+                        t.a16_rstride = dp;
+                        t.ldc = bk;
+                        t.m = int(std::min<int64_t>(mr, bq - i0));
+                        for (int64_t j0 = 0; j0 < keys; j0 += kPanel) {
+                            t.b16 = kt + j0 / kPanel * dp * kPanel;
+                            t.c = s + i0 * bk + j0;
+                            t.n = int(std::min<int64_t>(kPanel, keys - j0));
+                            K.tile_bf16(t);
+                        }
+                    }
+                    K.softmax_rows(s, bk, int(bq), int(keys), m, l, corr);
+                    for (int64_t i = 0; i < bq; ++i) {
+                        K.round_bf16(s + i * bk, p16 + i * kp, keys);
+                        if (keys_p > keys) p16[i * kp + keys] = 0;
+                    }
+                    const uint16_t* vb = kt + kblock;
+                    TileArgs u;  // O = O * corr + P V_blk
+                    u.kc = keys;
+                    u.a16_rstride = kp;
+                    u.ldc = d;
+                    u.accumulate = k0 > 0;
+                    for (int64_t i0 = 0; i0 < bq; i0 += mr) {
+                        u.a16 = p16 + i0 * kp;
+                        u.m = int(std::min<int64_t>(mr, bq - i0));
+                        u.row_scale = corr + i0;
+                        for (int64_t c0 = 0; c0 < d; c0 += kPanel) {
+                            u.b16 = vb + c0 / kPanel * keys_p * kPanel;
+                            u.c = acc + i0 * d + c0;
+                            u.n = int(std::min<int64_t>(kPanel, d - c0));
+                            K.tile_bf16(u);
+                        }
+                    }
+                }
+                finish_rows(acc, m, l, bq, d, o + q0 * ldo + h * d, ldo,
+                            lse ? lse + h * nq + q0 : nullptr);
+            }
+    }
+}
+
+}  // namespace
+
 void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
                int64_t ldv, int64_t nq, int64_t nk, int heads, int head_dim, float scale,
-               float* o, int64_t ldo, float* lse) {
+               float* o, int64_t ldo, float* lse, Precision precision) {
     check_args("attention", nq, nk, heads, head_dim, ldq, ldk, ldv);
     NEMO_CHECK(ldo >= int64_t(heads) * head_dim, "attention: ldo ", ldo, " too small");
     if (nq == 0) return;
+    if (precision == Precision::bf16 && bf16_dot_available())
+        return attention_bf16(q, ldq, k, ldk, v, ldv, nq, nk, heads, head_dim,
+                              scale * detail::kLog2e, o, ldo, lse);
     const IsaKernels& K = detail::active_kernels();
     const int mr = K.mr;
     const int64_t d = head_dim;
@@ -112,14 +230,8 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
                         }
                     }
                 }
-                for (int64_t i = 0; i < bq; ++i) {
-                    const float inv = 1.0f / l[i];
-                    float* dst = o + (q0 + i) * ldo + h * d;
-                    for (int64_t c = 0; c < d; ++c) dst[c] = acc[i * d + c] * inv;
-                    if (lse)
-                        lse[h * nq + q0 + i] =
-                            (m[i] + std::log2(l[i])) * 0.69314718055994531f;
-                }
+                finish_rows(acc, m, l, bq, d, o + q0 * ldo + h * d, ldo,
+                            lse ? lse + h * nq + q0 : nullptr);
             }
     }
 }

@@ -5,14 +5,19 @@
 // column blocks of one packed projection output.
 #include <cstdint>
 
+#include "kernels/gemm.hpp"
+
 namespace nemo::kernels {
 
 // O = softmax(scale * Q K^T) V per head, with online softmax over tiles of K/V (scores
 // are never materialised beyond a tile). If lse != null it receives the per-row
 // log-sum-exp of the scaled scores, [heads, nq], which attention_backward needs.
+// Precision::bf16 (on CPUs with bf16 dot products, else f32): Q, K, the probabilities and
+// V rounded to bf16 where they enter the two products; softmax and sums in float.
 void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
                int64_t ldv, int64_t nq, int64_t nk, int heads, int head_dim, float scale,
-               float* o, int64_t ldo, float* lse = nullptr);
+               float* o, int64_t ldo, float* lse = nullptr,
+               Precision precision = Precision::f32);
 
 // Vector-Jacobian product of attention(): given dO, writes dQ, and dK/dV when non-null
 // (overwritten, not accumulated). o and lse are the forward's outputs.

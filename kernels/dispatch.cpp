@@ -106,6 +106,20 @@ void generic_softmax_cols(float* s, int64_t ld, int rows, int cols, float* m, fl
     }
 }
 
+void generic_softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, float* l,
+                          float* corr) {
+    for (int r = 0; r < rows; ++r) {
+        float* row = s + r * ld;
+        float mx = m[r];
+        for (int c = 0; c < cols; ++c) mx = std::max(mx, row[c]);
+        float sum = 0.0f;
+        for (int c = 0; c < cols; ++c) sum += row[c] = exp2_poly(row[c] - mx);
+        corr[r] = exp2_poly(m[r] - mx);
+        l[r] = l[r] * corr[r] + sum;
+        m[r] = mx;
+    }
+}
+
 // Plain loops the compiler vectorises at the baseline width.
 double generic_fma_peak(int64_t rounds, float* sink) {
     constexpr int kLanes = 64;
@@ -174,7 +188,8 @@ const IsaKernels& choose() {
 
 const IsaKernels& generic_kernels() {
     static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, nullptr, generic_erf,
-                              generic_softmax_cols, generic_fma_peak, nullptr};
+                              generic_softmax_cols, generic_softmax_rows, generic_fma_peak,
+                              nullptr};
     return k;
 }
 

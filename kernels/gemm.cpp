@@ -79,12 +79,20 @@ void detail::pack_b16(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t
     const int64_t panels = div_up(n, kPanel), kp = bf16_panel_k(k);
 #pragma omp parallel for schedule(static)
     for (int64_t q = 0; q < panels; ++q) {
-        uint16_t* d = dst + q * kp * kPanel;
+        // A panel row is kPanel 32-bit words, word c = (B(p, c), B(p + 1, c)): written
+        // whole, so the loop vectorises (B's row p + 1 past k is zero).
+        uint32_t* d = reinterpret_cast<uint32_t*>(dst + q * kp * kPanel);
         const int64_t j0 = q * kPanel, w = std::min<int64_t>(kPanel, n - j0);
-        std::fill(d, d + kp * kPanel, uint16_t(0));
-        for (int64_t p = 0; p < k; ++p) {
-            uint16_t* row = d + (p / 2) * 2 * kPanel + (p % 2);
-            for (int64_t c = 0; c < w; ++c) row[2 * c] = f32_to_bf16(b[p * sp + (j0 + c) * sj]);
+        for (int64_t p = 0; p < k; p += 2) {
+            uint32_t* row = d + (p / 2) * kPanel;
+            const float* lo = b + p * sp + j0 * sj;
+            const float* hi = lo + sp;
+            if (p + 1 < k)
+                for (int64_t c = 0; c < w; ++c)
+                    row[c] = uint32_t(f32_to_bf16(lo[c * sj])) | uint32_t(f32_to_bf16(hi[c * sj])) << 16;
+            else
+                for (int64_t c = 0; c < w; ++c) row[c] = f32_to_bf16(lo[c * sj]);
+            std::fill(row + w, row + kPanel, 0u);
         }
     }
 }

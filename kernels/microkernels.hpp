@@ -72,6 +72,10 @@ struct IsaKernels {
     // corr[c] = 2^(m[c] - m_new); l[c] = l[c] * corr[c] + sum_r s[r, c]; m[c] = m_new.
     void (*softmax_cols)(float* s, int64_t ld, int rows, int cols, float* m, float* l,
                          float* corr);
+    // The same along the rows: per row r, m_new = max(m[r], max_c s[r, c]); s = 2^(s -
+    // m_new); corr[r] = 2^(m[r] - m_new); l[r] = l[r] * corr[r] + sum_c s[r, c].
+    void (*softmax_rows)(float* s, int64_t ld, int rows, int cols, float* m, float* l,
+                         float* corr);
     // Peak probe for the benchmarks: `rounds` rounds of independent register-resident
     // FMAs at the ISA's widest vector; returns the flops done (and a sum, so the work
     // cannot be optimised away, through *sink).
@@ -93,7 +97,7 @@ void pack_b16(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, uint
 // Grow-only per-thread scratch buffers (uninitialised), so hot calls pay for neither
 // allocation nor page faults. A slot's pointer stays valid until the same thread asks
 // that slot for more; each caller uses its own slots.
-enum class Scratch { gemm_b, gemm_a16, attn_tile, count };
+enum class Scratch { gemm_b, gemm_a16, attn_tile, attn_kv, count };
 float* scratch(Scratch slot, size_t n);
 
 // The table of the active ISA (set by set_isa or chosen from the CPU at first use).

@@ -53,7 +53,7 @@ void self_attention_forward(const MultiheadAttention& a, const float* x, int64_t
     for (int64_t b = 0; b < batch; ++b) {
         const float* blk = qkv + b * n * 3 * d;
         kernels::attention(blk, 3 * d, blk + d, 3 * d, blk + 2 * d, 3 * d, n, n, a.heads,
-                           int(d / a.heads), a.scale(), o + b * n * d, d, lse);
+                           int(d / a.heads), a.scale(), o + b * n * d, d, lse, a.precision());
     }
     a.out_proj.forward(o, rows, d, y, d, Epilogue::none, residual, d);
 }
@@ -89,7 +89,7 @@ void cross_attention_forward(const MultiheadAttention& a, const float* x, int64_
                    ", expected [nk, ", 2 * d, "]");
         kernels::attention(q + b * n * d, d, m.kv.data(), 2 * d, m.kv.data() + d, 2 * d, n,
                            m.rows(), a.heads, int(d / a.heads), a.scale(), o + b * n * d, d,
-                           lse);
+                           lse, a.precision());
     }
     a.out_proj.forward(o, rows, d, y, d, Epilogue::none, residual, d);
 }

@@ -44,6 +44,8 @@ struct MultiheadAttention {
     // m [nk, d] -> its K/V.
     Memory project_memory(const Tensor& m) const;
     float scale() const;
+    // Of the attention products: that of the projections (f32 where a VJP is needed).
+    kernels::Precision precision() const { return q_proj.packed.precision(); }
 };
 
 // What a layer's VJP needs from its forward.

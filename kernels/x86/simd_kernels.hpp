@@ -229,6 +229,41 @@ void softmax_cols(float* s, int64_t ld, int rows, int cols, float* m, float* l, 
     }
 }
 
+template <class V>
+void softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, float* l, float* corr) {
+    using R = typename V::reg;
+    const int full = cols / V::W * V::W;
+    for (int r = 0; r < rows; ++r) {
+        float* row = s + r * ld;
+        R mv = V::set1(m[r]);
+        for (int c = 0; c < full; c += V::W) mv = V::max(mv, V::load(row + c));
+        float lanes[V::W];
+        V::store(lanes, mv);
+        float mx = lanes[0];
+        for (int i = 1; i < V::W; ++i) mx = std::max(mx, lanes[i]);
+        for (int c = full; c < cols; ++c) mx = std::max(mx, row[c]);
+        const R mxv = V::set1(mx);
+        R sum = V::zero();
+        for (int c = 0; c < full; c += V::W) {
+            const R e = exp2v<V>(V::sub(V::load(row + c), mxv));
+            V::store(row + c, e);
+            sum = V::add(sum, e);
+        }
+        V::store(lanes, sum);
+        float total = 0;
+        for (int i = 0; i < V::W; ++i) total += lanes[i];
+        if (full < cols) {
+            const int n = cols - full;
+            V::store_n(row + full, exp2v<V>(V::sub(V::load_n(row + full, n), mxv)), n);
+            for (int c = full; c < cols; ++c) total += row[c];
+        }
+        V::store(lanes, exp2v<V>(V::set1(m[r] - mx)));
+        corr[r] = lanes[0];
+        l[r] = l[r] * corr[r] + total;
+        m[r] = mx;
+    }
+}
+
 // 12 independent accumulators cover FMA latency x throughput of current x86 cores and
 // leave registers for the operands even with AVX2's 16.
 template <class V>

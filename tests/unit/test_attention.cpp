@@ -6,6 +6,7 @@
 #include <random>
 #include <vector>
 
+#include "core/bf16.hpp"
 #include "kernels/attention.hpp"
 #include "kernels/dispatch.hpp"
 
@@ -68,6 +69,65 @@ void probs_ref(const Problem& p, int h, std::vector<double>& P, std::vector<doub
 double out_tol(int64_t nk, int d) { return 1e-6 + 4 * 6e-8 * std::sqrt(double(nk + d)); }
 
 }  // namespace
+
+// Precision::bf16 on a CPU with bf16 dot products rounds Q * scale * log2(e), K, the
+// unnormalised probabilities (in [0, 1]) and V to bf16. The reference takes the same
+// rounded Q, K and V in double; rounding each probability moves it by at most 2^-9 of
+// itself, so an output (a convex combination of |v| <= 1) moves by at most 2^-9 more.
+// Elsewhere bf16 attention is the f32 one.
+TEST_CASE("attention forward with Precision::bf16 matches a double reference of the rounded operands",
+          "[attention][bf16]") {
+    std::mt19937 rng(29);
+    struct Case { int64_t nq, nk; int heads, d; };
+    const Case cases[] = {{1, 1, 1, 64}, {17, 300, 2, 64}, {65, 141, 2, 96}, {70, 131, 2, 5},
+                          {3, 257, 1, 17}, {130, 77, 1, 64}};
+    auto bf = [](double x) { return double(nemo::bf16_to_f32(nemo::f32_to_bf16(float(x)))); };
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        const bool rounded = bf16_dot_available();
+        for (const Case& cs : cases) {
+            INFO("isa " << isa_name(isa) << " nq " << cs.nq << " nk " << cs.nk << " heads "
+                        << cs.heads << " d " << cs.d);
+            Problem p = make(cs.nq, cs.nk, cs.heads, cs.d, 1.0f, rng);
+            std::vector<float> o(size_t(p.nq * p.ldo), 77.0f), lse(size_t(p.heads * p.nq));
+            attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk,
+                      p.heads, p.d, p.scale, o.data(), p.ldo, lse.data(), Precision::bf16);
+            const double log2e = 1.44269504088896341;
+            const float qscale = p.scale * float(log2e);
+            double worst = 0, worst_lse = 0;
+            for (int h = 0; h < p.heads; ++h)
+                for (int64_t i = 0; i < p.nq; ++i) {
+                    std::vector<double> s2(size_t(p.nk));  // base-2 scores
+                    double mx = -INFINITY;
+                    for (int64_t j = 0; j < p.nk; ++j) {
+                        double t = 0;
+                        for (int c = 0; c < p.d; ++c) {
+                            const float qv = p.q[i * p.ldq + h * p.d + c], kv = p.k[j * p.ldk + h * p.d + c];
+                            t += rounded ? bf(qv * qscale) * bf(kv) : double(qv) * qscale * kv;
+                        }
+                        s2[size_t(j)] = t;
+                        mx = std::max(mx, t);
+                    }
+                    double sum = 0;
+                    for (double t : s2) sum += std::exp2(t - mx);
+                    for (int c = 0; c < p.d; ++c) {
+                        double r = 0;
+                        for (int64_t j = 0; j < p.nk; ++j) {
+                            const float vv = p.v[j * p.ldv + h * p.d + c];
+                            r += std::exp2(s2[size_t(j)] - mx) / sum * (rounded ? bf(vv) : double(vv));
+                        }
+                        worst = std::max(worst, std::fabs(o[i * p.ldo + h * p.d + c] - r));
+                    }
+                    const double L = (mx + std::log2(sum)) / log2e;
+                    worst_lse = std::max(worst_lse, std::fabs(lse[h * p.nq + i] - L) / std::max(1.0, std::fabs(L)));
+                }
+            CHECK(worst <= out_tol(p.nk, p.d) + (rounded ? std::ldexp(1.0, -9) : 0.0));
+            CHECK(worst_lse <= 2e-6);
+            for (int64_t i = 0; i < p.nq; ++i)  // padding columns untouched
+                for (int64_t c = int64_t(p.heads) * p.d; c < p.ldo; ++c) REQUIRE(o[i * p.ldo + c] == 77.0f);
+        }
+    }
+}
 
 TEST_CASE("attention forward matches a double reference", "[attention]") {
     std::mt19937 rng(5);
