@@ -12,6 +12,7 @@
 #include <cmath>
 #include <fstream>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -127,5 +128,35 @@ TEST_CASE("trained model: segmentation and detection of a held-out object", "[e2
         for (const auto& in : det.instances) best = std::max(best, box_iou(in.box, truth));
         INFO(det.instances.size() << " instances, best box IoU " << best);
         CHECK(best >= kMinBoxIou);
+    }
+}
+
+// --precision bf16 on the bundled model (docs/performance.md, "bf16"): the binary masks of
+// the 5 demo images, decoded against one f32 NeMO, agree with f32's on >= 99.5 % of the
+// pixels (issue 18's target). Measured here with bf16 dot products (avx512bf16): 99.90 %
+// modal and 99.96 % amodal, a 5x margin on the disagreeing pixels (0.10 % vs 0.5 %); on
+// ISAs without them only the weights are rounded: 99.96 % and 99.96 % (NEMO_ISA=avx512,
+// generic).
+TEST_CASE("trained model: bf16 precision keeps the masks", "[e2e][bf16]") {
+    const auto f32 = nemo::Model::load(kWeights);
+    nemo::LoadOptions opt;
+    opt.precision = nemo::kernels::Precision::bf16;
+    const auto bf16 = nemo::Model::load(kWeights, opt);
+    std::vector<Tensor> images, templates;
+    for (int i = 0; i < 5; ++i)
+        images.push_back(nemo::image_to_tensor(
+            nemo::load_image(kDemo + "/templates/template_" + std::to_string(i) + ".png")));
+    templates.assign(images.begin(), images.begin() + 4);
+    images.push_back(nemo::image_to_tensor(nemo::load_image(kDemo + "/scene.png")));
+    const nemo::NemoObject obj = f32.encode(templates, 1500, 0);
+    const nemo::DecodedMaps a = f32.decode(obj, images), b = bf16.decode(obj, images);
+    for (const auto& [name, x, y] : {std::tuple{"mask", &a.mask, &b.mask},
+                                     std::tuple{"mask_full", &a.mask_full, &b.mask_full}}) {
+        int64_t agree = 0;
+        for (int64_t i = 0; i < x->numel(); ++i)
+            agree += (x->data()[i] > 0.5f) == (y->data()[i] > 0.5f);
+        const double frac = double(agree) / double(x->numel());
+        INFO(name << ": " << 100 * frac << " % of pixels agree");
+        CHECK(frac >= 0.995);
     }
 }
