@@ -121,14 +121,20 @@ const char* env(const char* name) {
 
 constexpr int64_t kStageTemplates = 4;
 
+// NEMO_BENCH_PRECISION as the load option.
+LoadOptions bench_options() {
+    LoadOptions options;
+    if (const char* prec = env("NEMO_BENCH_PRECISION"); prec && std::string(prec) == "bf16")
+        options.precision = kernels::Precision::bf16;
+    return options;
+}
+
 const Setup* setup(benchmark::State& state) {
     static const std::unique_ptr<Setup> s = []() -> std::unique_ptr<Setup> {
         const char* weights = env("NEMO_BENCH_WEIGHTS");
         const char* inputs = env("NEMO_BENCH_INPUTS");
         if (!weights || !inputs) return nullptr;
-        LoadOptions options;
-        if (const char* prec = env("NEMO_BENCH_PRECISION"); prec && std::string(prec) == "bf16")
-            options.precision = kernels::Precision::bf16;
+        const LoadOptions options = bench_options();
         auto p = std::make_unique<Setup>(Setup{Model::load(weights, options)});
         const auto file = weights::SafeTensorsFile::open(weights);
         weights::Loader loader(file, options.precision);
@@ -300,18 +306,20 @@ void BM_ModelLift(benchmark::State& state) {
 }
 
 // Model::load of a whole weights file, warm page cache (the first, untimed load reads it):
-// NEMO_BENCH_WEIGHTS, and the bundled model (no variable needed).
-void load_model(benchmark::State& state, const char* path) {
+// NEMO_BENCH_WEIGHTS (in NEMO_BENCH_PRECISION), and the bundled model (no variable needed).
+void load_model(benchmark::State& state, const char* path, const LoadOptions& options) {
     if (!path) return state.SkipWithError("set NEMO_BENCH_WEIGHTS");
-    Model::load(path);
+    Model::load(path, options);
     for (auto _ : state) {
-        Model m = Model::load(path);
+        Model m = Model::load(path, options);
         benchmark::DoNotOptimize(&m);
     }
     state.counters["MB"] = double(weights::SafeTensorsFile::open(path).data_area().size()) * 1e-6;
 }
-void BM_ModelLoad(benchmark::State& state) { load_model(state, env("NEMO_BENCH_WEIGHTS")); }
-void BM_ModelLoadBundled(benchmark::State& state) { load_model(state, NEMO_BUNDLED_WEIGHTS); }
+void BM_ModelLoad(benchmark::State& state) {
+    load_model(state, env("NEMO_BENCH_WEIGHTS"), bench_options());
+}
+void BM_ModelLoadBundled(benchmark::State& state) { load_model(state, NEMO_BUNDLED_WEIGHTS, {}); }
 
 // Process CPU time (all threads) as the CPU time: bench/compare's load-robust ratio.
 void model_args(benchmark::internal::Benchmark* b) {

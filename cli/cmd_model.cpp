@@ -1,7 +1,8 @@
-// nemo info | encode | decode | merge | transform
+// nemo info | pack | encode | decode | merge | transform
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
 
@@ -14,6 +15,7 @@
 #include "geometry/reconstruct.hpp"
 #include "weights/config.hpp"
 #include "weights/identity.hpp"
+#include "weights/prepacked.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo::cli {
@@ -43,7 +45,14 @@ int cmd_info(int argc, char** argv) {
     const SafeTensorsFile f = SafeTensorsFile::open(path);
     const std::string format = f.metadata("format").value_or("(none)");
     const bool weights = format == "nemo-model";
-    if (weights && a.flag("check")) Model::load(path);  // throws listing every problem
+    const std::optional<weights::PrepackedSource> packed =
+        weights && weights::is_prepacked(f) ? std::optional<weights::PrepackedSource>(f)
+                                            : std::nullopt;
+    if (weights && a.flag("check")) {  // throws listing every problem
+        LoadOptions o;
+        if (packed) o.precision = packed->precision();
+        Model::load(path, o);
+    }
     // What NeMOs encoded with this file record and decode compares (weights/identity.hpp);
     // a malformed checkpoint_id is refused before anything is printed.
     const auto id = weights ? weights::checkpoint_id(f, path) : std::nullopt;
@@ -54,22 +63,29 @@ int cmd_info(int argc, char** argv) {
                 f.names().size());
     if (weights) {
         std::printf("identity:    %s\n",
-                    id ? (weights::kCheckpointIdentityPrefix + *id).c_str()
-                       : "the file fingerprint (no checkpoint_id in the metadata)");
+                    packed ? weights::describe_identity(packed->identity()).c_str()
+                    : id   ? (weights::kCheckpointIdentityPrefix + *id).c_str()
+                           : "the file fingerprint (no checkpoint_id in the metadata)");
         const auto config = f.metadata("config");
         NEMO_CHECK(config.has_value(), path, ": metadata has no \"config\"");
         const auto c = weights::ModelConfig::from_json(*config, path);
+        // The checkpoint's tensors: a pre-packed file's kept ones and those it folded into
+        // packed operators (its packed parts, named with '@', are not parameters).
+        std::map<std::string, std::vector<int64_t>> shapes;
+        for (const auto& n : f.names())
+            if (!packed || n.find('@') == std::string::npos) shapes[n] = f.info(n).shape;
+        if (packed) shapes.insert(packed->folded().begin(), packed->folded().end());
         double params = 0;
-        for (const auto& n : f.names()) {
+        for (const auto& [n, shape] : shapes) {
             double k = 1;
-            for (int64_t d : f.info(n).shape) k *= double(d);
+            for (int64_t d : shape) k *= double(d);
             params += k;
         }
         // Widths from shapes, as Model::load reads them.
         const auto dim = [&](const char* name, size_t axis) -> long long {
-            if (!f.contains(name)) return 0;
-            const auto& s = f.info(name).shape;
-            return axis < s.size() ? (long long)s[axis] : 0;
+            const auto it = shapes.find(name);
+            if (it == shapes.end()) return 0;
+            return axis < it->second.size() ? (long long)it->second[axis] : 0;
         };
         const long long patch = dim("backbone.patch_embed.proj.weight", 2);
         std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %d px, grid %lld\n"
@@ -83,6 +99,9 @@ int cmd_info(int argc, char** argv) {
                     c.lifting_self_attention_layers, c.pos_enc_length, c.decoder_layers,
                     c.cross_attention_layers, c.self_attention_layers, c.head_type.c_str(),
                     c.dpt_output_channel, c.norm_first ? "pre-norm" : "post-norm");
+        if (packed)
+            std::printf("pre-packed:  %s panels (nemo pack format %d)\n",
+                        kernels::precision_name(packed->precision()), weights::kPackedVersion);
     } else if (format == "nemo-object") {
         const NemoObject o = NemoObject::load(path);
         std::array<double, 3> lo, hi;
@@ -249,6 +268,38 @@ int cmd_decode(int argc, char** argv) {
         }
     write_json(dir + "/decode.json", j);
     r.summary("decode", std::to_string(images.size()) + " queries -> " + dir);
+    return 0;
+}
+
+int cmd_pack(int argc, char** argv) {
+    const auto specs = with_common({
+        {"weights", "W", "model weights to pack (default: the bundled model)"},
+        {"out", "FILE", "the pre-packed weights file"},
+    });
+    Args a("pack", specs, argc, argv, 2);
+    if (show_help(a, "usage: nemo pack [--weights W] [--precision f32|bf16] --out FILE\n\n"
+                     "Writes a pre-packed copy of a weights file: what loading computes "
+                     "(packed panels, folded LayerScale and BatchNorm, Winograd and fused DPT "
+                     "weights) stored 64-byte aligned, so loading the copy maps it instead. "
+                     "Every command takes it as --weights; it loads in the precision it was "
+                     "packed with, gives the same numbers as W, and NeMOs of either file "
+                     "decode with the other. The copy serves every CPU this engine builds "
+                     "for; pack again after upgrading the engine if it says so.",
+                  specs))
+        return 0;
+    const Reporter r = start(a);
+    const std::string out = a.require("out");
+    NEMO_CHECK(a.positionals().empty(), "nemo pack takes no positional arguments (see --help)");
+    check_writable_parent(out);
+    const std::string path = weights_path(a);
+    NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file");
+    NEMO_CHECK(std::filesystem::weakly_canonical(path) != std::filesystem::weakly_canonical(out),
+               "--out ", out, " is the weights file itself");
+    const LoadOptions o = load_options(a);
+    r.progress("packing " + path + " (" + kernels::precision_name(o.precision) + ")");
+    Model::pack(path, out, o);
+    r.summary("pack", path + " -> " + out + " (" +
+                          std::to_string(std::filesystem::file_size(out) >> 20) + " MiB)");
     return 0;
 }
 

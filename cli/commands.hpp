@@ -5,6 +5,7 @@
 namespace nemo::cli {
 
 int cmd_info(int argc, char** argv);
+int cmd_pack(int argc, char** argv);
 int cmd_encode(int argc, char** argv);
 int cmd_decode(int argc, char** argv);
 int cmd_pose(int argc, char** argv);

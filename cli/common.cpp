@@ -10,6 +10,7 @@
 #include "core/error.hpp"
 #include "core/image.hpp"
 #include "core/threads.hpp"
+#include "weights/prepacked.hpp"
 
 namespace nemo::cli {
 
@@ -77,6 +78,10 @@ LoadOptions load_options(const Args& args) {
         NEMO_CHECK(*p == "f32" || *p == "bf16", "--precision must be f32 or bf16, got \"",
                    printable(*p), "\"");
         o.precision = *p == "bf16" ? kernels::Precision::bf16 : kernels::Precision::f32;
+    } else if (const std::string path = weights_path(args); std::filesystem::exists(path)) {
+        // A pre-packed file loads in the precision it was packed with.
+        const auto file = weights::SafeTensorsFile::open(path);
+        if (weights::is_prepacked(file)) o.precision = weights::PrepackedSource(file).precision();
     }
     return o;
 }

@@ -33,7 +33,7 @@ Reporter start(const Args& args);
 
 // --weights, or the bundled default model (weights/default/model.safetensors).
 std::string weights_path(const Args& args);
-// --precision (f32 when absent).
+// --precision; when absent, f32, or the precision a pre-packed --weights file was packed with.
 LoadOptions load_options(const Args& args);
 Model load_model(const Args& args, const Reporter& r);
 NemoObject load_nemo(const std::string& path);

@@ -21,6 +21,7 @@ const std::vector<Command>& commands() {
     using namespace nemo::cli;
     static const std::vector<Command> list = {
         {"info", "what a weights, NeMO or decoder-output file holds", cmd_info},
+        {"pack", "a pre-packed copy of a weights file, which loads by mapping it", cmd_pack},
         {"encode", "build a NeMO from template images", cmd_encode},
         {"decode", "dense predictions (masks, pointmap, confidence) for query images", cmd_decode},
         {"pose", "6DoF pose of the object in an image (or from saved decoder outputs)", cmd_pose},

@@ -16,6 +16,7 @@
 
 #include "core/error.hpp"
 #include "kernels/microkernels.hpp"
+#include "kernels/packed_io.hpp"
 
 namespace nemo::kernels {
 
@@ -210,6 +211,49 @@ void conv_transpose(const float* x, int64_t n, int64_t h, int64_t w,
                 }
             }
     }
+}
+
+void PackedConv::store(PackSink& sink, const std::string& key) const {
+    sink.ints(key + "@dims", {cout_, cin_, kh_, kw_, bias_.empty() ? 0 : 1});
+    sink.weights(key + "@w", w_);
+    if (!bias_.empty()) sink.floats(key + "@bias", bias_);
+}
+
+PackedConv PackedConv::restore(const PackSource& source, const std::string& key) {
+    const auto d = source.ints(key + "@dims", 5);
+    expect_dims(d[0] > 0 && d[1] > 0 && d[2] > 0 && d[3] > 0 && d[2] <= 64 && d[3] <= 64 &&
+                    (d[4] == 0 || d[4] == 1),
+                key, d);
+    PackedConv c;
+    c.cout_ = d[0];
+    c.cin_ = d[1];
+    c.kh_ = int(d[2]);
+    c.kw_ = int(d[3]);
+    c.w_ = source.weights(key + "@w");
+    expect_shape(c.w_, c.cout_, d[2] * d[3] * c.cin_, key + "@w");
+    if (d[4]) c.bias_ = source.floats(key + "@bias", c.cout_);
+    return c;
+}
+
+void PackedConvTranspose::store(PackSink& sink, const std::string& key) const {
+    sink.ints(key + "@dims", {cin_, cout_, k_, bias_.empty() ? 0 : 1});
+    sink.weights(key + "@w", w_);
+    if (!bias_.empty()) sink.floats(key + "@bias", bias_);
+}
+
+PackedConvTranspose PackedConvTranspose::restore(const PackSource& source,
+                                                 const std::string& key) {
+    const auto d = source.ints(key + "@dims", 4);
+    expect_dims(d[0] > 0 && d[1] > 0 && d[2] > 0 && d[2] <= 64 && (d[3] == 0 || d[3] == 1),
+                key, d);
+    PackedConvTranspose c;
+    c.cin_ = d[0];
+    c.cout_ = d[1];
+    c.k_ = int(d[2]);
+    c.w_ = source.weights(key + "@w");
+    expect_shape(c.w_, d[2] * d[2] * c.cout_, c.cin_, key + "@w");
+    if (d[3]) c.bias_ = source.floats(key + "@bias", c.cout_);
+    return c;
 }
 
 }  // namespace nemo::kernels

@@ -2,10 +2,14 @@
 // Convolutions on NHWC activations ([n, h, w, c] row-major: a token map [g*g, d] is
 // already one NHWC image). Weights come in PyTorch layouts and are packed once at load.
 #include <cstdint>
+#include <string>
 
 #include "kernels/gemm.hpp"
 
 namespace nemo::kernels {
+
+class PackSink;
+class PackSource;
 
 // Folds an eval-mode BatchNorm that follows a convolution into its weights and bias:
 // w[o,...] *= g[o] / sqrt(var[o] + eps); b[o] = (b[o] - mean[o]) * that + beta[o].
@@ -25,6 +29,9 @@ public:
     int kw() const { return kw_; }
     const float* bias() const { return bias_.empty() ? nullptr : bias_.data(); }
     const PackedWeights& weights() const { return w_; }
+    // Its parts under `key` (kernels/packed_io.hpp), and the operator back from them.
+    void store(PackSink& sink, const std::string& key) const;
+    static PackedConv restore(const PackSource& source, const std::string& key);
 
 private:
     int64_t cout_ = 0, cin_ = 0;
@@ -58,6 +65,9 @@ public:
     int k() const { return k_; }
     const float* bias() const { return bias_.empty() ? nullptr : bias_.data(); }
     const PackedWeights& weights() const { return w_; }
+    // Its parts under `key` (kernels/packed_io.hpp), and the operator back from them.
+    void store(PackSink& sink, const std::string& key) const;
+    static PackedConvTranspose restore(const PackSource& source, const std::string& key);
 
 private:
     int64_t cin_ = 0, cout_ = 0;

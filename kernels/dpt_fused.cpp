@@ -7,6 +7,7 @@
 #include <tuple>
 
 #include "core/error.hpp"
+#include "kernels/packed_io.hpp"
 #include "kernels/resample.hpp"
 
 namespace nemo::kernels {
@@ -455,6 +456,84 @@ void conv1x1_upsample2x(const float* x, int64_t n, int64_t h, int64_t w, const P
     for (int64_t b = 0; b < n; ++b)
         upsample_bilinear2x_align_corners(tmp + b * h * w * cout, h, w, cout,
                                           y + b * 4 * h * w * cout);
+}
+
+void FusedUpConv3x3::store(PackSink& sink, const std::string& key) const {
+    sink.ints(key + "@dims", {cin_, cout_, s_, int64_t(blocks_.size())});
+    std::vector<int64_t> b;
+    for (const Block& k : blocks_) b.insert(b.end(), {k.di, k.dj, k.py, k.px});
+    sink.ints(key + "@blocks", std::move(b));
+    sink.weights(key + "@w", weights_);
+    sink.floats(key + "@bias", bias_);
+    sink.floats(key + "@out_bias", out_bias_);
+}
+
+FusedUpConv3x3 FusedUpConv3x3::restore(const PackSource& source, const std::string& key) {
+    const auto d = source.ints(key + "@dims", 4);
+    expect_dims(d[0] > 0 && d[1] > 0 && d[2] > 0 && d[2] <= 64 && d[3] > 0 &&
+                    d[3] <= 9 * d[2] * d[2],
+                key, d);
+    FusedUpConv3x3 f;
+    f.cin_ = d[0];
+    f.cout_ = d[1];
+    f.s_ = int(d[2]);
+    const auto b = source.ints(key + "@blocks", size_t(4 * d[3]));
+    for (size_t i = 0; i < b.size(); i += 4) {
+        // Offsets reach the 8 neighbours, phases lie inside the stride.
+        expect_dims(std::abs(b[i]) <= 1 && std::abs(b[i + 1]) <= 1 && b[i + 2] >= 0 &&
+                        b[i + 2] < f.s_ && b[i + 3] >= 0 && b[i + 3] < f.s_,
+                    key + "@blocks", {b[i], b[i + 1], b[i + 2], b[i + 3]});
+        f.blocks_.push_back({int(b[i]), int(b[i + 1]), int(b[i + 2]), int(b[i + 3])});
+    }
+    f.weights_ = source.weights(key + "@w");
+    expect_shape(f.weights_, d[3] * f.cout_, f.cin_, key + "@w");
+    f.bias_ = source.floats(key + "@bias", d[3] * f.cout_);
+    f.out_bias_ = source.floats(key + "@out_bias", f.cout_);
+    return f;
+}
+
+void UpsampleConv3x3::store(PackSink& sink, const std::string& key) const {
+    sink.ints(key + "@dims", {cin_, cout_});
+    sink.weights(key + "@w", weights_);
+    sink.floats(key + "@tap_bias", tap_bias_);
+    sink.floats(key + "@bias", bias_);
+}
+
+UpsampleConv3x3 UpsampleConv3x3::restore(const PackSource& source, const std::string& key) {
+    const auto d = source.ints(key + "@dims", 2);
+    expect_dims(d[0] > 0 && d[1] > 0, key, d);
+    UpsampleConv3x3 u;
+    u.cin_ = d[0];
+    u.cout_ = d[1];
+    u.weights_ = source.weights(key + "@w");
+    expect_shape(u.weights_, 9 * u.cout_, u.cin_, key + "@w");
+    u.tap_bias_ = source.floats(key + "@tap_bias", 9 * u.cout_);
+    u.bias_ = source.floats(key + "@bias", u.cout_);
+    return u;
+}
+
+void Winograd3x3::store(PackSink& sink, const std::string& key) const {
+    sink.ints(key + "@dims", {cin_, cout_, m_});
+    for (size_t k = 0; k < weights_.size(); ++k)
+        sink.weights(key + "@w" + std::to_string(k), weights_[k]);
+    sink.floats(key + "@bias", bias_);
+}
+
+Winograd3x3 Winograd3x3::restore(const PackSource& source, const std::string& key) {
+    const auto d = source.ints(key + "@dims", 3);
+    expect_dims(d[0] > 0 && d[1] > 0 && (d[2] == 2 || d[2] == 4), key, d);
+    Winograd3x3 wg;
+    wg.cin_ = d[0];
+    wg.cout_ = d[1];
+    wg.m_ = int(d[2]);
+    const int64_t a = wg.m_ + 2;
+    for (int64_t k = 0; k < a * a; ++k) {
+        const std::string name = key + "@w" + std::to_string(k);
+        wg.weights_.push_back(source.weights(name));
+        expect_shape(wg.weights_.back(), wg.cout_, wg.cin_, name);
+    }
+    wg.bias_ = source.floats(key + "@bias", wg.cout_);
+    return wg;
 }
 
 }  // namespace nemo::kernels

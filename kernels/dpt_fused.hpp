@@ -34,6 +34,9 @@ public:
     void forward(const float* x, int64_t n, int64_t h, int64_t w, float* y) const;
     // Multiply-adds * 2 of forward (the scatter adds included).
     double flops(int64_t n, int64_t h, int64_t w) const;
+    // Its parts under `key` (kernels/packed_io.hpp), and the operator back from them.
+    void store(PackSink& sink, const std::string& key) const;
+    static FusedUpConv3x3 restore(const PackSource& source, const std::string& key);
 
 private:
     // One (neighbour offset, output phase) pair: output pixel (s*i + py, s*j + px)
@@ -71,6 +74,9 @@ public:
     void forward(const float* x, int64_t n, int64_t h, int64_t w, float* y,
                  Epilogue ep = Epilogue::none) const;
     double flops(int64_t n, int64_t h, int64_t w) const;
+    // Its parts under `key` (kernels/packed_io.hpp), and the operator back from them.
+    void store(PackSink& sink, const std::string& key) const;
+    static UpsampleConv3x3 restore(const PackSource& source, const std::string& key);
 
 private:
     PackedWeights weights_;        // [9 * cout, cin]: tap-major rows K_t A
@@ -100,6 +106,9 @@ public:
                  Epilogue ep = Epilogue::none, bool relu_input = false,
                  const float* residual = nullptr) const;
     double flops(int64_t n, int64_t h, int64_t w) const;
+    // Its parts under `key` (kernels/packed_io.hpp), and the operator back from them.
+    void store(PackSink& sink, const std::string& key) const;
+    static Winograd3x3 restore(const PackSource& source, const std::string& key);
 
 private:
     std::vector<PackedWeights> weights_;  // (m+2)^2 transformed kernels [cout, cin]

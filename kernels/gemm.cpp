@@ -220,11 +220,12 @@ struct PackedAccess {
     }
 };
 
-size_t PackedWeights::bytes() const {
-    const int64_t panels = div_up(n_, kPanel);
-    return data16_ ? size_t(panels * kPanel * bf16_panel_k(k_)) * 2
-                   : size_t(panels * kPanel * k_) * 4;
+size_t PackedWeights::storage_bytes(int64_t n, int64_t k, bool bf16) {
+    const int64_t panels = div_up(n, kPanel);
+    return bf16 ? size_t(panels * kPanel * bf16_panel_k(k)) * 2 : size_t(panels * kPanel * k) * 4;
 }
+
+size_t PackedWeights::bytes() const { return storage_bytes(n_, k_, data16_ != nullptr); }
 
 PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k, Precision precision) {
     NEMO_CHECK(n > 0 && k >= 0, "PackedWeights::pack: bad weight shape [", n, ", ", k, "]");
@@ -236,6 +237,20 @@ PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k, Precisio
     }
     PackedWeights p = PackedAccess::make(n, k, bf16, precision);
     PackedAccess::fill(p, w, 1, k);  // B = W^T: B(p, j) = w[j * k + p]
+    return p;
+}
+
+PackedWeights PackedWeights::from_storage(int64_t n, int64_t k, Precision precision,
+                                          std::shared_ptr<float[]> f32,
+                                          std::shared_ptr<uint16_t[]> b16) {
+    NEMO_CHECK(n > 0 && k >= 0 && (f32 != nullptr) != (b16 != nullptr),
+               "PackedWeights::from_storage: bad weights [", n, ", ", k, "]");
+    PackedWeights p;
+    p.n_ = n;
+    p.k_ = k;
+    p.precision_ = precision;
+    p.data_ = std::move(f32);
+    p.data16_ = std::move(b16);
     return p;
 }
 

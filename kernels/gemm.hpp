@@ -38,12 +38,19 @@ public:
     // The packed form of W^T [k, n], made from this one (W itself need not be kept), in
     // the same storage, with f32 arithmetic (what the VJPs need).
     PackedWeights transposed() const;
+    // Weights whose panels were packed earlier (a pre-packed file): exactly one of f32 and
+    // b16 holds the storage, of the size bytes() gives for n, k and that storage.
+    static PackedWeights from_storage(int64_t n, int64_t k, Precision precision,
+                                      std::shared_ptr<float[]> f32,
+                                      std::shared_ptr<uint16_t[]> b16);
     int64_t n() const { return n_; }
     int64_t k() const { return k_; }
     bool empty() const { return n_ == 0; }
     Precision precision() const { return precision_; }
     bool bf16_storage() const { return data16_ != nullptr; }
     size_t bytes() const;
+    // The storage of weights [n, k] in 32-bit or bf16 panels, in bytes.
+    static size_t storage_bytes(int64_t n, int64_t k, bool bf16);
     const float* data() const { return data_.get(); }          // f32 storage
     const uint16_t* data16() const { return data16_.get(); }   // bf16 storage
 

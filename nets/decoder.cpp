@@ -12,7 +12,7 @@ void ignore_layers_from(weights::Loader& loader, const std::string& prefix, int 
                         int count) {
     for (int i = first; i < count; ++i) {
         const std::string p = prefix + std::to_string(i) + ".";
-        for (const std::string& name : loader.file().names())
+        for (const std::string& name : loader.names())
             if (name.rfind(p, 0) == 0) loader.ignore(name);
     }
 }

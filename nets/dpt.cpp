@@ -25,28 +25,45 @@ constexpr int64_t kChunkFloats = int64_t(1) << 24;  // 64 MB
 // Winograd F(4x4, 3x3) for the stride-1 3x3 convs: 4x fewer multiply-adds than direct.
 constexpr int kWinogradTile = 4;
 
+// A restored operator must have the sizes the checkpoint's would have (-1: any).
+void check_dims(const weights::Loader& l, const std::string& name, int64_t cout, int64_t want_cout,
+                int64_t cin, int64_t want_cin) {
+    NEMO_CHECK((want_cout < 0 || cout == want_cout) && (want_cin < 0 || cin == want_cin),
+               l.file().path(), ": packed operator ", name, " is [", cout, ", ", cin,
+               "], expected [", want_cout, ", ", want_cin, "]");
+}
+
 PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, int64_t cin,
                      int k, bool bias) {
-    const Tensor w = l.take_view(name + ".weight", {cout, cin, k, k});
-    const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
-    return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k,
-                            l.precision());
+    PackedConv c = l.packed<PackedConv>(name, [&] {
+        const Tensor w = l.take_view(name + ".weight", {cout, cin, k, k});
+        const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
+        return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k,
+                                l.precision());
+    });
+    check_dims(l, name, c.cout(), cout, c.cin(), cin);
+    NEMO_CHECK(c.kh() == k && c.kw() == k && (c.bias() != nullptr) == bias, l.file().path(),
+               ": packed conv ", name, " is not a ", k, "x", k, " conv", bias ? " with bias" : "");
+    return c;
 }
 
 kernels::Winograd3x3 take_winograd(weights::Loader& l, const std::string& name, int64_t cout,
                                    int64_t cin, bool bias) {
-    const Tensor w = l.take_view(name + ".weight", {cout, cin, 3, 3});
-    const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
-    return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1),
-                                      kWinogradTile, l.precision());
+    auto c = l.packed<kernels::Winograd3x3>(name, [&] {
+        const Tensor w = l.take_view(name + ".weight", {cout, cin, 3, 3});
+        const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
+        return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0),
+                                          w.size(1), kWinogradTile, l.precision());
+    });
+    check_dims(l, name, c.cout(), cout, c.cin(), cin);
+    return c;
 }
 
 // Output width of a conv weight [cout, cin, k, k] in the file, or 1 if it is missing or
 // malformed (then take() records the problem and later shapes simply mismatch too).
 int64_t file_dim(const weights::Loader& l, const std::string& name, int axis) {
-    if (!l.file().contains(name)) return 1;
-    const auto& shape = l.file().info(name).shape;
-    return int64_t(shape.size()) > axis ? shape[size_t(axis)] : 1;
+    const auto shape = l.shape(name);
+    return shape && int64_t(shape->size()) > axis ? (*shape)[size_t(axis)] : 1;
 }
 
 void check_mode(const weights::OutputMode& m, bool depth, const std::string& source) {
@@ -218,24 +235,32 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
     h.prescale_[3].proj = take_conv(l, p + "act_4_prescale.0", d, d, 1, true);
     h.prescale_[3].down = take_conv(l, p + "act_4_prescale.1", d, d, 3, true);
     const int strides[2] = {4, 2};
-    std::array<Tensor, 4> rn_w;
-    for (int k = 0; k < 4; ++k) {
-        rn_w[size_t(k)] =
-            l.take_view(p + "scratch.layer" + std::to_string(k + 1) + "_rn.weight", {f, d, 3, 3});
-        if (k >= 2)  // layer1_rn / layer2_rn are folded into fused_up_ below
-            h.layer_rn_[size_t(k - 2)] =
-                kernels::Winograd3x3::pack(rn_w[size_t(k)].data(), nullptr, f, d, kWinogradTile,
-                                           l.precision());
-    }
+    auto rn_name = [&](int k) { return p + "scratch.layer" + std::to_string(k + 1) + "_rn"; };
+    for (int k = 2; k < 4; ++k)  // layer1_rn / layer2_rn are folded into fused_up_ below
+        h.layer_rn_[size_t(k - 2)] = take_winograd(l, rn_name(k), f, d, false);
     for (int k = 0; k < 2; ++k) {
         const int s = strides[k];
         const std::string name = p + "act_" + std::to_string(k + 1) + "_prescale.1";
-        const Tensor w = l.take_view(name + ".weight", {d, d, s, s});
-        const Tensor b = l.take(name + ".bias", {d});
-        h.prescale_[size_t(k)].up =
-            kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s, l.precision());
-        h.fused_up_[size_t(k)] = kernels::FusedUpConv3x3::pack(
-            w.data(), b.data(), d, d, s, rn_w[size_t(k)].data(), nullptr, f, l.precision());
+        auto up = [&] {
+            return std::make_pair(l.take_view(name + ".weight", {d, d, s, s}),
+                                  l.take(name + ".bias", {d}));
+        };
+        h.prescale_[size_t(k)].up = l.packed<kernels::PackedConvTranspose>(name, [&] {
+            const auto [w, b] = up();
+            return kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s, l.precision());
+        });
+        check_dims(l, name, h.prescale_[size_t(k)].up.cout(), d, h.prescale_[size_t(k)].up.cin(),
+                   d);
+        const std::string fused = name + "+" + rn_name(k);
+        h.fused_up_[size_t(k)] = l.packed<kernels::FusedUpConv3x3>(fused, [&] {
+            const auto [w, b] = up();
+            const Tensor rn = l.take_view(rn_name(k) + ".weight", {f, d, 3, 3});
+            return kernels::FusedUpConv3x3::pack(w.data(), b.data(), d, d, s, rn.data(), nullptr,
+                                                 f, l.precision());
+        });
+        check_dims(l, fused, h.fused_up_[size_t(k)].cout(), f, h.fused_up_[size_t(k)].cin(), d);
+        NEMO_CHECK(h.prescale_[size_t(k)].up.k() == s && h.fused_up_[size_t(k)].stride() == s,
+                   l.file().path(), ": packed ", name, " does not have stride ", s);
     }
     for (int k = 0; k < 4; ++k) {
         const std::string rn = p + "scratch.refinenet" + std::to_string(k + 1) + ".";
@@ -250,43 +275,59 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         fu.out_conv = take_conv(l, rn + "out_conv", f, f, 1, true);
     }
     {
-        const Tensor w0 = l.take_view(p + "head.0.weight", {-1, f, 3, 3});
-        const Tensor b0 = l.take(p + "head.0.bias", {w0.size(0)});
-        const Tensor w2 = l.take_view(p + "head.2.weight", {-1, w0.size(0), 3, 3});
-        const Tensor b2 = l.take(p + "head.2.bias", {w2.size(0)});
-        const Tensor wo = l.take_view(p + "scratch.refinenet1.out_conv.weight", {f, f, 1, 1});
-        const Tensor bo = l.take(p + "scratch.refinenet1.out_conv.bias", {f});
-        h.head0_ = kernels::UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f,
-                                                  wo.data(), bo.data(), f, l.precision());
-        h.head2_ = kernels::UpsampleConv3x3::pack(w2.data(), b2.data(), w2.size(0), w0.size(0),
-                                                  nullptr, nullptr, w0.size(0), l.precision());
+        // head.0 after refinenet1's out_conv and the x2 upsampling, as one operator.
+        const std::string rn1 = p + "scratch.refinenet1.out_conv";
+        h.head0_ = l.packed<kernels::UpsampleConv3x3>(rn1 + "+" + p + "head.0", [&] {
+            const Tensor w0 = l.take_view(p + "head.0.weight", {-1, f, 3, 3});
+            const Tensor b0 = l.take(p + "head.0.bias", {w0.size(0)});
+            const Tensor wo = l.take_view(rn1 + ".weight", {f, f, 1, 1});
+            const Tensor bo = l.take(rn1 + ".bias", {f});
+            return kernels::UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f, wo.data(),
+                                                  bo.data(), f, l.precision());
+        });
+        check_dims(l, p + "head.0", h.head0_.cout(), -1, h.head0_.cin(), f);
+        const int64_t c0 = h.head0_.cout();
+        h.head2_ = l.packed<kernels::UpsampleConv3x3>(p + "head.2", [&] {
+            const Tensor w2 = l.take_view(p + "head.2.weight", {-1, c0, 3, 3});
+            const Tensor b2 = l.take(p + "head.2.bias", {w2.size(0)});
+            return kernels::UpsampleConv3x3::pack(w2.data(), b2.data(), w2.size(0), c0, nullptr,
+                                                  nullptr, c0, l.precision());
+        });
+        check_dims(l, p + "head.2", h.head2_.cout(), -1, h.head2_.cin(), c0);
     }
     h.head4_ = take_conv(l, p + "head.4", -1, h.head2_.cout(), 1, true);
     const int64_t c = h.head4_.cout();
     h.channels_ = c;
 
-    const Tensor pw = l.take_view(p + "patch_linear.weight", {-1, c * 256});
-    const int64_t rows = pw.size(0);
     const int64_t ps = config.patch_size;
+    const int64_t rows = file_dim(l, p + "patch_linear.weight", 0);
     NEMO_CHECK(ps > 0 && rows == c * ps * ps, p, "patch_linear.weight has ", rows,
                " rows, expected C * P * P = ", c, " * ", ps, " * ", ps, " (C from head.4, P = ",
                "patch_size of the config)");
     h.patch_ = ps;
-    const Tensor pb = l.take(p + "patch_linear.bias", {rows});
     // Permute to channels-last order on both sides: input (row, col, c) of the 16 x 16
     // block, output (py, px, c) of the P x P block, so gather and scatter copy whole runs.
-    std::vector<float> wperm(size_t(rows * c * 256));
-    h.patch_linear_bias_.resize(size_t(rows));
-    for (int64_t oc = 0; oc < c; ++oc)
-        for (int64_t q = 0; q < ps * ps; ++q) {
-            const int64_t src_row = oc * ps * ps + q, dst_row = q * c + oc;
-            h.patch_linear_bias_[size_t(dst_row)] = pb.data()[src_row];
+    // Output row q * c + oc comes from checkpoint row oc * ps * ps + q.
+    auto src_row = [&](int64_t dst_row) { return dst_row % c * ps * ps + dst_row / c; };
+    h.patch_linear_ = l.packed<kernels::PackedWeights>(p + "patch_linear.weight", [&] {
+        const Tensor pw = l.take_view(p + "patch_linear.weight", {rows, c * 256});
+        std::vector<float> wperm(size_t(rows * c * 256));
+        for (int64_t dst = 0; dst < rows; ++dst)
             for (int64_t ic = 0; ic < c; ++ic)
                 for (int64_t r = 0; r < 256; ++r)
-                    wperm[size_t(dst_row * c * 256 + r * c + ic)] =
-                        pw.data()[src_row * c * 256 + ic * 256 + r];
-        }
-    h.patch_linear_ = kernels::PackedWeights::pack(wperm.data(), rows, c * 256, l.precision());
+                    wperm[size_t(dst * c * 256 + r * c + ic)] =
+                        pw.data()[src_row(dst) * c * 256 + ic * 256 + r];
+        return kernels::PackedWeights::pack(wperm.data(), rows, c * 256, l.precision());
+    });
+    check_dims(l, p + "patch_linear.weight", h.patch_linear_.n(), rows, h.patch_linear_.k(),
+               c * 256);
+    h.patch_linear_bias_ = l.packed<std::vector<float>>(p + "patch_linear.bias", [&] {
+        const Tensor pb = l.take(p + "patch_linear.bias", {rows});
+        std::vector<float> b(static_cast<size_t>(rows));
+        for (int64_t dst = 0; dst < rows; ++dst) b[size_t(dst)] = pb.data()[src_row(dst)];
+        return b;
+    });
+    check_dims(l, p + "patch_linear.bias", int64_t(h.patch_linear_bias_.size()), rows, 1, 1);
     return h;
 }
 
@@ -438,24 +479,31 @@ LinearHead LinearHead::load(weights::Loader& l, const std::string& prefix,
     LinearHead h;
     h.patch_ = config.patch_size;
     NEMO_CHECK(h.patch_ > 0, "model config: patch_size ", h.patch_);
-    const Tensor w = l.take_view(prefix + "proj.weight", {-1, -1});
-    const int64_t rows = w.size(0), pp = h.patch_ * h.patch_;
+    const std::string wname = prefix + "proj.weight", bname = prefix + "proj.bias";
+    const int64_t rows = file_dim(l, wname, 0), pp = h.patch_ * h.patch_;
     NEMO_CHECK(rows % pp == 0 && rows / pp >= 3, prefix, "proj.weight has ", rows,
                " rows, expected (3 or 4) * P * P with P = ", h.patch_);
-    h.dim_ = w.size(1);
+    h.dim_ = file_dim(l, wname, 1);
     h.channels_ = rows / pp;
-    const Tensor b = l.take(prefix + "proj.bias", {rows});
-    // Rows (c, py, px) -> (py, px, c) so each P x P block is written channels last.
-    std::vector<float> wperm(size_t(rows * h.dim_));
-    h.bias_.resize(size_t(rows));
-    for (int64_t c = 0; c < h.channels_; ++c)
-        for (int64_t q = 0; q < pp; ++q) {
-            const int64_t src = c * pp + q, dst = q * h.channels_ + c;
-            h.bias_[size_t(dst)] = b.data()[src];
-            std::memcpy(wperm.data() + dst * h.dim_, w.data() + src * h.dim_,
+    // Rows (c, py, px) -> (py, px, c) so each P x P block is written channels last:
+    // output row q * C + c comes from checkpoint row c * pp + q.
+    auto src_row = [&](int64_t dst) { return dst % h.channels_ * pp + dst / h.channels_; };
+    h.proj_ = l.packed<kernels::PackedWeights>(wname, [&] {
+        const Tensor w = l.take_view(wname, {rows, h.dim_});
+        std::vector<float> wperm(size_t(rows * h.dim_));
+        for (int64_t dst = 0; dst < rows; ++dst)
+            std::memcpy(wperm.data() + dst * h.dim_, w.data() + src_row(dst) * h.dim_,
                         size_t(h.dim_) * sizeof(float));
-        }
-    h.proj_ = kernels::PackedWeights::pack(wperm.data(), rows, h.dim_, l.precision());
+        return kernels::PackedWeights::pack(wperm.data(), rows, h.dim_, l.precision());
+    });
+    check_dims(l, wname, h.proj_.n(), rows, h.proj_.k(), h.dim_);
+    h.bias_ = l.packed<std::vector<float>>(bname, [&] {
+        const Tensor b = l.take(bname, {rows});
+        std::vector<float> v(static_cast<size_t>(rows));
+        for (int64_t dst = 0; dst < rows; ++dst) v[size_t(dst)] = b.data()[src_row(dst)];
+        return v;
+    });
+    check_dims(l, bname, int64_t(h.bias_.size()), rows, 1, 1);
     return h;
 }
 

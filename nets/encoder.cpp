@@ -77,7 +77,7 @@ Encoder Encoder::load(weights::Loader& loader, const weights::ModelConfig& cfg) 
 
     // Stored but unused at inference: the point encoder's second copy and the training-only
     // embeddings of the cross-view encoder (reference-model.md section 1).
-    for (const std::string& name : loader.file().names())
+    for (const std::string& name : loader.names())
         if (name.rfind("nemo.point_encoder.", 0) == 0) loader.ignore(name);
     loader.ignore(cv + "pixel_emb");
     loader.ignore(cv + "cam_emb");

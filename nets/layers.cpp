@@ -27,11 +27,39 @@ Linear Linear::from(const Tensor& w, const Tensor& b, bool vjp, kernels::Precisi
     return l;
 }
 
+void Linear::store(kernels::PackSink& sink, const std::string& key) const {
+    sink.ints(key + "@dims", {out, in, packed_t ? 1 : 0});
+    sink.weights(key + "@w", packed);
+    sink.floats(key + "@bias", bias.values());
+}
+
+Linear Linear::restore(const kernels::PackSource& source, const std::string& key) {
+    const auto d = source.ints(key + "@dims", 3);
+    kernels::expect_dims(d[0] > 0 && d[1] > 0 && (d[2] == 0 || d[2] == 1), key, d);
+    Linear l;
+    l.out = d[0];
+    l.in = d[1];
+    l.packed = source.weights(key + "@w");
+    kernels::expect_shape(l.packed, l.out, l.in, key + "@w");
+    const std::vector<float> b = source.floats(key + "@bias", l.out);
+    l.bias = Tensor({l.out});
+    std::copy(b.begin(), b.end(), l.bias.data());
+    if (d[2]) l.packed_t = std::make_shared<Transposed>();
+    return l;
+}
+
 Linear Linear::load(weights::Loader& loader, const std::string& prefix, int64_t out, int64_t in,
                     bool vjp) {
-    const Tensor w = loader.take_view(prefix + ".weight", {out, in});
-    const Tensor b = loader.take(prefix + ".bias", {w.size(0)});
-    return from(w, b, vjp, loader.precision());
+    Linear l = loader.packed<Linear>(prefix, [&] {
+        const Tensor w = loader.take_view(prefix + ".weight", {out, in});
+        const Tensor b = loader.take(prefix + ".bias", {w.size(0)});
+        return from(w, b, vjp, loader.precision());
+    });
+    // A restored layer meets the same expectations as one read from the checkpoint.
+    NEMO_CHECK((out < 0 || l.out == out) && (in < 0 || l.in == in) && bool(l.packed_t) == vjp,
+               loader.file().path(), ": packed layer ", prefix, " is [", l.out, ", ", l.in,
+               "], expected [", out, ", ", in, "]");
+    return l;
 }
 
 void Linear::forward(const float* x, int64_t m, int64_t ldx, float* y, int64_t ldy,

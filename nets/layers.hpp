@@ -28,13 +28,16 @@ struct Linear {
     int64_t in = 0, out = 0;
 
     // `<prefix>.weight` [out, in], `<prefix>.bias` [out]; -1 takes the size from the file.
-    // vjp=true allows backward().
+    // vjp=true allows backward(). One packed operator, key `<prefix>`.
     static Linear load(weights::Loader& loader, const std::string& prefix, int64_t out = -1,
                        int64_t in = -1, bool vjp = false);
     // From already-loaded W [out, in] and b [out] (e.g. row blocks of an MHA in_proj).
     // precision: how W is packed (kernels::Precision), f32 whenever vjp.
     static Linear from(const Tensor& w, const Tensor& b, bool vjp,
                        kernels::Precision precision = kernels::Precision::f32);
+    // Its parts under `key` for a pre-packed file (Loader::packed), and back from them.
+    void store(kernels::PackSink& sink, const std::string& key) const;
+    static Linear restore(const kernels::PackSource& source, const std::string& key);
 
     // y[m, out] = ep(x[m, in] W^T + b) (+ residual[m, out]). residual may alias y.
     void forward(const float* x, int64_t m, int64_t ldx, float* y, int64_t ldy,

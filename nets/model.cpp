@@ -12,6 +12,7 @@
 #include "nets/preprocess.hpp"
 #include "weights/identity.hpp"
 #include "weights/loader.hpp"
+#include "weights/prepacked.hpp"
 #include "weights/safetensors.hpp"
 
 namespace nemo {
@@ -52,7 +53,8 @@ void check_images_finite(std::span<const Tensor> images, const char* what) {
 
 }  // namespace
 
-Model Model::load(const std::string& weights_path, const LoadOptions& options) {
+Model Model::build(const std::string& weights_path, const LoadOptions& options,
+                   weights::PackRecorder* recorder, const std::string& out_path) {
     auto file = weights::SafeTensorsFile::open(weights_path);
     const auto format = file.metadata("format");
     NEMO_CHECK(format && *format == kModelFormat, weights_path, ": not a nemo model file (metadata "
@@ -61,10 +63,12 @@ Model Model::load(const std::string& weights_path, const LoadOptions& options) {
     const auto config_json = file.metadata("config");
     NEMO_CHECK(config_json.has_value(), weights_path, ": metadata has no \"config\"");
 
-    auto impl = std::make_shared<Impl>(Impl{weights_path, weights::ModelConfig::from_json(*config_json,
-                                                                                  weights_path),
-                                            weights::model_identity(file, weights_path), {}, {},
-                                            {}, {}, {}, 0});
+    weights::Loader loader(file, options.precision, recorder);
+    auto impl = std::make_shared<Impl>(Impl{
+        weights_path, weights::ModelConfig::from_json(*config_json, weights_path),
+        loader.prepacked() ? loader.prepacked()->identity()
+                           : weights::model_identity(file, weights_path),
+        {}, {}, {}, {}, {}, 0});
     const weights::ModelConfig& cfg = impl->config;
     NEMO_CHECK(cfg.backbone_name == "dinov2", weights_path, ": backbone_name \"",
                cfg.backbone_name, "\" is unsupported (only dinov2)");
@@ -75,7 +79,6 @@ Model Model::load(const std::string& weights_path, const LoadOptions& options) {
     // are read once, straight from the mapping into their packed form (Loader::take_view);
     // the mapping goes with `file` at the end of this function.
     impl->precision = options.precision;
-    weights::Loader loader(file, options.precision);
     std::vector<std::string> problems;
     auto build = [&](const char* what, auto&& fn) {
         try {
@@ -121,6 +124,8 @@ Model Model::load(const std::string& weights_path, const LoadOptions& options) {
         for (const auto& p : problems) msg += "\n" + p;
         throw Error(msg);
     }
+    if (recorder)
+        recorder->write(file, loader.kept(), options.precision, impl->identity, out_path);
     impl->grid = cfg.img_size / impl->backbone.patch_size();
 #ifdef __GLIBC__
     // Loading freed many temporaries between the packed weights; give the heap's free
@@ -130,6 +135,16 @@ Model Model::load(const std::string& weights_path, const LoadOptions& options) {
     Model m;
     m.impl_ = std::move(impl);
     return m;
+}
+
+Model Model::load(const std::string& weights_path, const LoadOptions& options) {
+    return build(weights_path, options, nullptr, {});
+}
+
+void Model::pack(const std::string& weights_path, const std::string& out_path,
+                 const LoadOptions& options) {
+    weights::PackRecorder recorder;
+    build(weights_path, options, &recorder, out_path);
 }
 
 const std::string& Model::path() const { return impl_->path; }

@@ -18,6 +18,10 @@
 
 namespace nemo {
 
+namespace weights {
+class PackRecorder;
+}
+
 using nets::DecodedMaps;
 using nets::NemoObject;
 using nets::Similarity;
@@ -39,7 +43,14 @@ public:
     // Opens a weights file (safetensors, metadata format "nemo-model" with the checkpoint
     // config as JSON) and builds every module. All missing, mis-shaped, unexpected or
     // inconsistent tensors are reported together in one nemo::Error naming the file.
+    // A pre-packed file (`nemo pack`) loads the same way, mapping its panels instead of
+    // computing them; it must be loaded with the precision it was packed with.
     static Model load(const std::string& weights_path, const LoadOptions& options = {});
+    // Writes a pre-packed copy of a weights file (weights/prepacked.hpp) to `out_path`,
+    // atomically: loads it as load() does, recording every packed operator. The copy
+    // holds the model's identity, so NeMOs of either file decode with the other.
+    static void pack(const std::string& weights_path, const std::string& out_path,
+                     const LoadOptions& options = {});
 
     const std::string& path() const;
     const weights::ModelConfig& config() const;
@@ -108,6 +119,10 @@ public:
 private:
     struct Impl;
     std::shared_ptr<const Impl> impl_;
+    // load() and pack(): with a recorder, the packed operators are recorded and, once the
+    // model is built, written to out_path.
+    static Model build(const std::string& weights_path, const LoadOptions& options,
+                       weights::PackRecorder* recorder, const std::string& out_path);
     void check_nemo(const NemoObject& nemo, bool force, const char* what) const;
     void check_queries(const Tensor& queries) const;
 };

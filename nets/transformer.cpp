@@ -20,10 +20,17 @@ MultiheadAttention MultiheadAttention::load(weights::Loader& loader, const std::
                " is not a positive multiple of ", kTransformerHeads, " heads");
     MultiheadAttention a;
     a.d = d;
-    const Tensor w = loader.take_view(prefix + ".in_proj_weight", {3 * d, d});
-    const Tensor b = loader.take(prefix + ".in_proj_bias", {3 * d});
-    a.q_proj = Linear::from(w.slice(0, d), b.slice(0, d), vjp, loader.precision());
-    a.kv_proj = Linear::from(w.slice(d, 3 * d), b.slice(d, 3 * d), vjp, loader.precision());
+    // in_proj's rows [0, d) project the queries, [d, 3d) keys and values.
+    auto rows = [&](int64_t r0, int64_t r1) {
+        const Tensor w = loader.take_view(prefix + ".in_proj_weight", {3 * d, d});
+        const Tensor b = loader.take(prefix + ".in_proj_bias", {3 * d});
+        return Linear::from(w.slice(r0, r1), b.slice(r0, r1), vjp, loader.precision());
+    };
+    a.q_proj = loader.packed<Linear>(prefix + ".q_proj", [&] { return rows(0, d); });
+    a.kv_proj = loader.packed<Linear>(prefix + ".kv_proj", [&] { return rows(d, 3 * d); });
+    NEMO_CHECK(a.q_proj.out == d && a.q_proj.in == d && a.kv_proj.out == 2 * d &&
+                   a.kv_proj.in == d,
+               loader.file().path(), ": packed ", prefix, " projections do not match width ", d);
     a.out_proj = Linear::load(loader, prefix + ".out_proj", d, d, vjp);
     return a;
 }

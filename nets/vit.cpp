@@ -17,15 +17,20 @@ constexpr int64_t kHeadDim = 64;          // every DINOv2 hub model: heads = D /
 // A Linear whose output is multiplied by LayerScale gamma: rows of W and b scaled once.
 Linear load_scaled_linear(weights::Loader& loader, const std::string& prefix,
                           const std::string& gamma_name, int64_t out, int64_t in) {
-    Tensor w = loader.take_view(prefix + ".weight", {out, in}).clone();
-    Tensor b = loader.take(prefix + ".bias", {out}).clone();
-    const Tensor g = loader.take(gamma_name, {out});
-    for (int64_t o = 0; o < out; ++o) {
-        const float s = g.data()[o];
-        for (int64_t i = 0; i < in; ++i) w.data()[o * in + i] *= s;
-        b.data()[o] *= s;
-    }
-    return Linear::from(w, b, false, loader.precision());
+    Linear l = loader.packed<Linear>(prefix, [&] {
+        Tensor w = loader.take_view(prefix + ".weight", {out, in}).clone();
+        Tensor b = loader.take(prefix + ".bias", {out}).clone();
+        const Tensor g = loader.take(gamma_name, {out});
+        for (int64_t o = 0; o < out; ++o) {
+            const float s = g.data()[o];
+            for (int64_t i = 0; i < in; ++i) w.data()[o * in + i] *= s;
+            b.data()[o] *= s;
+        }
+        return Linear::from(w, b, false, loader.precision());
+    });
+    NEMO_CHECK(l.out == out && l.in == in, loader.file().path(), ": packed layer ", prefix, " is [",
+               l.out, ", ", l.in, "], expected [", out, ", ", in, "]");
+    return l;
 }
 
 // conv3x3 + BatchNorm (eval) folded into one conv: `backbone_out.out_conv.{conv, conv+1}`.
@@ -33,17 +38,26 @@ kernels::PackedConv load_conv_bn(weights::Loader& loader, int conv_index, int64_
                                  int64_t& cout) {
     const std::string c = "backbone_out.out_conv." + std::to_string(conv_index);
     const std::string n = "backbone_out.out_conv." + std::to_string(conv_index + 1);
-    Tensor w = loader.take_view(c + ".weight", {cout, cin, 3, 3}).clone();
-    cout = w.size(0);
-    Tensor b = loader.take(c + ".bias", {cout}).clone();
-    const Tensor gamma = loader.take(n + ".weight", {cout});
-    const Tensor beta = loader.take(n + ".bias", {cout});
-    const Tensor mean = loader.take(n + ".running_mean", {cout});
-    const Tensor var = loader.take(n + ".running_var", {cout});
-    if (loader.file().contains(n + ".num_batches_tracked")) loader.ignore(n + ".num_batches_tracked");
-    kernels::fold_batchnorm(w.data(), b.data(), cout, cin * 9, gamma.data(), beta.data(),
-                            mean.data(), var.data(), kBatchNormEps);
-    return kernels::PackedConv::pack(w.data(), b.data(), cout, cin, 3, 3, loader.precision());
+    const int64_t expected = cout;
+    auto conv = loader.packed<kernels::PackedConv>(c, [&] {
+        Tensor w = loader.take_view(c + ".weight", {expected, cin, 3, 3}).clone();
+        const int64_t co = w.size(0);
+        Tensor b = loader.take(c + ".bias", {co}).clone();
+        const Tensor gamma = loader.take(n + ".weight", {co});
+        const Tensor beta = loader.take(n + ".bias", {co});
+        const Tensor mean = loader.take(n + ".running_mean", {co});
+        const Tensor var = loader.take(n + ".running_var", {co});
+        if (loader.contains(n + ".num_batches_tracked")) loader.ignore(n + ".num_batches_tracked");
+        kernels::fold_batchnorm(w.data(), b.data(), co, cin * 9, gamma.data(), beta.data(),
+                                mean.data(), var.data(), kBatchNormEps);
+        return kernels::PackedConv::pack(w.data(), b.data(), co, cin, 3, 3, loader.precision());
+    });
+    cout = conv.cout();
+    NEMO_CHECK(conv.cin() == cin && conv.kh() == 3 && conv.kw() == 3 &&
+                   (expected < 0 || cout == expected),
+               loader.file().path(), ": packed conv ", c, " does not match [", expected, ", ",
+               cin, ", 3, 3]");
+    return conv;
 }
 
 }  // namespace
@@ -51,10 +65,10 @@ kernels::PackedConv load_conv_bn(weights::Loader& loader, int conv_index, int64_
 Backbone Backbone::load(weights::Loader& loader, int64_t out_dim, int64_t image_size) {
     const auto& file = loader.file();
     // Variants this engine does not run are refused by the tensor that reveals them.
-    if (file.contains("backbone.register_tokens"))
+    if (loader.contains("backbone.register_tokens"))
         fail(file.path(), ": tensor backbone.register_tokens: DINOv2 with register tokens "
              "is unsupported (vits14/vitb14/vitl14 without registers are)");
-    if (file.contains("backbone.blocks.0.mlp.w12.weight"))
+    if (loader.contains("backbone.blocks.0.mlp.w12.weight"))
         fail(file.path(), ": tensor backbone.blocks.0.mlp.w12.weight: the SwiGLU FFN "
              "(vitg14) is unsupported (vits14/vitb14/vitl14 are)");
 
@@ -69,20 +83,25 @@ Backbone Backbone::load(weights::Loader& loader, int64_t out_dim, int64_t image_
                " is not a multiple of the head size ", kHeadDim);
     bb.heads_ = int(D / kHeadDim);
 
-    const Tensor pw = loader.take_view("backbone.patch_embed.proj.weight", {D, 3, -1, -1});
-    bb.patch_ = pw.size(2);
-    NEMO_CHECK(pw.size(3) == bb.patch_, file.path(),
-               ": tensor backbone.patch_embed.proj.weight: non-square patch ", pw.shape_str());
-    const Tensor pb = loader.take("backbone.patch_embed.proj.bias", {D});
-    bb.patch_embed_ = kernels::PackedConv::pack(pw.data(), pb.data(), D, 3, int(bb.patch_),
-                                                int(bb.patch_), loader.precision());
+    bb.patch_embed_ = loader.packed<kernels::PackedConv>("backbone.patch_embed.proj", [&] {
+        const Tensor pw = loader.take_view("backbone.patch_embed.proj.weight", {D, 3, -1, -1});
+        const Tensor pb = loader.take("backbone.patch_embed.proj.bias", {D});
+        return kernels::PackedConv::pack(pw.data(), pb.data(), D, 3, int(pw.size(2)),
+                                         int(pw.size(3)), loader.precision());
+    });
+    bb.patch_ = bb.patch_embed_.kh();
+    NEMO_CHECK(bb.patch_embed_.kw() == bb.patch_ && bb.patch_embed_.cout() == D &&
+                   bb.patch_embed_.cin() == 3,
+               file.path(), ": tensor backbone.patch_embed.proj.weight: expected [", D,
+               ", 3, P, P], got [", bb.patch_embed_.cout(), ", ", bb.patch_embed_.cin(), ", ",
+               bb.patch_embed_.kh(), ", ", bb.patch_embed_.kw(), "]");
 
     bb.pos_embed_ = loader.take("backbone.pos_embed", {1, -1, D}).reshape({-1, D});
     const int64_t slots = bb.pos_embed_.size(0) - 1;
     bb.grid_ = int64_t(std::llround(std::sqrt(double(slots))));
     NEMO_CHECK(bb.grid_ * bb.grid_ == slots, file.path(), ": tensor backbone.pos_embed: ",
                slots, " patch slots are not a square grid");
-    if (loader.file().contains("backbone.mask_token")) loader.ignore("backbone.mask_token");
+    if (loader.contains("backbone.mask_token")) loader.ignore("backbone.mask_token");
 
     const int depth = loader.count_indexed("backbone.blocks.");
     NEMO_CHECK(depth > 0, file.path(), ": no tensors backbone.blocks.0.*");

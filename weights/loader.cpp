@@ -24,6 +24,38 @@ Tensor placeholder(std::vector<int64_t> shape) {
 
 }  // namespace
 
+Loader::Loader(const SafeTensorsFile& file, kernels::Precision precision,
+               kernels::PackSink* sink)
+    : file_(file), precision_(precision), sink_(sink) {
+    if (!is_prepacked(file)) return;
+    NEMO_CHECK(!sink, file.path(), ": is pre-packed already; pack the checkpoint it came from");
+    source_ = std::make_unique<PrepackedSource>(file);
+    NEMO_CHECK(source_->precision() == precision, file.path(), ": pre-packed for precision ",
+               kernels::precision_name(source_->precision()), ", loaded with ",
+               kernels::precision_name(precision), ": load it with --precision ",
+               kernels::precision_name(source_->precision()),
+               ", or pack the checkpoint again with that precision");
+}
+
+std::vector<std::string> Loader::names() const {
+    std::vector<std::string> all = file_.names();
+    if (source_)
+        for (const auto& [name, shape] : source_->folded()) all.push_back(name);
+    return all;
+}
+
+bool Loader::contains(const std::string& name) const {
+    return file_.contains(name) || (source_ && source_->folded().count(name));
+}
+
+std::optional<std::vector<int64_t>> Loader::shape(const std::string& name) const {
+    if (file_.contains(name)) return file_.info(name).shape;
+    if (source_)
+        if (const auto it = source_->folded().find(name); it != source_->folded().end())
+            return it->second;
+    return std::nullopt;
+}
+
 Tensor Loader::take(const std::string& name, std::vector<int64_t> shape) {
     return take(name, std::move(shape), false);
 }
@@ -33,12 +65,19 @@ Tensor Loader::take_view(const std::string& name, std::vector<int64_t> shape) {
 }
 
 Tensor Loader::take(const std::string& name, std::vector<int64_t> shape, bool view) {
+    if (source_ && source_->folded().count(name)) {
+        problems_.push_back("tensor " + name + " was folded into a packed operator by `nemo "
+                            "pack`, but this engine reads it directly: pack the checkpoint "
+                            "again");
+        return placeholder(std::move(shape));
+    }
     if (!file_.contains(name)) {
         problems_.push_back("missing tensor " + name + " (expected shape " + shape_str(shape) +
                             ")");
         return placeholder(std::move(shape));
     }
     used_.insert(name);
+    if (making_ == 0) kept_.insert(name);
     const TensorInfo& info = file_.info(name);
     if (!shape_matches(info.shape, shape)) {
         problems_.push_back("tensor " + name + " has shape " + shape_str(info.shape) +
@@ -67,7 +106,7 @@ Tensor Loader::take_optional(const std::string& name, std::vector<int64_t> shape
 }
 
 bool Loader::has_prefix(const std::string& prefix) const {
-    for (const std::string& n : file_.names())
+    for (const std::string& n : names())
         if (n.compare(0, prefix.size(), prefix) == 0) return true;
     return false;
 }
@@ -84,7 +123,7 @@ void Loader::ignore(const std::string& name) { used_.insert(name); }
 void Loader::finish() const {
     std::vector<std::string> all = problems_;
     for (const std::string& n : file_.names()) {
-        if (used_.count(n)) continue;
+        if (used_.count(n) || (source_ && source_->read().count(n))) continue;
         all.push_back("unexpected tensor " + n + " (shape " + shape_str(file_.info(n).shape) +
                       "): nothing in the architecture uses it");
     }

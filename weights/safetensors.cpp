@@ -475,6 +475,13 @@ Tensor SafeTensorsFile::view(const std::string& name, std::span<const int64_t> s
                          t.shape);
 }
 
+std::shared_ptr<const uint8_t> SafeTensorsFile::bytes(const std::string& name) const {
+    const TensorInfo& t = info(name);
+    const uint8_t* src = impl_->data() + t.begin;
+    if (!impl_->map || t.end == t.begin) return {impl_, src};
+    return {std::make_shared<const MappedRange>(impl_, src, t.end - t.begin), src};
+}
+
 const std::map<std::string, std::string>& SafeTensorsFile::metadata() const {
     return impl_->metadata;
 }
@@ -516,7 +523,34 @@ void SafeTensorsWriter::add(const std::string& name, const Tensor& t, DType dtyp
     NEMO_CHECK(name != "__metadata__", "SafeTensorsWriter: __metadata__ is not a tensor name");
     for (const Entry& e : entries_)
         NEMO_CHECK(e.name != name, "SafeTensorsWriter: duplicate tensor name ", name);
-    entries_.push_back({name, t, dtype});
+    entries_.push_back({name, t, dtype, {}, {}});
+}
+
+void SafeTensorsWriter::add_bytes(const std::string& name, DType dtype,
+                                  std::vector<int64_t> shape, std::shared_ptr<const uint8_t> data) {
+    NEMO_CHECK(name != "__metadata__", "SafeTensorsWriter: __metadata__ is not a tensor name");
+    for (const Entry& e : entries_)
+        NEMO_CHECK(e.name != name, "SafeTensorsWriter: duplicate tensor name ", name);
+    int64_t n = 1;
+    for (int64_t d : shape) {
+        NEMO_CHECK(d >= 0, "SafeTensorsWriter: tensor ", name, " has a negative size");
+        n *= d;
+    }
+    NEMO_CHECK(data || n == 0, "SafeTensorsWriter: tensor ", name, " has no data");
+    entries_.push_back({name, Tensor(), dtype, std::move(shape), std::move(data)});
+}
+
+void SafeTensorsWriter::align_data(size_t bytes) {
+    NEMO_CHECK(bytes >= 8 && bytes % 8 == 0, "SafeTensorsWriter: alignment ", bytes,
+               " is not a multiple of 8");
+    align_ = bytes;
+}
+
+uint64_t SafeTensorsWriter::Entry::bytes() const {
+    if (!raw && tensor.defined()) return uint64_t(tensor.numel()) * dtype_size(dtype);
+    uint64_t n = 1;
+    for (int64_t d : shape) n *= uint64_t(d);
+    return n * dtype_size(dtype);
 }
 
 void SafeTensorsWriter::set_metadata(const std::string& key, const std::string& value) {
@@ -528,9 +562,9 @@ void SafeTensorsWriter::write(const std::string& path) const {
     if (!metadata_.empty()) header["__metadata__"] = metadata_;
     uint64_t offset = 0;
     for (const Entry& e : entries_) {
-        const uint64_t bytes = uint64_t(e.tensor.numel()) * dtype_size(e.dtype);
+        const uint64_t bytes = e.bytes();
         header[e.name] = {{"dtype", dtype_name(e.dtype)},
-                          {"shape", e.tensor.shape()},
+                          {"shape", e.raw ? e.shape : e.tensor.shape()},
                           {"data_offsets", {offset, offset + bytes}}};
         offset += bytes;
     }
@@ -541,7 +575,8 @@ void SafeTensorsWriter::write(const std::string& path) const {
         fail("cannot write ", path, ": a tensor name or metadata string is not UTF-8 (",
              printable(e.what()), ")");
     }
-    text.append((8 - text.size() % 8) % 8, ' ');  // the data area starts 8-byte aligned
+    // The data area starts at a multiple of align_ (8 + the header's length).
+    text.append((align_ - (8 + text.size()) % align_) % align_, ' ');
     const uint64_t len = text.size();
 
     AtomicFile file(path);
@@ -549,6 +584,10 @@ void SafeTensorsWriter::write(const std::string& path) const {
     file.write(text.data(), text.size());
     std::vector<uint16_t> buf;
     for (const Entry& e : entries_) {
+        if (e.raw || !e.tensor.defined()) {
+            if (e.bytes()) file.write(e.raw.get(), e.bytes());
+            continue;
+        }
         const std::span<const float> v = e.tensor.values();
         if (e.dtype == DType::F32) {
             file.write(v.data(), v.size_bytes());

@@ -52,6 +52,9 @@ public:
     // when the view is made and given back when the last copy of it goes, so a model load
     // that packs and drops each weight holds about one tensor of the file at a time.
     Tensor view(const std::string& name, std::span<const int64_t> shape) const;
+    // The tensor's bytes as stored, without a copy (a pre-packed file's panels): pages
+    // mapped in one call, kept mapped while the pointer or a copy of it lives.
+    std::shared_ptr<const uint8_t> bytes(const std::string& name) const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
@@ -76,6 +79,14 @@ class SafeTensorsWriter {
 public:
     // Keeps a handle to `t`, not a copy: its values at write() time are written.
     void add(const std::string& name, const Tensor& t, DType dtype = DType::F32);
+    // Bytes already in `dtype` (size: the shape's elements times its size), written as
+    // they are; `data` is kept, not copied.
+    void add_bytes(const std::string& name, DType dtype, std::vector<int64_t> shape,
+                   std::shared_ptr<const uint8_t> data);
+    // The data area starts at a multiple of `bytes` in the file (header padded with spaces,
+    // which the format allows), so tensors at such offsets inside it are aligned when the
+    // file is mapped. Default 8.
+    void align_data(size_t bytes);
     void set_metadata(const std::string& key, const std::string& value);
     void write(const std::string& path) const;
 
@@ -84,8 +95,12 @@ private:
         std::string name;
         Tensor tensor;
         DType dtype;
+        std::vector<int64_t> shape;           // add_bytes only
+        std::shared_ptr<const uint8_t> raw;   // add_bytes only
+        uint64_t bytes() const;
     };
     std::vector<Entry> entries_;
+    size_t align_ = 8;
     std::map<std::string, std::string> metadata_;
 };
 

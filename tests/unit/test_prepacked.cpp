@@ -1,0 +1,224 @@
+// Pre-packed weights files (weights/prepacked.hpp, `nemo pack`): a packed copy loads to the
+// same model bit for bit, with every panel mapped 64-byte aligned; damaged or mismatched
+// copies are refused with the file and the part named.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <limits>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <unistd.h>
+#include <vector>
+
+#include "../golden/golden_compare.hpp"
+#include "core/error.hpp"
+#include "nets/nemo.hpp"
+#include "weights/prepacked.hpp"
+#include "weights/safetensors.hpp"
+
+namespace fs = std::filesystem;
+using nemo::kernels::Precision;
+using nemo::weights::SafeTensorsFile;
+
+namespace {
+
+struct TmpDir {
+    fs::path dir = fs::path(NEMO_BUILD_DIR) / ("test_prepacked." + std::to_string(::getpid()));
+    TmpDir() { fs::create_directories(dir); }
+    ~TmpDir() { fs::remove_all(dir); }
+    std::string operator/(const std::string& name) const { return (dir / name).string(); }
+};
+
+std::vector<uint8_t> read_bytes(const std::string& path) {
+    std::ifstream f(path, std::ios::binary);
+    return {std::istreambuf_iterator<char>(f), {}};
+}
+
+void write_bytes(const std::string& path, const std::vector<uint8_t>& b) {
+    std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(b.data()),
+                                                std::streamsize(b.size()));
+}
+
+// A copy of a safetensors file with its header edited (tensor offsets are relative to the
+// data area, so the data stays as it is).
+void edit_header(const std::string& in, const std::string& out,
+                 const std::function<void(nlohmann::json&)>& edit) {
+    const std::vector<uint8_t> b = read_bytes(in);
+    uint64_t n;
+    std::memcpy(&n, b.data(), 8);
+    nlohmann::json h = nlohmann::json::parse(b.begin() + 8, b.begin() + 8 + int64_t(n));
+    edit(h);
+    const std::string text = h.dump();
+    const uint64_t len = text.size();
+    std::vector<uint8_t> o(8);
+    std::memcpy(o.data(), &len, 8);
+    o.insert(o.end(), text.begin(), text.end());
+    o.insert(o.end(), b.begin() + 8 + int64_t(n), b.end());
+    write_bytes(out, o);
+}
+
+// The record as JSON, edited and put back.
+void edit_record(const std::string& in, const std::string& out,
+                 const std::function<void(nlohmann::json&)>& edit) {
+    edit_header(in, out, [&](nlohmann::json& h) {
+        auto record = nlohmann::json::parse(h["__metadata__"]["nemo_packed"].get<std::string>());
+        edit(record);
+        h["__metadata__"]["nemo_packed"] = record.dump();
+    });
+}
+
+std::string load_error(const std::string& path, Precision p = Precision::f32) {
+    try {
+        nemo::Model::load(path, {p});
+    } catch (const nemo::Error& e) {
+        return e.what();
+    }
+    return "(no error)";
+}
+
+void check_same(const nemo::Tensor& a, const nemo::Tensor& b, const std::string& what) {
+    INFO(what);
+    REQUIRE(a.numel() == b.numel());
+    CHECK(std::memcmp(a.data(), b.data(), size_t(a.numel()) * 4) == 0);
+}
+
+// encode and decode with both models give the same bytes.
+void check_models_agree(const std::string& name, const nemo::Model& a, const nemo::Model& b) {
+    const auto inputs = golden::open(name, "inputs.safetensors");
+    const auto templates = golden::images_of(inputs.load("template_images"));
+    const auto queries = golden::images_of(inputs.load("query_images"));
+    const nemo::NemoObject oa = a.encode(templates, inputs.load("sample_points"));
+    const nemo::NemoObject ob = b.encode(templates, inputs.load("sample_points"));
+    check_same(oa.surface_points, ob.surface_points, name + " surface_points");
+    check_same(oa.features_3d_updated, ob.features_3d_updated, name + " features_3d_updated");
+    check_same(oa.gradients, ob.gradients, name + " gradients");
+    CHECK(oa.model_fingerprint == ob.model_fingerprint);
+    const nemo::DecodedMaps ma = a.decode(oa, queries), mb = b.decode(oa, queries);
+    for (const char* m : golden::kMaps)
+        check_same(golden::map_of(ma, m), golden::map_of(mb, m), name + " " + m);
+}
+
+}  // namespace
+
+TEST_CASE("prepacked: a packed copy encodes and decodes bit for bit as its source",
+          "[prepacked]") {
+    TmpDir tmp;
+    for (const char* name : golden::kModels)
+        for (const Precision p : {Precision::f32, Precision::bf16}) {
+            const std::string src = golden::model_file(name, "model.safetensors");
+            const std::string packed = tmp / (std::string(name) + ".packed.safetensors");
+            INFO(name << " " << nemo::kernels::precision_name(p));
+            nemo::Model::pack(src, packed, {p});
+            const nemo::Model a = nemo::Model::load(src, {p});
+            const nemo::Model b = nemo::Model::load(packed, {p});
+            CHECK(b.identity() == a.identity());
+            CHECK(b.precision() == p);
+            check_models_agree(name, a, b);
+        }
+}
+
+TEST_CASE("prepacked: panels are 64-byte aligned views of the mapping", "[prepacked]") {
+    TmpDir tmp;
+    const std::string packed = tmp / "p.safetensors";
+    nemo::Model::pack(golden::model_file("prenorm_bnout", "model.safetensors"), packed);
+    const SafeTensorsFile f = SafeTensorsFile::open(packed);
+    REQUIRE(nemo::weights::is_prepacked(f));
+    const auto record = nlohmann::json::parse(*f.metadata("nemo_packed"));
+    int panels = 0;
+    for (const auto& [name, v] : record["weights"].items()) {
+        INFO(name);
+        CHECK(reinterpret_cast<uintptr_t>(f.bytes(name).get()) % 64 == 0);
+        ++panels;
+    }
+    CHECK(panels > 20);
+    // The folded tensors are gone from the file, and the kept ones are unchanged.
+    const SafeTensorsFile src = SafeTensorsFile::open(golden::model_file("prenorm_bnout", "model.safetensors"));
+    for (const auto& [name, shape] : record["folded"].items()) {
+        CHECK_FALSE(f.contains(name));
+        CHECK(src.info(name).shape == shape.get<std::vector<int64_t>>());
+    }
+    CHECK(f.contains("backbone.pos_embed"));
+    CHECK_FALSE(f.contains("backbone.blocks.0.mlp.fc1.weight"));
+    CHECK(f.load("backbone.pos_embed").values().size() == src.load("backbone.pos_embed").values().size());
+}
+
+TEST_CASE("prepacked: damaged or mismatched copies are refused by name", "[prepacked]") {
+    TmpDir tmp;
+    const std::string src = golden::model_file("postnorm_posenc", "model.safetensors");
+    const std::string packed = tmp / "p.safetensors";
+    nemo::Model::pack(src, packed);
+    const SafeTensorsFile f = SafeTensorsFile::open(packed);
+    const auto record = nlohmann::json::parse(*f.metadata("nemo_packed"));
+    const std::string some = record["weights"].begin().key();
+
+    SECTION("a NaN in a panel") {
+        std::vector<uint8_t> b = read_bytes(packed);
+        uint64_t header;
+        std::memcpy(&header, b.data(), 8);
+        const auto& info = f.info(some);
+        const size_t off = 8 + header + info.begin + 4 * 5;  // the data area follows the header
+        const float nan = std::numeric_limits<float>::quiet_NaN();
+        if (info.dtype == nemo::weights::DType::F32) std::memcpy(&b[off], &nan, 4);
+        else b[off] = 0xc0, b[off + 1] = 0x7f;  // bf16 NaN, little-endian
+        const std::string bad = tmp / "nan.safetensors";
+        write_bytes(bad, b);
+        const std::string msg = load_error(bad);
+        CHECK(msg.find(bad) != std::string::npos);
+        CHECK(msg.find(some) != std::string::npos);
+        CHECK(msg.find("non-finite") != std::string::npos);
+    }
+    SECTION("another format version") {
+        const std::string bad = tmp / "v.safetensors";
+        edit_record(packed, bad, [](nlohmann::json& r) { r["version"] = 99; });
+        const std::string msg = load_error(bad);
+        CHECK(msg.find("format version 99") != std::string::npos);
+        CHECK(msg.find("nemo pack") != std::string::npos);
+    }
+    SECTION("another precision") {
+        const std::string msg = load_error(packed, Precision::bf16);
+        CHECK(msg.find("pre-packed for precision f32, loaded with bf16") != std::string::npos);
+    }
+    SECTION("panels of the wrong size") {
+        const std::string bad = tmp / "size.safetensors";
+        edit_record(packed, bad, [&](nlohmann::json& r) { r["weights"][some][1] = 3; });
+        const std::string msg = load_error(bad);
+        CHECK(msg.find(some) != std::string::npos);
+        CHECK(msg.find("bytes, expected") != std::string::npos);
+    }
+    SECTION("a missing part") {
+        const std::string bad = tmp / "missing.safetensors";
+        edit_record(packed, bad, [&](nlohmann::json& r) { r["weights"].erase(some); });
+        const std::string msg = load_error(bad);
+        CHECK(msg.find("lacks the packed weights " + some) != std::string::npos);
+    }
+    SECTION("bad operator dimensions") {
+        const std::string bad = tmp / "dims.safetensors";
+        std::string key;
+        edit_record(packed, bad, [&](nlohmann::json& r) {
+            key = r["ints"].begin().key();
+            r["ints"][key][0] = -4;
+        });
+        const std::string msg = load_error(bad);
+        CHECK(msg.find(key.substr(0, key.find('@'))) != std::string::npos);
+        CHECK(msg.find("bad dimensions") != std::string::npos);
+    }
+    SECTION("a record that is not JSON") {
+        const std::string bad = tmp / "json.safetensors";
+        edit_header(packed, bad, [](nlohmann::json& h) { h["__metadata__"]["nemo_packed"] = "{"; });
+        const std::string msg = load_error(bad);
+        CHECK(msg.find(bad + ": metadata nemo_packed") != std::string::npos);
+    }
+    SECTION("packing a packed file") {
+        try {
+            nemo::Model::pack(packed, tmp / "again.safetensors");
+            FAIL("packing a pre-packed file did not throw");
+        } catch (const nemo::Error& e) {
+            CHECK(std::string(e.what()).find("pre-packed already") != std::string::npos);
+        }
+        CHECK_FALSE(fs::exists(tmp / "again.safetensors"));
+    }
+}

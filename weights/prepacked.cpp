@@ -1,0 +1,217 @@
+#include "weights/prepacked.hpp"
+
+#include <algorithm>
+#include <cstdint>
+#include <cstring>
+
+#include <nlohmann/json.hpp>
+
+#include "core/error.hpp"
+#include "kernels/microkernels.hpp"
+
+namespace nemo::weights {
+
+namespace {
+
+using kernels::PackedWeights;
+using kernels::Precision;
+
+Precision parse_precision(const std::string& s, const std::string& where) {
+    if (s == "f32") return Precision::f32;
+    if (s == "bf16") return Precision::bf16;
+    fail(where, ": unknown precision \"", printable(s), "\" (f32 or bf16)");
+}
+
+// The first value whose exponent is all ones (Inf/NaN) in 32-bit or bf16 storage, or -1.
+// In chunks across the threads, each scanned block-wise so the loop vectorises: this pass
+// over every panel is most of what loading a pre-packed file costs.
+int64_t first_non_finite_bits(const uint8_t* p, size_t bytes, bool bf16) {
+    const size_t width = bf16 ? 2 : 4, n = bytes / width;
+    constexpr size_t kChunk = size_t(1) << 18, kBlock = 256;
+    const int64_t chunks = int64_t((n + kChunk - 1) / kChunk);
+    int64_t first = INT64_MAX;
+#pragma omp parallel for reduction(min : first) schedule(static)
+    for (int64_t c = 0; c < chunks; ++c) {
+        const size_t end = std::min(n, size_t(c + 1) * kChunk);
+        for (size_t b = size_t(c) * kChunk; b < end && first == INT64_MAX; b += kBlock) {
+            const size_t e = std::min(end, b + kBlock);
+            uint32_t any = 0;
+            if (bf16) {
+                const auto* h = reinterpret_cast<const uint16_t*>(p);
+                for (size_t i = b; i < e; ++i) any |= uint32_t((h[i] & 0x7f80u) == 0x7f80u);
+            } else {
+                const auto* w = reinterpret_cast<const uint32_t*>(p);
+                for (size_t i = b; i < e; ++i) any |= uint32_t((w[i] & 0x7f800000u) == 0x7f800000u);
+            }
+            if (!any) continue;
+            for (size_t i = b; i < e; ++i) {
+                const uint32_t bits = bf16 ? uint32_t(reinterpret_cast<const uint16_t*>(p)[i]) << 16
+                                           : reinterpret_cast<const uint32_t*>(p)[i];
+                if ((bits & 0x7f800000u) == 0x7f800000u) {
+                    first = int64_t(i);
+                    break;
+                }
+            }
+        }
+    }
+    return first == INT64_MAX ? -1 : first;
+}
+
+}  // namespace
+
+bool is_prepacked(const SafeTensorsFile& file) { return file.metadata(kPackedKey).has_value(); }
+
+PrepackedSource::PrepackedSource(const SafeTensorsFile& file) : file_(file) {
+    const std::string where = file.path() + ": metadata " + kPackedKey;
+    const auto text = file.metadata(kPackedKey);
+    NEMO_CHECK(text.has_value(), file.path(), ": not a pre-packed file (no metadata ",
+               kPackedKey, ")");
+    try {
+        const auto j = nlohmann::json::parse(*text);
+        const int version = j.at("version").get<int>();
+        NEMO_CHECK(version == kPackedVersion, file.path(), ": pre-packed with format version ",
+                   version, ", this engine reads version ", kPackedVersion,
+                   ": pack the checkpoint again with `nemo pack`");
+        const int panel = j.at("panel").get<int>();
+        NEMO_CHECK(panel == kernels::detail::kPanel, where, ": panel width ", panel, ", this engine's is ",
+                   kernels::detail::kPanel);
+        precision_ = parse_precision(j.at("precision").get<std::string>(), where);
+        identity_ = j.at("identity").get<std::string>();
+        NEMO_CHECK(!identity_.empty(), where, ": empty identity");
+        for (const auto& [name, v] : j.at("ints").items())
+            ints_[name] = v.get<std::vector<int64_t>>();
+        for (const auto& [name, v] : j.at("folded").items())
+            folded_[name] = v.get<std::vector<int64_t>>();
+        for (const auto& [name, v] : j.at("weights").items()) {
+            NEMO_CHECK(v.is_array() && v.size() == 3, where, ": weights ", printable(name),
+                       ": expected [n, k, precision]");
+            Weights w{v[0].get<int64_t>(), v[1].get<int64_t>(),
+                      parse_precision(v[2].get<std::string>(), where)};
+            NEMO_CHECK(w.n > 0 && w.k > 0, where, ": weights ", printable(name), " are [", w.n,
+                       ", ", w.k, "]");
+            weights_[name] = w;
+        }
+    } catch (const nlohmann::json::exception& e) {
+        fail(where, ": ", printable(e.what()));
+    }
+    for (const auto& [name, shape] : folded_)
+        NEMO_CHECK(!file.contains(name), where, ": tensor ", printable(name),
+                   " is listed as folded but is in the file");
+}
+
+std::vector<int64_t> PrepackedSource::ints(const std::string& name, size_t count) const {
+    const auto it = ints_.find(name);
+    NEMO_CHECK(it != ints_.end(), file_.path(), ": pre-packed file lacks the integers of ", name);
+    NEMO_CHECK(it->second.size() == count, file_.path(), ": ", name, " holds ", it->second.size(),
+               " integers, expected ", count);
+    return it->second;
+}
+
+std::vector<float> PrepackedSource::floats(const std::string& name, int64_t count) const {
+    NEMO_CHECK(file_.contains(name), file_.path(), ": pre-packed file lacks tensor ", name);
+    const Tensor t = file_.load(name);
+    NEMO_CHECK(t.dim() == 1 && (count < 0 || t.numel() == count), file_.path(), ": tensor ",
+               name, " has shape ", t.shape_str(), ", expected [", count, "]");
+    const int64_t bad = first_non_finite(t.values());
+    NEMO_CHECK(bad < 0, file_.path(), ": tensor ", name, " holds a non-finite value at flat index ",
+               bad);
+    read_.insert(name);
+    return {t.data(), t.data() + t.numel()};
+}
+
+PackedWeights PrepackedSource::weights(const std::string& name) const {
+    const auto it = weights_.find(name);
+    NEMO_CHECK(it != weights_.end() && file_.contains(name), file_.path(),
+               ": pre-packed file lacks the packed weights ", name);
+    const Weights& w = it->second;
+    const TensorInfo& info = file_.info(name);
+    const bool bf16 = info.dtype == DType::BF16;
+    NEMO_CHECK(info.dtype == DType::F32 || bf16, file_.path(), ": packed weights ", name,
+               " are stored as ", dtype_name(info.dtype), " (F32 or BF16 panels)");
+    const size_t bytes = PackedWeights::storage_bytes(w.n, w.k, bf16);
+    NEMO_CHECK(info.end - info.begin == bytes, file_.path(), ": packed weights ", name, " [", w.n,
+               ", ", w.k, "] hold ", info.end - info.begin, " bytes, expected ", bytes);
+    std::shared_ptr<const uint8_t> data = file_.bytes(name);
+    if (reinterpret_cast<uintptr_t>(data.get()) % 64 != 0) {
+        // Not written by `nemo pack` (which aligns every panel): an aligned copy.
+        std::shared_ptr<float[]> copy = allocate_floats(int64_t(bytes / 4));
+        std::memcpy(copy.get(), data.get(), bytes);
+        data = std::shared_ptr<const uint8_t>(copy, reinterpret_cast<const uint8_t*>(copy.get()));
+    }
+    const int64_t bad = first_non_finite_bits(data.get(), bytes, bf16);
+    NEMO_CHECK(bad < 0, file_.path(), ": packed weights ", name,
+               " hold a non-finite value at flat index ", bad);
+    read_.insert(name);
+    // The mapping is private and the kernels only read panels: the const goes for the type.
+    auto* p = const_cast<uint8_t*>(data.get());
+    if (bf16)
+        return PackedWeights::from_storage(
+            w.n, w.k, w.precision, nullptr,
+            std::shared_ptr<uint16_t[]>(data, reinterpret_cast<uint16_t*>(p)));
+    return PackedWeights::from_storage(w.n, w.k, w.precision,
+                                       std::shared_ptr<float[]>(data, reinterpret_cast<float*>(p)),
+                                       nullptr);
+}
+
+void PackRecorder::claim(const std::string& name) {
+    NEMO_CHECK(names_.insert(name).second, "nemo pack: two packed parts are named ", name);
+}
+
+void PackRecorder::ints(const std::string& name, std::vector<int64_t> values) {
+    claim(name);
+    ints_[name] = std::move(values);
+}
+
+void PackRecorder::floats(const std::string& name, std::span<const float> values) {
+    claim(name);
+    floats_.emplace_back(name, std::vector<float>(values.begin(), values.end()));
+}
+
+void PackRecorder::weights(const std::string& name, const PackedWeights& w) {
+    claim(name);
+    weights_.emplace_back(name, w);
+}
+
+void PackRecorder::write(const SafeTensorsFile& source, const std::set<std::string>& kept,
+                         Precision precision, const std::string& identity,
+                         const std::string& path) const {
+    nlohmann::ordered_json record = {{"version", kPackedVersion},
+                                     {"panel", kernels::detail::kPanel},
+                                     {"precision", kernels::precision_name(precision)},
+                                     {"identity", identity},
+                                     {"ints", nlohmann::ordered_json::object()},
+                                     {"weights", nlohmann::ordered_json::object()},
+                                     {"folded", nlohmann::ordered_json::object()}};
+    SafeTensorsWriter out;
+    out.align_data(64);
+    // Panels first: each is a multiple of 128 bytes, so all of them start 64-byte aligned.
+    for (const auto& [name, w] : weights_) {
+        const bool bf16 = w.bf16_storage();
+        const size_t bytes = w.bytes();
+        const uint8_t* p = bf16 ? reinterpret_cast<const uint8_t*>(w.data16())
+                                : reinterpret_cast<const uint8_t*>(w.data());
+        // The recorder's copy of w keeps the storage alive until the write is done.
+        std::shared_ptr<const uint8_t> data(std::shared_ptr<const void>(), p);
+        out.add_bytes(name, bf16 ? DType::BF16 : DType::F32, {int64_t(bytes / (bf16 ? 2 : 4))},
+                      data);
+        record["weights"][name] = {w.n(), w.k(), kernels::precision_name(w.precision())};
+    }
+    for (const auto& [name, v] : floats_) {
+        Tensor t({int64_t(v.size())});
+        std::copy(v.begin(), v.end(), t.data());
+        out.add(name, t);
+    }
+    for (const auto& [name, v] : ints_) record["ints"][name] = v;
+    for (const std::string& name : source.names()) {
+        const TensorInfo& info = source.info(name);
+        if (kept.count(name))
+            out.add_bytes(name, info.dtype, info.shape, source.bytes(name));
+        else
+            record["folded"][name] = info.shape;
+    }
+    for (const auto& [key, value] : source.metadata()) out.set_metadata(key, value);
+    out.set_metadata(kPackedKey, record.dump());
+    out.write(path);
+}
+
+}  // namespace nemo::weights

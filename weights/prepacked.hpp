@@ -1,0 +1,82 @@
+#pragma once
+// Pre-packed weights files (`nemo pack`, docs/weights.md): a safetensors file that holds
+// what loading a checkpoint computes -- every packed operator's panels (LayerScale and
+// BatchNorm folded, Winograd and fused DPT forms made), laid out 64-byte aligned so that
+// loading maps them instead of computing them -- plus the checkpoint's tensors that the
+// model keeps as they are (norms, biases, embeddings), its metadata and a "nemo_packed"
+// record: format version, panel width, precision, the model's identity, the operators'
+// integer parts and the names and shapes of the checkpoint tensors folded away.
+// Panels are the same on every ISA (kernels::kPanel), so one file serves x86-64 and
+// aarch64; it is tied to a precision and to this packing format.
+#include <map>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "kernels/packed_io.hpp"
+#include "weights/safetensors.hpp"
+
+namespace nemo::weights {
+
+inline constexpr const char* kPackedKey = "nemo_packed";  // metadata key of the record
+// Bumped whenever loading packs or folds differently: an older file is then refused
+// with a message to pack again, never misread.
+inline constexpr int kPackedVersion = 1;
+
+bool is_prepacked(const SafeTensorsFile& file);
+
+// Reads the parts of a pre-packed file. The record is parsed and checked when made;
+// each part is checked when handed out (present, dtype and size, finite), and panels
+// come as views of the file's mapping, not copies.
+class PrepackedSource final : public kernels::PackSource {
+public:
+    explicit PrepackedSource(const SafeTensorsFile& file);
+
+    kernels::Precision precision() const { return precision_; }
+    const std::string& identity() const { return identity_; }
+    // Checkpoint tensors folded into packed operators, with their shapes.
+    const std::map<std::string, std::vector<int64_t>>& folded() const { return folded_; }
+    // Tensors handed out so far (for the loader's check that every tensor is used).
+    const std::set<std::string>& read() const { return read_; }
+
+    std::vector<int64_t> ints(const std::string& name, size_t count) const override;
+    std::vector<float> floats(const std::string& name, int64_t count) const override;
+    kernels::PackedWeights weights(const std::string& name) const override;
+
+private:
+    struct Weights {
+        int64_t n = 0, k = 0;
+        kernels::Precision precision = kernels::Precision::f32;
+    };
+    const SafeTensorsFile& file_;
+    kernels::Precision precision_ = kernels::Precision::f32;
+    std::string identity_;
+    std::map<std::string, std::vector<int64_t>> ints_, folded_;
+    std::map<std::string, Weights> weights_;
+    mutable std::set<std::string> read_;
+};
+
+// Collects the parts while a checkpoint loads (Loader with a sink), then writes the file.
+class PackRecorder final : public kernels::PackSink {
+public:
+    void ints(const std::string& name, std::vector<int64_t> values) override;
+    void floats(const std::string& name, std::span<const float> values) override;
+    void weights(const std::string& name, const kernels::PackedWeights& w) override;
+
+    // Writes `path` atomically: the panels, the float parts, then the source tensors named
+    // in `kept` with their bytes unchanged; the source's metadata plus the record, in
+    // which every other source tensor is listed as folded.
+    void write(const SafeTensorsFile& source, const std::set<std::string>& kept,
+               kernels::Precision precision, const std::string& identity,
+               const std::string& path) const;
+
+private:
+    void claim(const std::string& name);
+    std::set<std::string> names_;
+    std::map<std::string, std::vector<int64_t>> ints_;
+    std::vector<std::pair<std::string, kernels::PackedWeights>> weights_;
+    std::vector<std::pair<std::string, std::vector<float>>> floats_;
+};
+
+}  // namespace nemo::weights
