@@ -4,7 +4,7 @@ source "$(dirname "$0")/lib.sh"
 cd "$TMP"
 q="--quiet --threads 2"
 "$NEMO" --help | grep -q "reconstruct" && pass "nemo --help lists commands"
-for c in info encode decode pose detect reconstruct merge transform bop; do
+for c in info pack encode decode pose detect reconstruct merge transform bop; do
   "$NEMO" $c --help | grep -q "usage: nemo $c" && pass "$c --help" || bad "$c --help"
 done
 "$NEMO" info "$W" | grep -q "format:      nemo-model" && pass "info model" || bad "info model"

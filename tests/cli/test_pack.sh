@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# nemo pack: a pre-packed copy gives byte-identical NeMOs and maps, loads in its own
+# precision, and the wrong uses fail with one line and no output file.
+source "$(dirname "$0")/lib.sh"
+cd "$TMP"
+q="--quiet --threads 2"
+"$NEMO" pack --help | grep -q -- "--out FILE" && "$NEMO" pack --help | grep -q -- "--precision f32|bf16" \
+  && pass "pack --help lists --out and --precision" || bad "pack --help"
+"$NEMO" pack $q --weights "$W2" --out p.safetensors
+"$NEMO" info p.safetensors | grep -q "pre-packed:  f32 panels" && pass "info shows the record" || bad "info pre-packed"
+"$NEMO" info p.safetensors | grep -q "identity:    file fingerprint" && pass "info shows the source's identity" \
+  || bad "info identity"
+"$NEMO" info --check p.safetensors >/dev/null && pass "info --check loads the copy" || bad "info --check copy"
+for w in "$W2" p.safetensors; do
+  "$NEMO" encode $q --weights "$w" --num-points 120 --seed 5 --out "$(basename "$w").nemo" \
+    "$IMGS"/templates/template_{0,1,2}.png
+done
+cmp -s "$(basename "$W2").nemo" p.safetensors.nemo && pass "encode: the same NeMO bytes" || bad "encode differs"
+for w in "$W2" p.safetensors; do
+  "$NEMO" decode $q --weights "$w" --nemo p.safetensors.nemo --out-dir "d_$(basename "$w")" --no-pictures \
+    "$IMGS/scene.png"
+done
+cmp -s "d_$(basename "$W2")/outputs.safetensors" d_p.safetensors/outputs.safetensors \
+  && pass "decode: the same maps" || bad "decode differs"
+# A bf16 copy loads as bf16 without --precision, and refuses another precision.
+"$NEMO" pack $q --weights "$W2" --precision bf16 --out p16.safetensors
+"$NEMO" decode --threads 2 --weights p16.safetensors --nemo p.safetensors.nemo --out-dir d16 --no-pictures \
+  "$IMGS/scene.png" 2> d16.log
+grep -q "bf16) in" d16.log && pass "a bf16 copy loads as bf16" || bad "bf16 copy precision"
+expect_fail "another precision" "pre-packed for precision bf16, loaded with f32" \
+  "$NEMO" decode $q --weights p16.safetensors --precision f32 --nemo p.safetensors.nemo --out-dir dx "$IMGS/scene.png"
+expect_fail "pack a packed file" "pre-packed already" "$NEMO" pack $q --weights p.safetensors --out again.safetensors
+[ ! -e again.safetensors ] && pass "no output after a failed pack" || bad "failed pack left a file"
+cp "$W2" w.safetensors
+expect_fail "--out is --weights" "is the weights file itself" "$NEMO" pack $q --weights w.safetensors --out ./w.safetensors
+expect_fail "no --out" "missing --out" "$NEMO" pack $q --weights "$W2"
+finish
