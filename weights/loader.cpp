@@ -26,7 +26,7 @@ Tensor placeholder(std::vector<int64_t> shape) {
 
 Loader::Loader(const SafeTensorsFile& file, kernels::Precision precision,
                kernels::PackSink* sink)
-    : file_(file), precision_(precision), sink_(sink) {
+    : file_(file), precision_(precision), sink_(sink), names_(file.names()) {
     if (!is_prepacked(file)) return;
     NEMO_CHECK(!sink, file.path(), ": is pre-packed already; pack the checkpoint it came from");
     source_ = std::make_unique<PrepackedSource>(file);
@@ -35,14 +35,13 @@ Loader::Loader(const SafeTensorsFile& file, kernels::Precision precision,
                kernels::precision_name(precision), ": load it with --precision ",
                kernels::precision_name(source_->precision()),
                ", or pack the checkpoint again with that precision");
+    for (const auto& [name, shape] : source_->folded()) names_.push_back(name);
+    // The panels are most of the file and all of them are read: one call maps them all,
+    // and they stay mapped, with the model, until it goes.
+    file.prefetch();
 }
 
-std::vector<std::string> Loader::names() const {
-    std::vector<std::string> all = file_.names();
-    if (source_)
-        for (const auto& [name, shape] : source_->folded()) all.push_back(name);
-    return all;
-}
+const std::vector<std::string>& Loader::names() const { return names_; }
 
 bool Loader::contains(const std::string& name) const {
     return file_.contains(name) || (source_ && source_->folded().count(name));

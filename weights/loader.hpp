@@ -47,7 +47,7 @@ public:
     Tensor take_optional(const std::string& name, std::vector<int64_t> shape);
     // Names, presence and shapes of the checkpoint's tensors, including those a pre-packed
     // file folded into packed operators.
-    std::vector<std::string> names() const;
+    const std::vector<std::string>& names() const;
     bool contains(const std::string& name) const;
     std::optional<std::vector<int64_t>> shape(const std::string& name) const;
     // True if any tensor name starts with `prefix`.
@@ -72,6 +72,7 @@ private:
     kernels::Precision precision_;
     kernels::PackSink* sink_ = nullptr;
     std::unique_ptr<PrepackedSource> source_;
+    std::vector<std::string> names_;  // names(), made once
     int making_ = 0;  // depth of make() calls running
     std::vector<std::string> problems_;
     std::set<std::string> used_, kept_;

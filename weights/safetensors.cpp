@@ -476,10 +476,13 @@ Tensor SafeTensorsFile::view(const std::string& name, std::span<const int64_t> s
 }
 
 std::shared_ptr<const uint8_t> SafeTensorsFile::bytes(const std::string& name) const {
-    const TensorInfo& t = info(name);
-    const uint8_t* src = impl_->data() + t.begin;
-    if (!impl_->map || t.end == t.begin) return {impl_, src};
-    return {std::make_shared<const MappedRange>(impl_, src, t.end - t.begin), src};
+    return {impl_, impl_->data() + info(name).begin};
+}
+
+void SafeTensorsFile::prefetch() const {
+#ifdef MADV_POPULATE_READ
+    if (impl_->map) ::madvise(impl_->map, size_t(impl_->size), MADV_POPULATE_READ);
+#endif
 }
 
 const std::map<std::string, std::string>& SafeTensorsFile::metadata() const {

@@ -52,9 +52,12 @@ public:
     // when the view is made and given back when the last copy of it goes, so a model load
     // that packs and drops each weight holds about one tensor of the file at a time.
     Tensor view(const std::string& name, std::span<const int64_t> shape) const;
-    // The tensor's bytes as stored, without a copy (a pre-packed file's panels): pages
-    // mapped in one call, kept mapped while the pointer or a copy of it lives.
+    // The tensor's bytes as stored, without a copy (a pre-packed file's panels); the file
+    // stays mapped while the pointer or a copy of it lives.
     std::shared_ptr<const uint8_t> bytes(const std::string& name) const;
+    // Maps every page of the file into this process in one call (MADV_POPULATE_READ), for a
+    // file that is read whole, such as a pre-packed one; a hint, without effect on failure.
+    void prefetch() const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
