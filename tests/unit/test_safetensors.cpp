@@ -326,6 +326,39 @@ TEST_CASE("safetensors: unaligned data area and empty file", "[weights]") {
     REQUIRE(e.data_area().empty());
 }
 
+TEST_CASE("safetensors: raw entries, aligned data area, bytes views", "[weights]") {
+    TempDir tmp;
+    // Bytes already in their dtype (bf16 codes of 1, -2, 0.5), written as they are.
+    const uint16_t codes[3] = {0x3f80, 0xc000, 0x3f00};
+    auto raw = std::make_shared<std::vector<uint8_t>>(6);
+    std::memcpy(raw->data(), codes, 6);
+    const Tensor f = Tensor::from({2}, std::vector<float>{4.0f, 5.0f});
+    for (const size_t align : {size_t(8), size_t(64), size_t(4096)}) {
+        SafeTensorsWriter w;
+        w.align_data(align);
+        w.add_bytes("h", DType::BF16, {3}, std::shared_ptr<const uint8_t>(raw, raw->data()));
+        w.add("f", f);
+        w.set_metadata("note", "x");
+        const std::string path = tmp / ("a" + std::to_string(align));
+        w.write(path);
+        const SafeTensorsFile r = SafeTensorsFile::open(path);
+        INFO("alignment " << align);
+        CHECK(reinterpret_cast<uintptr_t>(r.data_area().data()) % align == 0);
+        CHECK(raw_u16(r, "h") == std::vector<uint16_t>(codes, codes + 3));
+        const Tensor h = r.load("h");
+        CHECK(h.data()[0] == 1.0f);
+        CHECK(h.data()[1] == -2.0f);
+        CHECK(h.data()[2] == 0.5f);
+        CHECK(std::memcmp(r.bytes("h").get(), codes, 6) == 0);
+        CHECK(r.load("f").data()[1] == 5.0f);
+        r.prefetch();  // a hint: nothing to see but no failure
+    }
+    SafeTensorsWriter w;
+    REQUIRE_THROWS_WITH(w.align_data(12), Catch::Contains("not a multiple of 8"));
+    REQUIRE_THROWS_WITH(w.add_bytes("n", DType::F32, {-1}, nullptr), Catch::Contains("negative"));
+    REQUIRE_THROWS_WITH(w.add_bytes("m", DType::F32, {2}, nullptr), Catch::Contains("has no data"));
+}
+
 TEST_CASE("safetensors: malformed files give a clear error naming file and tensor", "[weights]") {
     TempDir tmp;
     const std::vector<uint8_t> d24(24, 0);
