@@ -1,6 +1,7 @@
 // BM_Attention/Nq/Nk/heads/head_dim: attention() forward; FLOPs = 4 Nq Nk d heads
 // (the two products; softmax not counted). BM_AttentionBf16: with Precision::bf16, as a
-// fraction of the bf16 peak.
+// fraction of the bf16 peak; BM_AttentionBf16PackedKV: the same with K/V packed once
+// outside the timed call (kernels::PackedKV), as decode reads a NeMO's memory.
 // BM_AttentionBackward/Nq/Nk/heads/head_dim/kv: attention_backward(), dQ, dK, dV when
 // kv = 1 (self-attention), dQ only when kv = 0 (cross-attention). Counted FLOPs are the
 // products at 2 Nq Nk d heads each: with kv the recomputed S, dP, dV, dK, dQ (5, i.e.
@@ -23,7 +24,8 @@ std::vector<float> random_vec(size_t n) {
     return v;
 }
 
-void attention_bench(benchmark::State& state, kernels::Precision p) {
+// packed_kv: K/V rounded into a kernels::PackedKV once, before timing (bf16 only).
+void attention_bench(benchmark::State& state, kernels::Precision p, bool packed_kv = false) {
     const int64_t nq = state.range(0), nk = state.range(1);
     const int heads = int(state.range(2)), d = int(state.range(3));
     const int64_t w = int64_t(heads) * d;
@@ -31,17 +33,27 @@ void attention_bench(benchmark::State& state, kernels::Precision p) {
                v = random_vec(size_t(nk * w));
     std::vector<float> o(size_t(nq * w)), lse(size_t(heads * nq));
     const float scale = 1.0f / std::sqrt(float(d));
+    if (packed_kv && !kernels::bf16_dot_available())
+        return state.SkipWithError("no bf16 dot products on this CPU");
+    const kernels::PackedKV kv =
+        packed_kv ? kernels::PackedKV::pack(k.data(), w, v.data(), w, nk, heads, d) : kernels::PackedKV();
     run_flops(
         state, 4.0 * double(nq) * double(nk) * double(w),
         [&] {
-            kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d, scale,
-                               o.data(), w, lse.data(), p);
+            if (packed_kv)
+                kernels::attention(q.data(), w, kv, nq, scale, o.data(), w, lse.data());
+            else
+                kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d,
+                                   scale, o.data(), w, lse.data(), p);
             benchmark::DoNotOptimize(o.data());
         },
         p);
 }
 void BM_Attention(benchmark::State& state) { attention_bench(state, kernels::Precision::f32); }
 void BM_AttentionBf16(benchmark::State& state) { attention_bench(state, kernels::Precision::bf16); }
+void BM_AttentionBf16PackedKV(benchmark::State& state) {
+    attention_bench(state, kernels::Precision::bf16, true);
+}
 void attention_shapes(benchmark::internal::Benchmark* b) {
     b->Args({256, 1500, 8, 96})
         ->Args({256, 256, 8, 96})
@@ -53,6 +65,7 @@ void attention_shapes(benchmark::internal::Benchmark* b) {
 }
 BENCHMARK(BM_Attention)->Apply(attention_shapes);
 BENCHMARK(BM_AttentionBf16)->Apply(attention_shapes);
+BENCHMARK(BM_AttentionBf16PackedKV)->Apply(attention_shapes);
 
 void BM_AttentionBackward(benchmark::State& state) {
     const int64_t nq = state.range(0), nk = state.range(1);

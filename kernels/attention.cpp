@@ -19,6 +19,7 @@
 
 #include "core/bf16.hpp"
 #include "core/error.hpp"
+#include "core/tensor.hpp"
 #include "kernels/microkernels.hpp"
 
 namespace nemo::kernels {
@@ -57,34 +58,42 @@ void finish_rows(const float* acc, const float* m, const float* l, int64_t rows,
     }
 }
 
+// The bf16 panels of K and V, per (head, key block): K^T (d x keys), then V (keys x d).
+struct KvLayout {
+    int64_t bk, dp, kp, k_blocks, kblock, vblock;
+    KvLayout(int64_t nk, int64_t d)
+        : bk(kBkTarget), dp(detail::bf16_panel_k(d)), kp(detail::bf16_panel_k(kBkTarget)),
+          k_blocks(div_up(nk, kBkTarget)), kblock(div_up(kBkTarget, kPanel) * dp * kPanel),
+          vblock(div_up(d, kPanel) * kp * kPanel) {}
+    int64_t halves(int heads) const { return heads * k_blocks * (kblock + vblock); }
+};
+
+void pack_kv(const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t nk, int heads,
+             int64_t d, const KvLayout& L, uint16_t* kv16) {
+#pragma omp parallel for collapse(2) schedule(static)
+    for (int h = 0; h < heads; ++h)
+        for (int64_t kb = 0; kb < L.k_blocks; ++kb) {
+            const int64_t k0 = kb * L.bk, keys = std::min(L.bk, nk - k0);
+            uint16_t* dst = kv16 + (h * L.k_blocks + kb) * (L.kblock + L.vblock);
+            detail::pack_b16(k + k0 * ldk + h * d, 1, ldk, d, keys, dst);  // B(p, j) = K[j, p]
+            detail::pack_b16(v + k0 * ldv + h * d, ldv, 1, keys, d, dst + L.kblock);
+        }
+}
+
 // The forward with bf16 products (Precision::bf16 on a CPU with tile_bf16). Unlike the
 // f32 forward, scores are computed with queries as rows, S = Q_blk K_blk^T, so that after
 // the online softmax along the rows (softmax_rows) each query's probabilities are one
 // contiguous row, rounded to bf16 by the vector kernel for P V (a transposed P would be
-// rounded element by element). Q (scaled) is rounded per block of queries; K and V are
-// rounded once into bf16 panels of each (head, key block). Scores, softmax and the output
-// accumulate in float.
-void attention_bf16(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
-                    int64_t ldv, int64_t nq, int64_t nk, int heads, int64_t d, float qscale,
-                    float* o, int64_t ldo, float* lse) {
+// rounded element by element). Q (scaled) is rounded per block of queries; K and V come
+// rounded in the panels of pack_kv. Scores, softmax and the output accumulate in float.
+void attention_bf16(const float* q, int64_t ldq, const uint16_t* kv16, int64_t nq, int64_t nk,
+                    int heads, int64_t d, float qscale, float* o, int64_t ldo, float* lse) {
     const IsaKernels& K = detail::active_kernels();
     const int mr = K.mr;
-    const int64_t bk = kBkTarget;
-    const int64_t dp = detail::bf16_panel_k(d), kp = detail::bf16_panel_k(bk);
-    const int64_t q_blocks = div_up(nq, kBq), k_blocks = div_up(nk, bk);
-    // Per (head, key block): K^T as bf16 panels (d x keys), then V as bf16 panels (keys x d).
-    const int64_t kblock = div_up(bk, kPanel) * dp * kPanel, vblock = div_up(d, kPanel) * kp * kPanel;
-    // In the calling thread's scratch, which the other threads only read.
-    auto* kv16 = reinterpret_cast<uint16_t*>(detail::scratch(
-        detail::Scratch::attn_kv, size_t(div_up(heads * k_blocks * (kblock + vblock), 2))));
-#pragma omp parallel for collapse(2) schedule(static)
-    for (int h = 0; h < heads; ++h)
-        for (int64_t kb = 0; kb < k_blocks; ++kb) {
-            const int64_t k0 = kb * bk, keys = std::min(bk, nk - k0);
-            uint16_t* dst = kv16 + (h * k_blocks + kb) * (kblock + vblock);
-            detail::pack_b16(k + k0 * ldk + h * d, 1, ldk, d, keys, dst);  // B(p, j) = K[j, p]
-            detail::pack_b16(v + k0 * ldv + h * d, ldv, 1, keys, d, dst + kblock);
-        }
+    const KvLayout L(nk, d);
+    const int64_t bk = L.bk, dp = L.dp, kp = L.kp, kblock = L.kblock;
+    const int64_t q_blocks = div_up(nq, kBq), k_blocks = L.k_blocks;
+    const int64_t vblock = L.vblock;
 #pragma omp parallel
     {
         // Float scratch: scores [kBq, bk], output accumulator, m, l, corr, the scaled Q
@@ -165,9 +174,15 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
     check_args("attention", nq, nk, heads, head_dim, ldq, ldk, ldv);
     NEMO_CHECK(ldo >= int64_t(heads) * head_dim, "attention: ldo ", ldo, " too small");
     if (nq == 0) return;
-    if (precision == Precision::bf16 && bf16_dot_available())
-        return attention_bf16(q, ldq, k, ldk, v, ldv, nq, nk, heads, head_dim,
-                              scale * detail::kLog2e, o, ldo, lse);
+    if (precision == Precision::bf16 && bf16_dot_available()) {
+        // K and V rounded once per call, in the calling thread's scratch (read by all).
+        const KvLayout L(nk, head_dim);
+        auto* kv16 = reinterpret_cast<uint16_t*>(
+            detail::scratch(detail::Scratch::attn_kv, size_t(div_up(L.halves(heads), 2))));
+        pack_kv(k, ldk, v, ldv, nk, heads, head_dim, L, kv16);
+        return attention_bf16(q, ldq, kv16, nq, nk, heads, head_dim, scale * detail::kLog2e, o,
+                              ldo, lse);
+    }
     const IsaKernels& K = detail::active_kernels();
     const int mr = K.mr;
     const int64_t d = head_dim;
@@ -249,6 +264,37 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
 // the query blocks; dQ is summed into per-thread buffers (static schedule, so the
 // result does not depend on timing) and reduced at the end. dQ only: (head, query
 // block), each owning its dQ rows. One parallel region for everything.
+PackedKV PackedKV::pack(const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t nk,
+                        int heads, int head_dim) {
+    check_args("PackedKV::pack", 1, nk, heads, head_dim, int64_t(heads) * head_dim, ldk, ldv);
+    NEMO_CHECK(bf16_dot_available(), "PackedKV::pack: this CPU has no bf16 dot products");
+    PackedKV p;
+    p.nk_ = nk;
+    p.heads_ = heads;
+    p.d_ = head_dim;
+    const KvLayout L(nk, head_dim);
+    std::shared_ptr<float[]> f = allocate_floats(div_up(L.halves(heads), 2));
+    p.data_ = std::shared_ptr<uint16_t[]>(f, reinterpret_cast<uint16_t*>(f.get()));
+    pack_kv(k, ldk, v, ldv, nk, heads, head_dim, L, p.data_.get());
+    return p;
+}
+
+size_t PackedKV::bytes() const {
+    return empty() ? 0 : size_t(KvLayout(nk_, d_).halves(heads_)) * 2;
+}
+
+void attention(const float* q, int64_t ldq, const PackedKV& kv, int64_t nq, float scale,
+               float* o, int64_t ldo, float* lse) {
+    NEMO_CHECK(!kv.empty(), "attention: empty packed K/V");
+    const int heads = kv.heads();
+    const int64_t d = kv.head_dim();
+    NEMO_CHECK(nq >= 0 && ldq >= heads * d && ldo >= heads * d, "attention: bad query shape [",
+               nq, ", ", heads * d, "] (ldq ", ldq, ", ldo ", ldo, ")");
+    if (nq == 0) return;
+    attention_bf16(q, ldq, kv.data(), nq, kv.keys(), heads, d, scale * detail::kLog2e, o, ldo,
+                   lse);
+}
+
 void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk,
                         const float* v, int64_t ldv, const float* o, int64_t ldo,
                         const float* lse, const float* d_o, int64_t ld_do, int64_t nq,

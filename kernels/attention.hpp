@@ -4,6 +4,7 @@
 // head h at columns [h*head_dim, (h+1)*head_dim). ld* are row strides, so Q/K/V can be
 // column blocks of one packed projection output.
 #include <cstdint>
+#include <memory>
 
 #include "kernels/gemm.hpp"
 
@@ -18,6 +19,33 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
                int64_t ldv, int64_t nq, int64_t nk, int heads, int head_dim, float scale,
                float* o, int64_t ldo, float* lse = nullptr,
                Precision precision = Precision::f32);
+
+// K and V rounded to bf16 once, in the panels attention's bf16 products read: for keys
+// and values that many calls share (a NeMO's memory, projected once per NeMO and read by
+// every decode), so that those calls skip the rounding. Holds the panels only.
+class PackedKV {
+public:
+    PackedKV() = default;
+    // K and V [nk, heads * head_dim] (row strides ldk, ldv). Needs bf16_dot_available().
+    static PackedKV pack(const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t nk,
+                         int heads, int head_dim);
+    int64_t keys() const { return nk_; }
+    int heads() const { return heads_; }
+    int head_dim() const { return int(d_); }
+    bool empty() const { return !data_; }
+    size_t bytes() const;
+    const uint16_t* data() const { return data_.get(); }
+
+private:
+    int64_t nk_ = 0, d_ = 0;
+    int heads_ = 0;
+    std::shared_ptr<uint16_t[]> data_;
+};
+
+// attention() with Precision::bf16 on K/V packed once: the same numbers as with the K and V
+// they were packed from, without rounding them again.
+void attention(const float* q, int64_t ldq, const PackedKV& kv, int64_t nq, float scale,
+               float* o, int64_t ldo, float* lse = nullptr);
 
 // Vector-Jacobian product of attention(): given dO, writes dQ, and dK/dV when non-null
 // (overwritten, not accumulated). o and lse are the forward's outputs.

@@ -41,8 +41,13 @@ float MultiheadAttention::scale() const {
 
 Memory MultiheadAttention::project_memory(const Tensor& m) const {
     const int64_t rows = rows_of(m, d, "cross-attention memory");
-    Memory mem{Tensor::empty({rows, 2 * d})};
+    Memory mem{Tensor::empty({rows, 2 * d}), {}};
     kv_proj.forward(m.data(), rows, d, mem.kv.data(), 2 * d);
+    if (precision() == kernels::Precision::bf16 && kernels::bf16_dot_available() && rows > 0) {
+        mem.kv16 = kernels::PackedKV::pack(mem.kv.data(), 2 * d, mem.kv.data() + d, 2 * d, rows,
+                                           heads, int(d / heads));
+        mem.kv = Tensor();  // only the panels are read from here on
+    }
     return mem;
 }
 
@@ -91,6 +96,13 @@ void cross_attention_forward(const MultiheadAttention& a, const float* x, int64_
     a.q_proj.forward(x, rows, d, q, d);
     for (int64_t b = 0; b < batch; ++b) {
         const Memory& m = *mem[size_t(b)];
+        if (!m.kv16.empty()) {
+            NEMO_CHECK(m.kv16.heads() == a.heads && m.kv16.head_dim() * a.heads == d,
+                       "cross-attention memory ", b, " has ", m.kv16.heads(), " heads of ",
+                       m.kv16.head_dim(), ", expected ", a.heads, " of ", d / a.heads);
+            kernels::attention(q + b * n * d, d, m.kv16, n, a.scale(), o + b * n * d, d, lse);
+            continue;
+        }
         NEMO_CHECK(m.kv.defined() && m.kv.size(1) == 2 * d, "cross-attention memory ", b,
                    " has K/V shape ", m.kv.defined() ? m.kv.shape_str() : "(undefined)",
                    ", expected [nk, ", 2 * d, "]");
@@ -106,6 +118,7 @@ void cross_attention_forward(const MultiheadAttention& a, const float* x, int64_
 void cross_attention_backward(const MultiheadAttention& a, const AttentionSaved& s,
                               const Memory& m, const float* dy, float* dx) {
     const int64_t d = a.d, n = s.o.size(0);
+    NEMO_CHECK(m.kv.defined(), "cross-attention backward: the memory holds no float K/V");
     Tensor d_o = Tensor::empty({n, d});
     a.out_proj.backward(dy, n, d, d_o.data(), d);
     Tensor dq = Tensor::empty({n, d});

@@ -16,6 +16,7 @@
 #include <string>
 
 #include "core/tensor.hpp"
+#include "kernels/attention.hpp"
 #include "nets/layers.hpp"
 #include "weights/loader.hpp"
 
@@ -34,9 +35,13 @@ struct MultiheadAttention {
     int heads = kTransformerHeads;
 
     // K/V of a memory, [nk, 2d]: K in columns [0, d), V in [d, 2d).
+    // A cross-attention memory's K/V, projected once and read by every call: [nk, 2d]
+    // floats, or, under bf16 precision on a CPU with bf16 dot products, bf16 panels
+    // (kernels::PackedKV) instead, rounded once rather than in every call.
     struct Memory {
         Tensor kv;
-        int64_t rows() const { return kv.defined() ? kv.size(0) : 0; }
+        kernels::PackedKV kv16;
+        int64_t rows() const { return kv.defined() ? kv.size(0) : kv16.keys(); }
     };
 
     static MultiheadAttention load(weights::Loader& loader, const std::string& prefix,

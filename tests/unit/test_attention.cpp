@@ -129,6 +129,40 @@ TEST_CASE("attention forward with Precision::bf16 matches a double reference of 
     }
 }
 
+// K/V packed once (a NeMO's memory) give the bytes of the bf16 forward that rounds them in
+// the call (checked against the double reference above); without bf16 dot products there is
+// nothing to pack for.
+TEST_CASE("attention with K/V packed once equals the per-call bf16 forward", "[attention][bf16]") {
+    std::mt19937 rng(31);
+    struct Case { int64_t nq, nk; int heads, d; };
+    const Case cases[] = {{1, 1, 1, 64}, {17, 300, 2, 64}, {65, 141, 2, 96}, {3, 257, 1, 17},
+                          {130, 1030, 3, 5}};
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        for (const Case& cs : cases) {
+            INFO("isa " << isa_name(isa) << " nq " << cs.nq << " nk " << cs.nk << " heads "
+                        << cs.heads << " d " << cs.d);
+            const Problem p = make(cs.nq, cs.nk, cs.heads, cs.d, 1.0f, rng);
+            if (!bf16_dot_available()) {
+                REQUIRE_THROWS_WITH(PackedKV::pack(p.k.data(), p.ldk, p.v.data(), p.ldv, p.nk,
+                                                   p.heads, p.d),
+                                    Catch::Contains("no bf16 dot products"));
+                continue;
+            }
+            const PackedKV kv = PackedKV::pack(p.k.data(), p.ldk, p.v.data(), p.ldv, p.nk,
+                                               p.heads, p.d);
+            CHECK(kv.keys() == p.nk);
+            std::vector<float> o1(size_t(p.nq * p.ldo), 77.0f), o2 = o1;
+            std::vector<float> l1(size_t(p.heads * p.nq)), l2 = l1;
+            attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk,
+                      p.heads, p.d, p.scale, o1.data(), p.ldo, l1.data(), Precision::bf16);
+            attention(p.q.data(), p.ldq, kv, p.nq, p.scale, o2.data(), p.ldo, l2.data());
+            CHECK(o1 == o2);
+            CHECK(l1 == l2);
+        }
+    }
+}
+
 TEST_CASE("attention forward matches a double reference", "[attention]") {
     std::mt19937 rng(5);
     struct Case { int64_t nq, nk; int heads, d; float amp; };
