@@ -59,14 +59,18 @@ void Reporter::summary(const std::string& command, const std::string& detail) co
                      detail.c_str(), total.seconds(), num_threads());
 }
 
+std::filesystem::path executable_dir() {
+    std::error_code ec;
+    const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
+    return ec ? std::filesystem::path() : exe.parent_path();
+}
+
 std::string weights_path(const Args& args) {
     if (auto w = args.get("weights")) return *w;
     if (const char* env = std::getenv("NEMO_DEFAULT_WEIGHTS")) return env;
     // Next to an installed binary (share/nemo), else the source tree it was built from.
-    std::error_code ec;
-    const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
-    if (!ec) {
-        const auto installed = exe.parent_path().parent_path() / "share/nemo/default/model.safetensors";
+    if (const auto bin = executable_dir(); !bin.empty()) {
+        const auto installed = bin.parent_path() / "share/nemo/default/model.safetensors";
         if (std::filesystem::exists(installed)) return installed.string();
     }
     return std::string(NEMO_SOURCE_DIR) + "/weights/default/model.safetensors";

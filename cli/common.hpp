@@ -1,6 +1,7 @@
 #pragma once
 // What every nemo subcommand shares: the default weights, image loading, progress and
 // timing lines on stderr, JSON and safetensors outputs written atomically.
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -31,6 +32,8 @@ struct Reporter {
 };
 Reporter start(const Args& args);
 
+// The folder of the running nemo binary (/proc/self/exe); empty when it cannot be read.
+std::filesystem::path executable_dir();
 // --weights, or the bundled default model (weights/default/model.safetensors).
 std::string weights_path(const Args& args);
 // --precision; when absent, f32, or the precision a pre-packed --weights file was packed with.
