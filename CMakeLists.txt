@@ -106,10 +106,26 @@ elseif(NEMO_BUILD_CLI)
     set_target_properties(nemo_cli PROPERTIES OUTPUT_NAME nemo)
     target_include_directories(nemo_cli PRIVATE ${STB_INCLUDE_DIR})
     target_link_libraries(nemo_cli PRIVATE nemo nlohmann_json::nlohmann_json)
-    if(TARGET opencv_videoio)  # nemo track: video files and cameras (not in the aarch64 sysroot)
-      target_link_libraries(nemo_cli PRIVATE opencv_videoio)
-      target_compile_definitions(nemo_cli PRIVATE NEMO_HAVE_VIDEOIO=1)
+    # nemo track's video files, cameras and --out-video: OpenCV's videoio (not in the aarch64
+    # sysroot) in a module that nemo dlopen()s only then, since its ~240 libraries would slow
+    # every command's start. No nemo symbols in it (cli/video_backend.hpp).
+    if(TARGET opencv_videoio)
+      add_library(nemo_videoio MODULE cli/videoio/backend.cpp)
+      target_include_directories(nemo_videoio PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+      target_include_directories(nemo_videoio SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+      target_link_libraries(nemo_videoio PRIVATE opencv_videoio opencv_imgproc opencv_core)
+      set_target_properties(nemo_videoio PROPERTIES CXX_VISIBILITY_PRESET hidden
+                            VISIBILITY_INLINES_HIDDEN ON
+                            LIBRARY_OUTPUT_DIRECTORY $<TARGET_FILE_DIR:nemo_cli>)  # looked for first
+      target_link_options(nemo_videoio PRIVATE -Wl,--no-undefined)
+      install(TARGETS nemo_videoio LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}/nemo)
+      file(RELATIVE_PATH NEMO_VIDEOIO_DIR ${CMAKE_INSTALL_FULL_BINDIR}
+           ${CMAKE_INSTALL_FULL_LIBDIR}/nemo)
+      add_dependencies(nemo_cli nemo_videoio)
+      target_compile_definitions(nemo_cli PRIVATE NEMO_HAVE_VIDEOIO=1
+                                 NEMO_VIDEOIO_DIR="${NEMO_VIDEOIO_DIR}")
     endif()
+    target_link_libraries(nemo_cli PRIVATE ${CMAKE_DL_LIBS})
     target_compile_definitions(nemo_cli PRIVATE NEMO_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     install(TARGETS nemo_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
   endif()

@@ -3,16 +3,15 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdlib>
+#include <dlfcn.h>
 #include <filesystem>
 #include <glob.h>
 #include <opencv2/core/utils/logger.hpp>
-#include <opencv2/imgproc.hpp>
-#ifdef NEMO_HAVE_VIDEOIO
-#include <opencv2/videoio.hpp>
-#endif
 #include <unistd.h>
 #include <vector>
 
+#include "cli/common.hpp"
+#include "cli/video_backend.hpp"
 #include "core/error.hpp"
 
 namespace nemo::cli {
@@ -22,6 +21,46 @@ namespace {
 // Builds whose OpenCV lacks videoio (the aarch64 cross build) read image sequences only.
 [[maybe_unused]] constexpr const char* kNoVideoio =
     "this nemo is built without OpenCV's videoio (no video files, cameras or --out-video)";
+
+// nemo links no videoio, whose libraries would slow every command's start: the module that
+// holds it is loaded when `what` (a video file, a camera, --out-video) first needs it. It
+// lies next to this binary in a build tree, else where install() puts it (NEMO_VIDEOIO_DIR,
+// relative to the binary's folder). Loaded modules stay loaded, so a second call costs nothing.
+const videoio::Backend& backend(const std::string& what) {
+#ifdef NEMO_HAVE_VIDEOIO
+    const fs::path bin = executable_dir();
+    NEMO_CHECK(!bin.empty(), what,
+               ": cannot find nemo's folder (/proc/self/exe), where its video module lies");
+    std::string errors;
+    const fs::path installed = bin / NEMO_VIDEOIO_DIR / videoio::kModuleFile;
+    for (const fs::path& p : {bin / videoio::kModuleFile, installed.lexically_normal()}) {
+        if (void* module = ::dlopen(p.c_str(), RTLD_NOW | RTLD_LOCAL)) {
+            const auto entry = reinterpret_cast<decltype(&nemo_videoio_backend)>(
+                ::dlsym(module, videoio::kEntryPoint));
+            NEMO_CHECK(entry, what, ": ", p.string(), " is not nemo's video module (no ",
+                       videoio::kEntryPoint, ")");
+            const videoio::Backend* b = entry(videoio::kInterfaceVersion);
+            NEMO_CHECK(b, what, ": ", p.string(), " is the video module of another nemo version");
+            return *b;
+        }
+        errors += (errors.empty() ? "" : "; ") + std::string(::dlerror());
+        if (fs::exists(p)) break;  // there but broken (a library it needs is missing): say so
+    }
+    fail(what, ": cannot load nemo's video module (video files, cameras, --out-video): ", errors);
+#else
+    throw Error(what + ": " + kNoVideoio);
+#endif
+}
+
+// The module's reads and writes throw with OpenCV's reason; the message names the file.
+template <class F>
+auto naming(const std::string& what, F&& f) {
+    try {
+        return f();
+    } catch (const std::runtime_error& e) {
+        fail(what, ": ", e.what());
+    }
+}
 
 // OpenCV's backends and FFmpeg print warnings of their own on stderr; errors here are ours,
 // one line. OpenCV reads OPENCV_FFMPEG_LOGLEVEL when it first uses FFmpeg (-8: quiet).
@@ -39,14 +78,6 @@ std::string lower_extension(const std::string& path) {
 bool is_image_file(const std::string& path) {
     const std::string e = lower_extension(path);
     return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".bmp";
-}
-
-Tensor bgr_to_tensor(const cv::Mat& bgr) {
-    cv::Mat rgb;
-    cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
-    RgbImage img{rgb.cols, rgb.rows, {}};
-    img.pixels.assign(rgb.data, rgb.data + rgb.total() * 3);  // cvtColor's output is continuous
-    return image_to_tensor(img);
 }
 
 class ImageSequence : public FrameSource {
@@ -70,56 +101,48 @@ private:
     size_t next_ = 0;
 };
 
-#ifdef NEMO_HAVE_VIDEOIO
 class Capture : public FrameSource {
 public:
     // Reads the first frame now, so that a source that gives none fails before any work.
-    Capture(std::string name, cv::VideoCapture cap, bool camera)
-        : name_(std::move(name)), cap_(std::move(cap)), camera_(camera) {
-        NEMO_CHECK(cap_.read(first_) && !first_.empty(), name_,
+    Capture(std::string name, std::unique_ptr<videoio::Reader> reader, bool camera)
+        : name_(std::move(name)), reader_(std::move(reader)), camera_(camera) {
+        NEMO_CHECK(read(first_), name_,
                    camera_ ? ": the camera gives no frames"
                            : ": no frame can be decoded (damaged or not a video)");
-        const double f = cap_.get(cv::CAP_PROP_FPS);
+        have_first_ = true;
+        const double f = reader_->fps();
         fps_ = f > 0 && f < 1000 ? f : 30.0;
         start_ = std::chrono::steady_clock::now();
     }
     bool next(Frame& f) override {
-        cv::Mat bgr;
-        if (!first_.empty()) {
-            bgr = first_;
-            first_.release();
-        } else if (!cap_.read(bgr) || bgr.empty()) {
+        videoio::Picture p;
+        if (have_first_) {
+            p = std::move(first_);
+            have_first_ = false;
+        } else if (!read(p)) {
             return false;
         }
         f.time_s = camera_ ? std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count()
-                           : cap_.get(cv::CAP_PROP_POS_MSEC) / 1000.0;
-        f.rgb = bgr_to_tensor(bgr);
+                           : p.time_s;
+        f.rgb = image_to_tensor(RgbImage{p.width, p.height, std::move(p.rgb)});
         return true;
     }
     double fps() const override { return fps_; }
     const std::string& name() const override { return name_; }
 
 private:
+    bool read(videoio::Picture& p) {
+        return naming(name_, [&] { return reader_->read(p); });
+    }
+
     std::string name_;
-    cv::VideoCapture cap_;
+    std::unique_ptr<videoio::Reader> reader_;
     bool camera_;
-    cv::Mat first_;
+    videoio::Picture first_;
+    bool have_first_ = false;
     double fps_ = 30;
     std::chrono::steady_clock::time_point start_;
 };
-
-// A backend that throws on a bad source counts as one that does not open it.
-template <class Source>
-cv::VideoCapture open_capture(const Source& source, int api) {
-    cv::VideoCapture cap;
-    try {
-        cap.open(source, api);
-    } catch (const cv::Exception&) {
-    }
-    return cap;
-}
-
-#endif  // NEMO_HAVE_VIDEOIO
 
 std::vector<std::string> glob_files(const std::string& pattern) {
     glob_t g{};
@@ -152,35 +175,25 @@ std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fp
         NEMO_CHECK(!files.empty(), spec, ": the directory holds no PNG, JPEG or BMP images");
         return std::make_unique<ImageSequence>(spec, files, image_fps);
     }
-#ifdef NEMO_HAVE_VIDEOIO
-    cv::VideoCapture cap = open_capture(spec, cv::CAP_FFMPEG);
-    NEMO_CHECK(cap.isOpened(), spec, ": cannot open as a video (damaged, or a format FFmpeg does not read)");
-    return std::make_unique<Capture>(spec, std::move(cap), false);
-#else
-    throw Error(spec + ": " + kNoVideoio + "; give a directory or glob of images");
-#endif
+    std::unique_ptr<videoio::Reader> reader = backend(spec).open_file(spec);
+    NEMO_CHECK(reader, spec, ": cannot open as a video (damaged, or a format FFmpeg does not read)");
+    return std::make_unique<Capture>(spec, std::move(reader), false);
 }
 
 std::unique_ptr<FrameSource> open_camera(int index) {
     quiet_opencv();
     NEMO_CHECK(index >= 0, "--camera ", index, ": camera numbers start at 0");
     const std::string name = "camera " + std::to_string(index) + " (/dev/video" + std::to_string(index) + ")";
-#ifdef NEMO_HAVE_VIDEOIO
-    cv::VideoCapture cap = open_capture(index, cv::CAP_V4L2);
-    NEMO_CHECK(cap.isOpened(), name, ": cannot open the camera (does it exist? is it in use?)");
-    return std::make_unique<Capture>(name, std::move(cap), true);
-#else
-    throw Error(name + ": " + kNoVideoio);
-#endif
+    std::unique_ptr<videoio::Reader> reader = backend(name).open_camera(index);
+    NEMO_CHECK(reader, name, ": cannot open the camera (does it exist? is it in use?)");
+    return std::make_unique<Capture>(name, std::move(reader), true);
 }
 
-#ifdef NEMO_HAVE_VIDEOIO
-
 struct VideoSink::Impl {
-    std::string path, tmp;
-    int fourcc = 0;
+    const videoio::Backend* backend = nullptr;
+    std::string path, tmp, fourcc;
     double fps = 30;
-    cv::VideoWriter writer;
+    std::unique_ptr<videoio::Writer> writer;
     int width = 0, height = 0;
     bool committed = false;
 };
@@ -189,10 +202,10 @@ VideoSink::VideoSink(const std::string& path, double fps) : impl_(std::make_uniq
     quiet_opencv();
     const std::string e = lower_extension(path);
     if (e == ".mp4" || e == ".mov")
-        impl_->fourcc = cv::VideoWriter::fourcc('m', 'p', '4', 'v');
+        impl_->fourcc = "mp4v";  // MPEG-4 part 2
     else if (e == ".avi" || e == ".mkv")
-        impl_->fourcc = cv::VideoWriter::fourcc('M', 'J', 'P', 'G');
-    NEMO_CHECK(impl_->fourcc != 0, path, ": unsupported video type '", e, "' (use .mp4, .mov, .avi or .mkv)");
+        impl_->fourcc = "MJPG";
+    NEMO_CHECK(!impl_->fourcc.empty(), path, ": unsupported video type '", e, "' (use .mp4, .mov, .avi or .mkv)");
     const fs::path p = fs::absolute(path);
     NEMO_CHECK(fs::is_directory(p.parent_path()), path, ": directory ", p.parent_path().string(),
                " does not exist");
@@ -200,54 +213,39 @@ VideoSink::VideoSink(const std::string& path, double fps) : impl_(std::make_uniq
     // Same folder (rename stays atomic), same extension (FFmpeg picks the container by it).
     impl_->tmp = (p.parent_path() / (".tmp" + std::to_string(::getpid()) + "-" + p.filename().string())).string();
     impl_->fps = fps;
+    impl_->backend = &backend(path);  // before any work, so that a missing module fails early
 }
 
 VideoSink::~VideoSink() {
     if (impl_->committed) return;
-    impl_->writer.release();
+    impl_->writer.reset();
     std::error_code ec;
     fs::remove(impl_->tmp, ec);
 }
 
 void VideoSink::write(const RgbImage& frame) {
     Impl& s = *impl_;
-    if (!s.writer.isOpened()) {
-        try {
-            s.writer.open(s.tmp, cv::CAP_FFMPEG, s.fourcc, s.fps, cv::Size(frame.width, frame.height));
-        } catch (const cv::Exception&) {
-        }
-        NEMO_CHECK(s.writer.isOpened(), s.path, ": cannot write a video of ", frame.width, " x ",
+    if (!s.writer) {
+        s.writer = s.backend->create(s.tmp, s.fourcc, s.fps, frame.width, frame.height);
+        NEMO_CHECK(s.writer, s.path, ": cannot write a video of ", frame.width, " x ",
                    frame.height, " pixels");
         s.width = frame.width;
         s.height = frame.height;
     }
     NEMO_CHECK(frame.width == s.width && frame.height == s.height, s.path, ": frame ", frames_, " is ",
                frame.width, " x ", frame.height, ", the video ", s.width, " x ", s.height);
-    cv::Mat rgb(frame.height, frame.width, CV_8UC3, const_cast<uint8_t*>(frame.pixels.data()));
-    cv::Mat bgr;
-    cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
-    s.writer.write(bgr);
+    naming(s.path, [&] { s.writer->write(frame.pixels.data()); });
     ++frames_;
 }
 
 void VideoSink::commit() {
     Impl& s = *impl_;
-    NEMO_CHECK(s.writer.isOpened(), s.path, ": no frame to write");
-    s.writer.release();
+    NEMO_CHECK(s.writer, s.path, ": no frame to write");
+    naming(s.path, [&] { s.writer->close(); });
     std::error_code ec;
     fs::rename(s.tmp, s.path, ec);
     NEMO_CHECK(!ec, s.path, ": cannot rename the finished video into place (", ec.message(), ")");
     s.committed = true;
 }
-
-#else  // no videoio: every VideoSink is refused where it is made
-
-struct VideoSink::Impl {};
-VideoSink::VideoSink(const std::string& path, double) { throw Error(path + ": " + kNoVideoio); }
-VideoSink::~VideoSink() = default;
-void VideoSink::write(const RgbImage&) {}
-void VideoSink::commit() {}
-
-#endif  // NEMO_HAVE_VIDEOIO
 
 }  // namespace nemo::cli

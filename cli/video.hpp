@@ -1,7 +1,7 @@
 #pragma once
-// Frames in and out for `nemo track` (OpenCV videoio; only the command line uses it, the
-// library does not). In: a video file, a camera, or the images of a directory or of a glob
-// pattern in name order. Out: an annotated video written to a temporary file next to the
+// Frames in and out for `nemo track`. In: a video file, a camera, or the images of a
+// directory or of a glob pattern in name order. Videos and cameras go through OpenCV's
+// videoio in the module libnemo_videoio.so, loaded on first use (cli/video_backend.hpp). Out: an annotated video written to a temporary file next to the
 // target and renamed onto it by commit(), so a failed run leaves no partial video.
 #include <memory>
 #include <string>
