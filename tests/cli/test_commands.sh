@@ -7,6 +7,13 @@ q="--quiet --threads 2"
 for c in info encode decode pose detect reconstruct merge transform bop; do
   "$NEMO" $c --help | grep -q "usage: nemo $c" && pass "$c --help" || bad "$c --help"
 done
+# OpenCV's videoio (~240 libraries) would slow every command's start: nemo loads it as a
+# module for videos only (cli/video_backend.hpp), so nemo itself must not link it.
+if command -v readelf >/dev/null && [ "$(head -c 4 "$NEMO" | tail -c 3)" = ELF ]; then
+  readelf -d "$NEMO" > dynamic.txt
+  grep -q 'NEEDED.*libopencv_videoio' dynamic.txt && bad "nemo links libopencv_videoio" \
+    || pass "nemo does not link libopencv_videoio"
+fi
 "$NEMO" info "$W" | grep -q "format:      nemo-model" && pass "info model" || bad "info model"
 "$NEMO" encode $q --weights "$W" --num-points 150 --seed 3 --out a.nemo --ply a.ply \
   "$IMGS"/templates/template_{0,1,2}.png

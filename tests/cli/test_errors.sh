@@ -27,5 +27,20 @@ expect_fail "outputs not outputs" "decoder-output|format" "$NEMO" pose --outputs
 expect_fail "output dir missing" "does not exist" "$NEMO" encode --weights "$W" --num-points 8 --out /nonexistent/dir/x.nemo "$T/template_0.png"
 head -c 1000 a.nemo > trunc.nemo
 expect_fail "truncated NeMO" "trunc.nemo" "$NEMO" info trunc.nemo
+# A nemo without its video module (a copy alone in a folder): a video file, a camera or
+# --out-video fails with one line naming the module; image sequences need no module.
+if [ "$(head -c 4 "$NEMO" | tail -c 3)" = ELF ]; then  # not the emulator's wrapper script
+  mkdir -p alone/bin && cp "$NEMO" alone/bin/nemo
+  printf 'not a video' > clip.mp4
+  track=(alone/bin/nemo track --quiet --threads 2 --weights "$W" --nemo a.nemo --intrinsics 94.7,94.7,29.9,34.0)
+  missing="libnemo_videoio\.so: cannot open shared object file|built without OpenCV's videoio"
+  expect_fail "video without the module" "clip.mp4: .*($missing)" "${track[@]}" --video clip.mp4 --out v.jsonl
+  expect_fail "camera without the module" "camera 0 .*($missing)" "${track[@]}" --camera 0 --out v.jsonl
+  expect_fail "out-video without the module" "v.avi: .*($missing)" "${track[@]}" --video "$T" --out v.jsonl \
+    --out-video v.avi
+  [ ! -e v.jsonl ] && [ ! -e v.avi ] && pass "no track outputs after module errors" || bad "partial track outputs"
+  "${track[@]}" --video "$T" --max-frames 2 --out seq.jsonl
+  [ "$(wc -l < seq.jsonl)" -eq 2 ] && pass "image directory without the module" || bad "image directory without the module"
+fi
 ls | grep -q '\.tmp\.' && bad "temporary files left: $(ls | grep '\.tmp\.')" || pass "no temporary files left"
 finish
