@@ -34,13 +34,26 @@ int64_t div_up(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
 }  // namespace
 
+namespace {
+
+struct ScratchBuf {
+    std::unique_ptr<float[]> p;
+    size_t n = 0;
+};
+
+ScratchBuf* thread_scratch() {
+    thread_local ScratchBuf bufs[size_t(detail::Scratch::count)];
+    return bufs;
+}
+
+}  // namespace
+
+void release_scratch() {
+    for (size_t i = 0; i < size_t(detail::Scratch::count); ++i) thread_scratch()[i] = {};
+}
+
 float* detail::scratch(Scratch slot, size_t n) {
-    struct Buf {
-        std::unique_ptr<float[]> p;
-        size_t n = 0;
-    };
-    thread_local Buf bufs[size_t(Scratch::count)];
-    Buf& b = bufs[size_t(slot)];
+    ScratchBuf& b = thread_scratch()[size_t(slot)];
     if (b.n < n) {
         b.p.reset();
         b.p.reset(new float[n]);

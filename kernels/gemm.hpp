@@ -84,4 +84,9 @@ void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alp
           const float* a, int64_t lda, const float* b, int64_t ldb, float beta, float* c,
           int64_t ldc);
 
+// Frees the calling thread's scratch buffers, which the products keep between calls and
+// only grow. For after one-off large products (loading's packs: 38 MB of them at vitb14),
+// which would otherwise hold that memory for the thread's life.
+void release_scratch();
+
 }  // namespace nemo::kernels

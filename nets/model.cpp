@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "core/error.hpp"
+#include "kernels/gemm.hpp"
 #include "nets/preprocess.hpp"
 #include "weights/identity.hpp"
 #include "weights/loader.hpp"
@@ -127,6 +128,7 @@ Model Model::build(const std::string& weights_path, const LoadOptions& options,
     if (recorder)
         recorder->write(file, loader.kept(), options.precision, impl->identity, out_path);
     impl->grid = cfg.img_size / impl->backbone.patch_size();
+    kernels::release_scratch();  // the fused DPT packs' products grew it at load
 #ifdef __GLIBC__
     // Loading freed many temporaries between the packed weights; give the heap's free
     // pages back (about 25 MB at vitb14).

@@ -341,6 +341,30 @@ TEST_CASE("gemm with k == 0 scales C by beta", "[gemm]") {
     CHECK(c == std::vector<float>{0, 0, 0, 0});
 }
 
+// Loading releases the scratch after its one-off packs (Model::build); later products must
+// grow it again. Small integers: every sum is exact, on every ISA.
+TEST_CASE("gemm after release_scratch computes from a fresh scratch", "[gemm]") {
+    const int64_t m = 5, n = 37, k = 11;
+    std::vector<float> a(size_t(m * k)), b(size_t(k * n));
+    for (size_t i = 0; i < a.size(); ++i) a[i] = float(int(i % 7) - 3);
+    for (size_t i = 0; i < b.size(); ++i) b[i] = float(int(i % 5) - 2);
+    std::vector<double> want(size_t(m * n), 0.0);
+    for (int64_t i = 0; i < m; ++i)
+        for (int64_t j = 0; j < n; ++j)
+            for (int64_t p = 0; p < k; ++p)
+                want[size_t(i * n + j)] += double(a[size_t(i * k + p)]) * b[size_t(p * n + j)];
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        INFO("isa " << isa_name(isa));
+        for (int round = 0; round < 2; ++round) {
+            release_scratch();
+            std::vector<float> c(size_t(m * n), std::nanf(""));
+            gemm(false, false, m, n, k, 1.0f, a.data(), k, b.data(), n, 0.0f, c.data(), n);
+            for (size_t e = 0; e < c.size(); ++e) REQUIRE(double(c[e]) == want[e]);
+        }
+    }
+}
+
 // Nothing sets flush-to-zero (x86 MXCSR, AArch64 FPCR): subnormal inputs and results
 // count on every ISA, as in the reference. Sums of equal powers of two are exact.
 TEST_CASE("gemm keeps subnormal inputs and products on every ISA", "[gemm]") {
