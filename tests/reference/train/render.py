@@ -6,9 +6,13 @@ point), so every pixel's colour and its ground-truth object coordinate come from
 hit point. Cameras are pinhole with OpenCV conventions: pixel index (u, v) is the
 coordinate (u, v) (no +0.5), which is also how the engine maps crop pixels to 2D points
 (reference-model.md s.8). Lighting: ambient + Lambertian from a per-image direction,
-flat-shaded by triangle normals.
+flat-shaded by triangle normals. Optionally (issue 33) a share of the objects and
+backgrounds takes its texture from photographs (photos/, made by photos/make_photos.py).
 """
+import functools
+import glob
 import math
+import os
 
 import cv2
 import numpy as np
@@ -128,9 +132,72 @@ def make_texture(family, rng):
     return tex
 
 
-def random_object(rng, textures):
-    """One random textured shape (max radius about 1)."""
-    tex = make_texture(textures[rng.integers(len(textures))], rng)
+def photo_texture(photo, rng):
+    """A solid texture from a photograph [h,w,3] in [0,1]: the object-frame point, turned
+    by a random rotation, is projected from the origin onto the cube around it (the face of
+    its largest coordinate; our shapes are star-shaped about the origin, so no two surface
+    points of one ray from it share a colour by accident); each of the six faces shows its
+    own random square window of the photograph, 30-70 % of its shorter side."""
+    h, w = photo.shape[:2]
+    Rt = random_rotation(rng)
+    side = rng.uniform(0.3, 0.7, 6) * min(h, w)
+    corner = rng.random((6, 2)) * (np.array([w, h]) - side[:, None])
+
+    def tex(p):
+        q = p @ Rt.T
+        axis = np.abs(q).argmax(1)
+        face = 2 * axis + (q[np.arange(len(q)), axis] > 0)
+        uv = np.stack([np.where(axis == 0, q[:, 1], q[:, 0]), np.where(axis == 2, q[:, 1], q[:, 2])], 1)
+        uv = uv / np.maximum(np.abs(q).max(1), 1e-9)[:, None]            # [-1, 1]
+        xy = corner[face] + (uv + 1) / 2 * side[face, None]
+        return bilinear(photo, xy[:, 0], xy[:, 1])
+
+    return tex
+
+
+def bilinear(img, x, y):
+    """img [h,w,3] at float pixel coordinates x, y [n] (clamped to the image)."""
+    h, w = img.shape[:2]
+    x, y = np.clip(x, 0, w - 1.001), np.clip(y, 0, h - 1.001)
+    x0, y0 = x.astype(int), y.astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
+    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+PHOTO_SPLITS = ("train", "heldout")
+
+
+@functools.lru_cache(maxsize=4)
+def load_photos(folder, split):
+    """The photographs of folder/split/*.jpg (sorted by name) as float32 RGB in [0,1],
+    high-pass boosted (twice the detail above a 3-pixel Gaussian, clipped) so that small
+    patches stay distinct. Cached per process (dataset.py's workers load them once)."""
+    if split not in PHOTO_SPLITS:
+        raise ValueError(f"photo split {split!r}: expected one of {PHOTO_SPLITS}")
+    paths = sorted(glob.glob(os.path.join(folder, split, "*.jpg")))
+    if not paths:
+        raise FileNotFoundError(f"{folder}/{split}: no .jpg photographs")
+    out = []
+    for path in paths:
+        bgr = cv2.imread(path, cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"{path}: not a readable image")
+        img = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
+        img = np.clip(img + 1.0 * (img - cv2.GaussianBlur(img, (0, 0), 3.0)), 0, 1)
+        out.append(img)
+    return tuple(out)
+
+
+def random_object(rng, textures, photos=(), photo_share=0.0):
+    """One random textured shape (max radius about 1); with photographs, a share
+    photo_share of them is textured from one of them (no extra draws without photos, so
+    the procedural-only data stay as they were)."""
+    if len(photos) and rng.random() < photo_share:
+        tex = photo_texture(photos[rng.integers(len(photos))], rng)
+    else:
+        tex = make_texture(textures[rng.integers(len(textures))], rng)
     kind = rng.integers(3)
     if kind == 0:
         half = rng.uniform(0.25, 0.8, 3)
@@ -235,8 +302,15 @@ def _candidates(mesh, R, t, K, H, W):
     return sel.reshape(-1)
 
 
-def random_background(rng, H, W):
-    """Smooth colour noise with random flat rectangles and discs."""
+def random_background(rng, H, W, photos=(), photo_share=0.0):
+    """Smooth colour noise with random flat rectangles and discs; with photographs, a share
+    photo_share of the backgrounds is a random window of one of them instead."""
+    if len(photos) and rng.random() < photo_share:
+        img = photos[rng.integers(len(photos))]
+        h, w = img.shape[:2]
+        side = int(rng.uniform(0.3, 1.0) * min(h, w))
+        x, y = int(rng.integers(0, w - side + 1)), int(rng.integers(0, h - side + 1))
+        return cv2.resize(img[y:y + side, x:x + side], (W, H), interpolation=cv2.INTER_AREA).astype(np.float64)
     g = rng.integers(2, 8)
     bg = cv2.resize(rng.random((g, g, 3)), (W, H), interpolation=cv2.INTER_CUBIC)
     bg = np.clip(bg, 0, 1) * rng.uniform(0.4, 1.0) + rng.uniform(0, 0.3)
