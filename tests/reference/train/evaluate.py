@@ -22,6 +22,10 @@ detection with box IoU >= 0.5, precision = matched / all detections; rotation er
 matched detections' poses after the same alignment.
 Writes DIR/metrics.json. --device (cpu, cuda, cuda:N, auto) places the reference side of
 that check; the engine itself is the C++ binary.
+
+reference_heldout() gives the same crop metrics without the engine (one_shot.py on the GPU
+machine, where no engine is built): the PyTorch reference encodes and decodes, and
+reference_pose() is the engine's PnP (geometry/pose.cpp) through OpenCV's Python binding.
 """
 import argparse
 import json
@@ -29,6 +33,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 
 import cv2
 import numpy as np
@@ -169,13 +174,115 @@ def detection_metrics(scenes):
             "detection_poses_evaluated": len(rot)}
 
 
-def engine_vs_reference(weights, nemo_path, outputs_path, images, device=torch.device("cpu")):
-    """Max abs difference of the engine's surface points and decoder maps from the reference,
-    run on `device` in float32 (no autocast: this is a numerical check of the engine)."""
+def reference_pose(pts3d, conf, K, threshold, min_points=256, iterations=500, reprojection_error=6.0,
+                   ransac_confidence=0.99999, min_inlier_ratio=0.3):
+    """geometry::estimate_pose with `nemo pose`'s defaults for a crop that is the whole image
+    (box 0,0,S,S, so the crop camera is K): solvePnPRansac (SQPNP) on the pixels with
+    conf > threshold (float32 comparison). Returns (4x4 object-to-camera or None, reason)."""
+    if not (np.isfinite(pts3d).all() and np.isfinite(conf).all()):
+        return None, "non-finite values in the decoded maps"
+    vs, us = np.nonzero(conf > np.float32(threshold))
+    if len(us) < min_points:
+        return None, "too few confident points"
+    obj = pts3d[vs, us].astype(np.float64)
+    img = np.stack([us, vs], 1).astype(np.float64)
+    try:
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, np.asarray(K, np.float64), None,
+                                                 iterationsCount=iterations, reprojectionError=reprojection_error,
+                                                 confidence=ransac_confidence, flags=cv2.SOLVEPNP_SQPNP)
+    except cv2.error:
+        return None, "RANSAC failed"
+    if not ok or inl is None or len(inl) == 0:
+        return None, "RANSAC failed"
+    if len(inl) / len(us) < min_inlier_ratio:
+        return None, "inlier ratio below the minimum"
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = cv2.Rodrigues(rvec)[0], tvec[:, 0]
+    return (T, "") if np.isfinite(T).all() else (None, "RANSAC failed: non-finite pose")
+
+
+def score_object(d, o, mask_full, mask, poses):
+    """Held-out object o's crop metrics from its decoded amodal and modal mask probabilities
+    [V,S,S] and per-view poses (4x4 or None): the queries' amodal and modal IoUs, their
+    rotation and translation errors after the templates' alignment, how many failed or could
+    not be aligned (fewer than 2 template poses), the alignment (None then) and the
+    per-object record."""
+    n_views = d["rgb"].shape[1]
+    gt = []
+    for v in range(n_views):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = d["R"][o, v], d["t"][o, v]
+        gt.append(T)
+    mf, mm = np.asarray(mask_full) > 0.5, np.asarray(mask) > 0.5
+    r = {"amodal": [iou(mf[v], d["amodal"][o, v]) for v in range(TEMPLATES, n_views)],
+         "modal": [iou(mm[v], d["modal"][o, v]) for v in range(TEMPLATES, n_views)],
+         "rot": [], "trans": [], "fails": 0}
+    ok_t = [v for v in range(TEMPLATES) if poses[v] is not None]
+    r["corr"] = corr = align([poses[v] for v in ok_t], [gt[v] for v in ok_t]) if len(ok_t) >= 2 else None
+    for v in range(TEMPLATES, n_views):
+        if corr is None or poses[v] is None:
+            r["fails"] += 1
+            continue
+        P = corr(poses[v])
+        r["rot"].append(rot_angle(P[:3, :3], gt[v][:3, :3]))
+        r["trans"].append(float(np.linalg.norm(P[:3, 3] - gt[v][:3, 3])))
+    r["record"] = {"object": o, "amodal_iou": r["amodal"], "template_poses_ok": len(ok_t)}
+    return r
+
+
+def crop_metrics(scored, reasons):
+    """The summary of score_object() results over the held-out objects (metrics.json's keys)."""
+    cat = lambda k: [x for r in scored for x in r[k]]  # noqa: E731
+    med = lambda x: float(np.median(x)) if x else None  # noqa: E731
+    ious, rot = cat("amodal"), cat("rot")
+    return {"objects": len(scored), "queries": len(ious),
+            "amodal_iou_mean": float(np.mean(ious)), "amodal_iou_median": med(ious),
+            "modal_iou_mean": float(np.mean(cat("modal"))),
+            "poses_evaluated": len(rot), "poses_failed_or_unaligned": sum(r["fails"] for r in scored),
+            "pose_fail_reasons (templates and queries)": reasons,
+            "rotation_error_deg_median": med(rot), "translation_error_median": med(cat("trans")),
+            "translation_error_unit": "object units (bounding radius ~1; camera distance 3..6)"}
+
+
+def reference_heldout(model, d, device, points=1500, conf_threshold=1.2, deadline=None):
+    """evaluate.py's crop metrics with the PyTorch reference in place of the engine: per
+    held-out object, the NeMO of its 5 templates (`points` sample points uniform in
+    [-1,1]^3, seed 0), all views decoded, reference_pose() on each (threshold 1.2: the
+    engine's default for conf mode tanh,1,2), the templates' alignment, the queries' errors.
+    Stops before an object that would start after `deadline` (time.time()), with at least
+    one object done; returns crop_metrics() of the objects done."""
+    model.eval()
+    q = torch.tensor(np.random.default_rng(0).uniform(-1, 1, (points, 3)), dtype=torch.float32, device=device)
+    scored, reasons = [], {}
+    for o in range(d["rgb"].shape[0]):
+        if scored and deadline is not None and time.time() > deadline:
+            break
+        x = torch.tensor(d["rgb"][o] / 255.0, dtype=torch.float32, device=device)
+        enc = model.encode(x[:TEMPLATES], q)
+        dec = {k: v.float().cpu().numpy() for k, v in model.decode(x, enc["features_3d_updated"]).items()
+               if k in ("pts3d", "conf", "mask", "mask_full")}
+        poses = []
+        for v in range(x.shape[0]):
+            T, why = reference_pose(dec["pts3d"][v], dec["conf"][v], d["K"][o, v], conf_threshold)
+            poses.append(T)
+            if T is None:
+                reasons[why] = reasons.get(why, 0) + 1
+        scored.append(score_object(d, o, dec["mask_full"], dec["mask"], poses))
+    return crop_metrics(scored, reasons)
+
+
+def load_reference(weights, device=torch.device("cpu")):
+    """nemo_ref.Model with the weights of a weights file (the engine's format), float32, eval."""
     W, meta, _ = st.load(weights)
     model = R.Model(R.Arch.from_weights(json.loads(meta["config"]), {k: v.shape for k, v in W.items()})).eval()
     model.load_state_dict(W)
-    model.to(device)
+    return model.to(device)
+
+
+def engine_vs_reference(weights, nemo_path, outputs_path, images, device=torch.device("cpu")):
+    """Max abs difference of the engine's surface points and decoder maps from the reference,
+    run on `device` in float32 (no autocast: this is a numerical check of the engine)."""
+    model = load_reference(weights, device)
     nemo, _, _ = st.load(nemo_path)
     outs, _, _ = st.load(outputs_path)
     x = torch.tensor(images / 255.0, dtype=torch.float32, device=device)
@@ -203,7 +310,7 @@ def main():
     d = np.load(a.data)
     n_obj, n_views, S = d["rgb"].shape[0], d["rgb"].shape[1], d["rgb"].shape[2]
     common = ["--threads", str(a.threads), "--quiet"]
-    ious, modal_ious, rot_err, trans_err, fails, per_obj, reasons, scenes = [], [], [], [], 0, [], {}, []
+    scored, per_obj, reasons, scenes = [], [], {}, []
     for o in range(n_obj):
         od = os.path.join(a.out, f"object{o}")
         os.makedirs(od, exist_ok=True)
@@ -232,44 +339,16 @@ def main():
             if not e["ok"]:
                 reason = e.get("reason", "?").split(" (")[0]
                 reasons[reason] = reasons.get(reason, 0) + 1
-        gt = []
-        for v in range(n_views):
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = d["R"][o, v], d["t"][o, v]
-            gt.append(T)
-        rec = {"object": o}
-        mf = np.asarray(outs["mask_full"]) > 0.5
-        mm = np.asarray(outs["mask"]) > 0.5
-        q_iou = [iou(mf[v], d["amodal"][o, v]) for v in range(TEMPLATES, n_views)]
-        ious += q_iou
-        modal_ious += [iou(mm[v], d["modal"][o, v]) for v in range(TEMPLATES, n_views)]
-        rec["amodal_iou"] = q_iou
-        ok_t = [v for v in range(TEMPLATES) if poses[v] is not None]
-        rec["template_poses_ok"] = len(ok_t)
-        corr = align([poses[v] for v in ok_t], [gt[v] for v in ok_t]) if len(ok_t) >= 2 else None
-        if corr is not None:
-            for v in range(TEMPLATES, n_views):
-                if poses[v] is None:
-                    fails += 1
-                    continue
-                P = corr(poses[v])
-                rot_err.append(rot_angle(P[:3, :3], gt[v][:3, :3]))
-                trans_err.append(float(np.linalg.norm(P[:3, 3] - gt[v][:3, 3])))
-        else:
-            fails += n_views - TEMPLATES
+        r = score_object(d, o, outs["mask_full"], outs["mask"], poses)
+        rec = r["record"]
         if "scene_rgb" in d.files:
-            rec["scenes"] = detect_scenes(a, d, o, od, nemo, corr)
+            rec["scenes"] = detect_scenes(a, d, o, od, nemo, r["corr"])
             scenes += rec["scenes"]
+        scored.append(r)
         per_obj.append(rec)
-        print(f"object {o}: amodal IoU {np.mean(q_iou):.3f}, template poses ok {len(ok_t)}/{TEMPLATES}", flush=True)
-    med = lambda x: float(np.median(x)) if x else None  # noqa: E731
-    m = {"objects": n_obj, "queries": n_obj * (n_views - TEMPLATES),
-         "amodal_iou_mean": float(np.mean(ious)), "amodal_iou_median": med(ious),
-         "modal_iou_mean": float(np.mean(modal_ious)),
-         "poses_evaluated": len(rot_err), "poses_failed_or_unaligned": fails,
-         "pose_fail_reasons (templates and queries)": reasons,
-         "rotation_error_deg_median": med(rot_err), "translation_error_median": med(trans_err),
-         "translation_error_unit": "object units (bounding radius ~1; camera distance 3..6)",
+        print(f"object {o}: amodal IoU {np.mean(r['amodal']):.3f}, template poses ok "
+              f"{rec['template_poses_ok']}/{TEMPLATES}", flush=True)
+    m = {**crop_metrics(scored, reasons),
          "engine_vs_reference_max_abs_diff": check,
          **detection_metrics(scenes),
          "per_object": per_obj}

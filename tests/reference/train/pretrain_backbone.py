@@ -10,7 +10,8 @@ token of the second view that sees the same surface (known from the ground-truth
 pointmaps) and pushed from every other token of that view (InfoNCE on cosine similarity,
 both directions). Writes the backbone's state dict (keys `backbone.*`, as in the model) to
 --out; train.py --backbone loads and freezes it. Prints the top-1 correspondence accuracy on
-the training pairs and, with --heldout, on held-out objects. Options --device, --amp, --workers, --resume as in train.py
+the training pairs and, with --heldout, on held-out objects. Options --device, --amp, --workers, --resume,
+--max-minutes, --time-schedule as in train.py
 (runtime.py); OUT.ckpt is the checkpoint (backbone, optimizer, step, RNG states).
 """
 import argparse
@@ -113,7 +114,16 @@ def pair_loss(model, images, targets, amp="off"):
     return F.cross_entropy(lg, tt), float((lg.argmax(-1) == tt).float().mean())
 
 
-RESUME_KEYS = ("steps", "pairs", "lr", "warmup", "seed", "patch", "vit_dim", "vit_depth", "amp")
+def heldout_top1(model, h, P, device, amp="off", batches=4, pairs=16):
+    """Top-1 token correspondence on held-out objects: the same `batches` x `pairs` view
+    pairs of split h every time (fixed seed, no augmentation)."""
+    rng = np.random.default_rng(12345)
+    with torch.no_grad():
+        return float(np.mean([pair_loss(model, *[x.to(device) for x in sample_pairs(h, rng, pairs, P, False)],
+                                        amp)[1] for _ in range(batches)]))
+
+
+RESUME_KEYS = ("steps", "pairs", "lr", "warmup", "seed", "patch", "vit_dim", "vit_depth", "amp", "time_schedule")
 
 
 def main(argv=None):
@@ -130,6 +140,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--log-every", type=int, default=100)
     ap.add_argument("--save-every", type=int, default=1000, help="write OUT.ckpt (for --resume) every N steps")
+    tr.add_time_options(ap, "stop after this wall time, writing OUT.ckpt and OUT; the schedule still spans "
+                        "--steps (unless --time-schedule)")
     ap.add_argument("--stop-after", type=int, default=0,
                     help="stop after this step, writing OUT.ckpt (and OUT); the schedule still spans --steps")
     ap.add_argument("--patch", type=int, default=8)
@@ -142,6 +154,7 @@ def main(argv=None):
     dev = rt.resolve_device(a.device)
     if a.workers < 0:
         rt.fail("--workers must be >= 0")
+    tr.check_time_options(a)
     torch.set_num_threads(a.threads)
     d = dict(np.load(a.data))
     h = dict(np.load(a.heldout)) if a.heldout else None
@@ -150,7 +163,7 @@ def main(argv=None):
     params = list(model.backbone.parameters())
     opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=0.05)
     backbone = lambda: {k: v for k, v in model.state_dict().items() if k.startswith("backbone.")}  # noqa: E731
-    acc, start, ckpt = {"loss": [], "acc": []}, 0, a.out + ".ckpt"
+    acc, start, ckpt, last = {"loss": [], "acc": []}, 0, a.out + ".ckpt", {}
     if a.resume is not None and (a.resume or os.path.exists(ckpt)):
         src = a.resume or ckpt
         c = rt.load_checkpoint(src, dev)
@@ -168,9 +181,10 @@ def main(argv=None):
     batches = rt.loader(PairBatches(d, a.seed, a.pairs, a.patch), start, a.steps, a.workers, dev)
     done = start
     for step, (images, targets) in zip(range(start, a.steps), batches):
+        t_step = time.time()
         images, targets = images.to(dev, non_blocking=True), targets.to(dev, non_blocking=True)
         for g in opt.param_groups:
-            g["lr"] = tr.lr_at(step, a.steps, a.lr, a.warmup)
+            g["lr"] = tr.lr_at(step, a.steps, a.lr, a.warmup, tr.time_fraction(a, t0))
         loss, top1 = pair_loss(model, images, targets, a.amp)
         opt.zero_grad()
         loss.backward()
@@ -179,28 +193,27 @@ def main(argv=None):
         acc["loss"].append(float(loss))
         acc["acc"].append(top1)
         done = step + 1
-        if done % a.log_every == 0 or done == a.steps:
-            line = f"step {done} loss {np.mean(acc['loss']):.4f} top1 {np.mean(acc['acc']):.3f}"
+        stop = 0 < a.stop_after <= done or tr.past_time(a, t0, t_step)
+        if done % a.log_every == 0 or done == a.steps or stop:
+            last = {"loss": float(np.mean(acc["loss"])), "top1": float(np.mean(acc["acc"]))}
+            line = f"step {done} loss {last['loss']:.4f} top1 {last['top1']:.3f}"
             if h is not None:
-                with torch.no_grad():
-                    hr = np.random.default_rng(12345)  # the same held-out pairs every time
-                    ht = [pair_loss(model, *[x.to(dev) for x in sample_pairs(h, hr, 16, a.patch, False)], a.amp)[1]
-                          for _ in range(4)]
-                line += f" heldout_top1 {np.mean(ht):.3f}"
+                last["heldout_top1"] = heldout_top1(model, h, a.patch, dev, a.amp)
+                line += f" heldout_top1 {last['heldout_top1']:.3f}"
             dt = time.time() - t0
             print(line + f" seconds {dt:.0f} steps/s {(done - start) / max(dt, 1e-9):.2f}", flush=True)
             acc = {"loss": [], "acc": []}
-        stop = 0 < a.stop_after <= done
         if done % a.save_every == 0 or done == a.steps or stop:
             rt.save_checkpoint(ckpt, backbone(), opt, done, acc=acc, args=vars(a))
         if stop:
-            print(f"stopped at step {done} (--stop-after)", flush=True)
+            print(f"stopped at step {done} (--stop-after {a.stop_after}, --max-minutes {a.max_minutes})", flush=True)
             break
     tmp = a.out + ".tmp"
     torch.save({k: v.cpu() for k, v in backbone().items()}, tmp)
     os.replace(tmp, a.out)
-    print(f"done: {a.out} ({time.time() - t0:.0f} s)")
-    return model
+    dt = time.time() - t0
+    print(f"done: {a.out} ({dt:.0f} s)")
+    return {"model": model, "steps": done, "seconds": dt, "steps_per_s": (done - start) / max(dt, 1e-9), **last}
 
 
 if __name__ == "__main__":

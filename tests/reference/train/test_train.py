@@ -3,15 +3,19 @@
 initial NeMO frame, the losses against direct formulas, the training encoder/decoder
 against the reference's inference path, the pose alignment on a known correction, and
 (issue 21) the --device/--amp options on the CPU, the batched encoder, and exact resume
-from checkpoints with and without data workers.
+from checkpoints with and without data workers; (issue 33) the photograph textures and their
+split, rendering to a deadline, the time schedule and the reference-side PnP.
 
   /usr/bin/python3 tests/reference/train/test_train.py
 """
+import glob
+import hashlib
 import math
 import os
 import subprocess
 import sys
 import tempfile
+import time
 import unittest
 
 import numpy as np
@@ -95,6 +99,70 @@ class RenderTest(unittest.TestCase):
         np.testing.assert_array_equal(sc["scene_rgb"], ds.make_scenes(2, 2, 96, seed=4)["scene_rgb"])
 
 
+class PhotoTest(unittest.TestCase):
+    """Photographs mixed with the procedural textures (issue 33)."""
+    FOLDER = os.path.join(HERE, "photos")
+
+    def test_lists_disjoint_and_small(self):
+        files = {s: sorted(glob.glob(os.path.join(self.FOLDER, s, "*.jpg"))) for s in rd.PHOTO_SPLITS}
+        self.assertGreaterEqual(len(files["train"]), 10)
+        self.assertGreaterEqual(len(files["heldout"]), 5)
+        names = {s: {os.path.basename(f) for f in fs} for s, fs in files.items()}
+        self.assertFalse(names["train"] & names["heldout"])
+        def digest(path):
+            with open(path, "rb") as f:
+                return hashlib.sha256(f.read()).hexdigest()
+        self.assertFalse({digest(f) for f in files["train"]} & {digest(f) for f in files["heldout"]})
+        self.assertLess(sum(os.path.getsize(f) for fs in files.values() for f in fs), 2 << 20)  # 272 KB now
+        for s in rd.PHOTO_SPLITS:
+            imgs = rd.load_photos(self.FOLDER, s)
+            self.assertEqual(len(imgs), len(files[s]))
+            self.assertTrue(all(max(i.shape[:2]) == 256 and i.min() >= 0 and i.max() <= 1 for i in imgs))
+        # a split's own objects from its list, everything around them from the training list
+        own, others = ds.photo_lists((self.FOLDER, 0.3), "heldout")
+        self.assertIs(own[0], rd.load_photos(self.FOLDER, "heldout"))
+        self.assertIs(others[0], rd.load_photos(self.FOLDER, "train"))
+        self.assertEqual((own[1], others[1]), (0.3, 0.3))
+        self.assertEqual(ds.photo_lists(None, "train"), (ds.NO_PHOTOS, ds.NO_PHOTOS))
+
+    def test_bilinear_exact_on_a_ramp(self):
+        ys, xs = np.mgrid[0:7, 0:9].astype(np.float64)
+        img = np.stack([xs, ys, 2 * xs - 3 * ys + 1], -1)
+        x, y = np.array([0.0, 3.25, 7.9, 4.5]), np.array([0.0, 5.5, 1.1, 5.99])
+        np.testing.assert_allclose(rd.bilinear(img, x, y), np.stack([x, y, 2 * x - 3 * y + 1], -1), atol=1e-12)
+
+    def test_photo_texture(self):
+        photo = rd.load_photos(self.FOLDER, "train")[0]
+        tex = rd.photo_texture(photo, np.random.default_rng(1))
+        p = np.random.default_rng(2).normal(size=(500, 3))
+        c = tex(p)
+        # central projection: points on one ray from the origin share their colour
+        np.testing.assert_allclose(tex(2.5 * p), c, atol=1e-6)
+        # interpolated photo colours, and the same texture from the same generator state
+        self.assertTrue(np.all(c >= photo.min((0, 1)) - 1e-6) and np.all(c <= photo.max((0, 1)) + 1e-6))
+        np.testing.assert_array_equal(rd.photo_texture(photo, np.random.default_rng(1))(p), c)
+        self.assertGreater(c.std(0).min(), 0.02)  # not one flat colour
+        flat = rd.photo_texture(np.full((20, 30, 3), 0.25, np.float32), np.random.default_rng(3))
+        np.testing.assert_allclose(flat(p), 0.25, atol=1e-6)
+
+    def test_split_with_photos(self):
+        photos = (self.FOLDER, 1.0)
+        a = ds.make_split("heldout", 2, 2, 1, 32, seed=5, photos=photos)
+        b = ds.make_split("heldout", 2, 2, 1, 32, seed=5, workers=2, photos=photos)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+        plain = ds.make_split("heldout", 2, 2, 1, 32, seed=5)
+        self.assertFalse(np.array_equal(a["rgb"], plain["rgb"]))
+
+    def test_deadline_gives_a_prefix(self):
+        full = ds.make_split("train", 4, 2, 0, 32, seed=3)
+        for workers in (1, 2):
+            part = ds.make_split("train", 4, 2, 0, 32, seed=3, workers=workers, deadline=time.time() - 1)
+            self.assertEqual(part["rgb"].shape[0], 2)  # at least 2, none started after the deadline
+            for k in full:
+                np.testing.assert_array_equal(part[k], full[k][:2])
+
+
 class FrameAndLossTest(unittest.TestCase):
     def test_nemo_frame(self):
         rng = np.random.default_rng(5)
@@ -147,6 +215,11 @@ class FrameAndLossTest(unittest.TestCase):
         self.assertAlmostEqual(tr.lr_at(0, 100, 1.0, 10), 0.1)
         self.assertAlmostEqual(tr.lr_at(10, 100, 1.0, 10), 1.0)
         self.assertAlmostEqual(tr.lr_at(100, 100, 1.0, 10), 0.01)
+        # --time-schedule: the decay follows the elapsed share of the time where that is further
+        self.assertAlmostEqual(tr.lr_at(10, 100, 1.0, 10, time_fraction=0.5), 0.01 + 0.99 * 0.5)
+        self.assertAlmostEqual(tr.lr_at(10, 100, 1.0, 10, time_fraction=1.7), 0.01)
+        self.assertAlmostEqual(tr.lr_at(55, 100, 1.0, 10, time_fraction=0.1), 0.01 + 0.99 * 0.5)
+        self.assertAlmostEqual(tr.lr_at(4, 100, 1.0, 10, time_fraction=0.9), 0.5)  # warm-up by steps
 
 
 class ModelPathTest(unittest.TestCase):
@@ -326,6 +399,23 @@ class AlignTest(unittest.TestCase):
             P = corr(E)
             self.assertLess(ev.rot_angle(P[:3, :3], G[:3, :3]), 0.1)
             self.assertLess(np.linalg.norm(P[:3, 3] - G[:3, 3]), 1e-3)
+
+
+class ReferencePoseTest(unittest.TestCase):
+    def test_exact_pointmap_gives_the_pose(self):
+        """The ground-truth object points of a rendered view as pts3d, confident on the
+        object: the engine's PnP, as reference_pose does it, finds the view's pose."""
+        rng = np.random.default_rng(7)
+        v = ds.view(rng, rd.random_object(rng, rd.TRAIN_TEXTURES), 64)
+        conf = np.where(v["amodal"], 2.0, 1.0).astype(np.float32)
+        T, why = ev.reference_pose(v["pointmap"].astype(np.float32), conf, v["K"], 1.2)
+        self.assertEqual(why, "")
+        self.assertLess(ev.rot_angle(T[:3, :3], v["R"]), 0.05)
+        self.assertLess(np.linalg.norm(T[:3, 3] - v["t"]), 1e-3 * np.linalg.norm(v["t"]))
+        few = np.full_like(conf, 1.0)
+        few[:10, :10] = 2.0  # 100 confident pixels < 256
+        self.assertEqual(ev.reference_pose(v["pointmap"].astype(np.float32), few, v["K"], 1.2),
+                         (None, "too few confident points"))
 
 
 class DeviceTest(unittest.TestCase):

@@ -342,12 +342,41 @@ def freeze_backbone(model, state):
         p.requires_grad_(False)
 
 
-def lr_at(step, steps, lr, warmup):
-    """Linear warm-up, then cosine decay to 1 % of the peak."""
+def lr_at(step, steps, lr, warmup, time_fraction=0.0):
+    """Linear warm-up, then cosine decay to 1 % of the peak. The decay's progress is the
+    step's share of the steps after the warm-up, or time_fraction (elapsed / allowed wall
+    time, for --time-schedule) where that is further."""
     if step < warmup:
         return lr * (step + 1) / warmup
-    x = (step - warmup) / max(1, steps - warmup)
+    x = min(1.0, max((step - warmup) / max(1, steps - warmup), time_fraction))
     return lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * x)))
+
+
+def time_fraction(a, t0):
+    """Elapsed share of --max-minutes under --time-schedule, else 0 (the step schedule)."""
+    return (time.time() - t0) / (60 * a.max_minutes) if a.time_schedule else 0.0
+
+
+def add_time_options(ap, minutes_help):
+    """--max-minutes and --time-schedule (train.py and pretrain_backbone.py)."""
+    ap.add_argument("--max-minutes", type=float, default=0,
+                    help=minutes_help + "; no step is begun that would end past it, judged by the last step")
+    ap.add_argument("--time-schedule", action="store_true",
+                    help="with --max-minutes: the cosine decay ends at --steps or at --max-minutes, "
+                    "whichever comes first (for a run with a wall-clock budget, one_shot.py; the learning "
+                    "rate then depends on the speed, so the run is not reproducible step for step)")
+
+
+def past_time(a, t0, t_step):
+    """--max-minutes reached, or the next step (taking as long as the last one, which began
+    at t_step) would end past it."""
+    now = time.time()
+    return a.max_minutes > 0 and 2 * now - t_step - t0 > 60 * a.max_minutes
+
+
+def check_time_options(a):
+    if a.time_schedule and a.max_minutes <= 0:
+        rt.fail("--time-schedule needs --max-minutes")
 
 
 def save_weights(model, path, dtype="BF16"):
@@ -407,8 +436,8 @@ def parse_args(argv=None):
     ap.add_argument("--vit-dim", type=int, default=64)
     ap.add_argument("--vit-depth", type=int, default=4)
     ap.add_argument("--d", type=int, default=64)
-    ap.add_argument("--max-minutes", type=float, default=0,
-                    help="stop (and save) after this wall time; the schedule still spans --steps")
+    add_time_options(ap, "stop (and save) after this wall time; the schedule still spans --steps "
+                     "(unless --time-schedule)")
     ap.add_argument("--stop-after", type=int, default=0,
                     help="stop (and save) after this step; the schedule still spans --steps (for short "
                     "sessions: continue with --resume)")
@@ -432,6 +461,7 @@ def parse_args(argv=None):
     a = ap.parse_args(argv)
     if a.workers < 0:
         rt.fail("--workers must be >= 0")
+    check_time_options(a)
     return a
 
 
@@ -439,7 +469,7 @@ def parse_args(argv=None):
 # step and the schedule depend on them); the others (device, workers, logging, time) may differ.
 RESUME_KEYS = ("steps", "batch", "points", "lr", "weight_decay", "warmup", "seed", "patch",
                "vit_dim", "vit_depth", "d", "t_rotation_deg", "t_scale", "t_translation", "objects",
-               "fixed_anchor", "no_augment", "amp")
+               "fixed_anchor", "no_augment", "amp", "time_schedule")
 
 
 def main(argv=None):
@@ -485,9 +515,10 @@ def main(argv=None):
     batches = rt.loader(StepBatches(data, a.seed, a.batch, a.points), start, a.steps, a.workers, dev)
     step, done = start, start
     for step, batch in zip(range(start, a.steps), batches):
+        t_step = time.time()
         batch = rt.to_device(batch, dev)
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, a.steps, a.lr, a.warmup)
+            g["lr"] = lr_at(step, a.steps, a.lr, a.warmup, time_fraction(a, t0))
         model.train()
         L = step_losses(model, batch, a.amp)
         opt.zero_grad()
@@ -498,15 +529,14 @@ def main(argv=None):
             acc.setdefault(k, []).append(float(v))
         done = step + 1
         if done % a.log_every == 0 or done == a.steps:
-            row = {"step": done, "lr": lr_at(step, a.steps, a.lr, a.warmup),
+            row = {"step": done, "lr": opt.param_groups[0]["lr"],
                    "seconds": time.time() - t0, **{k: float(np.mean(v)) for k, v in acc.items()}}
             rows.append(row)
             acc = {}
             print(" ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()), flush=True)
-        out_of_time = a.max_minutes > 0 and time.time() - t0 > 60 * a.max_minutes
-        out_of_time = out_of_time or 0 < a.stop_after <= done
+        out_of_time = past_time(a, t0, t_step) or 0 < a.stop_after <= done
         if out_of_time and done % a.log_every:
-            rows.append({"step": done, "lr": lr_at(step, a.steps, a.lr, a.warmup),
+            rows.append({"step": done, "lr": opt.param_groups[0]["lr"],
                          "seconds": time.time() - t0, **{k: float(np.mean(v)) for k, v in acc.items()}})
             acc = {}
         if done % a.save_every == 0 or done == a.steps or out_of_time:
@@ -519,7 +549,7 @@ def main(argv=None):
     dt = time.time() - t0
     rate = (done - start) / dt if dt > 0 else 0.0
     print(f"done: {a.out}/model.safetensors, loss.png ({dt:.0f} s, {rate:.2f} steps/s on {dev})")
-    return model
+    return {"model": model, "steps": done, "seconds": dt, "steps_per_s": rate, "rows": rows}
 
 
 if __name__ == "__main__":
