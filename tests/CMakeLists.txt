@@ -82,6 +82,11 @@ if(NEMO_HAVE_TORCH EQUAL 0)
     add_test(NAME reference_${name} COMMAND /usr/bin/python3 ${script}
              WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   endforeach()
+  # one_shot.py end to end on a 60-second budget; then the engine loads and runs its model.
+  if(TARGET nemo_cli)
+    set_tests_properties(reference_test_one_shot PROPERTIES
+                         ENVIRONMENT NEMO_CLI=$<TARGET_FILE:nemo_cli> TIMEOUT 400)
+  endif()
   # The same numbers under every other BLAS installed here (skipped when there is none).
   add_test(NAME reference_other_blas COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/reference/other_blas.sh)
   set_tests_properties(reference_other_blas PROPERTIES SKIP_RETURN_CODE 77)
