@@ -113,7 +113,7 @@ class PhotoTest(unittest.TestCase):
             with open(path, "rb") as f:
                 return hashlib.sha256(f.read()).hexdigest()
         self.assertFalse({digest(f) for f in files["train"]} & {digest(f) for f in files["heldout"]})
-        self.assertLess(sum(os.path.getsize(f) for fs in files.values() for f in fs), 2 << 20)  # 272 KB now
+        self.assertLess(sum(os.path.getsize(f) for fs in files.values() for f in fs), 2 << 20)  # 210 KB now
         for s in rd.PHOTO_SPLITS:
             imgs = rd.load_photos(self.FOLDER, s)
             self.assertEqual(len(imgs), len(files[s]))
