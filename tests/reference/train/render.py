@@ -135,9 +135,9 @@ def make_texture(family, rng):
 def photo_texture(photo, rng):
     """A solid texture from a photograph [h,w,3] in [0,1]: the object-frame point, turned
     by a random rotation, is projected from the origin onto the cube around it (the face of
-    its largest coordinate; our shapes are star-shaped about the origin, so no two surface
-    points of one ray from it share a colour by accident); each of the six faces shows its
-    own random square window of the photograph, 30-70 % of its shorter side."""
+    its largest coordinate; our shapes are star-shaped about the origin, so this is
+    one-to-one on their surfaces); each of the six faces shows its own random square window
+    of the photograph, 30-70 % of its shorter side."""
     h, w = photo.shape[:2]
     Rt = random_rotation(rng)
     side = rng.uniform(0.3, 0.7, 6) * min(h, w)
@@ -172,7 +172,7 @@ PHOTO_SPLITS = ("train", "heldout")
 @functools.lru_cache(maxsize=4)
 def load_photos(folder, split):
     """The photographs of folder/split/*.jpg (sorted by name) as float32 RGB in [0,1],
-    high-pass boosted (twice the detail above a 3-pixel Gaussian, clipped) so that small
+    high-pass boosted (the detail above a Gaussian of sigma 3 px doubled, clipped) so that small
     patches stay distinct. Cached per process (dataset.py's workers load them once)."""
     if split not in PHOTO_SPLITS:
         raise ValueError(f"photo split {split!r}: expected one of {PHOTO_SPLITS}")
