@@ -249,14 +249,15 @@ def reference_heldout(model, d, device, points=1500, conf_threshold=1.2, deadlin
     held-out object, the NeMO of its 5 templates (`points` sample points uniform in
     [-1,1]^3, seed 0), all views decoded, reference_pose() on each (threshold 1.2: the
     engine's default for conf mode tanh,1,2), the templates' alignment, the queries' errors.
-    Stops before an object that would start after `deadline` (time.time()), with at least
-    one object done; returns crop_metrics() of the objects done."""
+    With a `deadline` (time.time()), no object is begun that would end past it, judged by
+    the last one's time (at least one is done); returns crop_metrics() of the objects done."""
     model.eval()
     q = torch.tensor(np.random.default_rng(0).uniform(-1, 1, (points, 3)), dtype=torch.float32, device=device)
-    scored, reasons = [], {}
+    scored, reasons, last = [], {}, 0.0
     for o in range(d["rgb"].shape[0]):
-        if scored and deadline is not None and time.time() > deadline:
+        if scored and deadline is not None and time.time() + last > deadline:
             break
+        t = time.time()
         x = torch.tensor(d["rgb"][o] / 255.0, dtype=torch.float32, device=device)
         enc = model.encode(x[:TEMPLATES], q)
         dec = {k: v.float().cpu().numpy() for k, v in model.decode(x, enc["features_3d_updated"]).items()
@@ -268,6 +269,7 @@ def reference_heldout(model, d, device, points=1500, conf_threshold=1.2, deadlin
             if T is None:
                 reasons[why] = reasons.get(why, 0) + 1
         scored.append(score_object(d, o, dec["mask_full"], dec["mask"], poses))
+        last = time.time() - t
     return crop_metrics(scored, reasons)
 
 
