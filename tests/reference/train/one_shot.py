@@ -112,13 +112,14 @@ class Run:
         margin = 0.1 * dict(STAGES)[stage] * self.usable
         return f"{max(self.left(stage) - margin, 1.0) / 60:.4f}"
 
-    def stage(self, name, fn):
-        """Runs fn() as stage `name`, unless its deadline has passed; records its time,
-        budget and outcome. Returns fn's value, or None when it did not run or failed."""
+    def stage(self, name, fn, ready=True):
+        """Runs fn() as stage `name`, unless not `ready` (no data) or its deadline has passed;
+        records its time, budget and outcome. Returns fn's value, or None when it did not
+        run or failed."""
         rec = {"deadline_s": round(self.ends[name] - T_START, 1), "started_s": round(time.time() - T_START, 1)}
         self.record["stages"][name] = rec
-        if self.left(name) <= 0:
-            rec["outcome"] = "skipped: budget spent"
+        if not ready or self.left(name) <= 0:
+            rec["outcome"] = "skipped: " + ("no data" if not ready else "budget spent")
             return None
         self.record["stage_reached"] = name
         print(f"one_shot: stage {name}, {self.left(name):.0f} s to its deadline", flush=True)
@@ -202,8 +203,8 @@ def main(argv=None):
     held = None
     try:
         have_data = run.stage("data", data) is not None
-        backbone = run.stage("pretrain", pretrain) if have_data else None
-        model = run.stage("train", lambda: train(backbone)) if have_data else None
+        backbone = run.stage("pretrain", pretrain, have_data)
+        model = run.stage("train", lambda: train(backbone), have_data)
         run.record["model"] = "trained"
         if model is None:  # no trained model: ship the initial one (with the pretrained backbone, if any)
             run.record["model"] = "initial (training did not run or failed)"
@@ -212,7 +213,7 @@ def main(argv=None):
             if backbone:
                 tr.freeze_backbone(model, torch.load(backbone, map_location="cpu"))
             tr.save_weights(model, weights)
-        held = run.stage("evaluate", evaluate) if have_data else None
+        held = run.stage("evaluate", evaluate, have_data)
         if held is not None:
             run.record["heldout"] = held
     finally:  # one_shot.json whatever happened
