@@ -65,7 +65,8 @@ endif()
 add_test(NAME install_consumer COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/run.sh
          ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
 
-# The library also builds without OpenCV and for aarch64 (cross compiler from setup).
+# The library also builds without OpenCV and for aarch64 (cross compiler from
+# scripts/setup --portable, which scripts/test runs).
 find_program(NEMO_AARCH64_CXX aarch64-linux-gnu-g++)
 if(NEMO_AARCH64_CXX)
   add_test(NAME portable_builds COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/check-portable
