@@ -30,7 +30,7 @@ find_path(STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb REQUIRED)
 
 # --- the library: core, kernels, weights, nets, and geometry when OpenCV is on ----------
 file(GLOB NEMO_SOURCES CONFIGURE_DEPENDS
-     core/*.cpp kernels/*.cpp weights/*.cpp nets/*.cpp)
+     core/*.cpp kernels/*.cpp kernels/generic/*.cpp weights/*.cpp nets/*.cpp)
 
 # SIMD microkernels: the portable build compiles each ISA's file with its own flags and
 # kernels/dispatch.cpp picks one at run time from the CPU; generic code needs no flags.

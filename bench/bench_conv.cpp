@@ -1,6 +1,7 @@
-// Convolutions at the DPT head's and the patch embedding's shapes (NHWC, one image).
-// GFLOPS counts 2 multiply-add flops per weight use: 2 ho wo cout (kh kw cin) for conv2d,
-// 2 h w cin (k k cout) for the transposed convolution.
+// Convolutions at the DPT head's and the patch embedding's shapes (NHWC, one image), by the
+// algorithm PackedConv picks (Winograd for the 3x3 / stride 1 ones). GFLOPS counts the
+// flops executed (PackedConv::flops: 2 ho wo cout (kh kw cin) for im2col + GEMM), 2 h w cin
+// (k k cout) for the transposed convolution.
 #include <random>
 #include <vector>
 
@@ -22,14 +23,13 @@ void conv_bench(benchmark::State& state, int64_t h, int64_t w, int64_t cin, int6
                 int stride, int pad, kernels::Precision p = kernels::Precision::f32) {
     const auto x = random_vec(size_t(h * w * cin));
     const auto wt = random_vec(size_t(cout * cin * k * k)), b = random_vec(size_t(cout));
-    const auto conv = kernels::PackedConv::pack(wt.data(), b.data(), cout, cin, k, k, p);
-    const int64_t ho = kernels::conv_out_size(h, k, stride, pad);
-    const int64_t wo = kernels::conv_out_size(w, k, stride, pad);
-    std::vector<float> y(size_t(ho * wo * cout));
+    const auto conv =
+        kernels::PackedConv::pack(wt.data(), b.data(), cout, cin, k, k, {stride, pad}, p);
+    std::vector<float> y(size_t(conv.out_h(h) * conv.out_w(w) * cout));
     run_flops(
-        state, 2.0 * double(ho * wo * cout) * double(k * k * cin),
+        state, conv.flops(1, h, w),
         [&] {
-            kernels::conv2d(x.data(), 1, h, w, conv, stride, pad, y.data());
+            kernels::conv2d(x.data(), 1, h, w, conv, y.data());
             benchmark::DoNotOptimize(y.data());
         },
         p);

@@ -21,12 +21,12 @@
 #include "core/error.hpp"
 #include "core/tensor.hpp"
 #include "kernels/microkernels.hpp"
+#include "kernels/scratch.hpp"
 
 namespace nemo::kernels {
 namespace {
 
 using detail::IsaKernels;
-using detail::kPanel;
 using detail::TileArgs;
 
 constexpr int64_t kBq = 2 * kPanel;  // queries per block: two B panels
@@ -100,7 +100,7 @@ void attention_bf16(const float* q, int64_t ldq, const uint16_t* kv16, int64_t n
         // block; then bf16 Q rows and P rows (two per float).
         const size_t floats = size_t(kBq * bk + kBq * d + 3 * kBq + kBq * d);
         const size_t halves = size_t(kBq * dp + kBq * kp);
-        float* s = detail::scratch(detail::Scratch::attn_tile, floats + (halves + 1) / 2);
+        float* s = scratch(Scratch::attn_tile, floats + (halves + 1) / 2);
         float* acc = s + kBq * bk;
         float* m = acc + kBq * d;
         float* l = m + kBq;
@@ -178,7 +178,7 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
         // K and V rounded once per call, in the calling thread's scratch (read by all).
         const KvLayout L(nk, head_dim);
         auto* kv16 = reinterpret_cast<uint16_t*>(
-            detail::scratch(detail::Scratch::attn_kv, size_t(div_up(L.halves(heads), 2))));
+            scratch(Scratch::attn_kv, size_t(div_up(L.halves(heads), 2))));
         pack_kv(k, ldk, v, ldv, nk, heads, head_dim, L, kv16);
         return attention_bf16(q, ldq, kv16, nq, nk, heads, head_dim, scale * detail::kLog2e, o,
                               ldo, lse);
@@ -193,7 +193,7 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
 #pragma omp parallel
     {
         const int64_t qpan = div_up(kBq, kPanel);
-        float* qpack = detail::scratch(detail::Scratch::attn_tile,
+        float* qpack = scratch(Scratch::attn_tile,
                                        size_t(qpan * d * kPanel + bk * kBq + kBq * d + 3 * kBq));
         float* s = qpack + qpan * d * kPanel;
         float* acc = s + bk * kBq;
@@ -349,7 +349,7 @@ void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk
 
         const int tid = omp_get_thread_num();
         const size_t tile_floats = size_t(2 * bk * kBq + 2 * bk * d + 3 * kBq);
-        float* s = detail::scratch(detail::Scratch::attn_tile,
+        float* s = scratch(Scratch::attn_tile,
                                    tile_floats + (kv ? size_t(nq * width) : 0));
         float* ds = s + bk * kBq;      // dP^T, then dS^T
         float* acc_a = ds + bk * kBq;  // dV block (kv) or dQ block

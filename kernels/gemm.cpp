@@ -12,12 +12,12 @@
 #include "core/error.hpp"
 #include "core/tensor.hpp"
 #include "kernels/microkernels.hpp"
+#include "kernels/scratch.hpp"
 
 namespace nemo::kernels {
 namespace {
 
 using detail::IsaKernels;
-using detail::kPanel;
 using detail::TileArgs;
 using detail::bf16_panel_k;
 
@@ -33,34 +33,6 @@ constexpr int64_t kNc = 16 * kPanel;
 int64_t div_up(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
 }  // namespace
-
-namespace {
-
-struct ScratchBuf {
-    std::unique_ptr<float[]> p;
-    size_t n = 0;
-};
-
-ScratchBuf* thread_scratch() {
-    thread_local ScratchBuf bufs[size_t(detail::Scratch::count)];
-    return bufs;
-}
-
-}  // namespace
-
-void release_scratch() {
-    for (size_t i = 0; i < size_t(detail::Scratch::count); ++i) thread_scratch()[i] = {};
-}
-
-float* detail::scratch(Scratch slot, size_t n) {
-    ScratchBuf& b = thread_scratch()[size_t(slot)];
-    if (b.n < n) {
-        b.p.reset();
-        b.p.reset(new float[n]);
-        b.n = n;
-    }
-    return b.p.get();
-}
 
 const char* precision_name(Precision p) { return p == Precision::bf16 ? "bf16" : "f32"; }
 
@@ -117,7 +89,7 @@ namespace {
 const uint16_t* round_rows_bf16(const float* a, int64_t m, int64_t k, int64_t lda) {
     const int64_t kp = bf16_panel_k(k);
     auto* dst = reinterpret_cast<uint16_t*>(
-        detail::scratch(detail::Scratch::gemm_a16, size_t(div_up(m * kp, 2))));
+        scratch(Scratch::gemm_a16, size_t(div_up(m * kp, 2))));
     const auto round = detail::active_kernels().round_bf16;
 #pragma omp parallel for schedule(static)
     for (int64_t i = 0; i < m; ++i) {
@@ -364,7 +336,7 @@ void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alp
             for (int64_t i = 0; i < m; ++i) std::fill(c + i * ldc, c + i * ldc + n, 0.0f);
         return;
     }
-    float* bpack = detail::scratch(detail::Scratch::gemm_b, size_t(div_up(n, kPanel) * kPanel * k));
+    float* bpack = scratch(Scratch::gemm_b, size_t(div_up(n, kPanel) * kPanel * k));
     detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, alpha, bpack);
     run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, nullptr, 0, BPanels{bpack, nullptr, k},
         c, ldc, beta != 0.0f, Epi{});

@@ -9,14 +9,9 @@
 #include <memory>
 #include <vector>
 
-namespace nemo::kernels {
+#include "kernels/types.hpp"  // Epilogue, and kPanel: the width of the packed panels
 
-enum class Epilogue {
-    none,
-    relu,
-    gelu,        // exact erf GELU, as torch.nn.functional.gelu
-    leaky_relu,  // slope 0.01 (torch default), used by backbone_out
-};
+namespace nemo::kernels {
 
 // The arithmetic of a product with packed weights (a load option, docs/usage.md):
 //   f32:  float products and sums, exact up to summation order.
@@ -83,10 +78,5 @@ void linear_bf16(const uint16_t* a16, int64_t m, int64_t lda16, const PackedWeig
 void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,
           const float* a, int64_t lda, const float* b, int64_t ldb, float beta, float* c,
           int64_t ldc);
-
-// Frees the calling thread's scratch buffers, which the products keep between calls and
-// only grow. For after one-off large products (loading's packs: 38 MB of them at vitb14),
-// which would otherwise hold that memory for the thread's life.
-void release_scratch();
 
 }  // namespace nemo::kernels

@@ -5,15 +5,11 @@
 #include <cstdint>
 
 #include "kernels/dispatch.hpp"
-#include "kernels/gemm.hpp"
+#include "kernels/types.hpp"
 
 namespace nemo::kernels::detail {
 
-// Width of a packed B panel (PackedWeights and the on-the-fly packing): B element
-// (p, j) of the panel lives at b[p * kPanel + j]. Fixed for every ISA so weights packed
-// once stay valid when set_isa() switches kernels; narrower ISAs split a panel.
-inline constexpr int kPanel = 32;
-
+// B panels are kPanel (kernels/types.hpp) columns wide on every ISA.
 // A 16-bit (bf16) B panel holds pairs of consecutive k: element (p, j) of the panel is
 // b16[(p / 2) * 2 * kPanel + 2 * j + p % 2], k padded with zeros to an even count. One
 // 32-bit lane is then a (p, p + 1) pair, the operand layout of the bf16 dot-product
@@ -93,12 +89,6 @@ void pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float 
 // The same (alpha = 1) into bf16 panels (layout above: ceil(n / 32) panels of
 // bf16_panel_k(k) x kPanel), each value rounded to the nearest bf16, ties to even.
 void pack_b16(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, uint16_t* dst);
-
-// Grow-only per-thread scratch buffers (uninitialised), so hot calls pay for neither
-// allocation nor page faults. A slot's pointer stays valid until the same thread asks
-// that slot for more; each caller uses its own slots.
-enum class Scratch { gemm_b, gemm_a16, attn_tile, attn_kv, count };
-float* scratch(Scratch slot, size_t n);
 
 // The table of the active ISA (set by set_isa or chosen from the CPU at first use).
 const IsaKernels& active_kernels();

@@ -222,4 +222,77 @@ void resize_nearest(const float* x, int64_t h, int64_t w, int64_t c, int64_t out
     }
 }
 
+namespace {
+
+// Bilinear x2 with align_corners=True along one axis: output o reads inputs i0, i1
+// with weights 1 - f, f.
+struct Lerp {
+    int64_t i0, i1;
+    float f;
+};
+std::vector<Lerp> lerp_up2(int64_t in) {
+    const int64_t out = 2 * in;
+    std::vector<Lerp> t(static_cast<size_t>(out));
+    for (int64_t o = 0; o < out; ++o) {
+        const double src = double(o) * double(in - 1) / double(out - 1);
+        const int64_t i0 = std::min<int64_t>(int64_t(src), in - 1);
+        t[size_t(o)] = {i0, std::min<int64_t>(i0 + 1, in - 1), float(src - double(i0))};
+    }
+    return t;
+}
+
+}  // namespace
+
+void upsample2x_tap_sum3x3(const float* t, int64_t h, int64_t w, int64_t c,
+                           const float* tap_bias, const float* bias, Epilogue ep, float* y) {
+    NEMO_CHECK(h > 0 && w > 0 && c > 0, "upsample2x_tap_sum3x3: empty map [", h, ", ", w, ", ",
+               c, "]");
+    NEMO_CHECK(ep == Epilogue::none || ep == Epilogue::relu,
+               "upsample2x_tap_sum3x3: only none or relu epilogues");
+    const int64_t ho = 2 * h, wo = 2 * w, row = 9 * c;
+    const std::vector<Lerp> ly = lerp_up2(h), lx = lerp_up2(w);
+    const std::vector<float> zeros(size_t(row), 0.0f);
+    if (!tap_bias) tap_bias = zeros.data();
+    if (!bias) bias = zeros.data();
+#pragma omp parallel
+    {
+        // s[j, kx, :] = sum over kernel rows ky inside the map of the y-interpolated
+        // low-res values of tap (ky, kx) plus that tap's bias: the x-interpolation of a
+        // constant is the constant, so each bias still counts only for taps inside.
+        std::vector<float> sbuf(size_t(w * 3 * c));
+#pragma omp for schedule(static)
+        for (int64_t oy = 0; oy < ho; ++oy) {
+            std::fill(sbuf.begin(), sbuf.end(), 0.0f);
+            for (int ky = 0; ky < 3; ++ky) {
+                const int64_t uy = oy + ky - 1;  // row of the upsampled map
+                if (uy < 0 || uy >= ho) continue;
+                const Lerp& a = ly[size_t(uy)];
+                const float* tb = tap_bias + ky * 3 * c;
+                for (int64_t j = 0; j < w; ++j) {
+                    const float* t0 = t + (a.i0 * w + j) * row + ky * 3 * c;
+                    const float* t1 = t + (a.i1 * w + j) * row + ky * 3 * c;
+                    float* sj = sbuf.data() + j * 3 * c;
+                    for (int64_t ch = 0; ch < 3 * c; ++ch)
+                        sj[ch] += tb[ch] + t0[ch] + a.f * (t1[ch] - t0[ch]);
+                }
+            }
+            float* yrow = y + oy * wo * c;
+            for (int64_t ox = 0; ox < wo; ++ox) {
+                float* dst = yrow + ox * c;
+                std::memcpy(dst, bias, size_t(c) * sizeof(float));
+                for (int kx = 0; kx < 3; ++kx) {
+                    const int64_t ux = ox + kx - 1;
+                    if (ux < 0 || ux >= wo) continue;
+                    const Lerp& l = lx[size_t(ux)];
+                    const float* s0 = sbuf.data() + (l.i0 * 3 + kx) * c;
+                    const float* s1 = sbuf.data() + (l.i1 * 3 + kx) * c;
+                    for (int64_t ch = 0; ch < c; ++ch) dst[ch] += s0[ch] + l.f * (s1[ch] - s0[ch]);
+                }
+                if (ep == Epilogue::relu)
+                    for (int64_t ch = 0; ch < c; ++ch) dst[ch] = std::max(dst[ch], 0.0f);
+            }
+        }
+    }
+}
+
 }  // namespace nemo::kernels

@@ -1,7 +1,8 @@
 // DPT head, linear head and postprocess (reference-model.md 7.3-7.5), NHWC throughout.
 // Two exact rewrites make the head cheaper than the published order (issue 9):
 //   act_1 / act_2: conv1x1, then ConvTranspose(k=s) + scratch.layerK_rn as one
-//                  kernels::FusedUpConv3x3 (the transposed conv's output never exists);
+//                  FusedUpConv3x3 (nets/dpt_fused.hpp; the transposed conv's output
+//                  never exists);
 //   refinenetK:    out_conv before the bilinear x2 (they commute), a quarter of the pixels.
 #include "nets/dpt.hpp"
 
@@ -17,13 +18,12 @@ namespace nemo::nets {
 
 namespace {
 
+using kernels::ConvParams;
 using kernels::Epilogue;
 using kernels::PackedConv;
 
 // Largest intermediate map of one forward chunk, in floats (bounds memory for big batches).
 constexpr int64_t kChunkFloats = int64_t(1) << 24;  // 64 MB
-// Winograd F(4x4, 3x3) for the stride-1 3x3 convs: 4x fewer multiply-adds than direct.
-constexpr int kWinogradTile = 4;
 
 // A restored operator must have the sizes the checkpoint's would have (-1: any).
 void check_dims(const weights::Loader& l, const std::string& name, int64_t cout, int64_t want_cout,
@@ -34,28 +34,20 @@ void check_dims(const weights::Loader& l, const std::string& name, int64_t cout,
 }
 
 PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, int64_t cin,
-                     int k, bool bias) {
+                     int k, bool bias, ConvParams params = {}) {
     PackedConv c = l.packed<PackedConv>(name, [&] {
         const Tensor w = l.take_view(name + ".weight", {cout, cin, k, k});
         const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
         return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k,
-                                l.precision());
+                                params, l.precision());
     });
     check_dims(l, name, c.cout(), cout, c.cin(), cin);
-    NEMO_CHECK(c.kh() == k && c.kw() == k && (c.bias() != nullptr) == bias, l.file().path(),
-               ": packed conv ", name, " is not a ", k, "x", k, " conv", bias ? " with bias" : "");
-    return c;
-}
-
-kernels::Winograd3x3 take_winograd(weights::Loader& l, const std::string& name, int64_t cout,
-                                   int64_t cin, bool bias) {
-    auto c = l.packed<kernels::Winograd3x3>(name, [&] {
-        const Tensor w = l.take_view(name + ".weight", {cout, cin, 3, 3});
-        const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
-        return kernels::Winograd3x3::pack(w.data(), bias ? b.data() : nullptr, w.size(0),
-                                          w.size(1), kWinogradTile, l.precision());
-    });
-    check_dims(l, name, c.cout(), cout, c.cin(), cin);
+    const ConvParams& p = c.params();
+    NEMO_CHECK(c.kh() == k && c.kw() == k && c.has_bias() == bias && p.stride == params.stride &&
+                   p.pad == params.pad && p.act == params.act,
+               l.file().path(), ": packed conv ", name, " is not a ", k, "x", k, " conv",
+               bias ? " with bias" : "", " of stride ", params.stride, ", pad ", params.pad,
+               " and its activation");
     return c;
 }
 
@@ -75,22 +67,16 @@ void check_mode(const weights::OutputMode& m, bool depth, const std::string& sou
                depth ? "tanh, linear, square or exp" : "tanh, exp or sigmoid", ")");
 }
 
-Tensor conv(const Tensor& x, const PackedConv& c, int stride, int pad,
-            Epilogue ep = Epilogue::none, const Tensor* residual = nullptr) {
+// y = act(conv(relu_input ? relu(x) : x) + bias) + residual.
+Tensor conv(const Tensor& x, const PackedConv& c, const Tensor* residual = nullptr,
+            bool relu_input = false) {
     const int64_t n = x.size(0), h = x.size(1), w = x.size(2);
     NEMO_CHECK(x.size(3) == c.cin(), "DPT conv: input ", x.shape_str(), " has ", x.size(3),
                " channels, the weights expect ", c.cin());
-    Tensor y = Tensor::empty({n, kernels::conv_out_size(h, c.kh(), stride, pad),
-                              kernels::conv_out_size(w, c.kw(), stride, pad), c.cout()});
-    kernels::conv2d(x.data(), n, h, w, c, stride, pad, y.data(), ep,
-                    residual ? residual->data() : nullptr);
+    Tensor y = Tensor::empty({n, c.out_h(h), c.out_w(w), c.cout()});
+    kernels::conv2d(x.data(), n, h, w, c, y.data(), residual ? residual->data() : nullptr,
+                    relu_input);
     return y;
-}
-
-double conv_flops(const PackedConv& c, int64_t n, int64_t h, int64_t w, int stride, int pad) {
-    const int64_t ho = kernels::conv_out_size(h, c.kh(), stride, pad);
-    const int64_t wo = kernels::conv_out_size(w, c.kw(), stride, pad);
-    return 2.0 * double(n * ho * wo) * double(c.cout()) * double(c.cin() * c.kh() * c.kw());
 }
 
 Tensor add(const Tensor& a, const Tensor& b) {
@@ -233,11 +219,11 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
     h.prescale_[1].proj = take_conv(l, p + "act_2_prescale.0", d, d, 1, true);
     h.prescale_[2].proj = take_conv(l, p + "act_3_prescale.0", d, d, 1, true);
     h.prescale_[3].proj = take_conv(l, p + "act_4_prescale.0", d, d, 1, true);
-    h.prescale_[3].down = take_conv(l, p + "act_4_prescale.1", d, d, 3, true);
+    h.prescale_[3].down = take_conv(l, p + "act_4_prescale.1", d, d, 3, true, {2, 1});
     const int strides[2] = {4, 2};
     auto rn_name = [&](int k) { return p + "scratch.layer" + std::to_string(k + 1) + "_rn"; };
     for (int k = 2; k < 4; ++k)  // layer1_rn / layer2_rn are folded into fused_up_ below
-        h.layer_rn_[size_t(k - 2)] = take_winograd(l, rn_name(k), f, d, false);
+        h.layer_rn_[size_t(k - 2)] = take_conv(l, rn_name(k), f, d, 3, false, {1, 1});
     for (int k = 0; k < 2; ++k) {
         const int s = strides[k];
         const std::string name = p + "act_" + std::to_string(k + 1) + "_prescale.1";
@@ -252,46 +238,48 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         check_dims(l, name, h.prescale_[size_t(k)].up.cout(), d, h.prescale_[size_t(k)].up.cin(),
                    d);
         const std::string fused = name + "+" + rn_name(k);
-        h.fused_up_[size_t(k)] = l.packed<kernels::FusedUpConv3x3>(fused, [&] {
+        h.fused_up_[size_t(k)] = l.packed<FusedUpConv3x3>(fused, [&] {
             const auto [w, b] = up();
             const Tensor rn = l.take_view(rn_name(k) + ".weight", {f, d, 3, 3});
-            return kernels::FusedUpConv3x3::pack(w.data(), b.data(), d, d, s, rn.data(), nullptr,
-                                                 f, l.precision());
+            return FusedUpConv3x3::pack(w.data(), b.data(), d, d, s, rn.data(), nullptr, f,
+                                        l.precision());
         });
         check_dims(l, fused, h.fused_up_[size_t(k)].cout(), f, h.fused_up_[size_t(k)].cin(), d);
         NEMO_CHECK(h.prescale_[size_t(k)].up.k() == s && h.fused_up_[size_t(k)].stride() == s,
                    l.file().path(), ": packed ", name, " does not have stride ", s);
     }
+    // A residual unit's conv1 is followed by a ReLU.
+    constexpr ConvParams kUnitConv1{1, 1, Epilogue::relu};
     for (int k = 0; k < 4; ++k) {
         const std::string rn = p + "scratch.refinenet" + std::to_string(k + 1) + ".";
         Fusion& fu = h.refinenet_[size_t(k)];
         fu.has_unit1 = k != 3;  // refinenet4 has no resConfUnit1
         if (fu.has_unit1) {
-            fu.unit1.conv1 = take_winograd(l, rn + "resConfUnit1.conv1", f, f, true);
-            fu.unit1.conv2 = take_winograd(l, rn + "resConfUnit1.conv2", f, f, true);
+            fu.unit1.conv1 = take_conv(l, rn + "resConfUnit1.conv1", f, f, 3, true, kUnitConv1);
+            fu.unit1.conv2 = take_conv(l, rn + "resConfUnit1.conv2", f, f, 3, true, {1, 1});
         }
-        fu.unit2.conv1 = take_winograd(l, rn + "resConfUnit2.conv1", f, f, true);
-        fu.unit2.conv2 = take_winograd(l, rn + "resConfUnit2.conv2", f, f, true);
+        fu.unit2.conv1 = take_conv(l, rn + "resConfUnit2.conv1", f, f, 3, true, kUnitConv1);
+        fu.unit2.conv2 = take_conv(l, rn + "resConfUnit2.conv2", f, f, 3, true, {1, 1});
         fu.out_conv = take_conv(l, rn + "out_conv", f, f, 1, true);
     }
     {
         // head.0 after refinenet1's out_conv and the x2 upsampling, as one operator.
         const std::string rn1 = p + "scratch.refinenet1.out_conv";
-        h.head0_ = l.packed<kernels::UpsampleConv3x3>(rn1 + "+" + p + "head.0", [&] {
+        h.head0_ = l.packed<UpsampleConv3x3>(rn1 + "+" + p + "head.0", [&] {
             const Tensor w0 = l.take_view(p + "head.0.weight", {-1, f, 3, 3});
             const Tensor b0 = l.take(p + "head.0.bias", {w0.size(0)});
             const Tensor wo = l.take_view(rn1 + ".weight", {f, f, 1, 1});
             const Tensor bo = l.take(rn1 + ".bias", {f});
-            return kernels::UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f, wo.data(),
-                                                  bo.data(), f, l.precision());
+            return UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f, wo.data(), bo.data(),
+                                         f, l.precision());
         });
         check_dims(l, p + "head.0", h.head0_.cout(), -1, h.head0_.cin(), f);
         const int64_t c0 = h.head0_.cout();
-        h.head2_ = l.packed<kernels::UpsampleConv3x3>(p + "head.2", [&] {
+        h.head2_ = l.packed<UpsampleConv3x3>(p + "head.2", [&] {
             const Tensor w2 = l.take_view(p + "head.2.weight", {-1, c0, 3, 3});
             const Tensor b2 = l.take(p + "head.2.bias", {w2.size(0)});
-            return kernels::UpsampleConv3x3::pack(w2.data(), b2.data(), w2.size(0), c0, nullptr,
-                                                  nullptr, c0, l.precision());
+            return UpsampleConv3x3::pack(w2.data(), b2.data(), w2.size(0), c0, nullptr, nullptr,
+                                         c0, l.precision());
         });
         check_dims(l, p + "head.2", h.head2_.cout(), -1, h.head2_.cin(), c0);
     }
@@ -341,21 +329,9 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
     const int64_t chunk = std::clamp<int64_t>(chunk_ > 0 ? chunk_ : kChunkFloats / big, 1, batch);
     Tensor raw = Tensor::empty({batch, s, s, c});
 
-    // y = ep(conv3x3(relu_in ? relu(x) : x) + bias) + residual.
-    auto wconv = [](const kernels::Winograd3x3& c, const Tensor& x, Epilogue ep, bool relu_in,
-                    const Tensor* residual) {
-        const int64_t n = x.size(0), h = x.size(1), w = x.size(2);
-        NEMO_CHECK(x.size(3) == c.cin(), "DPT conv3x3: input ", x.shape_str(), " has ",
-                   x.size(3), " channels, the weights expect ", c.cin());
-        Tensor y = Tensor::empty({n, h, w, c.cout()});
-        c.forward(x.data(), n, h, w, y.data(), ep, relu_in,
-                  residual ? residual->data() : nullptr);
-        return y;
-    };
     // u(x) = conv2(relu(conv1(relu(x)))) + residual (residual = x unless given).
     auto unit = [&](const ResidualUnit& u, const Tensor& x, const Tensor& residual) {
-        const Tensor t = wconv(u.conv1, x, Epilogue::relu, true, nullptr);
-        return wconv(u.conv2, t, Epilogue::none, false, &residual);
+        return conv(conv(x, u.conv1, nullptr, true), u.conv2, &residual);
     };
     // refinenet: out_conv(up2(r)) with r = u2(p + u1(s)); fusion_r gives r.
     auto fusion_r = [&](const Fusion& fu, const Tensor* prev, const Tensor& skip) {
@@ -367,10 +343,10 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
         const int64_t n = r.size(0), h = r.size(1), w = r.size(2);
         Tensor tmp = Tensor::empty({n, h, w, fu.out_conv.cout()});
         Tensor y = Tensor::empty({n, 2 * h, 2 * w, fu.out_conv.cout()});
-        kernels::conv1x1_upsample2x(r.data(), n, h, w, fu.out_conv, tmp.data(), y.data());
+        conv1x1_upsample2x(r.data(), n, h, w, fu.out_conv, tmp.data(), y.data());
         return y;
     };
-    auto up_conv = [](const kernels::UpsampleConv3x3& u, const Tensor& x, Epilogue ep) {
+    auto up_conv = [](const UpsampleConv3x3& u, const Tensor& x, Epilogue ep) {
         const int64_t n = x.size(0), h = x.size(1), w = x.size(2);
         Tensor y = Tensor::empty({n, 2 * h, 2 * w, u.cout()});
         u.forward(x.data(), n, h, w, y.data(), ep);
@@ -384,7 +360,7 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
             x[k] = token_maps[k].slice(b0, b0 + n).reshape({n, g, g, dim_});
         for (size_t k = 0; k < 2; ++k) {
             const int st = fused_up_[k].stride();
-            const Tensor z = conv(x[k], prescale_[k].proj, 1, 0);
+            const Tensor z = conv(x[k], prescale_[k].proj);
             rn[k] = Tensor::empty({n, st * g, st * g, features_});
             fused_up_[k].forward(z.data(), n, g, g, rn[k].data());
             if (trace) {  // the fused operator never forms act_k; the trace computes it
@@ -392,10 +368,10 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
                 kernels::conv_transpose(z.data(), n, g, g, prescale_[k].up, act[k].data());
             }
         }
-        act[2] = conv(x[2], prescale_[2].proj, 1, 0);
-        rn[2] = wconv(layer_rn_[0], act[2], Epilogue::none, false, nullptr);
-        act[3] = conv(conv(x[3], prescale_[3].proj, 1, 0), prescale_[3].down, 2, 1);
-        rn[3] = wconv(layer_rn_[1], act[3], Epilogue::none, false, nullptr);
+        act[2] = conv(x[2], prescale_[2].proj);
+        rn[2] = conv(act[2], layer_rn_[0]);
+        act[3] = conv(conv(x[3], prescale_[3].proj), prescale_[3].down);
+        rn[3] = conv(act[3], layer_rn_[1]);
 
         std::array<Tensor, 4> path;
         path[3] = out_up(refinenet_[3], fusion_r(refinenet_[3], nullptr, rn[3]));
@@ -407,7 +383,7 @@ Tensor DptHead::forward_raw(std::span<const Tensor> token_maps, int64_t g,
         const Tensor r1 = fusion_r(refinenet_[0], &path[1], rn[0]);
         if (trace) path[0] = out_up(refinenet_[0], r1);
         const Tensor h0 = up_conv(head0_, r1, Epilogue::none);
-        const Tensor head = conv(up_conv(head2_, h0, Epilogue::relu), head4_, 1, 0);
+        const Tensor head = conv(up_conv(head2_, h0, Epilogue::relu), head4_);
 
         // patch_linear over the g x g blocks of 16 x 16 pixels.
         const int64_t hs = head.size(1), run = 16 * c;
@@ -446,10 +422,10 @@ double DptHead::flops(int64_t batch, int64_t g) const {
     const int64_t n = batch, g2 = g / 2 + g % 2;
     double total = 0;
     for (size_t k = 0; k < 2; ++k)
-        total += conv_flops(prescale_[k].proj, n, g, g, 1, 0) + fused_up_[k].flops(n, g, g);
-    total += conv_flops(prescale_[2].proj, n, g, g, 1, 0) + layer_rn_[0].flops(n, g, g);
-    total += conv_flops(prescale_[3].proj, n, g, g, 1, 0) +
-             conv_flops(prescale_[3].down, n, g, g, 2, 1) +
+        total += prescale_[k].proj.flops(n, g, g) + fused_up_[k].flops(n, g, g);
+    total += prescale_[2].proj.flops(n, g, g) + layer_rn_[0].flops(n, g, g);
+    total += prescale_[3].proj.flops(n, g, g) +
+             prescale_[3].down.flops(n, g, g) +
              layer_rn_[1].flops(n, g2, g2);
     // refinenetK runs at side g2 * 2^(3-K) (refinenet4 at g2) and doubles it.
     const double f = double(features_);
@@ -462,11 +438,11 @@ double DptHead::flops(int64_t batch, int64_t g) const {
                           fu.unit2.conv2.flops(n, side, side));
         if (fu.has_unit1) total += px * f;  // p + s
         if (k == 0) continue;               // refinenet1's out_conv + upsample: in head0_
-        total += conv_flops(fu.out_conv, n, side, side, 1, 0) + 4 * px * f * 6;  // 3 lerps
+        total += fu.out_conv.flops(n, side, side) + 4 * px * f * 6;  // 3 lerps
     }
     // head0_ from r1 (side 4g, out_conv folded in), head2_ from head.0's output (side 8g).
     total += head0_.flops(n, 4 * g, 4 * g) + head2_.flops(n, 8 * g, 8 * g) +
-             conv_flops(head4_, n, 16 * g, 16 * g, 1, 0);
+             head4_.flops(n, 16 * g, 16 * g);
     total += 2.0 * double(n * g * g) * double(patch_linear_.n()) * double(patch_linear_.k());
     return total;
 }

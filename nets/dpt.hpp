@@ -10,7 +10,7 @@
 
 #include "core/tensor.hpp"
 #include "kernels/conv.hpp"
-#include "kernels/dpt_fused.hpp"
+#include "nets/dpt_fused.hpp"
 #include "weights/config.hpp"
 #include "weights/loader.hpp"
 
@@ -67,7 +67,7 @@ public:
 
 private:
     struct ResidualUnit {
-        kernels::Winograd3x3 conv1, conv2;  // 3x3, bias
+        kernels::PackedConv conv1, conv2;  // 3x3, bias; conv1 with ReLU
     };
     struct Fusion {
         bool has_unit1 = false;  // refinenet4 has no resConfUnit1
@@ -82,13 +82,13 @@ private:
     };
     std::array<Prescale, 4> prescale_;
     // scratch.layer3_rn / layer4_rn (3x3 p1, no bias); layer1/2_rn live in fused_up_.
-    std::array<kernels::Winograd3x3, 2> layer_rn_;
+    std::array<kernels::PackedConv, 2> layer_rn_;
     // act_1 / act_2: conv1x1 + ConvTranspose + layerK_rn as one exact operator.
-    std::array<kernels::FusedUpConv3x3, 2> fused_up_;
+    std::array<FusedUpConv3x3, 2> fused_up_;
     std::array<Fusion, 4> refinenet_;
     // refinenet1's out_conv + its upsample + head.0, and head.1 (upsample) + head.2 + ReLU,
-    // each one exact kernels::UpsampleConv3x3; head.4 is a plain 1x1.
-    kernels::UpsampleConv3x3 head0_, head2_;
+    // each one exact UpsampleConv3x3; head.4 is a plain 1x1.
+    UpsampleConv3x3 head0_, head2_;
     kernels::PackedConv head4_;
     // [C*P*P, C*16*16], rows permuted to (py, px, c) and columns to (row, col, c).
     kernels::PackedWeights patch_linear_;

@@ -10,6 +10,7 @@
 
 #include "core/error.hpp"
 #include "kernels/gemm.hpp"
+#include "kernels/scratch.hpp"
 #include "nets/preprocess.hpp"
 #include "weights/identity.hpp"
 #include "weights/loader.hpp"

@@ -33,6 +33,9 @@ Linear load_scaled_linear(weights::Loader& loader, const std::string& prefix,
     return l;
 }
 
+// backbone_out's convs: 3x3, stride 1, pad 1, each followed by (BatchNorm and) a LeakyReLU.
+constexpr kernels::ConvParams kOutConv{1, 1, kernels::Epilogue::leaky_relu};
+
 // conv3x3 + BatchNorm (eval) folded into one conv: `backbone_out.out_conv.{conv, conv+1}`.
 kernels::PackedConv load_conv_bn(weights::Loader& loader, int conv_index, int64_t cin,
                                  int64_t& cout) {
@@ -50,11 +53,13 @@ kernels::PackedConv load_conv_bn(weights::Loader& loader, int conv_index, int64_
         if (loader.contains(n + ".num_batches_tracked")) loader.ignore(n + ".num_batches_tracked");
         kernels::fold_batchnorm(w.data(), b.data(), co, cin * 9, gamma.data(), beta.data(),
                                 mean.data(), var.data(), kBatchNormEps);
-        return kernels::PackedConv::pack(w.data(), b.data(), co, cin, 3, 3, loader.precision());
+        return kernels::PackedConv::pack(w.data(), b.data(), co, cin, 3, 3, kOutConv,
+                                         loader.precision());
     });
     cout = conv.cout();
     NEMO_CHECK(conv.cin() == cin && conv.kh() == 3 && conv.kw() == 3 &&
-                   (expected < 0 || cout == expected),
+                   conv.params().stride == kOutConv.stride && conv.params().pad == kOutConv.pad &&
+                   conv.params().act == kOutConv.act && (expected < 0 || cout == expected),
                loader.file().path(), ": packed conv ", c, " does not match [", expected, ", ",
                cin, ", 3, 3]");
     return conv;
@@ -86,12 +91,16 @@ Backbone Backbone::load(weights::Loader& loader, int64_t out_dim, int64_t image_
     bb.patch_embed_ = loader.packed<kernels::PackedConv>("backbone.patch_embed.proj", [&] {
         const Tensor pw = loader.take_view("backbone.patch_embed.proj.weight", {D, 3, -1, -1});
         const Tensor pb = loader.take("backbone.patch_embed.proj.bias", {D});
+        // The patch embedding is a conv whose stride is its size.
         return kernels::PackedConv::pack(pw.data(), pb.data(), D, 3, int(pw.size(2)),
-                                         int(pw.size(3)), loader.precision());
+                                         int(pw.size(3)), {int(pw.size(2)), 0},
+                                         loader.precision());
     });
     bb.patch_ = bb.patch_embed_.kh();
     NEMO_CHECK(bb.patch_embed_.kw() == bb.patch_ && bb.patch_embed_.cout() == D &&
-                   bb.patch_embed_.cin() == 3,
+                   bb.patch_embed_.cin() == 3 && bb.patch_embed_.params().stride == bb.patch_ &&
+                   bb.patch_embed_.params().pad == 0 &&
+                   bb.patch_embed_.params().act == kernels::Epilogue::none,
                file.path(), ": tensor backbone.patch_embed.proj.weight: expected [", D,
                ", 3, P, P], got [", bb.patch_embed_.cout(), ", ", bb.patch_embed_.cin(), ", ",
                bb.patch_embed_.kh(), ", ", bb.patch_embed_.kw(), "]");
@@ -164,7 +173,7 @@ Tensor Backbone::vit_tokens(const Tensor& images) const {
 
     // Patch embedding, then [cls; patches] + pos per image.
     Tensor patches = Tensor::empty({t, g * g, D});
-    kernels::conv2d(images.data(), t, S, S, patch_embed_, int(patch_), 0, patches.data());
+    kernels::conv2d(images.data(), t, S, S, patch_embed_, patches.data());
     Tensor x = Tensor::empty({rows, D});
     for (int64_t i = 0; i < t; ++i) {
         float* xi = x.data() + i * N * D;
@@ -208,7 +217,7 @@ Tensor Backbone::project(const Tensor& tokens, int64_t g) const {
     Tensor x = tokens;
     for (const auto& conv : out_conv_) {
         Tensor y = Tensor::empty({t, g * g, conv.cout()});
-        kernels::conv2d(x.data(), t, g, g, conv, 1, 1, y.data(), kernels::Epilogue::leaky_relu);
+        kernels::conv2d(x.data(), t, g, g, conv, y.data());
         x = y;
     }
     return x;

@@ -7,7 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "core/error.hpp"
-#include "kernels/microkernels.hpp"
+#include "kernels/gemm.hpp"
 
 namespace nemo::weights {
 
@@ -73,8 +73,8 @@ PrepackedSource::PrepackedSource(const SafeTensorsFile& file) : file_(file) {
                    version, ", this engine reads version ", kPackedVersion,
                    ": pack the checkpoint again with `nemo pack`");
         const int panel = j.at("panel").get<int>();
-        NEMO_CHECK(panel == kernels::detail::kPanel, where, ": panel width ", panel, ", this engine's is ",
-                   kernels::detail::kPanel);
+        NEMO_CHECK(panel == kernels::kPanel, where, ": panel width ", panel, ", this engine's is ",
+                   kernels::kPanel);
         precision_ = parse_precision(j.at("precision").get<std::string>(), where);
         identity_ = j.at("identity").get<std::string>();
         NEMO_CHECK(!identity_.empty(), where, ": empty identity");
@@ -176,7 +176,7 @@ void PackRecorder::write(const SafeTensorsFile& source, const std::set<std::stri
                          Precision precision, const std::string& identity,
                          const std::string& path) const {
     nlohmann::ordered_json record = {{"version", kPackedVersion},
-                                     {"panel", kernels::detail::kPanel},
+                                     {"panel", kernels::kPanel},
                                      {"precision", kernels::precision_name(precision)},
                                      {"identity", identity},
                                      {"ints", nlohmann::ordered_json::object()},

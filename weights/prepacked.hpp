@@ -22,7 +22,7 @@ namespace nemo::weights {
 inline constexpr const char* kPackedKey = "nemo_packed";  // metadata key of the record
 // Bumped whenever loading packs or folds differently: an older file is then refused
 // with a message to pack again, never misread.
-inline constexpr int kPackedVersion = 1;
+inline constexpr int kPackedVersion = 2;
 
 bool is_prepacked(const SafeTensorsFile& file);
 

@@ -27,7 +27,7 @@ inline typename V::reg exp2v(typename V::reg y) {
     return V::scale_pow2(horner<V>(kExp2, V::sub(y, n)), n);
 }
 
-// Same algorithm as the generic erf_poly (kernels/dispatch.cpp).
+// Same algorithm as the generic erf_poly (kernels/generic/gemm_generic.cpp).
 template <class V>
 inline typename V::reg erfv(typename V::reg x) {
     using R = typename V::reg;

@@ -1,6 +1,7 @@
 // Convolutions (NHWC) against naive double-precision loops over torch-layout weights.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
@@ -9,6 +10,7 @@
 #include "core/error.hpp"
 #include "kernels/conv.hpp"
 #include "kernels/dispatch.hpp"
+#include "kernels/winograd.hpp"
 #include "tests/unit/test_util.hpp"
 
 using namespace nemo::kernels;
@@ -63,13 +65,21 @@ Ref conv_ref(const std::vector<float>& x, int64_t n, int64_t h, int64_t w, int64
     return r;
 }
 
-void require_close(const std::vector<float>& y, const Ref& r, const char* what) {
+// Errors relative to sum |terms|, worst measured over these cases: float accumulation over
+// up to a few thousand terms 1.9e-7; Winograd F(4x4, 3x3) adds its transforms' rounding
+// (entries up to 8): 4.4e-6; with bf16, the rounding of its transformed weights (and
+// inputs), amplified by the transforms: 5.0e-2.
+constexpr double kDirectBound = 1e-5;
+constexpr double kWinogradBound = 2e-5;
+constexpr double kWinogradBf16Bound = 1e-1;
+
+void require_close(const std::vector<float>& y, const Ref& r, const char* what,
+                   double rel = kDirectBound) {
     REQUIRE(y.size() == r.y.size());
     double worst = 0;
     size_t bad = 0;
     for (size_t i = 0; i < y.size(); ++i) {
-        // float accumulation over up to a few thousand terms: well inside 1e-5 of sum |terms|
-        const double err = std::fabs(double(y[i]) - r.y[i]), bound = 1e-5 * r.mag[i] + 1e-6;
+        const double err = std::fabs(double(y[i]) - r.y[i]), bound = rel * r.mag[i] + 1e-6;
         worst = std::max(worst, err / bound);
         bad += err > bound;
     }
@@ -84,6 +94,7 @@ struct ConvCase {
     bool bias;
     Epilogue ep;
     bool residual;
+    bool relu_input = false;
 };
 
 std::vector<float> rounded_bf16(std::vector<float> v) {
@@ -100,22 +111,36 @@ void run_conv(const ConvCase& c, uint32_t seed, Precision prec = Precision::f32)
     const int64_t ho = conv_out_size(c.h, c.k, c.stride, c.pad);
     const int64_t wo = conv_out_size(c.w, c.k, c.stride, c.pad);
     const auto res = randn(size_t(c.n * ho * wo * c.cout), seed + 3);
-    const PackedConv pc =
-        PackedConv::pack(wt.data(), c.bias ? b.data() : nullptr, c.cout, c.cin, c.k, c.k, prec);
+    const PackedConv pc = PackedConv::pack(wt.data(), c.bias ? b.data() : nullptr, c.cout, c.cin,
+                                           c.k, c.k, {c.stride, c.pad, c.ep}, prec);
+    // PackedConv's own choice: Winograd for 3x3 / stride 1 / pad 1 without GELU or LeakyReLU.
+    const bool winograd = c.k == 3 && c.stride == 1 && c.pad == 1 &&
+                          (c.ep == Epilogue::none || c.ep == Epilogue::relu);
+    REQUIRE(pc.winograd() == winograd);
+    std::vector<float> xin = x;
+    if (c.relu_input)
+        for (float& v : xin) v = std::max(v, 0.0f);
     const bool bf16 = prec == Precision::bf16;
     const Isa active = active_isa();
     for (Isa isa : available_isas()) {
         set_isa(isa);
-        const Ref r = conv_ref(bf16 && bf16_dot_available() ? rounded_bf16(x) : x, c.n, c.h, c.w,
-                               c.cin, bf16 ? rounded_bf16(wt) : wt, c.bias ? b.data() : nullptr,
+        // Winograd's products run on transformed inputs: bf16 rounds those, not x.
+        // Winograd rounds its transformed weights (and inputs) to bf16: checked against the
+        // exact operands with a bf16 bound.
+        const bool round_x = bf16 && bf16_dot_available() && !winograd;
+        const Ref r = conv_ref(round_x ? rounded_bf16(xin) : xin, c.n, c.h, c.w,
+                               c.cin, bf16 && !winograd ? rounded_bf16(wt) : wt,
+                               c.bias ? b.data() : nullptr,
                                c.cout, c.k, c.stride, c.pad, c.ep, c.residual ? res.data() : nullptr);
         std::vector<float> y(size_t(c.n * ho * wo * c.cout), NAN);
-        conv2d(x.data(), c.n, c.h, c.w, pc, c.stride, c.pad, y.data(), c.ep,
-               c.residual ? res.data() : nullptr);
+        conv2d(x.data(), c.n, c.h, c.w, pc, y.data(), c.residual ? res.data() : nullptr,
+               c.relu_input);
         INFO(isa_name(isa) << " " << precision_name(prec) << " conv " << c.k << "x" << c.k << " s"
                            << c.stride << " p" << c.pad << " [" << c.n << ", " << c.h << ", " << c.w
-                           << ", " << c.cin << "] -> " << c.cout);
-        require_close(y, r, "conv2d");
+                           << ", " << c.cin << "] -> " << c.cout << (winograd ? " winograd" : "")
+                           << (c.relu_input ? " relu input" : ""));
+        require_close(y, r, "conv2d",
+                      !winograd ? kDirectBound : bf16 ? kWinogradBf16Bound : kWinogradBound);
     }
     set_isa(active);
 }
@@ -161,16 +186,26 @@ TEST_CASE("conv2d patch embedding (k == stride, no pad, ragged border dropped)",
 
 TEST_CASE("conv2d splits the im2col work into bounded chunks", "[conv]") {
     // 2700 patch values per pixel: several chunks per thread, not aligned to rows or images.
-    run_conv({1, 45, 40, 300, 7, 3, 1, 1, true, Epilogue::relu, true}, 80);
-    run_conv({3, 20, 15, 300, 5, 3, 1, 1, false, Epilogue::none, true}, 81);
+    // (LeakyReLU and GELU: PackedConv keeps these 3x3 / stride 1 convs on im2col.)
+    run_conv({1, 45, 40, 300, 7, 3, 1, 1, true, Epilogue::leaky_relu, true}, 80);
+    run_conv({3, 20, 15, 300, 5, 3, 1, 1, false, Epilogue::gelu, true}, 81);
     run_conv({3, 7, 9, 5, 6, 3, 2, 1, true, Epilogue::gelu, false}, 82);
+}
+
+TEST_CASE("conv2d with a ReLU on its input, on each algorithm", "[conv]") {
+    run_conv({2, 7, 9, 5, 11, 3, 1, 1, true, Epilogue::relu, true, true}, 90);        // Winograd
+    run_conv({1, 6, 5, 7, 4, 3, 1, 1, false, Epilogue::none, false, true}, 91);       // Winograd
+    run_conv({2, 7, 9, 5, 11, 3, 1, 1, true, Epilogue::leaky_relu, true, true}, 92);  // im2col
+    run_conv({1, 5, 7, 13, 9, 1, 1, 0, true, Epilogue::none, true, true}, 93);        // 1x1
+    run_conv({1, 7, 7, 6, 5, 3, 2, 1, true, Epilogue::none, false, true}, 94);        // stride 2
 }
 
 TEST_CASE("conv2d rejects an input smaller than the kernel", "[conv]") {
     const auto wt = randn(2 * 3 * 5 * 5, 1);
-    const PackedConv pc = PackedConv::pack(wt.data(), nullptr, 2, 3, 5, 5);
+    const PackedConv pc = PackedConv::pack(wt.data(), nullptr, 2, 3, 5, 5, {5, 0});
     std::vector<float> x(3 * 3 * 3), y(16);
-    REQUIRE_THROWS_AS(conv2d(x.data(), 1, 3, 3, pc, 5, 0, y.data()), nemo::Error);
+    REQUIRE_THROWS_AS(conv2d(x.data(), 1, 3, 3, pc, y.data()), nemo::Error);
+    REQUIRE_THROWS_AS(PackedConv::pack(wt.data(), nullptr, 2, 3, 5, 5, {0, 0}), nemo::Error);
 }
 
 namespace {
@@ -241,9 +276,9 @@ TEST_CASE("fold_batchnorm: conv of folded weights == batchnorm(conv)", "[conv]")
     const Ref plain = conv_ref(x, n, h, w, cin, wt, b.data(), cout, k, 1, 1, Epilogue::none, nullptr);
     fold_batchnorm(wt.data(), b.data(), cout, cin * k * k, gamma.data(), beta.data(), mean.data(),
                    var.data(), eps);
-    const PackedConv pc = PackedConv::pack(wt.data(), b.data(), cout, cin, k, k);
+    const PackedConv pc = PackedConv::pack(wt.data(), b.data(), cout, cin, k, k, {1, 1});
     std::vector<float> y(plain.y.size());
-    conv2d(x.data(), n, h, w, pc, 1, 1, y.data());
+    conv2d(x.data(), n, h, w, pc, y.data());
     Ref bn = plain;
     for (size_t i = 0; i < y.size(); ++i) {
         const size_t o = i % size_t(cout);
@@ -251,5 +286,101 @@ TEST_CASE("fold_batchnorm: conv of folded weights == batchnorm(conv)", "[conv]")
         bn.y[i] = (plain.y[i] - mean[o]) * s + beta[o];
         bn.mag[i] = (plain.mag[i] + std::fabs(mean[o])) * std::fabs(s) + std::fabs(beta[o]);
     }
-    require_close(y, bn, "fold_batchnorm");
+    require_close(y, bn, "fold_batchnorm", kWinogradBound);
+}
+
+TEST_CASE("Winograd3x3 with tile 2 and 4 equals conv3x3 p1 [relu input, relu, residual]",
+          "[conv]") {
+    struct Case {
+        int64_t n, h, w, cin, cout;
+        bool bias, relu_in, relu, res;
+    };
+    const Case cases[] = {
+        {1, 3, 5, 7, 5, true, false, false, false}, {2, 4, 4, 5, 9, true, true, true, true},
+        {1, 1, 1, 3, 2, false, false, false, true}, {3, 7, 9, 17, 6, true, true, false, true},
+    };
+    uint32_t seed = 300;
+    const Isa active = active_isa();
+    for (const int tile : {2, 4})
+        for (const Case& c : cases) {
+            const auto x = randn(size_t(c.n * c.h * c.w * c.cin), seed++);
+            const auto wt = randn(size_t(c.cout * c.cin * 9), seed++);
+            const auto bias = randn(size_t(c.cout), seed++);
+            const auto res = randn(size_t(c.n * c.h * c.w * c.cout), seed++);
+            std::vector<float> xin = x;
+            if (c.relu_in)
+                for (float& v : xin) v = std::max(v, 0.0f);
+            const Ref r = conv_ref(xin, c.n, c.h, c.w, c.cin, wt, c.bias ? bias.data() : nullptr,
+                                   c.cout, 3, 1, 1, c.relu ? Epilogue::relu : Epilogue::none,
+                                   c.res ? res.data() : nullptr);
+            const auto wg = Winograd3x3::pack(wt.data(), c.bias ? bias.data() : nullptr, c.cout,
+                                              c.cin, tile);
+            REQUIRE(wg.tile() == tile);
+            for (Isa isa : available_isas()) {
+                set_isa(isa);
+                std::vector<float> y(r.y.size(), NAN);
+                wg.forward(x.data(), c.n, c.h, c.w, y.data(),
+                           c.relu ? Epilogue::relu : Epilogue::none, c.relu_in,
+                           c.res ? res.data() : nullptr);
+                INFO(isa_name(isa) << " tile " << tile << " [" << c.n << ", " << c.h << ", " << c.w
+                                   << ", " << c.cin << "] -> " << c.cout);
+                require_close(y, r, "Winograd3x3", kWinogradBound);
+            }
+        }
+    set_isa(active);
+    float x = 0, y = 0;
+    REQUIRE_THROWS_AS(Winograd3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
+    REQUIRE_THROWS_AS(Winograd3x3::pack(&x, nullptr, 1, 1, 3), nemo::Error);
+}
+
+TEST_CASE("phase_scatter_add equals its sum in double, odd sizes, strides 1 to 4", "[conv]") {
+    struct Case {
+        int64_t h, w, c;
+        int s;
+        bool bias;
+    };
+    uint32_t seed = 400;
+    std::mt19937 rng(401);
+    const Isa active = active_isa();
+    for (const Case& c : {Case{3, 5, 7, 3, true}, Case{1, 1, 3, 4, false}, Case{5, 2, 9, 2, true},
+                          Case{4, 3, 5, 1, false}}) {
+        // Terms over every neighbour offset and phase, some repeated (sums in term order).
+        std::vector<PhaseTerm> terms;
+        std::uniform_int_distribution<int> off(-1, 1), phase(0, c.s - 1);
+        for (int k = 0; k < 2 * c.s * c.s + 3; ++k)
+            terms.push_back({off(rng), off(rng), phase(rng), phase(rng)});
+        const int64_t nt = int64_t(terms.size()), ho = c.h * c.s, wo = c.w * c.s;
+        const auto t = randn(size_t(c.h * c.w * nt * c.c), seed++);
+        const auto bias = randn(size_t(c.c), seed++);
+        const size_t size = size_t(ho * wo * c.c);
+        Ref r{std::vector<double>(size), std::vector<double>(size)};
+        for (int64_t oy = 0; oy < ho; ++oy)
+            for (int64_t ox = 0; ox < wo; ++ox)
+                for (int64_t ch = 0; ch < c.c; ++ch) {
+                    double v = c.bias ? bias[size_t(ch)] : 0.0, m = std::fabs(v);
+                    for (int64_t k = 0; k < nt; ++k) {
+                        const PhaseTerm& q = terms[size_t(k)];
+                        const int64_t si = oy / c.s + q.di, sj = ox / c.s + q.dj;
+                        if (q.py != oy % c.s || q.px != ox % c.s || si < 0 || si >= c.h ||
+                            sj < 0 || sj >= c.w)
+                            continue;
+                        const double tv = t[size_t((si * c.w + sj) * nt * c.c + k * c.c + ch)];
+                        v += tv;
+                        m += std::fabs(tv);
+                    }
+                    r.y[size_t((oy * wo + ox) * c.c + ch)] = v;
+                    r.mag[size_t((oy * wo + ox) * c.c + ch)] = m;
+                }
+        for (Isa isa : available_isas()) {
+            set_isa(isa);
+            std::vector<float> y(r.y.size(), NAN);
+            phase_scatter_add(t.data(), c.h, c.w, c.c, c.s, terms, c.bias ? bias.data() : nullptr,
+                              y.data());
+            INFO(isa_name(isa) << " [" << c.h << ", " << c.w << ", " << c.c << "] s " << c.s);
+            require_close(y, r, "phase_scatter_add");
+        }
+    }
+    set_isa(active);
+    float x = 0;
+    REQUIRE_THROWS_AS(phase_scatter_add(&x, 0, 1, 1, 2, {}, nullptr, &x), nemo::Error);
 }

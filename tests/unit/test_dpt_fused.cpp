@@ -1,4 +1,5 @@
-// Fused DPT operators vs the unfused composition computed naively in double.
+// The model layer's fused DPT operators (nets/dpt_fused.hpp) vs the unfused composition
+// computed naively in double.
 #include <catch2/catch.hpp>
 
 #include <cmath>
@@ -6,9 +7,10 @@
 #include <vector>
 
 #include "core/error.hpp"
-#include "kernels/dpt_fused.hpp"
+#include "nets/dpt_fused.hpp"
 
 namespace k = nemo::kernels;
+namespace nets = nemo::nets;
 using Vec = std::vector<double>;
 
 namespace {
@@ -97,7 +99,7 @@ double rel_l2(const float* got, const Vec& want) {
 
 }  // namespace
 
-TEST_CASE("FusedUpConv3x3 equals ConvTranspose(k=s) then conv3x3 p1", "[kernels][dpt]") {
+TEST_CASE("FusedUpConv3x3 equals ConvTranspose(k=s) then conv3x3 p1", "[nets][dpt]") {
     std::mt19937 rng(7);
     struct Case {
         int64_t n, h, w, cin, cmid, cout;
@@ -119,7 +121,7 @@ TEST_CASE("FusedUpConv3x3 equals ConvTranspose(k=s) then conv3x3 p1", "[kernels]
         const auto b3 = random_floats(size_t(c.cout), rng);
         const float* btp = c.bt ? bt.data() : nullptr;
         const float* b3p = c.b3 ? b3.data() : nullptr;
-        const auto f = k::FusedUpConv3x3::pack(wt.data(), btp, c.cin, c.cmid, c.s, w3.data(),
+        const auto f = nets::FusedUpConv3x3::pack(wt.data(), btp, c.cin, c.cmid, c.s, w3.data(),
                                                b3p, c.cout);
         REQUIRE(f.cin() == c.cin);
         REQUIRE(f.cout() == c.cout);
@@ -143,16 +145,16 @@ TEST_CASE("FusedUpConv3x3 equals ConvTranspose(k=s) then conv3x3 p1", "[kernels]
     }
 }
 
-TEST_CASE("FusedUpConv3x3 rejects unpacked use and empty input", "[kernels][dpt]") {
-    k::FusedUpConv3x3 f;
+TEST_CASE("FusedUpConv3x3 rejects unpacked use and empty input", "[nets][dpt]") {
+    nets::FusedUpConv3x3 f;
     float x = 0, y = 0;
     REQUIRE_THROWS_AS(f.forward(&x, 1, 1, 1, &y), nemo::Error);
-    REQUIRE_THROWS_AS(k::FusedUpConv3x3::pack(&x, nullptr, 0, 1, 2, &x, nullptr, 1),
+    REQUIRE_THROWS_AS(nets::FusedUpConv3x3::pack(&x, nullptr, 0, 1, 2, &x, nullptr, 1),
                       nemo::Error);
 }
 
 TEST_CASE("UpsampleConv3x3 equals [conv1x1,] bilinear x2, conv3x3 p1 [, relu]",
-          "[kernels][dpt]") {
+          "[nets][dpt]") {
     std::mt19937 rng(17);
     struct Case {
         int64_t n, h, w, cin, cmid, cout;
@@ -175,7 +177,7 @@ TEST_CASE("UpsampleConv3x3 equals [conv1x1,] bilinear x2, conv3x3 p1 [, relu]",
         const float* w1p = c.pre ? w1.data() : nullptr;
         const float* b1p = c.pre && c.b1 ? b1.data() : nullptr;
         const float* b3p = c.b3 ? b3.data() : nullptr;
-        const auto u = k::UpsampleConv3x3::pack(w3.data(), b3p, c.cout, cmid, w1p, b1p, c.cin);
+        const auto u = nets::UpsampleConv3x3::pack(w3.data(), b3p, c.cout, cmid, w1p, b1p, c.cin);
         REQUIRE(u.cin() == c.cin);
         REQUIRE(u.cout() == c.cout);
         const int64_t ho = 2 * c.h, wo = 2 * c.w;
@@ -192,61 +194,13 @@ TEST_CASE("UpsampleConv3x3 equals [conv1x1,] bilinear x2, conv3x3 p1 [, relu]",
         }
     }
     const std::vector<float> w(9 * 4 * 3, 0.5f);
-    REQUIRE_THROWS_AS(k::UpsampleConv3x3::pack(w.data(), nullptr, 4, 3, nullptr, nullptr, 2),
+    REQUIRE_THROWS_AS(nets::UpsampleConv3x3::pack(w.data(), nullptr, 4, 3, nullptr, nullptr, 2),
                       nemo::Error);
     float x = 0, y = 0;
-    REQUIRE_THROWS_AS(k::UpsampleConv3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
+    REQUIRE_THROWS_AS(nets::UpsampleConv3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
 }
 
-TEST_CASE("Winograd3x3 equals conv3x3 p1 [relu input, relu, residual]", "[kernels][dpt]") {
-    for (const int tile : {2, 4}) {
-    std::mt19937 rng(23);
-    struct Case {
-        int64_t n, h, w, cin, cout;
-        bool bias, relu_in, relu, res;
-    };
-    const Case cases[] = {
-        {1, 3, 5, 7, 5, true, false, false, false}, {2, 4, 4, 5, 9, true, true, true, true},
-        {1, 1, 1, 3, 2, false, false, false, true}, {1, 1, 6, 4, 3, true, true, false, false},
-        {1, 5, 2, 11, 13, false, false, true, true}, {3, 7, 9, 17, 6, true, true, false, true},
-        {1, 13, 10, 64, 33, true, true, true, true},
-    };
-    for (const Case& c : cases) {
-        INFO("tile " << tile << " n " << c.n << " h " << c.h << " w " << c.w << " cin " << c.cin
-                     << " cout " << c.cout << " relu_in " << c.relu_in << " relu " << c.relu
-                     << " res " << c.res);
-        const auto x = random_floats(size_t(c.n * c.h * c.w * c.cin), rng);
-        const auto wc = random_floats(size_t(c.cout * c.cin * 9), rng);
-        const auto bias = random_floats(size_t(c.cout), rng);
-        const auto res = random_floats(size_t(c.n * c.h * c.w * c.cout), rng);
-        const auto wg = k::Winograd3x3::pack(wc.data(), c.bias ? bias.data() : nullptr, c.cout,
-                                             c.cin, tile);
-        REQUIRE(wg.tile() == tile);
-        std::vector<float> y(size_t(c.n * c.h * c.w * c.cout), -1e30f);
-        wg.forward(x.data(), c.n, c.h, c.w, y.data(),
-                   c.relu ? k::Epilogue::relu : k::Epilogue::none, c.relu_in,
-                   c.res ? res.data() : nullptr);
-        const int64_t per_in = c.h * c.w * c.cin, per_out = c.h * c.w * c.cout;
-        for (int64_t b = 0; b < c.n; ++b) {
-            Vec xb(x.begin() + b * per_in, x.begin() + (b + 1) * per_in);
-            if (c.relu_in)
-                for (double& v : xb) v = std::max(v, 0.0);
-            Vec want = conv_ref(xb, c.h, c.w, c.cin, wc, c.bias ? bias.data() : nullptr, c.cout, 3);
-            for (size_t i = 0; i < want.size(); ++i) {
-                if (c.relu) want[i] = std::max(want[i], 0.0);
-                if (c.res) want[i] += res[size_t(b * per_out) + i];
-            }
-            // F(4x4, 3x3) transforms have entries up to 8: a few times the rounding of m = 2.
-            CHECK(rel_l2(y.data() + b * per_out, want) < (tile == 2 ? 1e-6 : 4e-6));
-        }
-    }
-    }
-    float x = 0, y = 0;
-    REQUIRE_THROWS_AS(k::Winograd3x3().forward(&x, 1, 1, 1, &y), nemo::Error);
-    REQUIRE_THROWS_AS(k::Winograd3x3::pack(&x, nullptr, 1, 1, 3), nemo::Error);
-}
-
-TEST_CASE("conv1x1_upsample2x equals upsample then conv1x1", "[kernels][dpt]") {
+TEST_CASE("conv1x1_upsample2x equals upsample then conv1x1", "[nets][dpt]") {
     std::mt19937 rng(11);
     struct Case {
         int64_t n, h, w, cin, cout;
@@ -261,7 +215,7 @@ TEST_CASE("conv1x1_upsample2x equals upsample then conv1x1", "[kernels][dpt]") {
         const auto conv = k::PackedConv::pack(wc.data(), bias.data(), c.cout, c.cin, 1, 1);
         std::vector<float> tmp(size_t(c.n * c.h * c.w * c.cout));
         std::vector<float> y(size_t(c.n * 4 * c.h * c.w * c.cout));
-        k::conv1x1_upsample2x(x.data(), c.n, c.h, c.w, conv, tmp.data(), y.data());
+        nets::conv1x1_upsample2x(x.data(), c.n, c.h, c.w, conv, tmp.data(), y.data());
         for (int64_t b = 0; b < c.n; ++b) {
             const Vec xb(x.begin() + b * c.h * c.w * c.cin,
                          x.begin() + (b + 1) * c.h * c.w * c.cin);
@@ -270,7 +224,8 @@ TEST_CASE("conv1x1_upsample2x equals upsample then conv1x1", "[kernels][dpt]") {
             CHECK(rel_l2(y.data() + b * 4 * c.h * c.w * c.cout, want) < 1e-6);
         }
     }
-    const auto conv3 = k::PackedConv::pack(std::vector<float>(9, 1.0f).data(), nullptr, 1, 1, 3, 3);
+    const auto conv3 =
+        k::PackedConv::pack(std::vector<float>(9, 1.0f).data(), nullptr, 1, 1, 3, 3, {1, 1});
     float x = 0, t = 0, y[4];
-    REQUIRE_THROWS_AS(k::conv1x1_upsample2x(&x, 1, 1, 1, conv3, &t, y), nemo::Error);
+    REQUIRE_THROWS_AS(nets::conv1x1_upsample2x(&x, 1, 1, 1, conv3, &t, y), nemo::Error);
 }

@@ -11,6 +11,7 @@
 #include "kernels/dispatch.hpp"
 #include "kernels/gemm.hpp"
 #include "kernels/microkernels.hpp"
+#include "kernels/scratch.hpp"
 
 using namespace nemo::kernels;
 
@@ -122,7 +123,7 @@ TEST_CASE("PackedWeights::transposed packs W^T exactly (linear with it is x W)",
             for (int64_t j = 0; j < n; ++j)
                 for (int64_t p = 0; p < k; ++p) wt[size_t(p * n + j)] = w[size_t(j * k + p)];
             const PackedWeights direct = PackedWeights::pack(wt.data(), k, n);
-            const int64_t floats = (k + detail::kPanel - 1) / detail::kPanel * detail::kPanel * n;
+            const int64_t floats = (k + kPanel - 1) / kPanel * kPanel * n;
             REQUIRE(std::equal(t.data(), t.data() + floats, direct.data()));
         }
 }

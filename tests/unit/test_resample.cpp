@@ -12,6 +12,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "kernels/dispatch.hpp"
 #include "kernels/resample.hpp"
 #include "tests/unit/test_util.hpp"
 
@@ -116,6 +117,61 @@ TEST_CASE("upsample_bilinear2x_align_corners matches double precision", "[resamp
         // float source coordinates (as torch) vs exact ones: a few ulps of the coordinate
         require_close(y, ref, 5e-6, "bilinear");
     }
+}
+
+TEST_CASE("upsample2x_tap_sum3x3 equals a 3x3 conv over the bilinear x2 upsample in double",
+          "[resample]") {
+    uint32_t seed = 50;
+    const Isa active = active_isa();
+    for (const Size& s : kSizes)
+        for (const bool biases : {false, true}) {
+            const int64_t h = s.h, w = s.w, c = s.c, ho = 2 * h, wo = 2 * w;
+            const auto t = randn(size_t(h * w * 9 * c), seed++);
+            const auto tap_bias = randn(size_t(9 * c), seed++, 0.0f, 2.0f);  // borders matter
+            const auto bias = randn(size_t(c), seed++);
+            const Weights wh = linear_align_corners(h, ho), ww = linear_align_corners(w, wo);
+            std::vector<double> want(size_t(ho * wo * c), 0.0);
+            for (size_t i = 0; i < want.size(); ++i) want[i] = biases ? bias[i % size_t(c)] : 0.0;
+            for (int tap = 0; tap < 9; ++tap) {
+                // Tap (ky, kx): its map plus its bias, upsampled, read at p + (ky - 1, kx - 1).
+                std::vector<float> m(size_t(h * w * c));
+                for (int64_t p = 0; p < h * w; ++p)
+                    for (int64_t ch = 0; ch < c; ++ch)
+                        m[size_t(p * c + ch)] = t[size_t((p * 9 + tap) * c + ch)] +
+                                                (biases ? tap_bias[size_t(tap * c + ch)] : 0.0f);
+                const auto up = apply2d(m, h, w, c, wh, ww);
+                for (int64_t oy = 0; oy < ho; ++oy)
+                    for (int64_t ox = 0; ox < wo; ++ox) {
+                        const int64_t uy = oy + tap / 3 - 1, ux = ox + tap % 3 - 1;
+                        if (uy < 0 || uy >= ho || ux < 0 || ux >= wo) continue;
+                        for (int64_t ch = 0; ch < c; ++ch)
+                            want[size_t((oy * wo + ox) * c + ch)] +=
+                                up[size_t((uy * wo + ux) * c + ch)];
+                    }
+            }
+            for (const Epilogue ep : {Epilogue::none, Epilogue::relu}) {
+                std::vector<double> ref = want;
+                if (ep == Epilogue::relu)
+                    for (double& v : ref) v = std::max(v, 0.0);
+                for (Isa isa : available_isas()) {
+                    set_isa(isa);
+                    std::vector<float> y(ref.size(), NAN);
+                    upsample2x_tap_sum3x3(t.data(), h, w, c, biases ? tap_bias.data() : nullptr,
+                                          biases ? bias.data() : nullptr, ep, y.data());
+                    // Nine float interpolations and sums of values near 1 (tap biases near 2).
+                    require_close(y, ref, 2e-6,
+                                  std::string("tap sum on ") + isa_name(isa) + " " +
+                                      std::to_string(h) + "x" + std::to_string(w) + "x" +
+                                      std::to_string(c) + (biases ? " biases" : ""));
+                }
+            }
+        }
+    set_isa(active);
+    float x = 0;
+    REQUIRE_THROWS_AS(upsample2x_tap_sum3x3(&x, 0, 1, 1, nullptr, nullptr, Epilogue::none, &x),
+                      nemo::Error);
+    REQUIRE_THROWS_AS(upsample2x_tap_sum3x3(&x, 1, 1, 1, nullptr, nullptr, Epilogue::gelu, &x),
+                      nemo::Error);
 }
 
 TEST_CASE("resize_bicubic_scale matches double precision", "[resample]") {

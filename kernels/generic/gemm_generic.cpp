@@ -1,0 +1,140 @@
+// The generic ISA: portable C++ kernels, which every build has (kernels/microkernels.hpp).
+// The loops vectorise with whatever SIMD the baseline target has.
+#include <algorithm>
+#include <cmath>
+
+#include "core/bf16.hpp"
+#include "kernels/microkernels.hpp"
+
+namespace nemo::kernels::detail {
+namespace {
+
+constexpr int kGenericMr = 4;
+
+template <size_t N>
+float horner(const float (&c)[N], float x) {
+    float p = c[N - 1];
+    for (size_t i = N - 1; i-- > 0;) p = p * x + c[i];
+    return p;
+}
+
+float exp2_poly(float y) {
+    y = std::min(std::max(y, kExp2Min), kExp2Max);
+    const float n = std::nearbyint(y);
+    return std::ldexp(horner(kExp2, y - n), int(n));
+}
+
+float erf_poly(float x) {
+    const float ax = std::fabs(x);
+    if (ax < 1.0f) return x * horner(kErfP, x * x);
+    const float a = std::min(ax, 4.0f);  // erf(4) rounds to 1 in float
+    const float x2 = a * a;
+    const float x2_err = std::fma(a, a, -x2);  // a^2 = x2 + x2_err exactly
+    const float e = exp2_poly(-x2 * kLog2e) * (1.0f - x2_err);
+    return std::copysign(1.0f - e * horner(kErfcQ, 1.0f / (1.0f + 0.5f * a)), x);
+}
+
+float activate(Epilogue act, float v) {
+    switch (act) {
+        case Epilogue::none: return v;
+        case Epilogue::relu: return v > 0.0f ? v : 0.0f;
+        case Epilogue::gelu: return 0.5f * v * (1.0f + erf_poly(v * 0.70710678118654752f));
+        case Epilogue::leaky_relu: return v > 0.0f ? v : 0.01f * v;
+    }
+    return v;
+}
+
+// Plain loops over a kGenericMr x kPanel accumulator; the column loop vectorises with
+// whatever SIMD the baseline target has.
+void generic_tile(const TileArgs& t) {
+    float acc[kGenericMr][kPanel] = {};
+    float wide[kPanel];  // one k row of a bf16 panel, widened
+    for (int64_t p = 0; p < t.kc; ++p) {
+        const float* a = t.a + p * t.a_stride;
+        const float* b = t.b + p * t.b_stride;
+        if (t.b16) {
+            const uint16_t* h = t.b16 + (p / 2) * 2 * kPanel + p % 2;
+            for (int j = 0; j < t.n; ++j) wide[j] = bf16_to_f32(h[2 * j]);
+            b = wide;
+        }
+        for (int r = 0; r < t.m; ++r) {
+            const float ar = a[r * t.a_rstride];
+#pragma omp simd
+            for (int j = 0; j < t.n; ++j) acc[r][j] += ar * b[j];
+        }
+    }
+    for (int r = 0; r < t.m; ++r) {
+        float* c = t.c + r * t.ldc;
+        const float scale = t.row_scale ? t.row_scale[r] : 1.0f;
+        for (int j = 0; j < t.n; ++j) {
+            float v = acc[r][j];
+            if (t.accumulate) v += c[j] * scale;
+            if (t.bias) v += t.bias[j];
+            v = activate(t.act, v);
+            if (t.residual) v += t.residual[r * t.ldr + j];
+            c[j] = v;
+        }
+    }
+}
+
+void generic_erf(const float* x, float* y, int64_t n) {
+#pragma omp simd
+    for (int64_t i = 0; i < n; ++i) y[i] = erf_poly(x[i]);
+}
+
+void generic_softmax_cols(float* s, int64_t ld, int rows, int cols, float* m, float* l,
+                          float* corr) {
+    for (int c = 0; c < cols; ++c) {
+        float mx = m[c];
+        for (int r = 0; r < rows; ++r) mx = std::max(mx, s[r * ld + c]);
+        float sum = 0.0f;
+        for (int r = 0; r < rows; ++r) {
+            const float e = exp2_poly(s[r * ld + c] - mx);
+            s[r * ld + c] = e;
+            sum += e;
+        }
+        corr[c] = exp2_poly(m[c] - mx);
+        l[c] = l[c] * corr[c] + sum;
+        m[c] = mx;
+    }
+}
+
+void generic_softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, float* l,
+                          float* corr) {
+    for (int r = 0; r < rows; ++r) {
+        float* row = s + r * ld;
+        float mx = m[r];
+        for (int c = 0; c < cols; ++c) mx = std::max(mx, row[c]);
+        float sum = 0.0f;
+        for (int c = 0; c < cols; ++c) sum += row[c] = exp2_poly(row[c] - mx);
+        corr[r] = exp2_poly(m[r] - mx);
+        l[r] = l[r] * corr[r] + sum;
+        m[r] = mx;
+    }
+}
+
+// Plain loops the compiler vectorises at the baseline width.
+double generic_fma_peak(int64_t rounds, float* sink) {
+    constexpr int kLanes = 64;
+    float acc[kLanes];
+    for (int i = 0; i < kLanes; ++i) acc[i] = float(i) * 1e-3f;
+    for (int64_t r = 0; r < rounds; ++r) {
+#pragma omp simd
+        for (int i = 0; i < kLanes; ++i) acc[i] = acc[i] * 0.999999f + 1e-7f;
+    }
+    float sum = 0;
+    for (float a : acc) sum += a;
+    *sink = sum;
+    return 2.0 * kLanes * double(rounds);
+}
+
+}  // namespace
+
+const IsaKernels& generic_kernels() {
+    static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, nullptr, generic_erf,
+                              generic_softmax_cols, generic_softmax_rows, generic_fma_peak,
+                              nullptr};
+    return k;
+}
+
+}  // namespace nemo::kernels::detail

@@ -1,0 +1,38 @@
+#include "kernels/scratch.hpp"
+
+#include <memory>
+
+namespace nemo::kernels {
+
+namespace {
+
+struct ScratchBuf {
+    std::unique_ptr<float[]> p;
+    size_t n = 0;
+};
+
+ScratchBuf* thread_scratch() {
+    thread_local ScratchBuf bufs[size_t(Scratch::count)];
+    return bufs;
+}
+
+}  // namespace
+
+float* scratch(Scratch slot, size_t n) {
+    ScratchBuf& b = thread_scratch()[size_t(slot)];
+    if (b.n < n) {
+        b.p.reset();
+        b.p.reset(new float[n]);
+        b.n = n;
+    }
+    return b.p.get();
+}
+
+void release_scratch() {
+    // Each thread of the team frees its own (thread_local) pool; inside a parallel region
+    // this runs on the calling thread alone.
+#pragma omp parallel
+    for (size_t i = 0; i < size_t(Scratch::count); ++i) thread_scratch()[i] = {};
+}
+
+}  // namespace nemo::kernels

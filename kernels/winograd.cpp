@@ -1,0 +1,218 @@
+// Winograd F(m x m, 3x3); see winograd.hpp.
+#include "kernels/winograd.hpp"
+
+#include <algorithm>
+#include <cstring>
+
+#include "core/error.hpp"
+#include "kernels/packed_io.hpp"
+#include "kernels/scratch.hpp"
+
+namespace nemo::kernels {
+
+namespace {
+
+// Winograd F(m, 3) matrices (Lavin & Gray): B^T [a x a], G [a x 3], A^T [m x a], a = m + 2.
+struct WinogradMatrices {
+    int m, a;
+    const double* bt;
+    const double* g;
+    const double* at;
+};
+constexpr double kBT2[16] = {1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 1, 0, 0, 1, 0, -1};
+constexpr double kG2[12] = {1, 0, 0, 0.5, 0.5, 0.5, 0.5, -0.5, 0.5, 0, 0, 1};
+constexpr double kAT2[8] = {1, 1, 1, 0, 0, 1, -1, -1};
+constexpr double kBT4[36] = {4, 0, -5, 0, 1, 0,  0, -4, -4, 1, 1, 0,  0, 4, -4, -1, 1, 0,
+                             0, -2, -1, 2, 1, 0, 0, 2, -1, -2, 1, 0,  0, 4, 0, -5, 0, 1};
+constexpr double kG4[18] = {1.0 / 4,  0,         0,          -1.0 / 6, -1.0 / 6, -1.0 / 6,
+                            -1.0 / 6, 1.0 / 6,   -1.0 / 6,   1.0 / 24, 1.0 / 12, 1.0 / 6,
+                            1.0 / 24, -1.0 / 12, 1.0 / 6,    0,        0,        1};
+constexpr double kAT4[24] = {1, 1, 1, 1, 1, 0,  0, 1, -1, 2, -2, 0,
+                             0, 1, 1, 4, 4, 0,  0, 1, -1, 8, -8, 1};
+
+WinogradMatrices winograd_matrices(int m) {
+    NEMO_CHECK(m == 2 || m == 4, "Winograd3x3: tile ", m, " (supported: 2, 4)");
+    return m == 2 ? WinogradMatrices{2, 4, kBT2, kG2, kAT2} : WinogradMatrices{4, 6, kBT4, kG4, kAT4};
+}
+
+// out[r] = sum_k mat[r, k] * in[k] over vectors of len floats (rows x cols matrix, zero
+// entries skipped); in[k] at in + k * stride_in, out[r] at out + r * stride_out.
+void combine(const double* mat, int rows, int cols, const float* in, int64_t stride_in,
+             float* out, int64_t stride_out, int64_t len) {
+    for (int r = 0; r < rows; ++r) {
+        float* o = out + r * stride_out;
+        bool first = true;
+        for (int k = 0; k < cols; ++k) {
+            const float c = float(mat[r * cols + k]);
+            if (c == 0.0f) continue;
+            const float* x = in + k * stride_in;
+            if (first)
+                for (int64_t i = 0; i < len; ++i) o[i] = c * x[i];
+            else
+                for (int64_t i = 0; i < len; ++i) o[i] += c * x[i];
+            first = false;
+        }
+        if (first) std::fill(o, o + len, 0.0f);
+    }
+}
+
+}  // namespace
+
+Winograd3x3 Winograd3x3::pack(const float* w_oihw, const float* bias, int64_t cout,
+                              int64_t cin, int tile, Precision precision) {
+    NEMO_CHECK(cout > 0 && cin > 0, "Winograd3x3::pack: bad shape [", cout, ", ", cin,
+               ", 3, 3]");
+    const WinogradMatrices wm = winograd_matrices(tile);
+    const int a = wm.a;
+    Winograd3x3 wg;
+    wg.cin_ = cin;
+    wg.cout_ = cout;
+    wg.m_ = tile;
+    // U = G g G^T, in double.
+    std::vector<std::vector<float>> u(size_t(a * a), std::vector<float>(size_t(cout * cin)));
+    for (int64_t o = 0; o < cout; ++o)
+        for (int64_t i = 0; i < cin; ++i) {
+            const float* g = w_oihw + (o * cin + i) * 9;
+            double gg[6][3];  // G g
+            for (int r = 0; r < a; ++r)
+                for (int c = 0; c < 3; ++c)
+                    gg[r][c] = wm.g[r * 3] * g[c] + wm.g[r * 3 + 1] * g[3 + c] +
+                               wm.g[r * 3 + 2] * g[6 + c];
+            for (int r = 0; r < a; ++r)
+                for (int c = 0; c < a; ++c)
+                    u[size_t(r * a + c)][size_t(o * cin + i)] =
+                        float(gg[r][0] * wm.g[c * 3] + gg[r][1] * wm.g[c * 3 + 1] +
+                              gg[r][2] * wm.g[c * 3 + 2]);
+        }
+    for (int k = 0; k < a * a; ++k)
+        wg.weights_.push_back(PackedWeights::pack(u[size_t(k)].data(), cout, cin, precision));
+    wg.bias_.assign(size_t(cout), 0.0f);
+    if (bias) std::copy(bias, bias + cout, wg.bias_.begin());
+    return wg;
+}
+
+void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float* y,
+                          Epilogue ep, bool relu_input, const float* residual) const {
+    NEMO_CHECK(cout_ > 0, "Winograd3x3: weights not packed");
+    NEMO_CHECK(n > 0 && h > 0 && w > 0, "Winograd3x3: empty input [", n, ", ", h, ", ", w, ", ",
+               cin_, "]");
+    NEMO_CHECK(ep == Epilogue::none || ep == Epilogue::relu,
+               "Winograd3x3: only none or relu epilogues");
+    const WinogradMatrices wm = winograd_matrices(m_);
+    const int m = wm.m, a = wm.a, aa = a * a;
+    const int64_t cin = cin_, cout = cout_;
+    const int64_t th = (h + m - 1) / m, tw = (w + m - 1) / m, tiles = n * th * tw;
+    // Tiles per pass so the transformed tiles fit a bounded scratch.
+    const int64_t chunk = std::clamp<int64_t>((int64_t(1) << 22) / (aa * (cin + cout)), 1, tiles);
+    float* v = scratch(Scratch::winograd, size_t(aa * chunk * (cin + cout)));
+    float* mo = v + aa * chunk * cin;
+    for (int64_t t0 = 0; t0 < tiles; t0 += chunk) {
+        const int64_t nt = std::min(chunk, tiles - t0);
+        // V = B^T d B per tile and channel; v[k, tile, ci] with k = row * a + col.
+#pragma omp parallel
+        {
+            std::vector<float> d(size_t(aa * cin)), t(size_t(aa * cin));
+#pragma omp for schedule(static)
+            for (int64_t q = 0; q < nt; ++q) {
+                const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
+                const int64_t y0 = m * (r / tw) - 1, x0 = m * (r % tw) - 1;
+                const float* img = x + b * h * w * cin;
+                for (int i = 0; i < a; ++i)
+                    for (int j = 0; j < a; ++j) {
+                        float* dst = d.data() + (i * a + j) * cin;
+                        const int64_t iy = y0 + i, ix = x0 + j;
+                        if (iy < 0 || iy >= h || ix < 0 || ix >= w) {
+                            std::fill(dst, dst + cin, 0.0f);
+                        } else {
+                            const float* src = img + (iy * w + ix) * cin;
+                            if (relu_input)
+                                for (int64_t c = 0; c < cin; ++c) dst[c] = std::max(src[c], 0.0f);
+                            else
+                                std::memcpy(dst, src, size_t(cin) * sizeof(float));
+                        }
+                    }
+                for (int j = 0; j < a; ++j)  // t = B^T d, column j
+                    combine(wm.bt, a, a, d.data() + j * cin, a * cin, t.data() + j * cin,
+                            a * cin, cin);
+                for (int i = 0; i < a; ++i)  // V = t B, row i
+                    combine(wm.bt, a, a, t.data() + i * a * cin, cin,
+                            v + (int64_t(i) * a * chunk + q) * cin, chunk * cin, cin);
+            }
+        }
+        // The a^2 GEMMs split across the threads, one at a time each (linear() inside an
+        // active parallel region runs on its calling thread): one fork instead of a^2.
+#pragma omp parallel for schedule(dynamic, 1)
+        for (int k = 0; k < aa; ++k)
+            linear(v + k * chunk * cin, nt, cin, weights_[size_t(k)], nullptr,
+                   mo + k * chunk * cout, cout);
+        // Y = A^T M A, then bias, epilogue, residual.
+#pragma omp parallel
+        {
+            std::vector<float> mt(size_t(aa * cout)), rows(size_t(m * a * cout)),
+                out(size_t(m * m * cout));
+#pragma omp for schedule(static)
+            for (int64_t q = 0; q < nt; ++q) {
+                const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
+                const int64_t oy = m * (r / tw), ox = m * (r % tw);
+                for (int k = 0; k < aa; ++k)
+                    std::memcpy(mt.data() + k * cout, mo + (k * chunk + q) * cout,
+                                size_t(cout) * sizeof(float));
+                for (int j = 0; j < a; ++j)  // rows = A^T M, column j
+                    combine(wm.at, m, a, mt.data() + j * cout, a * cout, rows.data() + j * cout,
+                            a * cout, cout);
+                for (int i = 0; i < m; ++i)  // out = rows A, row i
+                    combine(wm.at, m, a, rows.data() + i * a * cout, cout,
+                            out.data() + i * m * cout, cout, cout);
+                for (int i = 0; i < m && oy + i < h; ++i)
+                    for (int j = 0; j < m && ox + j < w; ++j) {
+                        const int64_t pix = (b * h + oy + i) * w + ox + j;
+                        const float* s = out.data() + (i * m + j) * cout;
+                        float* dst = y + pix * cout;
+                        const float* res = residual ? residual + pix * cout : nullptr;
+                        for (int64_t o = 0; o < cout; ++o) {
+                            float val = s[o] + bias_[size_t(o)];
+                            if (ep == Epilogue::relu) val = std::max(val, 0.0f);
+                            dst[o] = res ? val + res[o] : val;
+                        }
+                    }
+            }
+        }
+    }
+}
+
+double Winograd3x3::flops(int64_t n, int64_t h, int64_t w) const {
+    const int64_t m = m_, a = m + 2;
+    const double tiles = double(n * ((h + m - 1) / m) * ((w + m - 1) / m));
+    // a^2 GEMMs, plus the transforms (about 2 a^2 (a-1) flops per tile and input channel,
+    // 2 m a (a-1) + ... per output channel, counted as 4 a^3) and bias / residual.
+    return tiles * (2.0 * double(a * a) * double(cout_ * cin_) +
+                    4.0 * double(a * a * a) * double(cin_ + cout_)) +
+           2.0 * double(n * h * w * cout_);
+}
+
+
+void Winograd3x3::store(PackSink& sink, const std::string& key) const {
+    sink.ints(key + "@dims", {cin_, cout_, m_});
+    for (size_t k = 0; k < weights_.size(); ++k)
+        sink.weights(key + "@w" + std::to_string(k), weights_[k]);
+    sink.floats(key + "@bias", bias_);
+}
+
+Winograd3x3 Winograd3x3::restore(const PackSource& source, const std::string& key) {
+    const auto d = source.ints(key + "@dims", 3);
+    expect_dims(d[0] > 0 && d[1] > 0 && (d[2] == 2 || d[2] == 4), key, d);
+    Winograd3x3 wg;
+    wg.cin_ = d[0];
+    wg.cout_ = d[1];
+    wg.m_ = int(d[2]);
+    const int64_t a = wg.m_ + 2;
+    for (int64_t k = 0; k < a * a; ++k) {
+        const std::string name = key + "@w" + std::to_string(k);
+        wg.weights_.push_back(source.weights(name));
+        expect_shape(wg.weights_.back(), wg.cout_, wg.cin_, name);
+    }
+    wg.bias_ = source.floats(key + "@bias", wg.cout_);
+    return wg;
+}
+
+}  // namespace nemo::kernels
