@@ -1,0 +1,363 @@
+/* nemo.cpp's C API: #include <nemo/nemo.h> (C11 or C++; link nemo::nemo or
+ * `pkg-config --cflags --libs nemo`).
+ *
+ *   nemo_model* m;  nemo_object* obj;  nemo_outputs* out;  nemo_pose pose;
+ *   if (nemo_model_load("model.safetensors", NULL, &m) != NEMO_OK)
+ *       fprintf(stderr, "%s\n", nemo_last_error());
+ *   nemo_encode_options eo;  nemo_encode_options_init(&eo);  eo.num_points = 1500;
+ *   nemo_model_encode(m, templates, 3, &eo, &obj);         // nemo_image: RGB floats in [0,1]
+ *   nemo_model_decode(m, &obj, 1, &query, 1, NULL, &out);  // maps [rows, S, S(, 3)]
+ *   nemo_pose_params pp;  nemo_model_pose_params(m, &pp);
+ *   nemo_outputs_pose(out, 0, &box, &K, &pp, &pose);       // pose.ok, pose.T (4x4)
+ *   nemo_outputs_free(out);  nemo_object_free(obj);  nemo_model_free(m);
+ *
+ * Conventions. Every function that can fail returns a nemo_status; on failure the
+ * message is nemo_last_error() (per thread, valid until that thread's next failing call)
+ * and the out-parameters are untouched. No exception leaves the library, and null or
+ * freed handles, null pointers, bad sizes and non-finite numbers are errors, not crashes.
+ * Handles are opaque; each *_free accepts NULL. A handle may be used from several threads
+ * at once for reading (encode, decode, pose on one model), never while it is freed.
+ * Structs whose first field is `struct_size` can grow: fill them with their *_init
+ * function (which sets struct_size = sizeof), then change the fields you need.
+ * Arrays are row-major float32, shapes in brackets; images are RGB [H, W, 3] in [0, 1]. */
+#ifndef NEMO_NEMO_H
+#define NEMO_NEMO_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define NEMO_VERSION_MAJOR 0
+#define NEMO_VERSION_MINOR 1
+#define NEMO_VERSION_PATCH 0
+
+/* "MAJOR.MINOR.PATCH" of the library linked in (compare with the macros above). */
+const char* nemo_version(void);
+
+/* ---- status ------------------------------------------------------------------------ */
+
+typedef enum nemo_status {
+    NEMO_OK = 0,
+    NEMO_ERROR_ARGUMENT = 1,    /* null or freed handle, null pointer, bad size, NaN, ... */
+    NEMO_ERROR_FAILED = 2,      /* the engine refused: unreadable or malformed file, NeMO of
+                                   other weights, shapes the model does not take, ... */
+    NEMO_ERROR_UNSUPPORTED = 3, /* built without OpenCV: pose and detect are not there */
+    NEMO_ERROR_OUT_OF_MEMORY = 4,
+    NEMO_ERROR_INTERNAL = 5
+} nemo_status;
+
+/* The message of this thread's last failed call ("" if none); names the file, tensor or
+ * argument at fault. */
+const char* nemo_last_error(void);
+/* "ok", "argument", "failed", "unsupported", "out of memory", "internal". */
+const char* nemo_status_name(nemo_status status);
+/* Releases what the library allocated for the caller (nemo_image_load's pixels). */
+void nemo_free(void* p);
+
+/* ---- handles and small structs ------------------------------------------------------ */
+
+typedef struct nemo_model nemo_model;     /* loaded weights */
+typedef struct nemo_object nemo_object;   /* a NeMO (neural memory object) */
+typedef struct nemo_outputs nemo_outputs; /* decoded maps, one row per query */
+typedef struct nemo_stream nemo_stream;   /* NeMOs projected once for many frames */
+typedef struct nemo_detection nemo_detection;
+
+/* An RGB float image [height, width, 3] in [0, 1], borrowed for the call. */
+typedef struct nemo_image {
+    const float* data;
+    int64_t height, width;
+} nemo_image;
+
+/* Reads a PNG, JPEG or BMP file into *rgb (RGB [h, w, 3] in [0, 1]; free with nemo_free). */
+nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int64_t* width);
+
+/* Pinhole intrinsics in pixels. */
+typedef struct nemo_intrinsics {
+    double fx, fy, cx, cy;
+} nemo_intrinsics;
+
+/* Box in image pixels, [x0, x1) x [y0, y1); square where a crop box is meant. */
+typedef struct nemo_box {
+    double x0, y0, x1, y1;
+} nemo_box;
+
+/* p -> scale * R p + t, R a rotation, row-major. */
+typedef struct nemo_similarity {
+    float rotation[9];
+    float translation[3];
+    float scale;
+} nemo_similarity;
+
+/* A read-only view of an array the library owns; valid while its handle lives. */
+typedef struct nemo_array {
+    const float* data;
+    int rank;
+    int64_t shape[4];
+} nemo_array;
+
+/* ---- model --------------------------------------------------------------------------- */
+
+typedef enum nemo_precision {
+    NEMO_PRECISION_DEFAULT = -1, /* f32, or the precision a pre-packed file was packed with */
+    NEMO_PRECISION_F32 = 0,      /* PyTorch's results */
+    NEMO_PRECISION_BF16 = 1      /* bf16 products: faster where the CPU has them, less exact */
+} nemo_precision;
+
+typedef struct nemo_load_options {
+    size_t struct_size;
+    nemo_precision precision; /* NEMO_PRECISION_DEFAULT */
+    int threads;              /* threads of this model's calls; 0 (default) = all cores */
+} nemo_load_options;
+void nemo_load_options_init(nemo_load_options* options);
+
+/* Loads a weights file (.safetensors, our format, or a pre-packed one of `nemo-cpp pack`).
+ * options may be NULL (defaults). Every problem of the file is in one message. */
+nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
+                            nemo_model** model);
+void nemo_model_free(nemo_model* model);
+/* The thread count of this model's later calls (0 = all cores); each call applies it on
+ * its calling thread only, so two models may run with different counts at once. */
+nemo_status nemo_model_set_threads(nemo_model* model, int threads);
+
+typedef struct nemo_model_info {
+    size_t struct_size;
+    int64_t image_size;        /* S: query crops are S x S, maps S x S */
+    int64_t token_grid;        /* g = S / patch */
+    int64_t width;             /* d: the NeMO feature width */
+    nemo_precision precision;  /* f32 or bf16 */
+    int threads;               /* as set (0 = all cores) */
+    const char* path;          /* strings below live as long as the model */
+    const char* identity;      /* what NeMOs encoded with it record (model_identity) */
+    const char* config_json;   /* the checkpoint config, as the file's metadata holds it */
+    const char* conf_mode;     /* the confidence mode: "exp", "tanh", ... */
+    double conf_min, conf_max; /* its range parameters */
+} nemo_model_info;
+void nemo_model_info_init(nemo_model_info* info);
+nemo_status nemo_model_get_info(const nemo_model* model, nemo_model_info* info);
+
+/* ---- NeMO objects ---------------------------------------------------------------------- */
+
+typedef enum nemo_object_tensor {
+    NEMO_SURFACE_POINTS = 0,      /* [n, 3] */
+    NEMO_FEATURES_3D = 1,         /* [n, d] */
+    NEMO_FEATURES_3D_UPDATED = 2, /* [n, d], what the decoder attends to */
+    NEMO_SAMPLE_POINTS = 3,       /* [n, 3] */
+    NEMO_DISTANCES = 4,           /* [n, 1] */
+    NEMO_GRADIENTS = 5,           /* [n, 3], unit length */
+    NEMO_OBJECT_TENSOR_COUNT = 6
+} nemo_object_tensor;
+/* The tensor's name in a .nemo file ("surface_points", ...); NULL when out of range. */
+const char* nemo_object_tensor_name(nemo_object_tensor which);
+
+typedef struct nemo_encode_options {
+    size_t struct_size;
+    int64_t num_points;          /* n points uniform in [-1, 1]^3 ... */
+    uint64_t seed;               /* ... from this seed (default 0) */
+    const float* sample_points;  /* or these [num_sample_points, 3] (then num_points = 0) */
+    int64_t num_sample_points;
+} nemo_encode_options;
+void nemo_encode_options_init(nemo_encode_options* options);
+
+/* Templates: count images of any size (the first is the anchor), through the model's own
+ * preprocessing (resize, centre crop, normalize). */
+nemo_status nemo_model_encode(const nemo_model* model, const nemo_image* templates, size_t count,
+                              const nemo_encode_options* options, nemo_object** nemo);
+
+/* A NeMO from its six arrays (copied), e.g. one computed elsewhere. */
+typedef struct nemo_object_arrays {
+    size_t struct_size;
+    int64_t num_points, width;   /* n, d */
+    const float* data[NEMO_OBJECT_TENSOR_COUNT]; /* indexed by nemo_object_tensor */
+    const char* model_identity;  /* the encoding model's identity ("" if unknown) */
+    int num_templates, image_size;
+} nemo_object_arrays;
+void nemo_object_arrays_init(nemo_object_arrays* arrays);
+nemo_status nemo_object_create(const nemo_object_arrays* arrays, nemo_object** nemo);
+
+/* .nemo files (safetensors, format "nemo-object"); save writes atomically. */
+nemo_status nemo_object_load(const char* path, nemo_object** nemo);
+nemo_status nemo_object_save(const nemo_object* nemo, const char* path);
+void nemo_object_free(nemo_object* nemo);
+
+nemo_status nemo_object_get(const nemo_object* nemo, nemo_object_tensor which, nemo_array* out);
+
+typedef struct nemo_object_info {
+    size_t struct_size;
+    int64_t num_points, width;
+    int num_templates, image_size;
+    const char* model_identity;   /* lives as long as the NeMO */
+    int has_mesh_to_nemo;         /* encoded from a CAD model: p_nemo = s R p_mesh + t */
+    nemo_similarity mesh_to_nemo;
+} nemo_object_info;
+void nemo_object_info_init(nemo_object_info* info);
+nemo_status nemo_object_get_info(const nemo_object* nemo, nemo_object_info* info);
+/* Records the mesh-to-NeMO similarity (metadata "mesh_to_nemo"); NULL removes it. */
+nemo_status nemo_object_set_mesh_to_nemo(nemo_object* nemo, const nemo_similarity* mesh_to_nemo);
+
+/* The model's point encoder: points [n, 3] -> features out [n, d] (caller's buffer of
+ * n * d floats). */
+nemo_status nemo_model_point_encoder(const nemo_model* model, const float* points, int64_t n,
+                                     float* out);
+/* A copy of the NeMO with features_3d_updated = features_3d + point_encoder(surface_points).
+ * `force` (here and below): accept a NeMO encoded with other weights. */
+nemo_status nemo_model_update_nemo(const nemo_model* model, const nemo_object* nemo, int force,
+                                   nemo_object** out);
+/* Points moved by T (gradients rotated, distances scaled), features_3d_updated recomputed. */
+nemo_status nemo_model_transform(const nemo_model* model, const nemo_object* nemo,
+                                 const nemo_similarity* T, int force, nemo_object** out);
+/* The union of NeMOs of one object and anchor, in order. */
+nemo_status nemo_model_concat(const nemo_model* model, const nemo_object* const* nemos,
+                              size_t count, int force, nemo_object** out);
+
+/* ---- decoding ---------------------------------------------------------------------------- */
+
+typedef enum nemo_map {
+    NEMO_MAP_PTS3D = 0,             /* [rows, S, S, 3], NeMO coordinates */
+    NEMO_MAP_CONF = 1,              /* [rows, S, S] */
+    NEMO_MAP_DEPTH_SCALED = 2,      /* [rows, S, S] */
+    NEMO_MAP_DEPTH_SCALED_CONF = 3, /* [rows, S, S] */
+    NEMO_MAP_MASK = 4,              /* [rows, S, S] modal mask probability */
+    NEMO_MAP_MASK_FULL = 5,         /* [rows, S, S] amodal mask probability */
+    NEMO_MAP_COUNT = 6
+} nemo_map;
+/* The map's name in an outputs file ("pts3d", "conf", ...); NULL when out of range. */
+const char* nemo_map_name(nemo_map which);
+
+/* Every query against every NeMO in one batch: row k * num_queries + q for NeMO k and
+ * query q. Queries of any size (preprocessed by the model). */
+nemo_status nemo_model_decode(const nemo_model* model, const nemo_object* const* nemos,
+                              size_t num_nemos, const nemo_image* queries, size_t num_queries,
+                              int force, nemo_outputs** outputs);
+
+nemo_status nemo_outputs_get(const nemo_outputs* outputs, nemo_map which, nemo_array* out);
+/* rows and S. */
+nemo_status nemo_outputs_size(const nemo_outputs* outputs, int64_t* rows, int64_t* side);
+/* Outputs files (safetensors, format "nemo-outputs", the model's identity and conf mode
+ * in the metadata), as `nemo-cpp decode` writes; save writes atomically. */
+nemo_status nemo_outputs_save(const nemo_outputs* outputs, const char* path);
+nemo_status nemo_outputs_load(const char* path, nemo_outputs** outputs);
+void nemo_outputs_free(nemo_outputs* outputs);
+
+/* ---- pose (needs OpenCV: NEMO_ERROR_UNSUPPORTED otherwise) ------------------------------ */
+
+typedef struct nemo_pose_params {
+    size_t struct_size;
+    double conf_threshold;     /* pixels with conf > this take part (see nemo_model_pose_params) */
+    int min_points;            /* 256: confident pixels needed */
+    int ransac_iterations;     /* 500 */
+    double reprojection_error; /* 6: RANSAC inlier threshold, pixels of the crop camera */
+    double ransac_confidence;  /* 0.99999 */
+    double min_inlier_ratio;   /* 0.3: inliers / confident pixels */
+    double nemo_scale;         /* 1: NeMO units -> the result's units */
+} nemo_pose_params;
+/* The paper's values (conf_threshold 0.1). */
+void nemo_pose_params_init(nemo_pose_params* params);
+/* The same with the conf threshold of the model's (or the outputs') confidence mode: 1.2
+ * for "tanh" in [1, 2] (the published demo), else 0.1. */
+nemo_status nemo_model_pose_params(const nemo_model* model, nemo_pose_params* params);
+nemo_status nemo_outputs_pose_params(const nemo_outputs* outputs, nemo_pose_params* params);
+
+typedef struct nemo_pose {
+    size_t struct_size;
+    int ok;
+    double T[16];        /* object-to-camera, row-major 4x4; identity unless ok */
+    double inlier_ratio; /* inliers / valid_points */
+    int valid_points;    /* pixels with conf > threshold */
+    int inliers;
+    char reason[256];    /* why not ok; "" when ok */
+} nemo_pose;
+void nemo_pose_init(nemo_pose* pose);
+
+/* PnP (SQPnP + RANSAC) on row `row` of decoded maps. box: the square crop box the row was
+ * decoded from, in the camera image; K: the camera's intrinsics. A pose that is not found
+ * is NEMO_OK with pose->ok = 0 and a reason; bad arguments are errors. */
+nemo_status nemo_outputs_pose(const nemo_outputs* outputs, int64_t row, const nemo_box* box,
+                              const nemo_intrinsics* K, const nemo_pose_params* params,
+                              nemo_pose* pose);
+/* The same on maps given as arrays: pts3d [S, S, 3], conf [S, S]. */
+nemo_status nemo_pose_estimate(const float* pts3d, const float* conf, int64_t side,
+                               const nemo_box* box, const nemo_intrinsics* K,
+                               const nemo_pose_params* params, nemo_pose* pose);
+/* The square box, in image pixels, that preprocessing cuts from a height x width image (a
+ * query decoded whole was decoded from this box). */
+nemo_status nemo_model_crop_box(const nemo_model* model, int64_t height, int64_t width,
+                                nemo_box* box);
+
+/* ---- detection (needs OpenCV) --------------------------------------------------------- */
+
+#define NEMO_MAX_WINDOW_DIVISORS 8
+
+typedef struct nemo_detect_params {
+    size_t struct_size;
+    int window_divisors[NEMO_MAX_WINDOW_DIVISORS]; /* window sides min(H, W) / d: {1, 2} */
+    int num_window_divisors;
+    int stride_divisor;    /* 3: stride = side / 3 */
+    int batch_size;        /* 8 windows per decode */
+    double mask_threshold; /* 0.5 */
+    int min_area;          /* 1024: smaller components are dropped */
+    int drop_border;       /* 1: drop components touching the image border */
+    /* Called after each decoded batch, on the calling thread; may be NULL. */
+    void (*progress)(int done, int total, void* user);
+    void* user;
+} nemo_detect_params;
+void nemo_detect_params_init(nemo_detect_params* params);
+
+/* Sliding windows over the whole image decoded against the NeMO; instances by score. */
+nemo_status nemo_model_detect(const nemo_model* model, const nemo_object* nemo,
+                              const nemo_image* image, const nemo_detect_params* params,
+                              int force, nemo_detection** detection);
+void nemo_detection_free(nemo_detection* detection);
+
+typedef enum nemo_detection_map {
+    NEMO_DETECTION_AMODAL_CONF = 0, /* [H, W] fused confidences */
+    NEMO_DETECTION_MODAL_CONF = 1,
+    NEMO_DETECTION_AMODAL_MASK = 2, /* [H, W] fused 0/1 masks */
+    NEMO_DETECTION_MODAL_MASK = 3
+} nemo_detection_map;
+nemo_status nemo_detection_get(const nemo_detection* detection, nemo_detection_map which,
+                               nemo_array* out);
+size_t nemo_detection_count(const nemo_detection* detection); /* 0 for a bad handle */
+
+typedef struct nemo_instance {
+    size_t struct_size;
+    nemo_box box;       /* bounding box of the component (integers) */
+    nemo_box pose_box;  /* the square crop box around it that pose estimation uses */
+    int area;           /* pixels */
+    double score;       /* mean fused amodal confidence */
+    nemo_array amodal;  /* [H, W] 1 on the component */
+    nemo_array modal;   /* [H, W] fused modal mask inside the box */
+} nemo_instance;
+void nemo_instance_init(nemo_instance* instance);
+nemo_status nemo_detection_instance(const nemo_detection* detection, size_t i,
+                                    nemo_instance* instance);
+/* A pose per instance (crop around pose_box, decode, PnP): poses[count]; `maps`, if not
+ * NULL, receives the decoded crops (row i = instance i). */
+nemo_status nemo_model_detection_poses(const nemo_model* model, const nemo_object* nemo,
+                                       const nemo_image* image, const nemo_detection* detection,
+                                       const nemo_intrinsics* K, const nemo_pose_params* params,
+                                       int force, nemo_pose* poses, nemo_outputs** maps);
+
+/* ---- streams (a video, a camera) ------------------------------------------------------- */
+
+/* Checks the NeMOs and projects each one's K/V once, for every later frame. */
+nemo_status nemo_stream_create(const nemo_model* model, const nemo_object* const* nemos,
+                               size_t count, int force, nemo_stream** stream);
+void nemo_stream_free(nemo_stream* stream);
+/* One frame's crops (any size). nemo_of NULL: one crop against every NeMO (row k = NeMO k),
+ * or one crop per NeMO (count == number of NeMOs, row k = crop k against NeMO k).
+ * nemo_of given: crop i against NeMO nemo_of[i], row i. */
+nemo_status nemo_stream_decode(const nemo_stream* stream, const nemo_image* crops, size_t count,
+                               const int64_t* nemo_of, nemo_outputs** outputs);
+/* Crops against NeMO k alone, row i = crop i (detection windows of one object). */
+nemo_status nemo_stream_decode_with(const nemo_stream* stream, int64_t k,
+                                    const nemo_image* crops, size_t count,
+                                    nemo_outputs** outputs);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* NEMO_NEMO_H */
