@@ -1,5 +1,9 @@
 cmake_minimum_required(VERSION 3.25)
-project(nemo VERSION 0.1.0 DESCRIPTION "C++ inference engine for NeMO (Neural Memory Objects)"
+# The version is the public header's (NEMO_VERSION_MAJOR/MINOR/PATCH in api/nemo/nemo.h).
+file(STRINGS api/nemo/nemo.h NEMO_VERSION REGEX "^#define NEMO_VERSION_(MAJOR|MINOR|PATCH) ")
+string(REGEX REPLACE "#define NEMO_VERSION_[A-Z]+ " "" NEMO_VERSION "${NEMO_VERSION}")
+string(REPLACE ";" "." NEMO_VERSION "${NEMO_VERSION}")
+project(nemo VERSION ${NEMO_VERSION} DESCRIPTION "C++ inference engine for NeMO (Neural Memory Objects)"
         LANGUAGES CXX)
 
 set(CMAKE_CXX_STANDARD 20)
@@ -30,7 +34,7 @@ find_path(STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb REQUIRED)
 
 # --- the library: core, kernels, weights, nets, and geometry when OpenCV is on ----------
 file(GLOB NEMO_SOURCES CONFIGURE_DEPENDS
-     core/*.cpp kernels/*.cpp weights/*.cpp nets/*.cpp)
+     core/*.cpp kernels/*.cpp weights/*.cpp nets/*.cpp api/*.cpp)
 
 # SIMD microkernels: the portable build compiles each ISA's file with its own flags and
 # kernels/dispatch.cpp picks one at run time from the CPU; generic code needs no flags.
@@ -61,29 +65,38 @@ endif()
 
 add_library(nemo STATIC ${NEMO_SOURCES})
 add_library(nemo::nemo ALIAS nemo)
+# The public headers are api/nemo/*.h* (#include <nemo/nemo.h>); the source tree's root is
+# the include dir of the engine's own headers, for the library, its tools and tests only.
 target_include_directories(nemo PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}>
-  $<INSTALL_INTERFACE:include> $<INSTALL_INTERFACE:include/nemo>)
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/api> $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}>
+  $<INSTALL_INTERFACE:include>)
 target_include_directories(nemo PRIVATE ${STB_INCLUDE_DIR})
 target_compile_definitions(nemo PRIVATE ${NEMO_ISA_DEFS})
-target_link_libraries(nemo PUBLIC OpenMP::OpenMP_CXX
-  PRIVATE $<BUILD_INTERFACE:Eigen3::Eigen> $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>)
+# The public headers need none of these: a static library passes them on for linking only.
+target_link_libraries(nemo PRIVATE OpenMP::OpenMP_CXX
+  $<BUILD_INTERFACE:Eigen3::Eigen> $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>)
 if(NEMO_WITH_OPENCV)
-  target_link_libraries(nemo PUBLIC ${OpenCV_LIBS})
-  target_include_directories(nemo SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
-  target_compile_definitions(nemo PUBLIC NEMO_WITH_OPENCV=1)
+  target_link_libraries(nemo PRIVATE ${OpenCV_LIBS})
+  target_include_directories(nemo SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(nemo PRIVATE NEMO_WITH_OPENCV=1)
+endif()
+
+# The engine as its own tools and tests see it (the CLI, benchmarks, unit tests): the
+# library plus what its internal headers need.
+add_library(nemo_engine INTERFACE)
+target_link_libraries(nemo_engine INTERFACE nemo OpenMP::OpenMP_CXX)
+if(NEMO_WITH_OPENCV)
+  target_link_libraries(nemo_engine INTERFACE ${OpenCV_LIBS})
+  target_include_directories(nemo_engine SYSTEM INTERFACE ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(nemo_engine INTERFACE NEMO_WITH_OPENCV=1)
 endif()
 
 # --- install + exported package: find_package(nemo CONFIG) -> nemo::nemo --------------
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 install(TARGETS nemo EXPORT nemoTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
-foreach(dir core kernels weights nets geometry)
-  install(DIRECTORY ${dir}/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nemo/${dir}
-          FILES_MATCHING PATTERN "*.hpp")
-endforeach()
-# The one public header: #include <nemo/nemo.hpp>.
-install(FILES nets/nemo.hpp DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nemo)
+# Only the public headers: #include <nemo/nemo.h> (C) and <nemo/nemo.hpp> (C++).
+install(FILES api/nemo/nemo.h api/nemo/nemo.hpp DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/nemo)
 install(FILES weights/default/model.safetensors DESTINATION ${CMAKE_INSTALL_DATADIR}/nemo/default
         OPTIONAL)
 install(EXPORT nemoTargets NAMESPACE nemo:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)
@@ -95,6 +108,22 @@ write_basic_package_version_file(${CMAKE_CURRENT_BINARY_DIR}/nemoConfigVersion.c
 install(FILES ${CMAKE_CURRENT_BINARY_DIR}/nemoConfig.cmake
               ${CMAKE_CURRENT_BINARY_DIR}/nemoConfigVersion.cmake
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/nemo)
+# pkg-config --cflags --libs nemo: a static library lists everything it links against.
+set(NEMO_PC_LIBS)
+if(NEMO_WITH_OPENCV)
+  foreach(lib ${OpenCV_LIBS})
+    string(APPEND NEMO_PC_LIBS " -l${lib}")
+  endforeach()
+endif()
+string(APPEND NEMO_PC_LIBS " ${OpenMP_CXX_FLAGS} -lstdc++ -lm")
+string(STRIP "${NEMO_PC_LIBS}" NEMO_PC_LIBS)
+# The prefix of `cmake --install --prefix P` is known only then: the file is written with
+# a placeholder and the install step fills it in.
+set(NEMO_PC_PREFIX "@NEMO_INSTALL_PREFIX@")
+configure_file(cmake/nemo.pc.in ${CMAKE_CURRENT_BINARY_DIR}/nemo.pc.in @ONLY)
+install(CODE "set(NEMO_INSTALL_PREFIX \"\${CMAKE_INSTALL_PREFIX}\")
+  configure_file(\"${CMAKE_CURRENT_BINARY_DIR}/nemo.pc.in\" \"${CMAKE_CURRENT_BINARY_DIR}/nemo.pc\" @ONLY)")
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/nemo.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 
 # --- tools, benchmarks, tests ---------------------------------------------------------
 if(NEMO_BUILD_CLI AND NOT NEMO_WITH_OPENCV)
@@ -105,7 +134,7 @@ elseif(NEMO_BUILD_CLI)
     add_executable(nemo_cli ${NEMO_CLI_SOURCES})
     set_target_properties(nemo_cli PROPERTIES OUTPUT_NAME nemo)
     target_include_directories(nemo_cli PRIVATE ${STB_INCLUDE_DIR})
-    target_link_libraries(nemo_cli PRIVATE nemo nlohmann_json::nlohmann_json)
+    target_link_libraries(nemo_cli PRIVATE nemo_engine nlohmann_json::nlohmann_json)
     # nemo track's video files, cameras and --out-video: OpenCV's videoio (not in the aarch64
     # sysroot) in a module that nemo dlopen()s only then, since its ~240 libraries would slow
     # every command's start. No nemo symbols in it (cli/video_backend.hpp).
@@ -127,7 +156,9 @@ elseif(NEMO_BUILD_CLI)
     endif()
     target_link_libraries(nemo_cli PRIVATE ${CMAKE_DL_LIBS})
     target_compile_definitions(nemo_cli PRIVATE NEMO_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
-    install(TARGETS nemo_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+    # Installed as nemo-cpp: Debian's package nemo (Cinnamon's file manager) owns
+    # /usr/bin/nemo. The build tree keeps build/nemo.
+    install(PROGRAMS $<TARGET_FILE:nemo_cli> DESTINATION ${CMAKE_INSTALL_BINDIR} RENAME nemo-cpp)
   endif()
 endif()
 
@@ -136,7 +167,7 @@ if(NEMO_BUILD_BENCH)
   file(GLOB NEMO_BENCH_SOURCES CONFIGURE_DEPENDS bench/*.cpp)
   if(NEMO_BENCH_SOURCES)
     add_executable(nemo_microbench ${NEMO_BENCH_SOURCES})
-    target_link_libraries(nemo_microbench PRIVATE nemo benchmark::benchmark)
+    target_link_libraries(nemo_microbench PRIVATE nemo_engine benchmark::benchmark)
     target_compile_definitions(nemo_microbench PRIVATE
       NEMO_BUNDLED_WEIGHTS="${CMAKE_CURRENT_SOURCE_DIR}/weights/default/model.safetensors")
   endif()

@@ -22,7 +22,12 @@
 
 #include "bench/peak.hpp"
 #include "nets/dpt.hpp"
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 #include "weights/loader.hpp"
 
 namespace nemo::bench {

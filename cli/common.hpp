@@ -10,7 +10,12 @@
 #include "core/tensor.hpp"
 #include "core/timer.hpp"
 #include "geometry/pose.hpp"
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 
 namespace nemo::cli {
 

@@ -275,6 +275,14 @@ NemoObject Model::transform(const NemoObject& nemo, const Similarity& T, bool fo
     return nets::transformed(nemo, T, impl_->encoder);
 }
 
+NemoObject Model::update(const NemoObject& nemo, bool force) const {
+    check_nemo(nemo, force, "update");
+    nemo.validate("(to update)");
+    NemoObject o = nemo;
+    o.features_3d_updated = impl_->encoder.update_features(nemo.features_3d, nemo.surface_points);
+    return o;
+}
+
 NemoObject Model::concat(std::span<const NemoObject> nemos, bool force) const {
     NEMO_CHECK(!nemos.empty(), "concat: no NeMO given");
     for (const NemoObject& n : nemos) check_nemo(n, force, "concat");

@@ -98,6 +98,8 @@ public:
     // NeMO operations that need the model (features_3d_updated is recomputed with its
     // point encoder) or check that the objects belong to it. `force` as in decode().
     NemoObject transform(const NemoObject& nemo, const Similarity& T, bool force = false) const;
+    // A copy with features_3d_updated = features_3d + point_encoder(surface_points).
+    NemoObject update(const NemoObject& nemo, bool force = false) const;
     // All of `nemos` in order (nets::concatenate): same object and anchor, this model's.
     NemoObject concat(std::span<const NemoObject> nemos, bool force = false) const;
 

@@ -31,7 +31,7 @@ endif()
 foreach(src ${NEMO_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src} $<TARGET_OBJECTS:nemo_catch_main>)
-  target_link_libraries(${name} PRIVATE nemo Catch2::Catch2 nlohmann_json::nlohmann_json)
+  target_link_libraries(${name} PRIVATE nemo_engine Catch2::Catch2 nlohmann_json::nlohmann_json)
   target_compile_definitions(${name} PRIVATE
     NEMO_TESTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
     NEMO_BUILD_DIR="${CMAKE_BINARY_DIR}")

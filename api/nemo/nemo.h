@@ -13,8 +13,9 @@
  *
  * Conventions. Every function that can fail returns a nemo_status; on failure the
  * message is nemo_last_error() (per thread, valid until that thread's next failing call)
- * and the out-parameters are untouched. No exception leaves the library, and null or
- * freed handles, null pointers, bad sizes and non-finite numbers are errors, not crashes.
+ * and the out-parameters are untouched. No exception leaves the library, and null
+ * handles or handles of another kind, null pointers, bad sizes and non-finite numbers are
+ * errors, not crashes.
  * Handles are opaque; each *_free accepts NULL. A handle may be used from several threads
  * at once for reading (encode, decode, pose on one model), never while it is freed.
  * Structs whose first field is `struct_size` can grow: fill them with their *_init

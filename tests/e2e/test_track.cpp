@@ -19,7 +19,12 @@
 #include <opencv2/videoio.hpp>
 
 #include "core/image.hpp"
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 
 namespace fs = std::filesystem;
 

@@ -20,7 +20,12 @@
 #include "core/image.hpp"
 #include "geometry/detect.hpp"
 #include "geometry/pose.hpp"
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 
 using nemo::Tensor;
 namespace g = nemo::geometry;

@@ -7,7 +7,12 @@
 #include <vector>
 
 #include "core/error.hpp"
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 
 using nemo::Tensor;
 

@@ -10,7 +10,12 @@
 
 #include "core/error.hpp"
 #include "geometry/mesh.hpp"
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 #include "test_util.hpp"
 
 using namespace nemo;

@@ -16,7 +16,12 @@
 
 #include "../golden/golden_compare.hpp"
 #include "core/error.hpp"
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 #include "weights/prepacked.hpp"
 #include "weights/safetensors.hpp"
 

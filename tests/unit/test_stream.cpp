@@ -7,7 +7,12 @@
 #include <string>
 #include <vector>
 
-#include "nets/nemo.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "nets/stream.hpp"
 #include "test_util.hpp"
 #include "weights/safetensors.hpp"
 

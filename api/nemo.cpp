@@ -1,0 +1,649 @@
+// The C API (api/nemo/nemo.h): status and messages, images, models, NeMOs, decoding,
+// outputs files and streams. Pose and detection are in api/geometry.cpp.
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <new>
+
+#include "api/internal.hpp"
+#include "core/image.hpp"
+#include "core/threads.hpp"
+#include "weights/prepacked.hpp"
+#include "weights/safetensors.hpp"
+
+namespace nemo::api_impl {
+namespace {
+
+thread_local std::string last_error;
+
+constexpr const char* kOutputsFormat = "nemo-outputs";
+
+}  // namespace
+
+nemo_status fail_status(const char* function) {
+    nemo_status s = NEMO_ERROR_INTERNAL;
+    std::string what;
+    try {
+        throw;
+    } catch (const ArgumentError& e) {
+        s = NEMO_ERROR_ARGUMENT;
+        what = e.what();
+    } catch (const nemo::Error& e) {
+        s = NEMO_ERROR_FAILED;
+        what = e.what();
+    } catch (const std::bad_alloc&) {
+        s = NEMO_ERROR_OUT_OF_MEMORY;
+        what = "out of memory";
+    } catch (const std::exception& e) {
+        what = e.what();
+    } catch (...) {
+        what = "unknown exception";
+    }
+    try {
+        last_error = std::string(function) + ": " + what;
+    } catch (...) {
+        last_error.clear();  // no memory even for the message: the status says it
+    }
+    return s;
+}
+
+void check_size(size_t struct_size, size_t known, const char* what) {
+    if (struct_size < sizeof(size_t) || struct_size > known)
+        bad_argument(what, ".struct_size is ", struct_size, ", this library knows ", known,
+                     " bytes (fill it with its _init function)");
+}
+
+double finite(double v, const char* what) {
+    if (!std::isfinite(v)) bad_argument(what, " is not finite (", v, ")");
+    return v;
+}
+
+std::vector<Tensor> images(const nemo_image* imgs, size_t count, const char* what) {
+    if (count == 0) bad_argument("no ", what, " given");
+    need(imgs, what);
+    constexpr int64_t kMaxSide = 1 << 16;
+    std::vector<Tensor> out;
+    out.reserve(count);
+    for (size_t i = 0; i < count; ++i) {
+        const nemo_image& im = imgs[i];
+        if (im.height < 1 || im.width < 1 || im.height > kMaxSide || im.width > kMaxSide)
+            bad_argument(what, "[", i, "] is ", im.width, " x ", im.height,
+                         " pixels (1 to 65536 per side)");
+        if (!im.data) bad_argument(what, "[", i, "].data is NULL");
+        out.push_back(array(im.data, {im.height, im.width, 3}, what));
+    }
+    return out;
+}
+
+Tensor array(const float* data, std::initializer_list<int64_t> shape, const char* what) {
+    need(data, what);
+    int64_t n = 1;
+    for (int64_t d : shape) n *= d;
+    const std::span<const float> v(data, size_t(n));
+    if (const int64_t bad = first_non_finite(v); bad >= 0)
+        bad_argument(what, " has a non-finite value at element ", bad, " (", v[size_t(bad)], ")");
+    return Tensor::from(std::vector<int64_t>(shape), v);
+}
+
+nemo_array view(const Tensor& t, const char* what) {
+    if (!t.defined()) bad_argument(what, " is not there (an outputs file without it?)");
+    nemo_array a{};
+    a.data = t.data();
+    a.rank = int(t.dim());
+    for (int i = 0; i < a.rank && i < 4; ++i) a.shape[i] = t.size(i);
+    return a;
+}
+
+std::vector<NemoObject> nemos(const nemo_object* const* list, size_t count) {
+    if (count == 0) bad_argument("no NeMO given");
+    need(list, "nemos");
+    std::vector<NemoObject> out;
+    for (size_t i = 0; i < count; ++i) out.push_back(object_of(list[i]).obj);
+    return out;
+}
+
+ModelThreads::ModelThreads(int threads) : saved_(exchange_num_threads(threads)) {}
+ModelThreads::~ModelThreads() { exchange_num_threads(saved_); }
+
+nemo_outputs* outputs_for(const Model& m, DecodedMaps maps) {
+    auto* o = new nemo_outputs;
+    o->maps = std::move(maps);
+    o->model_identity = m.identity();
+    const auto& cm = m.config().dpt_conf_mode;
+    o->conf_mode = cm.name;
+    o->conf_min = cm.vmin;
+    o->conf_max = cm.vmax;
+    return o;
+}
+
+}  // namespace nemo::api_impl
+
+using namespace nemo;
+using namespace nemo::api_impl;
+
+namespace {
+
+// DecodedMaps members by nemo_map, and NemoObject members by nemo_object_tensor.
+constexpr Tensor DecodedMaps::*kMaps[NEMO_MAP_COUNT] = {
+    &DecodedMaps::pts3d, &DecodedMaps::conf, &DecodedMaps::depth_scaled,
+    &DecodedMaps::depth_scaled_conf, &DecodedMaps::mask, &DecodedMaps::mask_full};
+constexpr const char* kMapNames[NEMO_MAP_COUNT] = {"pts3d", "conf", "depth_scaled",
+                                                   "depth_scaled_conf", "mask", "mask_full"};
+constexpr Tensor NemoObject::*kTensors[NEMO_OBJECT_TENSOR_COUNT] = {
+    &NemoObject::surface_points, &NemoObject::features_3d, &NemoObject::features_3d_updated,
+    &NemoObject::sample_points, &NemoObject::distances, &NemoObject::gradients};
+constexpr const char* kTensorNames[NEMO_OBJECT_TENSOR_COUNT] = {
+    "surface_points", "features_3d", "features_3d_updated", "sample_points", "distances",
+    "gradients"};
+constexpr int64_t kTensorCols[NEMO_OBJECT_TENSOR_COUNT] = {3, -1, -1, 3, 1, 3};  // -1: d
+
+const char* check_path(const char* path) {
+    need(path, "path");
+    if (!*path) bad_argument("path is empty");
+    return path;
+}
+
+}  // namespace
+
+extern "C" {
+
+const char* nemo_version(void) {
+#define NEMO_STR2(x) #x
+#define NEMO_STR(x) NEMO_STR2(x)
+    return NEMO_STR(NEMO_VERSION_MAJOR) "." NEMO_STR(NEMO_VERSION_MINOR) "." NEMO_STR(
+        NEMO_VERSION_PATCH);
+#undef NEMO_STR
+#undef NEMO_STR2
+}
+
+const char* nemo_last_error(void) { return last_error.c_str(); }
+
+const char* nemo_status_name(nemo_status s) {
+    switch (s) {
+        case NEMO_OK: return "ok";
+        case NEMO_ERROR_ARGUMENT: return "argument";
+        case NEMO_ERROR_FAILED: return "failed";
+        case NEMO_ERROR_UNSUPPORTED: return "unsupported";
+        case NEMO_ERROR_OUT_OF_MEMORY: return "out of memory";
+        case NEMO_ERROR_INTERNAL: return "internal";
+    }
+    return "unknown status";
+}
+
+void nemo_free(void* p) { std::free(p); }
+
+nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int64_t* width) {
+    return guard("nemo_image_load", [&] {
+        check_path(path);
+        need(rgb, "rgb");
+        need(height, "height");
+        need(width, "width");
+        const Tensor t = image_to_tensor(load_image(path));
+        auto* p = static_cast<float*>(std::malloc(t.numel() * sizeof(float)));
+        if (!p) throw std::bad_alloc();
+        std::memcpy(p, t.data(), t.numel() * sizeof(float));
+        *rgb = p;
+        *height = t.size(0);
+        *width = t.size(1);
+    });
+}
+
+// ---- model -------------------------------------------------------------------------------
+
+void nemo_load_options_init(nemo_load_options* o) {
+    if (!o) return;
+    *o = {};
+    o->struct_size = sizeof *o;
+    o->precision = NEMO_PRECISION_DEFAULT;
+}
+
+nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
+                            nemo_model** model) {
+    return guard("nemo_model_load", [&] {
+        check_path(path);
+        need(model, "model");
+        nemo_load_options o;
+        nemo_load_options_init(&o);
+        if (options) {
+            check_size(options->struct_size, sizeof o, "options");
+            std::memcpy(&o, options, options->struct_size);
+        }
+        if (o.precision < NEMO_PRECISION_DEFAULT || o.precision > NEMO_PRECISION_BF16)
+            bad_argument("options.precision is ", int(o.precision), " (-1, 0 or 1)");
+        if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
+        auto m = std::make_unique<nemo_model>();
+        m->threads = o.threads;
+        LoadOptions lo;
+        if (std::filesystem::exists(path)) {
+            const auto file = weights::SafeTensorsFile::open(path);
+            m->config_json = file.metadata("config").value_or("");
+            // A pre-packed file loads in the precision it was packed with.
+            if (o.precision == NEMO_PRECISION_DEFAULT && weights::is_prepacked(file))
+                lo.precision = weights::PrepackedSource(file).precision();
+        }
+        if (o.precision != NEMO_PRECISION_DEFAULT)
+            lo.precision = o.precision == NEMO_PRECISION_BF16 ? kernels::Precision::bf16
+                                                              : kernels::Precision::f32;
+        const ModelThreads threads(*m);
+        m->model = Model::load(path, lo);
+        *model = m.release();
+    });
+}
+
+void nemo_model_free(nemo_model* m) {
+    if (m && m->tag == kModelTag) {
+        m->tag = 0;
+        delete m;
+    }
+}
+
+nemo_status nemo_model_set_threads(nemo_model* m, int threads) {
+    return guard("nemo_model_set_threads", [&] {
+        model_of(m);
+        if (threads < 0) bad_argument("threads is ", threads, " (0 = all cores)");
+        m->threads = threads;
+    });
+}
+
+void nemo_model_info_init(nemo_model_info* i) {
+    if (!i) return;
+    *i = {};
+    i->struct_size = sizeof *i;
+}
+
+nemo_status nemo_model_get_info(const nemo_model* m, nemo_model_info* info) {
+    return guard("nemo_model_get_info", [&] {
+        const Model& model = model_of(m).model;
+        need(info, "info");
+        check_size(info->struct_size, sizeof *info, "info");
+        nemo_model_info i;
+        nemo_model_info_init(&i);
+        i.image_size = model.image_size();
+        i.token_grid = model.token_grid();
+        i.width = model.width();
+        i.precision = model.precision() == kernels::Precision::bf16 ? NEMO_PRECISION_BF16
+                                                                    : NEMO_PRECISION_F32;
+        i.threads = m->threads;
+        i.path = model.path().c_str();
+        i.identity = model.identity().c_str();
+        i.config_json = m->config_json.c_str();
+        i.conf_mode = model.config().dpt_conf_mode.name.c_str();
+        i.conf_min = model.config().dpt_conf_mode.vmin;
+        i.conf_max = model.config().dpt_conf_mode.vmax;
+        std::memcpy(info, &i, info->struct_size);
+    });
+}
+
+// ---- NeMO objects ---------------------------------------------------------------------------
+
+const char* nemo_object_tensor_name(nemo_object_tensor which) {
+    return which >= 0 && which < NEMO_OBJECT_TENSOR_COUNT ? kTensorNames[which] : nullptr;
+}
+
+void nemo_encode_options_init(nemo_encode_options* o) {
+    if (!o) return;
+    *o = {};
+    o->struct_size = sizeof *o;
+}
+
+nemo_status nemo_model_encode(const nemo_model* m, const nemo_image* templates, size_t count,
+                              const nemo_encode_options* options, nemo_object** nemo) {
+    return guard("nemo_model_encode", [&] {
+        const nemo_model& model = model_of(m);
+        need(options, "options");
+        need(nemo, "nemo");
+        nemo_encode_options o;
+        nemo_encode_options_init(&o);
+        check_size(options->struct_size, sizeof o, "options");
+        std::memcpy(&o, options, options->struct_size);
+        if ((o.num_points > 0) == (o.sample_points != nullptr))
+            bad_argument("give options.num_points > 0 or options.sample_points, not both");
+        constexpr int64_t kMaxPoints = int64_t(1) << 24;
+        const int64_t n = o.sample_points ? o.num_sample_points : o.num_points;
+        if (n < 1 || n > kMaxPoints)
+            bad_argument("the number of points is ", n, " (1 to ", kMaxPoints, ")");
+        const std::vector<Tensor> t = images(templates, count, "templates");
+        const Tensor points = o.sample_points ? array(o.sample_points, {n, 3}, "sample_points")
+                                              : Tensor();
+        const ModelThreads threads(model);
+        auto out = std::make_unique<nemo_object>();
+        out->obj = points.defined() ? model.model.encode(t, points)
+                                    : model.model.encode(t, n, o.seed);
+        *nemo = out.release();
+    });
+}
+
+void nemo_object_arrays_init(nemo_object_arrays* a) {
+    if (!a) return;
+    *a = {};
+    a->struct_size = sizeof *a;
+}
+
+nemo_status nemo_object_create(const nemo_object_arrays* arrays, nemo_object** nemo) {
+    return guard("nemo_object_create", [&] {
+        need(arrays, "arrays");
+        need(nemo, "nemo");
+        nemo_object_arrays a;
+        nemo_object_arrays_init(&a);
+        check_size(arrays->struct_size, sizeof a, "arrays");
+        std::memcpy(&a, arrays, arrays->struct_size);
+        constexpr int64_t kMax = int64_t(1) << 24;
+        if (a.num_points < 1 || a.num_points > kMax || a.width < 1 || a.width > kMax)
+            bad_argument("arrays: num_points ", a.num_points, " and width ", a.width,
+                         " must be in 1 to ", kMax);
+        if (a.num_templates < 0 || a.image_size < 0)
+            bad_argument("arrays: num_templates and image_size must be >= 0");
+        auto out = std::make_unique<nemo_object>();
+        NemoObject& o = out->obj;
+        for (int k = 0; k < NEMO_OBJECT_TENSOR_COUNT; ++k) {
+            const int64_t cols = kTensorCols[k] < 0 ? a.width : kTensorCols[k];
+            o.*kTensors[k] = array(a.data[k], {a.num_points, cols}, kTensorNames[k]);
+        }
+        o.model_fingerprint = a.model_identity ? a.model_identity : "";
+        o.num_templates = a.num_templates;
+        o.image_size = a.image_size;
+        try {
+            o.validate("(from arrays)");
+        } catch (const nemo::Error& e) {
+            throw ArgumentError(e.what());
+        }
+        *nemo = out.release();
+    });
+}
+
+nemo_status nemo_object_load(const char* path, nemo_object** nemo) {
+    return guard("nemo_object_load", [&] {
+        check_path(path);
+        need(nemo, "nemo");
+        auto out = std::make_unique<nemo_object>();
+        out->obj = NemoObject::load(path);
+        *nemo = out.release();
+    });
+}
+
+nemo_status nemo_object_save(const nemo_object* o, const char* path) {
+    return guard("nemo_object_save", [&] { object_of(o).obj.save(check_path(path)); });
+}
+
+void nemo_object_free(nemo_object* o) {
+    if (o && o->tag == kObjectTag) {
+        o->tag = 0;
+        delete o;
+    }
+}
+
+nemo_status nemo_object_get(const nemo_object* o, nemo_object_tensor which, nemo_array* out) {
+    return guard("nemo_object_get", [&] {
+        const NemoObject& obj = object_of(o).obj;
+        need(out, "out");
+        if (which < 0 || which >= NEMO_OBJECT_TENSOR_COUNT)
+            bad_argument("which is ", int(which), " (0 to ", NEMO_OBJECT_TENSOR_COUNT - 1, ")");
+        *out = view(obj.*kTensors[which], kTensorNames[which]);
+    });
+}
+
+void nemo_object_info_init(nemo_object_info* i) {
+    if (!i) return;
+    *i = {};
+    i->struct_size = sizeof *i;
+}
+
+nemo_status nemo_object_get_info(const nemo_object* o, nemo_object_info* info) {
+    return guard("nemo_object_get_info", [&] {
+        const NemoObject& obj = object_of(o).obj;
+        need(info, "info");
+        check_size(info->struct_size, sizeof *info, "info");
+        nemo_object_info i;
+        nemo_object_info_init(&i);
+        i.num_points = obj.num_points();
+        i.width = obj.dim();
+        i.num_templates = obj.num_templates;
+        i.image_size = obj.image_size;
+        i.model_identity = obj.model_fingerprint.c_str();
+        if (const auto& s = obj.mesh_to_nemo) {
+            i.has_mesh_to_nemo = 1;
+            std::copy(s->rotation.begin(), s->rotation.end(), i.mesh_to_nemo.rotation);
+            std::copy(s->translation.begin(), s->translation.end(), i.mesh_to_nemo.translation);
+            i.mesh_to_nemo.scale = s->scale;
+        }
+        std::memcpy(info, &i, info->struct_size);
+    });
+}
+
+namespace {
+
+Similarity similarity(const nemo_similarity& s, const char* what) {
+    Similarity out;
+    std::array<double, 9> R;
+    for (int i = 0; i < 9; ++i) R[size_t(i)] = finite(s.rotation[i], what);
+    for (int i = 0; i < 3; ++i) out.translation[size_t(i)] = float(finite(s.translation[i], what));
+    out.scale = float(finite(s.scale, what));
+    if (!(out.scale > 0)) bad_argument(what, ".scale must be positive, is ", out.scale);
+    try {
+        nets::check_rotation(R, std::string(what) + ".rotation");
+    } catch (const nemo::Error& e) {
+        throw ArgumentError(e.what());
+    }
+    std::copy(s.rotation, s.rotation + 9, out.rotation.begin());
+    return out;
+}
+
+}  // namespace
+
+nemo_status nemo_object_set_mesh_to_nemo(nemo_object* o, const nemo_similarity* s) {
+    return guard("nemo_object_set_mesh_to_nemo", [&] {
+        object_of(o);
+        if (s)
+            o->obj.mesh_to_nemo = similarity(*s, "mesh_to_nemo");
+        else
+            o->obj.mesh_to_nemo.reset();
+    });
+}
+
+nemo_status nemo_model_point_encoder(const nemo_model* m, const float* points, int64_t n,
+                                     float* out) {
+    return guard("nemo_model_point_encoder", [&] {
+        const nemo_model& model = model_of(m);
+        need(out, "out");
+        if (n < 1 || n > (int64_t(1) << 24)) bad_argument("n is ", n, " (1 to 2^24)");
+        const Tensor q = array(points, {n, 3}, "points");
+        const ModelThreads threads(model);
+        const Tensor f = model.model.encoder().encode_points(q);
+        std::copy(f.values().begin(), f.values().end(), out);
+    });
+}
+
+nemo_status nemo_model_update_nemo(const nemo_model* m, const nemo_object* nemo, int force,
+                                   nemo_object** out) {
+    return guard("nemo_model_update_nemo", [&] {
+        const nemo_model& model = model_of(m);
+        const NemoObject& obj = object_of(nemo).obj;
+        need(out, "out");
+        const ModelThreads threads(model);
+        auto o = std::make_unique<nemo_object>();
+        o->obj = model.model.update(obj, force != 0);
+        *out = o.release();
+    });
+}
+
+nemo_status nemo_model_transform(const nemo_model* m, const nemo_object* nemo,
+                                 const nemo_similarity* T, int force, nemo_object** out) {
+    return guard("nemo_model_transform", [&] {
+        const nemo_model& model = model_of(m);
+        const NemoObject& obj = object_of(nemo).obj;
+        need(T, "T");
+        need(out, "out");
+        const Similarity s = similarity(*T, "T");
+        const ModelThreads threads(model);
+        auto o = std::make_unique<nemo_object>();
+        o->obj = model.model.transform(obj, s, force != 0);
+        *out = o.release();
+    });
+}
+
+nemo_status nemo_model_concat(const nemo_model* m, const nemo_object* const* list, size_t count,
+                              int force, nemo_object** out) {
+    return guard("nemo_model_concat", [&] {
+        const nemo_model& model = model_of(m);
+        const std::vector<NemoObject> objs = nemos(list, count);
+        need(out, "out");
+        auto o = std::make_unique<nemo_object>();
+        o->obj = model.model.concat(objs, force != 0);
+        *out = o.release();
+    });
+}
+
+// ---- decoding -------------------------------------------------------------------------------
+
+const char* nemo_map_name(nemo_map which) {
+    return which >= 0 && which < NEMO_MAP_COUNT ? kMapNames[which] : nullptr;
+}
+
+nemo_status nemo_model_decode(const nemo_model* m, const nemo_object* const* list,
+                              size_t num_nemos, const nemo_image* queries, size_t num_queries,
+                              int force, nemo_outputs** outputs) {
+    return guard("nemo_model_decode", [&] {
+        const nemo_model& model = model_of(m);
+        const std::vector<NemoObject> objs = nemos(list, num_nemos);
+        const std::vector<Tensor> q = images(queries, num_queries, "queries");
+        need(outputs, "outputs");
+        const ModelThreads threads(model);
+        *outputs = outputs_for(model.model, model.model.decode(objs, q, force != 0));
+    });
+}
+
+nemo_status nemo_outputs_get(const nemo_outputs* o, nemo_map which, nemo_array* out) {
+    return guard("nemo_outputs_get", [&] {
+        const DecodedMaps& maps = outputs_of(o).maps;
+        need(out, "out");
+        if (which < 0 || which >= NEMO_MAP_COUNT)
+            bad_argument("which is ", int(which), " (0 to ", NEMO_MAP_COUNT - 1, ")");
+        *out = view(maps.*kMaps[which], kMapNames[which]);
+    });
+}
+
+nemo_status nemo_outputs_size(const nemo_outputs* o, int64_t* rows, int64_t* side) {
+    return guard("nemo_outputs_size", [&] {
+        const DecodedMaps& maps = outputs_of(o).maps;
+        need(rows, "rows");
+        need(side, "side");
+        *rows = maps.pts3d.defined() ? maps.pts3d.size(0) : 0;  // no instances detected
+        *side = maps.pts3d.defined() ? maps.pts3d.size(1) : 0;
+    });
+}
+
+nemo_status nemo_outputs_save(const nemo_outputs* o, const char* path) {
+    return guard("nemo_outputs_save", [&] {
+        const nemo_outputs& out = outputs_of(o);
+        check_path(path);
+        weights::SafeTensorsWriter w;
+        for (int k = 0; k < NEMO_MAP_COUNT; ++k)
+            if ((out.maps.*kMaps[k]).defined()) w.add(kMapNames[k], out.maps.*kMaps[k]);
+        w.set_metadata("format", kOutputsFormat);
+        w.set_metadata("model_fingerprint", out.model_identity);
+        w.set_metadata("conf_mode", out.conf_mode);
+        w.set_metadata("conf_min", std::to_string(out.conf_min));
+        w.set_metadata("conf_max", std::to_string(out.conf_max));
+        w.write(path);
+    });
+}
+
+nemo_status nemo_outputs_load(const char* path, nemo_outputs** outputs) {
+    return guard("nemo_outputs_load", [&] {
+        check_path(path);
+        need(outputs, "outputs");
+        const auto f = weights::SafeTensorsFile::open(path);
+        const std::string format = f.metadata("format").value_or("none");
+        NEMO_CHECK(format == kOutputsFormat, path, ": not a decoder-output file (format is '",
+                   printable(format), "')");
+        auto o = std::make_unique<nemo_outputs>();
+        DecodedMaps& maps = o->maps;
+        maps.pts3d = f.load("pts3d", {-1, -1, -1, 3});
+        const int64_t rows = maps.pts3d.size(0), S = maps.pts3d.size(1);
+        NEMO_CHECK(maps.pts3d.size(2) == S, path, ": pts3d is ", maps.pts3d.shape_str(),
+                   ", not [rows, S, S, 3]");
+        for (int k = 1; k < NEMO_MAP_COUNT; ++k)
+            if (k == NEMO_MAP_CONF || f.contains(kMapNames[k]))
+                maps.*kMaps[k] = f.load(kMapNames[k], {rows, S, S});
+        o->model_identity = f.metadata("model_fingerprint").value_or("");
+        o->conf_mode = f.metadata("conf_mode").value_or("");
+        const auto num = [&](const char* key) {
+            const auto v = f.metadata(key);
+            if (!v) return 0.0;
+            char* end = nullptr;
+            const double d = std::strtod(v->c_str(), &end);
+            NEMO_CHECK(end != v->c_str() && *end == 0 && std::isfinite(d), path, ": metadata ",
+                       key, " is not a number ('", printable(*v), "')");
+            return d;
+        };
+        o->conf_min = num("conf_min");
+        o->conf_max = num("conf_max");
+        *outputs = o.release();
+    });
+}
+
+void nemo_outputs_free(nemo_outputs* o) {
+    if (o && o->tag == kOutputsTag) {
+        o->tag = 0;
+        delete o;
+    }
+}
+
+// ---- streams --------------------------------------------------------------------------------
+
+nemo_status nemo_stream_create(const nemo_model* m, const nemo_object* const* list, size_t count,
+                               int force, nemo_stream** stream) {
+    return guard("nemo_stream_create", [&] {
+        const nemo_model& model = model_of(m);
+        std::vector<NemoObject> objs = nemos(list, count);
+        need(stream, "stream");
+        const ModelThreads threads(model);
+        *stream = new nemo_stream{kStreamTag, model.threads, Stream(model.model, std::move(objs), force != 0)};
+    });
+}
+
+void nemo_stream_free(nemo_stream* s) {
+    if (s && s->tag == kStreamTag) {
+        s->tag = 0;
+        delete s;
+    }
+}
+
+nemo_status nemo_stream_decode(const nemo_stream* s, const nemo_image* crops, size_t count,
+                               const int64_t* nemo_of, nemo_outputs** outputs) {
+    return guard("nemo_stream_decode", [&] {
+        const nemo_stream& st = handle(s, kStreamTag, "stream");
+        const std::vector<Tensor> c = images(crops, count, "crops");
+        need(outputs, "outputs");
+        if (nemo_of)
+            for (size_t i = 0; i < count; ++i)
+                if (nemo_of[i] < 0 || nemo_of[i] >= st.stream.size())
+                    bad_argument("nemo_of[", i, "] is ", nemo_of[i], ", the stream has ",
+                                 st.stream.size(), " NeMOs");
+        if (!nemo_of && count != 1 && int64_t(count) != st.stream.size())
+            bad_argument(count, " crops for ", st.stream.size(),
+                         " NeMOs: give one crop, one per NeMO, or nemo_of");
+        const ModelThreads threads(st.threads);
+        *outputs = outputs_for(st.stream.model(),
+                               nemo_of ? st.stream.decode(c, std::span(nemo_of, count))
+                                       : st.stream.decode(c));
+    });
+}
+
+nemo_status nemo_stream_decode_with(const nemo_stream* s, int64_t k, const nemo_image* crops,
+                                    size_t count, nemo_outputs** outputs) {
+    return guard("nemo_stream_decode_with", [&] {
+        const nemo_stream& st = handle(s, kStreamTag, "stream");
+        if (k < 0 || k >= st.stream.size())
+            bad_argument("k is ", k, ", the stream has ", st.stream.size(), " NeMOs");
+        const std::vector<Tensor> c = images(crops, count, "crops");
+        need(outputs, "outputs");
+        const ModelThreads threads(st.threads);
+        *outputs = outputs_for(st.stream.model(), st.stream.decode_with(k, c));
+    });
+}
+
+}  // extern "C"
