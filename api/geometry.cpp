@@ -65,10 +65,7 @@ geometry::Intrinsics intrinsics_of(const nemo_intrinsics* K) {
 
 geometry::PoseParams params_of(const nemo_pose_params* p) {
     need(p, "params");
-    nemo_pose_params q;
-    nemo_pose_params_init(&q);
-    check_size(p->struct_size, sizeof q, "params");
-    std::memcpy(&q, p, p->struct_size);
+    const nemo_pose_params q = read_struct(p, nemo_pose_params_init, "params");
     geometry::PoseParams g;
     g.conf_threshold = finite(q.conf_threshold, "params.conf_threshold");
     g.min_points = q.min_points;
@@ -97,7 +94,7 @@ void write_pose(const geometry::PoseResult& r, nemo_pose* pose) {
     const size_t n = std::min(r.reason.size(), sizeof p.reason - 1);
     std::memcpy(p.reason, r.reason.data(), n);
     p.reason[n] = 0;
-    std::memcpy(pose, &p, pose->struct_size);
+    write_struct(p, pose, "pose");
 }
 
 void check_pose_out(nemo_pose* pose) {
@@ -146,10 +143,9 @@ const nemo_detection& detection_of(const nemo_detection* d) {
 extern "C" {
 
 void nemo_pose_params_init(nemo_pose_params* p) {
+    init_struct(p);
     if (!p) return;
     const geometry::PoseParams d;
-    *p = {};
-    p->struct_size = sizeof *p;
     p->conf_threshold = d.conf_threshold;
     p->min_points = d.min_points;
     p->ransac_iterations = d.ransac_iterations;
@@ -179,9 +175,8 @@ nemo_status nemo_outputs_pose_params(const nemo_outputs* o, nemo_pose_params* pa
 }
 
 void nemo_pose_init(nemo_pose* p) {
+    init_struct(p);
     if (!p) return;
-    *p = {};
-    p->struct_size = sizeof *p;
     for (int i = 0; i < 4; ++i) p->T[i * 5] = 1;
 }
 
@@ -239,9 +234,8 @@ nemo_status nemo_pose_estimate(const float* pts3d, const float* conf, int64_t si
 }
 
 void nemo_detect_params_init(nemo_detect_params* p) {
+    init_struct(p);
     if (!p) return;
-    *p = {};
-    p->struct_size = sizeof *p;
     const geometry::DetectParams d;
     p->num_window_divisors = int(std::min<size_t>(d.window_divisors.size(), NEMO_MAX_WINDOW_DIVISORS));
     std::copy_n(d.window_divisors.begin(), p->num_window_divisors, p->window_divisors);
@@ -261,12 +255,7 @@ nemo_status nemo_model_detect(const nemo_model* m, const nemo_object* nemo,
         const NemoObject& obj = object_of(nemo).obj;
         const Tensor img = images(image, 1, "image")[0];
         need(detection, "detection");
-        nemo_detect_params q;
-        nemo_detect_params_init(&q);
-        if (params) {
-            check_size(params->struct_size, sizeof q, "params");
-            std::memcpy(&q, params, params->struct_size);
-        }
+        const nemo_detect_params q = read_struct(params, nemo_detect_params_init, "params");
         if (q.num_window_divisors < 1 || q.num_window_divisors > NEMO_MAX_WINDOW_DIVISORS)
             bad_argument("params.num_window_divisors is ", q.num_window_divisors, " (1 to ",
                          NEMO_MAX_WINDOW_DIVISORS, ")");
@@ -296,12 +285,7 @@ nemo_status nemo_model_detect(const nemo_model* m, const nemo_object* nemo,
     });
 }
 
-void nemo_detection_free(nemo_detection* d) {
-    if (d && d->tag == kDetectionTag) {
-        d->tag = 0;
-        delete d;
-    }
-}
+void nemo_detection_free(nemo_detection* d) { free_handle(d, kDetectionTag); }
 
 nemo_status nemo_detection_get(const nemo_detection* d, nemo_detection_map which, nemo_array* out) {
     return geometry_guard("nemo_detection_get", [&] {
@@ -323,18 +307,12 @@ size_t nemo_detection_count(const nemo_detection* d) {
     return d && d->tag == kDetectionTag ? d->detection.instances.size() : 0;
 }
 
-void nemo_instance_init(nemo_instance* i) {
-    if (!i) return;
-    *i = {};
-    i->struct_size = sizeof *i;
-}
+void nemo_instance_init(nemo_instance* i) { init_struct(i); }
 
 nemo_status nemo_detection_instance(const nemo_detection* d, size_t i, nemo_instance* instance) {
     return geometry_guard("nemo_detection_instance", [&] {
 #if NEMO_WITH_OPENCV
         const nemo_detection& det = detection_of(d);
-        need(instance, "instance");
-        check_size(instance->struct_size, sizeof *instance, "instance");
         const auto& all = det.detection.instances;
         if (i >= all.size()) bad_argument("instance ", i, " out of range: ", all.size(), " instances");
         const geometry::Instance& in = all[i];
@@ -347,7 +325,7 @@ nemo_status nemo_detection_instance(const nemo_detection* d, size_t i, nemo_inst
         out.score = in.score;
         out.amodal = view(in.amodal, "amodal");
         out.modal = view(in.modal, "modal");
-        std::memcpy(instance, &out, instance->struct_size);
+        write_struct(out, instance, "instance");
 #endif
     });
 }

@@ -5,6 +5,7 @@
 #include <nemo/nemo.h>
 
 #include <cstdint>
+#include <cstring>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -98,6 +99,42 @@ inline const nemo_outputs& outputs_of(const nemo_outputs* o) {
 }
 // struct_size of a growable struct: at least its first field, at most what we know.
 void check_size(size_t struct_size, size_t known, const char* what);
+
+// Growable structs (first field struct_size): their *_init zeroes them and sets the size;
+// a caller's struct is read as its struct_size bytes over our defaults (`init`), and
+// written back as that many bytes, its struct_size kept.
+template <class T>
+void init_struct(T* p) {
+    if (!p) return;
+    *p = {};
+    p->struct_size = sizeof *p;
+}
+template <class T>
+T read_struct(const T* in, void (*init)(T*), const char* what) {
+    T out;
+    init(&out);
+    if (!in) return out;  // NULL: the defaults
+    check_size(in->struct_size, sizeof out, what);
+    std::memcpy(static_cast<void*>(&out), in, in->struct_size);
+    return out;
+}
+template <class T>
+void write_struct(const T& value, T* out, const char* what) {
+    need(out, what);
+    const size_t size = out->struct_size;
+    check_size(size, sizeof value, what);
+    std::memcpy(static_cast<void*>(out), &value, size);
+    out->struct_size = size;
+}
+
+// Frees a handle of its kind; NULL and handles of other kinds are left alone.
+template <class H>
+void free_handle(H* h, uint32_t tag) {
+    if (h && h->tag == tag) {
+        h->tag = 0;
+        delete h;
+    }
+}
 // Finite number, else bad_argument naming it.
 double finite(double v, const char* what);
 

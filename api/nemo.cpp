@@ -43,7 +43,8 @@ nemo_status fail_status(const char* function) {
         what = "unknown exception";
     }
     try {
-        last_error = std::string(function) + ": " + what;
+        // A caller's mistake names the function; the engine's messages name file and tensor.
+        last_error = s == NEMO_ERROR_ARGUMENT ? std::string(function) + ": " + what : what;
     } catch (...) {
         last_error.clear();  // no memory even for the message: the status says it
     }
@@ -194,10 +195,8 @@ nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int6
 // ---- model -------------------------------------------------------------------------------
 
 void nemo_load_options_init(nemo_load_options* o) {
-    if (!o) return;
-    *o = {};
-    o->struct_size = sizeof *o;
-    o->precision = NEMO_PRECISION_DEFAULT;
+    init_struct(o);
+    if (o) o->precision = NEMO_PRECISION_DEFAULT;
 }
 
 nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
@@ -205,12 +204,7 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
     return guard("nemo_model_load", [&] {
         check_path(path);
         need(model, "model");
-        nemo_load_options o;
-        nemo_load_options_init(&o);
-        if (options) {
-            check_size(options->struct_size, sizeof o, "options");
-            std::memcpy(&o, options, options->struct_size);
-        }
+        const nemo_load_options o = read_struct(options, nemo_load_options_init, "options");
         if (o.precision < NEMO_PRECISION_DEFAULT || o.precision > NEMO_PRECISION_BF16)
             bad_argument("options.precision is ", int(o.precision), " (-1, 0 or 1)");
         if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
@@ -233,12 +227,7 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
     });
 }
 
-void nemo_model_free(nemo_model* m) {
-    if (m && m->tag == kModelTag) {
-        m->tag = 0;
-        delete m;
-    }
-}
+void nemo_model_free(nemo_model* m) { free_handle(m, kModelTag); }
 
 nemo_status nemo_model_set_threads(nemo_model* m, int threads) {
     return guard("nemo_model_set_threads", [&] {
@@ -248,17 +237,11 @@ nemo_status nemo_model_set_threads(nemo_model* m, int threads) {
     });
 }
 
-void nemo_model_info_init(nemo_model_info* i) {
-    if (!i) return;
-    *i = {};
-    i->struct_size = sizeof *i;
-}
+void nemo_model_info_init(nemo_model_info* i) { init_struct(i); }
 
 nemo_status nemo_model_get_info(const nemo_model* m, nemo_model_info* info) {
     return guard("nemo_model_get_info", [&] {
         const Model& model = model_of(m).model;
-        need(info, "info");
-        check_size(info->struct_size, sizeof *info, "info");
         nemo_model_info i;
         nemo_model_info_init(&i);
         i.image_size = model.image_size();
@@ -273,7 +256,7 @@ nemo_status nemo_model_get_info(const nemo_model* m, nemo_model_info* info) {
         i.conf_mode = model.config().dpt_conf_mode.name.c_str();
         i.conf_min = model.config().dpt_conf_mode.vmin;
         i.conf_max = model.config().dpt_conf_mode.vmax;
-        std::memcpy(info, &i, info->struct_size);
+        write_struct(i, info, "info");
     });
 }
 
@@ -283,11 +266,7 @@ const char* nemo_object_tensor_name(nemo_object_tensor which) {
     return which >= 0 && which < NEMO_OBJECT_TENSOR_COUNT ? kTensorNames[which] : nullptr;
 }
 
-void nemo_encode_options_init(nemo_encode_options* o) {
-    if (!o) return;
-    *o = {};
-    o->struct_size = sizeof *o;
-}
+void nemo_encode_options_init(nemo_encode_options* o) { init_struct(o); }
 
 nemo_status nemo_model_encode(const nemo_model* m, const nemo_image* templates, size_t count,
                               const nemo_encode_options* options, nemo_object** nemo) {
@@ -295,10 +274,7 @@ nemo_status nemo_model_encode(const nemo_model* m, const nemo_image* templates, 
         const nemo_model& model = model_of(m);
         need(options, "options");
         need(nemo, "nemo");
-        nemo_encode_options o;
-        nemo_encode_options_init(&o);
-        check_size(options->struct_size, sizeof o, "options");
-        std::memcpy(&o, options, options->struct_size);
+        const nemo_encode_options o = read_struct(options, nemo_encode_options_init, "options");
         if ((o.num_points > 0) == (o.sample_points != nullptr))
             bad_argument("give options.num_points > 0 or options.sample_points, not both");
         constexpr int64_t kMaxPoints = int64_t(1) << 24;
@@ -316,20 +292,13 @@ nemo_status nemo_model_encode(const nemo_model* m, const nemo_image* templates, 
     });
 }
 
-void nemo_object_arrays_init(nemo_object_arrays* a) {
-    if (!a) return;
-    *a = {};
-    a->struct_size = sizeof *a;
-}
+void nemo_object_arrays_init(nemo_object_arrays* a) { init_struct(a); }
 
 nemo_status nemo_object_create(const nemo_object_arrays* arrays, nemo_object** nemo) {
     return guard("nemo_object_create", [&] {
         need(arrays, "arrays");
         need(nemo, "nemo");
-        nemo_object_arrays a;
-        nemo_object_arrays_init(&a);
-        check_size(arrays->struct_size, sizeof a, "arrays");
-        std::memcpy(&a, arrays, arrays->struct_size);
+        const nemo_object_arrays a = read_struct(arrays, nemo_object_arrays_init, "arrays");
         constexpr int64_t kMax = int64_t(1) << 24;
         if (a.num_points < 1 || a.num_points > kMax || a.width < 1 || a.width > kMax)
             bad_argument("arrays: num_points ", a.num_points, " and width ", a.width,
@@ -368,12 +337,7 @@ nemo_status nemo_object_save(const nemo_object* o, const char* path) {
     return guard("nemo_object_save", [&] { object_of(o).obj.save(check_path(path)); });
 }
 
-void nemo_object_free(nemo_object* o) {
-    if (o && o->tag == kObjectTag) {
-        o->tag = 0;
-        delete o;
-    }
-}
+void nemo_object_free(nemo_object* o) { free_handle(o, kObjectTag); }
 
 nemo_status nemo_object_get(const nemo_object* o, nemo_object_tensor which, nemo_array* out) {
     return guard("nemo_object_get", [&] {
@@ -385,17 +349,11 @@ nemo_status nemo_object_get(const nemo_object* o, nemo_object_tensor which, nemo
     });
 }
 
-void nemo_object_info_init(nemo_object_info* i) {
-    if (!i) return;
-    *i = {};
-    i->struct_size = sizeof *i;
-}
+void nemo_object_info_init(nemo_object_info* i) { init_struct(i); }
 
 nemo_status nemo_object_get_info(const nemo_object* o, nemo_object_info* info) {
     return guard("nemo_object_get_info", [&] {
         const NemoObject& obj = object_of(o).obj;
-        need(info, "info");
-        check_size(info->struct_size, sizeof *info, "info");
         nemo_object_info i;
         nemo_object_info_init(&i);
         i.num_points = obj.num_points();
@@ -409,7 +367,7 @@ nemo_status nemo_object_get_info(const nemo_object* o, nemo_object_info* info) {
             std::copy(s->translation.begin(), s->translation.end(), i.mesh_to_nemo.translation);
             i.mesh_to_nemo.scale = s->scale;
         }
-        std::memcpy(info, &i, info->struct_size);
+        write_struct(i, info, "info");
     });
 }
 
@@ -585,12 +543,7 @@ nemo_status nemo_outputs_load(const char* path, nemo_outputs** outputs) {
     });
 }
 
-void nemo_outputs_free(nemo_outputs* o) {
-    if (o && o->tag == kOutputsTag) {
-        o->tag = 0;
-        delete o;
-    }
-}
+void nemo_outputs_free(nemo_outputs* o) { free_handle(o, kOutputsTag); }
 
 // ---- streams --------------------------------------------------------------------------------
 
@@ -605,12 +558,7 @@ nemo_status nemo_stream_create(const nemo_model* m, const nemo_object* const* li
     });
 }
 
-void nemo_stream_free(nemo_stream* s) {
-    if (s && s->tag == kStreamTag) {
-        s->tag = 0;
-        delete s;
-    }
-}
+void nemo_stream_free(nemo_stream* s) { free_handle(s, kStreamTag); }
 
 nemo_status nemo_stream_decode(const nemo_stream* s, const nemo_image* crops, size_t count,
                                const int64_t* nemo_of, nemo_outputs** outputs) {

@@ -187,25 +187,27 @@ int cmd_encode(int argc, char** argv) {
             }
     }
     const std::vector<Tensor> images = load_images(a.positionals());
-    const Model m = load_model(a, r);
+    const api::Model m = open_model(a, r);
     r.progress("encoding " + std::to_string(images.size()) + " template(s)");
-    NemoObject obj = points.defined() ? m.encode(images, points) : m.encode(images, n, uint64_t(seed));
+    api::Nemo obj = m.encode(api_images(images),
+                             points.defined() ? api::EncodeOptions::points(points.values())
+                                              : api::EncodeOptions::random(n, uint64_t(seed)));
     if (frame) {
-        Similarity s;
+        api::Similarity s{};
         s.scale = float(frame->scale);
         for (int i = 0; i < 9; ++i) s.rotation[i] = float(frame->R[i]);
         for (int i = 0; i < 3; ++i) s.translation[i] = float(frame->t[i]);
-        obj.mesh_to_nemo = s;
+        obj.set_mesh_to_nemo(&s);
     }
     obj.save(out);
+    const Tensor surface = tensor_of(obj.tensor(NEMO_SURFACE_POINTS));
     if (auto ply = a.get("ply")) {
         geometry::PointCloud cloud;
-        cloud.xyz.assign(obj.surface_points.data(),
-                         obj.surface_points.data() + obj.surface_points.numel());
+        cloud.xyz.assign(surface.data(), surface.data() + surface.numel());
         cloud.rgb.assign(cloud.xyz.size(), 200);
         geometry::write_ply(*ply, cloud);
     }
-    r.summary("encode", std::to_string(obj.num_points()) + " points from " +
+    r.summary("encode", std::to_string(surface.size(0)) + " points from " +
                             std::to_string(images.size()) + " templates -> " + out);
     return 0;
 }
@@ -229,43 +231,34 @@ int cmd_decode(int argc, char** argv) {
     const std::string nemo_path = a.require("nemo"), dir = a.require("out-dir");
     NEMO_CHECK(!a.positionals().empty(), "no query images given (see nemo decode --help)");
     const std::vector<Tensor> images = load_images(a.positionals());
-    const NemoObject obj = load_nemo(nemo_path);
-    const Model m = load_model(a, r);
+    const api::Nemo obj = api::Nemo::load(nemo_path);
+    const api::Model m = open_model(a, r);
     make_dir(dir);
     r.progress("decoding " + std::to_string(images.size()) + " query image(s)");
     Stopwatch w;
-    const DecodedMaps maps = m.decode(obj, images, a.flag("force"));
+    const api::Outputs maps = m.decode(obj, api_images(images), a.flag("force"));
     const double decode_s = w.seconds();
+    maps.save(dir + "/outputs.safetensors");
 
-    weights::SafeTensorsWriter out;
-    out.add("pts3d", maps.pts3d);
-    out.add("conf", maps.conf);
-    out.add("depth_scaled", maps.depth_scaled);
-    out.add("depth_scaled_conf", maps.depth_scaled_conf);
-    out.add("mask", maps.mask);
-    out.add("mask_full", maps.mask_full);
-    out.set_metadata("format", "nemo-outputs");
-    out.set_metadata("model_fingerprint", m.identity());
-    out.set_metadata("conf_mode", m.config().dpt_conf_mode.name);
-    out.set_metadata("conf_min", std::to_string(m.config().dpt_conf_mode.vmin));
-    out.set_metadata("conf_max", std::to_string(m.config().dpt_conf_mode.vmax));
-    out.write(dir + "/outputs.safetensors");
-
+    const api::ModelInfo info = m.info();
     nlohmann::json j;
     j["outputs"] = dir + "/outputs.safetensors";
     j["images"] = a.positionals();
-    j["model_fingerprint"] = m.identity();
+    j["model_fingerprint"] = info.identity;
     j["nemo_fingerprint"] = file_fingerprint(nemo_path);
     j["timings"] = {{"decode_s", decode_s}, {"total_s", r.total.seconds()}};
-    if (!a.flag("no-pictures"))
+    if (!a.flag("no-pictures")) {
+        const Tensor pts3d = tensor_of(maps.map(NEMO_MAP_PTS3D)), conf = tensor_of(maps.map(NEMO_MAP_CONF)),
+                     mask = tensor_of(maps.map(NEMO_MAP_MASK)), mask_full = tensor_of(maps.map(NEMO_MAP_MASK_FULL));
         for (size_t i = 0; i < images.size(); ++i) {
             const int64_t k = int64_t(i);
-            const Tensor crop = visible_crop(images[i], m.image_size());
+            const Tensor crop = visible_crop(images[i], info.image_size);
             const std::string base = dir + "/query" + std::to_string(i);
-            save_png(base + "_masks.png", mask_overlay(crop, maps.mask[k], maps.mask_full[k]));
-            save_png(base + "_conf.png", colour_map(maps.conf[k]));
-            save_png(base + "_pointmap.png", pointmap_rgb(maps.pts3d[k], maps.conf[k]));
+            save_png(base + "_masks.png", mask_overlay(crop, mask[k], mask_full[k]));
+            save_png(base + "_conf.png", colour_map(conf[k]));
+            save_png(base + "_pointmap.png", pointmap_rgb(pts3d[k], conf[k]));
         }
+    }
     write_json(dir + "/decode.json", j);
     r.summary("decode", std::to_string(images.size()) + " queries -> " + dir);
     return 0;

@@ -104,7 +104,37 @@ Model load_model(const Args& args, const Reporter& r) {
     return m;
 }
 
+api::Model open_model(const Args& args, const Reporter& r) {
+    const std::string path = weights_path(args);
+    NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
+               args.get("weights") ? "" : " (the bundled default; pass --weights)");
+    Stopwatch w;
+    const bool bf16 = load_options(args).precision == kernels::Precision::bf16;
+    api::Model m = api::Model::load(
+        path, api::LoadOptions(bf16 ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32,
+                               args.get_int("threads", 0)));
+    const api::ModelInfo i = m.info();
+    char line[256];
+    std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld, %s) in %.2f s", path.c_str(),
+                  (long long)i.image_size, (long long)i.width,
+                  i.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32", w.seconds());
+    r.progress(line);
+    return m;
+}
+
 NemoObject load_nemo(const std::string& path) { return NemoObject::load(path); }
+
+std::vector<api::Image> api_images(const std::vector<Tensor>& images) {
+    std::vector<api::Image> v;
+    for (const Tensor& t : images) v.push_back({t.data(), t.size(0), t.size(1)});
+    return v;
+}
+
+Tensor tensor_of(const api::Array& a) {
+    NEMO_CHECK(a.data && a.rank >= 1, "no array");
+    return Tensor::alias(std::shared_ptr<const void>(a.data, [](const void*) {}), a.data,
+                         std::span<const int64_t>(a.shape, size_t(a.rank)));
+}
 
 std::vector<Tensor> load_images(const std::vector<std::string>& paths) {
     std::vector<Tensor> out;

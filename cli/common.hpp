@@ -2,6 +2,7 @@
 // What every nemo subcommand shares: the default weights, image loading, progress and
 // timing lines on stderr, JSON and safetensors outputs written atomically.
 #include <filesystem>
+#include <nemo/nemo.hpp>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -45,6 +46,12 @@ std::string weights_path(const Args& args);
 LoadOptions load_options(const Args& args);
 Model load_model(const Args& args, const Reporter& r);
 NemoObject load_nemo(const std::string& path);
+// The same model through the public API (nemo/nemo.hpp), --threads its thread count.
+api::Model open_model(const Args& args, const Reporter& r);
+// Views of images for the API (valid while the tensors live).
+std::vector<api::Image> api_images(const std::vector<Tensor>& images);
+// An array the API owns as a tensor, without a copy: valid while its handle lives.
+Tensor tensor_of(const api::Array& a);
 // Images as [H, W, 3] floats in [0, 1]; throws naming the file.
 std::vector<Tensor> load_images(const std::vector<std::string>& paths);
 

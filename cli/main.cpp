@@ -37,7 +37,8 @@ const std::vector<Command>& commands() {
 
 void usage(FILE* out) {
     std::fprintf(out,
-                 "usage: nemo COMMAND [options]   (nemo COMMAND --help for each)\n\n"
+                 "usage: nemo COMMAND [options]   (nemo COMMAND --help for each)\n"
+                 "Installed, this command is nemo-cpp (Debian's file manager owns nemo).\n\n"
                  "NeMO (Neural Memory Objects) inference: templates -> NeMO -> masks, "
                  "pointmap, pose.\n\nCommands:\n");
     for (const Command& c : commands()) std::fprintf(out, "  %-12s %s\n", c.name, c.summary);

@@ -51,7 +51,7 @@ typedef enum nemo_status {
 } nemo_status;
 
 /* The message of this thread's last failed call ("" if none); names the file, tensor or
- * argument at fault. */
+ * argument at fault (and, for NEMO_ERROR_ARGUMENT, the function). */
 const char* nemo_last_error(void);
 /* "ok", "argument", "failed", "unsupported", "out of memory", "internal". */
 const char* nemo_status_name(nemo_status status);

@@ -9,6 +9,7 @@
 #include <omp.h>
 
 #include <cmath>
+#include <cstddef>
 #include <cstring>
 #include <string>
 #include <thread>
@@ -67,11 +68,35 @@ TEST_CASE("api: version and status names", "[api]") {
     CHECK(std::string(nemo_object_tensor_name(NEMO_FEATURES_3D_UPDATED)) == "features_3d_updated");
 }
 
+TEST_CASE("api: a caller built against an older, shorter struct", "[api]") {
+    nemo_model* m = load(2);
+    nemo_model_info info;
+    std::memset(&info, 0x55, sizeof info);
+    info.struct_size = offsetof(nemo_model_info, threads);  // knows the fields before threads
+    REQUIRE(nemo_model_get_info(m, &info) == NEMO_OK);
+    CHECK(info.struct_size == offsetof(nemo_model_info, threads));
+    CHECK(info.image_size == 64);
+    int untouched;
+    std::memset(&untouched, 0x55, sizeof untouched);
+    CHECK(info.threads == untouched);
+    nemo_load_options lo;
+    nemo_load_options_init(&lo);
+    lo.struct_size = offsetof(nemo_load_options, threads);  // no threads field: the default
+    lo.threads = 7;
+    nemo_model* m2 = nullptr;
+    REQUIRE(nemo_model_load(kWeights.c_str(), &lo, &m2) == NEMO_OK);
+    nemo_model_info_init(&info);
+    REQUIRE(nemo_model_get_info(m2, &info) == NEMO_OK);
+    CHECK(info.threads == 0);
+    nemo_model_free(m2);
+    nemo_model_free(m);
+}
+
 TEST_CASE("api: null handles, wrong kinds and null pointers are errors", "[api]") {
     nemo_model_info info;
     nemo_model_info_init(&info);
     CHECK(nemo_model_get_info(nullptr, &info) == NEMO_ERROR_ARGUMENT);
-    CHECK(has("model is NULL"));
+    CHECK(has("nemo_model_get_info: model is NULL"));
     nemo_model* m = load();
     Picture p(40, 56);
     nemo_object* obj = encode(m, p, 16);
