@@ -15,6 +15,11 @@ struct nemo_detection {
     int batch_size = 8;                           // windows, and pose crops, per decode
 };
 
+#if !NEMO_WITH_OPENCV
+// Without OpenCV the functions below only say so: their parameters go unused.
+#pragma GCC diagnostic ignored "-Wunused-parameter"
+#endif
+
 using namespace nemo;
 using namespace nemo::api_impl;
 
@@ -340,6 +345,10 @@ nemo_status nemo_model_detection_poses(const nemo_model* m, const nemo_object* n
         const NemoObject& obj = object_of(nemo).obj;
         const nemo_detection& det = detection_of(detection);
         const Tensor img = images(image, 1, "image")[0];
+        const Tensor& fused = det.detection.amodal_conf;
+        if (fused.size(0) != img.size(0) || fused.size(1) != img.size(1))
+            bad_argument("image is ", img.size(1), " x ", img.size(0), " pixels, the detection's ",
+                         fused.size(1), " x ", fused.size(0), ": give the image it was made from");
         const geometry::Intrinsics k = intrinsics_of(K);
         const geometry::PoseParams p = params_of(params);
         const size_t n = det.detection.instances.size();

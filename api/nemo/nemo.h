@@ -334,8 +334,9 @@ typedef struct nemo_instance {
 void nemo_instance_init(nemo_instance* instance);
 nemo_status nemo_detection_instance(const nemo_detection* detection, size_t i,
                                     nemo_instance* instance);
-/* A pose per instance (crop around pose_box, decode, PnP): poses[count]; `maps`, if not
- * NULL, receives the decoded crops (row i = instance i). */
+/* A pose per instance (crop around pose_box, decode, PnP) of the image the detection was
+ * made from: poses[count]; `maps`, if not NULL, receives the decoded crops (row i =
+ * instance i; pts3d, conf, mask and mask_full). */
 nemo_status nemo_model_detection_poses(const nemo_model* model, const nemo_object* nemo,
                                        const nemo_image* image, const nemo_detection* detection,
                                        const nemo_intrinsics* K, const nemo_pose_params* params,

@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "core/image.hpp"
+#include "geometry/detect.hpp"
 #include "nets/model.hpp"
 
 namespace {
@@ -352,4 +353,110 @@ TEST_CASE("api: the C++ face throws the library's message", "[api]") {
     const Outputs out = m.decode(both, std::span(&p.image, 1));
     CHECK(out.rows() == 2);
     CHECK(m.concat(both).num_points() == 32);
+}
+
+#if NEMO_WITH_OPENCV
+TEST_CASE("api: detection and its poses are the engine's", "[api]") {
+    nemo_model* m = load();
+    const nemo::Model engine = nemo::Model::load(kWeights);
+    const nemo::Tensor scene = nemo::image_to_tensor(nemo::load_image(kDemo + "scene.png"));
+    const nemo::Tensor tmpl = nemo::image_to_tensor(nemo::load_image(kDemo + "templates/template_0.png"));
+    const nemo_image im = {scene.data(), scene.size(0), scene.size(1)};
+    const nemo_image tm = {tmpl.data(), tmpl.size(0), tmpl.size(1)};
+    nemo_encode_options eo;
+    nemo_encode_options_init(&eo);
+    eo.num_points = 100;
+    nemo_object* obj = nullptr;
+    REQUIRE(nemo_model_encode(m, &tm, 1, &eo, &obj) == NEMO_OK);
+    const nemo::NemoObject ref = engine.encode(std::span(&tmpl, 1), 100, 0);
+
+    nemo_detect_params dp;
+    nemo_detect_params_init(&dp);
+    dp.min_area = 16;  // the small scene's object
+    nemo_detection* det = nullptr;
+    REQUIRE(nemo_model_detect(m, obj, &im, &dp, 0, &det) == NEMO_OK);
+    const nemo::geometry::DecodeFn decode = [&](const std::vector<nemo::Tensor>& crops) {
+        const nemo::DecodedMaps maps = engine.decode(ref, crops);
+        std::vector<nemo::geometry::DecodedMaps> out;
+        for (int64_t i = 0; i < int64_t(crops.size()); ++i)
+            out.push_back({maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]});
+        return out;
+    };
+    nemo::geometry::DetectParams gp;
+    gp.min_area = 16;
+    const nemo::geometry::Detection want = nemo::geometry::detect(scene, decode, gp);
+    REQUIRE(!want.instances.empty());
+    REQUIRE(nemo_detection_count(det) == want.instances.size());
+    nemo_array a{};
+    REQUIRE(nemo_detection_get(det, NEMO_DETECTION_AMODAL_CONF, &a) == NEMO_OK);
+    CHECK(std::memcmp(a.data, want.amodal_conf.data(), want.amodal_conf.numel() * sizeof(float)) == 0);
+    for (size_t i = 0; i < want.instances.size(); ++i) {
+        nemo_instance in;
+        nemo_instance_init(&in);
+        REQUIRE(nemo_detection_instance(det, i, &in) == NEMO_OK);
+        CHECK(in.score == want.instances[i].score);
+        CHECK(in.box.x1 == want.instances[i].box.x1);
+    }
+    const nemo::geometry::Intrinsics K{156.2, 156.2, 80, 80};
+    nemo_intrinsics k = {K.fx, K.fy, K.cx, K.cy};
+    nemo_pose_params pp;
+    REQUIRE(nemo_model_pose_params(m, &pp) == NEMO_OK);
+    pp.min_points = 6;  // so that PnP runs on the bundled model's few confident pixels
+    pp.conf_threshold = 1.0;
+    nemo::geometry::PoseParams gpp;
+    gpp.conf_threshold = 1.0;
+    gpp.min_points = 6;
+    const auto want_poses = nemo::geometry::instance_poses(scene, want.instances, decode, K, gpp);
+    std::vector<nemo_pose> poses(want_poses.size());
+    for (auto& p : poses) nemo_pose_init(&p);
+    nemo_outputs* maps = nullptr;
+    REQUIRE(nemo_model_detection_poses(m, obj, &im, det, &k, &pp, 0, poses.data(), &maps) == NEMO_OK);
+    REQUIRE(want_poses[0].valid_points >= 6);  // PnP ran
+    for (size_t i = 0; i < poses.size(); ++i) {
+        CHECK(poses[i].ok == want_poses[i].ok);
+        CHECK(poses[i].valid_points == want_poses[i].valid_points);
+        CHECK(std::string(poses[i].reason) == want_poses[i].reason);
+        CHECK(std::memcmp(poses[i].T, want_poses[i].T.data(), sizeof poses[i].T) == 0);
+    }
+    int64_t rows = -1, side = -1;
+    REQUIRE(nemo_outputs_size(maps, &rows, &side) == NEMO_OK);
+    CHECK(rows == int64_t(poses.size()));
+    const nemo_image other = {tmpl.data(), tmpl.size(0), tmpl.size(1) - 1};  // not the scene
+    CHECK(nemo_model_detection_poses(m, obj, &other, det, &k, &pp, 0, poses.data(), nullptr) ==
+          NEMO_ERROR_ARGUMENT);
+    nemo_outputs_free(maps);
+    nemo_detection_free(det);
+    nemo_object_free(obj);
+    nemo_model_free(m);
+}
+#endif
+
+TEST_CASE("api: a stream decodes as the model does", "[api]") {
+    nemo_model* m = load();
+    Picture a(40, 40), b(52, 44);
+    nemo_object* objs[2] = {encode(m, a, 24), encode(m, b, 30)};
+    nemo_stream* st = nullptr;
+    REQUIRE(nemo_stream_create(m, objs, 2, 0, &st) == NEMO_OK);
+    nemo_outputs* frame = nullptr;  // one crop against both NeMOs
+    REQUIRE(nemo_stream_decode(st, &b.image, 1, nullptr, &frame) == NEMO_OK);
+    nemo_outputs* direct = nullptr;
+    REQUIRE(nemo_model_decode(m, objs, 2, &b.image, 1, 0, &direct) == NEMO_OK);
+    nemo_array x{}, y{};
+    REQUIRE(nemo_outputs_get(frame, NEMO_MAP_PTS3D, &x) == NEMO_OK);
+    REQUIRE(nemo_outputs_get(direct, NEMO_MAP_PTS3D, &y) == NEMO_OK);
+    REQUIRE(x.shape[0] == 2);
+    CHECK(std::memcmp(x.data, y.data, size_t(x.shape[0] * x.shape[1] * x.shape[2] * 3) * sizeof(float)) == 0);
+    const int64_t bad_of[1] = {2};
+    nemo_outputs* none = nullptr;
+    CHECK(nemo_stream_decode(st, &b.image, 1, bad_of, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_stream_decode_with(st, -1, &b.image, 1, &none) == NEMO_ERROR_ARGUMENT);
+    nemo_image three[3] = {a.image, b.image, a.image};
+    CHECK(nemo_stream_decode(st, three, 3, nullptr, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(none == nullptr);
+    nemo_outputs_free(direct);
+    nemo_outputs_free(frame);
+    nemo_stream_free(st);
+    nemo_object_free(objs[0]);
+    nemo_object_free(objs[1]);
+    nemo_model_free(m);
 }
