@@ -42,11 +42,6 @@ nemo_status geometry_guard(const char* function, F&& f) {
 #endif
 }
 
-// The published demo's threshold for its confidence mode (tanh in [1, 2]), else the paper's.
-double default_conf_threshold(const std::string& mode, double vmin, double vmax) {
-    return mode == "tanh" && vmin == 1.0 && vmax == 2.0 ? 1.2 : 0.1;
-}
-
 nemo_status fill_pose_params(nemo_pose_params* params, double conf_threshold) {
     nemo_pose_params_init(params);
     params->conf_threshold = conf_threshold;
@@ -167,7 +162,7 @@ nemo_status nemo_model_pose_params(const nemo_model* m, nemo_pose_params* params
     });
     if (s != NEMO_OK) return s;
     const auto& cm = m->model.config().dpt_conf_mode;
-    return fill_pose_params(params, default_conf_threshold(cm.name, cm.vmin, cm.vmax));
+    return fill_pose_params(params, geometry::default_conf_threshold(cm.name, cm.vmin, cm.vmax));
 }
 
 nemo_status nemo_outputs_pose_params(const nemo_outputs* o, nemo_pose_params* params) {
@@ -176,7 +171,7 @@ nemo_status nemo_outputs_pose_params(const nemo_outputs* o, nemo_pose_params* pa
         need(params, "params");
     });
     if (s != NEMO_OK) return s;
-    return fill_pose_params(params, default_conf_threshold(o->conf_mode, o->conf_min, o->conf_max));
+    return fill_pose_params(params, geometry::default_conf_threshold(o->conf_mode, o->conf_min, o->conf_max));
 }
 
 void nemo_pose_init(nemo_pose* p) {
@@ -191,13 +186,8 @@ nemo_status nemo_model_crop_box(const nemo_model* m, int64_t height, int64_t wid
         const int64_t side = model_of(m).model.image_size();
         need(box, "box");
         if (height < 1 || width < 1) bad_argument("the image is ", width, " x ", height, " pixels");
-        // Preprocessing scales the shorter side to `side`, then crops the centre: in image
-        // pixels that is a square of the shorter side at the crop offset divided by the scale.
-        const auto [rh, rw] = resized_size(height, width, side);
-        const double f = double(side) / double(std::min(height, width));
-        const double x0 = double(center_crop_offset(rw, side)) / f;
-        const double y0 = double(center_crop_offset(rh, side)) / f;
-        *box = {x0, y0, x0 + double(side) / f, y0 + double(side) / f};
+        const auto [x0, y0, x1, y1] = center_crop_square(height, width, side);
+        *box = {x0, y0, x1, y1};
     });
 }
 

@@ -44,8 +44,8 @@ std::vector<OptionSpec> concat(std::vector<OptionSpec> a, const std::vector<Opti
 geometry::PoseParams pose_params(const Args& a, const std::string& conf_mode, double vmin,
                                  double vmax) {
     geometry::PoseParams p;
-    const bool demo_mode = conf_mode == "tanh" && vmin == 1.0 && vmax == 2.0;
-    p.conf_threshold = a.get_double("conf-threshold", demo_mode ? 1.2 : 0.1);
+    p.conf_threshold =
+        a.get_double("conf-threshold", geometry::default_conf_threshold(conf_mode, vmin, vmax));
     p.min_points = a.get_int("min-points", p.min_points);
     p.ransac_iterations = a.get_int("ransac-iterations", p.ransac_iterations);
     p.reprojection_error = a.get_double("reprojection-error", p.reprojection_error);

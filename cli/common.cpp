@@ -163,13 +163,8 @@ geometry::Box parse_box(const Args& args, const std::string& name) {
 Tensor visible_crop(const Tensor& rgb, int64_t side) { return resize_and_crop(rgb, side); }
 
 geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side) {
-    // Preprocessing scales the shorter side to `side`, then crops the centre: in image
-    // pixels that is a square of the shorter side at the crop offset divided by the scale.
-    const auto [rh, rw] = resized_size(h, w, side);
-    const double f = double(side) / double(std::min(h, w));
-    const double x0 = double(center_crop_offset(rw, side)) / f;
-    const double y0 = double(center_crop_offset(rh, side)) / f;
-    return {x0, y0, x0 + double(side) / f, y0 + double(side) / f};
+    const auto [x0, y0, x1, y1] = center_crop_square(h, w, side);
+    return {x0, y0, x1, y1};
 }
 
 geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i) {

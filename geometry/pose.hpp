@@ -50,6 +50,12 @@ struct PoseParams {
     double nemo_scale = 1.0;           // 3D points are pts3d * nemo_scale
 };
 
+// The conf threshold for a checkpoint's confidence mode: 1.2 for "tanh" in [1, 2] (the
+// published demo), else 0.1 (the paper).
+inline double default_conf_threshold(const std::string& conf_mode, double vmin, double vmax) {
+    return conf_mode == "tanh" && vmin == 1.0 && vmax == 2.0 ? 1.2 : 0.1;
+}
+
 struct PoseResult {
     bool ok = false;
     // Object-to-camera transform, row-major 4x4; identity unless ok.

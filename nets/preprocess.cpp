@@ -1,5 +1,6 @@
 #include "nets/preprocess.hpp"
 
+#include <algorithm>
 #include <cstring>
 
 #include "core/error.hpp"
@@ -26,6 +27,16 @@ int64_t center_crop_offset(int64_t n, int64_t side) {
     const int64_t half = d / 2;
     if (d % 2 == 0) return half;
     return half % 2 == 0 ? half : half + 1;  // x.5 rounds to the even neighbour
+}
+
+std::array<double, 4> center_crop_square(int64_t h, int64_t w, int64_t side) {
+    // Preprocessing scales the shorter side to `side`, then crops the centre: in image
+    // pixels that is a square of the shorter side at the crop offset divided by the scale.
+    const auto [rh, rw] = resized_size(h, w, side);
+    const double f = double(side) / double(std::min(h, w));
+    const double x0 = double(center_crop_offset(rw, side)) / f;
+    const double y0 = double(center_crop_offset(rh, side)) / f;
+    return {x0, y0, x0 + double(side) / f, y0 + double(side) / f};
 }
 
 Tensor resize_and_crop(const Tensor& rgb, int64_t side) {

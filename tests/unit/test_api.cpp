@@ -236,6 +236,16 @@ TEST_CASE("api: bad sizes, shapes and non-finite numbers are errors", "[api]") {
     CHECK(nemo_model_transform(m, obj, &notrot, 0, &copy) == NEMO_ERROR_ARGUMENT);
     CHECK(has("not a rotation"));
 
+    // The square a 56 x 40 image is cut to: shorter side 40 -> 64 (x1.6), the longer
+    // 56 -> 89, centre offset round(25 / 2) = 12 -> 7.5 image pixels.
+    nemo_box crop{};
+    REQUIRE(nemo_model_crop_box(m, 40, 56, &crop) == NEMO_OK);
+    CHECK(crop.x0 == 7.5);
+    CHECK(crop.y0 == 0);
+    CHECK(crop.x1 == 47.5);
+    CHECK(crop.y1 == 40);
+    CHECK(nemo_model_crop_box(m, 0, 56, &crop) == NEMO_ERROR_ARGUMENT);
+
     // Files: failures name the file, nothing is left of a failed load.
     nemo_model* m2 = nullptr;
     CHECK(nemo_model_load("/nonexistent/model.safetensors", nullptr, &m2) == NEMO_ERROR_FAILED);
