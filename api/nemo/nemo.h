@@ -6,8 +6,9 @@
  *       fprintf(stderr, "%s\n", nemo_last_error());
  *   nemo_encode_options eo;  nemo_encode_options_init(&eo);  eo.num_points = 1500;
  *   nemo_model_encode(m, templates, 3, &eo, &obj);         // nemo_image: RGB floats in [0,1]
- *   nemo_model_decode(m, &obj, 1, &query, 1, NULL, &out);  // maps [rows, S, S(, 3)]
- *   nemo_pose_params pp;  nemo_model_pose_params(m, &pp);
+ *   const nemo_object* objs[1] = {obj};
+ *   nemo_model_decode(m, objs, 1, &query, 1, 0, &out);     // maps [rows, S, S(, 3)]
+ *   nemo_pose_params pp;  nemo_model_pose_params(m, &pp);  nemo_pose_init(&pose);
  *   nemo_outputs_pose(out, 0, &box, &K, &pp, &pose);       // pose.ok, pose.T (4x4)
  *   nemo_outputs_free(out);  nemo_object_free(obj);  nemo_model_free(m);
  *
