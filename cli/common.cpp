@@ -104,7 +104,37 @@ Model load_model(const Args& args, const Reporter& r) {
     return m;
 }
 
+api::Model open_model(const Args& args, const Reporter& r) {
+    const std::string path = weights_path(args);
+    NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
+               args.get("weights") ? "" : " (the bundled default; pass --weights)");
+    Stopwatch w;
+    const bool bf16 = load_options(args).precision == kernels::Precision::bf16;
+    api::Model m = api::Model::load(
+        path, api::LoadOptions(bf16 ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32,
+                               args.get_int("threads", 0)));
+    const api::ModelInfo i = m.info();
+    char line[256];
+    std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld, %s) in %.2f s", path.c_str(),
+                  (long long)i.image_size, (long long)i.width,
+                  i.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32", w.seconds());
+    r.progress(line);
+    return m;
+}
+
 NemoObject load_nemo(const std::string& path) { return NemoObject::load(path); }
+
+std::vector<api::Image> api_images(const std::vector<Tensor>& images) {
+    std::vector<api::Image> v;
+    for (const Tensor& t : images) v.push_back({t.data(), t.size(0), t.size(1)});
+    return v;
+}
+
+Tensor tensor_of(const api::Array& a) {
+    NEMO_CHECK(a.data && a.rank >= 1, "no array");
+    return Tensor::alias(std::shared_ptr<const void>(a.data, [](const void*) {}), a.data,
+                         std::span<const int64_t>(a.shape, size_t(a.rank)));
+}
 
 std::vector<Tensor> load_images(const std::vector<std::string>& paths) {
     std::vector<Tensor> out;
@@ -133,13 +163,8 @@ geometry::Box parse_box(const Args& args, const std::string& name) {
 Tensor visible_crop(const Tensor& rgb, int64_t side) { return resize_and_crop(rgb, side); }
 
 geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side) {
-    // Preprocessing scales the shorter side to `side`, then crops the centre: in image
-    // pixels that is a square of the shorter side at the crop offset divided by the scale.
-    const auto [rh, rw] = resized_size(h, w, side);
-    const double f = double(side) / double(std::min(h, w));
-    const double x0 = double(center_crop_offset(rw, side)) / f;
-    const double y0 = double(center_crop_offset(rh, side)) / f;
-    return {x0, y0, x0 + double(side) / f, y0 + double(side) / f};
+    const auto [x0, y0, x1, y1] = center_crop_square(h, w, side);
+    return {x0, y0, x1, y1};
 }
 
 geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i) {
