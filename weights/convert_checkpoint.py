@@ -12,10 +12,12 @@
       a published NeMO dict (surface_points, features_3d, features_3d_updated, sample_points,
       distances, gradients [, scale_factor]) -> NeMO object file (format nemo-object).
 
-Runs with Debian's python3-torch (1.13; it reads files saved by torch 2.x) and
-python3-omegaconf. Classes the file names but this Python lacks (Lightning's, say) are
-stood in for while reading; only where the model needs them is that an error. Anything
-unexpected ends the
+The input is read by safe_pickle, never by torch.load: only the globals that rebuild
+tensors and plain data (and OmegaConf's containers, as data) are accepted, Lightning's
+classes become inert placeholders, and a file naming anything else (a function, any other
+class) is refused before anything in it is run. There is no switch to turn that off.
+Runs with Debian's python3-torch (1.13; used for the dtype conversion) and
+python3-omegaconf (resolves the config's interpolations). Anything unexpected ends the
 program with one line on stderr and exit status 1. The output is written to a temporary
 file next to OUT and renamed into place.
 """
@@ -25,11 +27,10 @@ import hashlib
 import json
 import math
 import os
-import pickle
 import sys
-import types
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import safe_pickle  # noqa: E402  (reads torch.save files without running what they name)
 import safetensors_io  # noqa: E402  (the project's pure-Python safetensors reader/writer)
 
 
@@ -41,59 +42,33 @@ def fail(msg):
     raise ConvertError(msg)
 
 
-class Absent(dict):
-    """Stands in for a class or function a file names that cannot be imported here. A dict,
-    so that dict subclasses (Lightning's AttributeDict) keep their items."""
-    def __init__(self, *args, **kwargs):
-        self.args = args
-
-    def __setstate__(self, state):
-        self.state = state
-
-    def append(self, item):
-        self.setdefault("items", []).append(item)
-
-
-def tolerant_pickle_module(absent):
-    """A pickle module for torch.load whose unpickler records each global it cannot import in
-    `absent` and returns an Absent subclass named after it instead."""
-    class Unpickler(pickle.Unpickler):
-        def find_class(self, module, name):
-            try:
-                return super().find_class(module, name)
-            except (ImportError, AttributeError):
-                full = f"{module}.{name}"
-                absent.add(full)
-                return type(f"{full} (not importable here)", (Absent,), {})
-    mod = types.ModuleType("tolerant_pickle")
-    mod.Unpickler, mod.load = Unpickler, pickle.load  # load: the pre-1.6 format's header
-    return mod
-
-
-def refuse_absent(obj, what):
-    if isinstance(obj, Absent):
-        fail(f"{what} is a {type(obj).__name__}; install the module that defines it")
-
-
 def load_file(path):
-    """What torch.load does on the CPU, with the tolerant unpickler; returns the object and
-    the globals stood in for. torch 1.13's torch.load replaces any pickle_module by `pickle`
-    unless weights_only, so this calls the two readers it dispatches to (zip since 1.6,
-    legacy before), which take the module as given (the same in torch 2.x)."""
-    import torch
-    absent = set()
-    module = tolerant_pickle_module(absent)
-    s = torch.serialization
+    """The object a torch.save file holds (safe_pickle: tensors as safe_pickle.Tensor, nothing
+    the file names is run) and the Lightning classes read as inert placeholders."""
     try:
-        with open(path, "rb") as f:
-            if s._is_zipfile(f):
-                with s._open_zipfile_reader(f) as z:
-                    obj = s._load(z, "cpu", module, encoding="utf-8")
-            else:
-                obj = s._legacy_load(f, "cpu", module, encoding="utf-8")
-    except Exception as e:  # a non-checkpoint file raises many kinds
-        fail(f"cannot read {path} as a PyTorch file: {type(e).__name__}: {e}")
-    return obj, sorted(absent)
+        return safe_pickle.load(path)
+    except safe_pickle.Refused as e:
+        fail(f"refused, nothing converted: {e.detail}")
+    except safe_pickle.ReadError as e:
+        fail(f"cannot read it as a PyTorch file: {e.detail}")
+
+
+def as_torch(v):
+    """A torch tensor of a safe_pickle.Tensor (a view of its storage, no copy); other values
+    as they are."""
+    import numpy as np
+    import torch
+    if not isinstance(v, safe_pickle.Tensor):
+        return v
+    a = v.array()
+    if v.dtype == "bfloat16":  # numpy has no bfloat16: the bit patterns, viewed
+        return torch.from_numpy(a.view(np.int16)).view(torch.bfloat16)
+    return torch.from_numpy(a)
+
+
+def refuse_placeholder(obj, what):
+    if isinstance(obj, safe_pickle.Placeholder) and not isinstance(obj, safe_pickle.OmegaConfObject):
+        fail(f"{what} is a {obj.global_name}, which the converter reads only as inert data")
 
 
 NEMO_KEYS = ("surface_points", "features_3d", "features_3d_updated", "sample_points", "distances", "gradients")
@@ -128,15 +103,25 @@ def config_json(cfg):
     return json.dumps(fix(cfg), sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
-def plain_config(cfg):
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-    except ImportError:
-        DictConfig = ListConfig = None
-    refuse_absent(cfg, "hyper_parameters.config")
-    if DictConfig is not None and isinstance(cfg, (DictConfig, ListConfig)):
+def hyper_parameters_config(hp):
+    """hyper_parameters.config as plain data. An OmegaConf container (the config, or all of
+    hyper_parameters) is rebuilt by omegaconf from the plain data the file holds, and its
+    interpolations resolved, as the published code's OmegaConf would."""
+    whole = isinstance(hp, safe_pickle.OmegaConfObject)
+    if whole:
+        hp = safe_pickle.omegaconf_plain(hp)
+    if not isinstance(hp, collections.abc.Mapping) or "config" not in hp:
+        fail("checkpoint lacks hyper_parameters.config")
+    cfg = hp["config"]
+    refuse_placeholder(cfg, "hyper_parameters.config")
+    if whole or isinstance(cfg, safe_pickle.OmegaConfObject):
+        from omegaconf import OmegaConf
         try:
-            cfg = OmegaConf.to_container(cfg, resolve=True)
+            node = OmegaConf.create(dict(hp))["config"] if whole else OmegaConf.create(safe_pickle.omegaconf_plain(cfg))
+            if OmegaConf.is_config(node):
+                cfg = OmegaConf.to_container(node, resolve=True)
+            else:
+                cfg = node
         except Exception as e:  # unresolvable interpolations and the like
             fail(f"cannot resolve hyper_parameters.config: {type(e).__name__}: {e}")
     if not isinstance(cfg, dict):
@@ -259,14 +244,14 @@ DTYPES = {"f32": "F32", "f16": "F16", "bf16": "BF16"}
 def model_tensors(state_dict):
     """The model's tensors (names without `model.`) and the names of the entries it does not
     use: keys without the `model.` prefix or outside the model's top-level modules."""
-    refuse_absent(state_dict, "checkpoint state_dict")
+    refuse_placeholder(state_dict, "checkpoint state_dict")
     if not isinstance(state_dict, collections.abc.Mapping) or not state_dict:
         fail("checkpoint state_dict is empty or not a dict")
     sd, unused = {}, []
     for k, v in state_dict.items():
         name = k[len("model."):] if isinstance(k, str) and k.startswith("model.") else None
         if name is not None and name.startswith(TOP_PREFIXES):
-            sd[name] = v
+            sd[name] = as_torch(v)
         else:
             unused.append(str(k))
     if not sd:
@@ -300,11 +285,8 @@ def checkpoint_id(tensors, config_text):
 def convert_checkpoint(ckpt, out, dtype):
     """Writes the weights file; returns the number of tensors written and the unused names."""
     import torch
-    hp = ckpt.get("hyper_parameters")
-    if not isinstance(hp, collections.abc.Mapping) or "config" not in hp:
-        fail("checkpoint lacks hyper_parameters.config")
+    cfg = hyper_parameters_config(ckpt.get("hyper_parameters"))
     sd, unused = model_tensors(ckpt["state_dict"])
-    cfg = plain_config(hp["config"])
     check_config(cfg)
     check_tensors(sd, cfg)
     target = DTYPES[dtype]
@@ -327,6 +309,7 @@ def convert_checkpoint(ckpt, out, dtype):
 
 def convert_nemo(obj, out, fingerprint, num_templates, image_size):
     import torch
+    obj = {k: as_torch(v) for k, v in obj.items()}
     extra = set(obj) - set(NEMO_KEYS) - {"scale_factor"}
     if extra:
         fail(f"NeMO dict has unexpected entries {sorted(extra)}")
@@ -376,7 +359,7 @@ def main(argv=None):
     ap.add_argument("--image-size", type=int, default=224, help="NeMO: image side S used to encode it")
     args = ap.parse_args(argv)
     try:
-        obj, absent = load_file(args.input)
+        obj, placeholders = load_file(args.input)
         if not isinstance(obj, dict):
             fail(f"{args.input} holds a {type(obj).__name__}, expected a checkpoint or NeMO dict")
         if "state_dict" in obj:
@@ -384,9 +367,9 @@ def main(argv=None):
             if unused:
                 shown = ", ".join(unused[:8]) + (f", ... ({len(unused) - 8} more)" if len(unused) > 8 else "")
                 print(f"skipped {len(unused)} state_dict entries the model does not use: {shown}")
-            if absent:
-                print(f"parts of {args.input} the model does not use name what is not installed here: "
-                      f"{', '.join(absent)}")
+            if placeholders:
+                print(f"parts of {args.input} the model does not use, read as inert data: "
+                      f"{', '.join(placeholders)}")
             print(f"wrote {args.output}: {n} tensors ({args.dtype})")
         elif any(k in obj for k in NEMO_KEYS):
             n = convert_nemo(obj, args.output, args.fingerprint, args.num_templates, args.image_size)

@@ -12,13 +12,13 @@ PyTorchStreamWriter) and what 1.13 makes of it:
   `_load` reads only data.pkl and data/N by name and ignores the others; `version` stays 3,
   which 1.13 supports.
 - data.pkl still names storages by their legacy typed class (`torch.FloatStorage`, via
-  `_pickle_storage_type()`) and tensors by `torch._utils._rebuild_tensor_v2`, both in 1.13.
-  Only the new unsigned dtypes (uint16/32/64, not in a float checkpoint) use
-  `_rebuild_tensor_v3`, which 1.13 lacks: the converter then names it.
+  `_pickle_storage_type()`) and tensors by `torch._utils._rebuild_tensor_v2`; the converter's
+  reader (weights/safe_pickle.py, not torch.load) rebuilds those. Only the new unsigned
+  dtypes (uint16/32/64, not in a float checkpoint) use `_rebuild_tensor_v3`, which it
+  refuses, naming it.
 - `weights_only=True` became torch.load's default in 2.6; it concerns loading, not the
-  file. 1.13 loads with the full unpickler (needed for the DictConfig).
-- Not the file but 1.13 itself: its torch.load ignores `pickle_module` unless weights_only,
-  so the converter calls the readers torch.load dispatches to.
+  file. The converter never uses torch.load: its reader allows only the globals tensors,
+  plain data and OmegaConf's containers need (test_safe_pickle.py).
 """
 import contextlib
 import io
@@ -60,11 +60,11 @@ class _Unwritable(io.RawIOBase):
         return self.f.write(b)
 
 
-def save_as_torch2(obj, path):
+def save_as_torch2(obj, path, **save_args):
     """torch.save, then the archive rewritten with the records and layout torch 2.x writes:
     root folder `archive`, data.pkl, byteorder, data/N, version, and the later metadata."""
     buf = io.BytesIO()
-    torch.save(obj, buf)
+    torch.save(obj, buf, **save_args)
     with zipfile.ZipFile(io.BytesIO(buf.getvalue())) as z:
         records = {n.split("/", 1)[1]: z.read(n) for n in z.namelist()}
     order = ["data.pkl", "byteorder"] + sorted((n for n in records if n.startswith("data/")),
@@ -185,45 +185,48 @@ class Published(unittest.TestCase):
         self.assertEqual(rc, 0, se)
         self.assertEqual(self.assert_model_file(out), outs[0])
 
-    def save_with_foreign_class(self, ckpt, where, p):
-        """Pickles `ckpt` with `where(ckpt, obj)` placing an instance of a class from a module
-        that exists only while saving (as Lightning's classes do not exist here)."""
-        mod = types.ModuleType("lightning_stand_in")
+    def save_with_lightning_class(self, ckpt, where, p):
+        """Pickles `ckpt` with `where(ckpt, cls)` placing instances of Lightning's AttributeDict
+        (a class defined here under Lightning's module name, as Lightning is not installed)."""
+        names = ("pytorch_lightning", "pytorch_lightning.utilities", "pytorch_lightning.utilities.parsing")
+        mods = {n: types.ModuleType(n) for n in names}
 
         class AttributeDict(dict):
             pass
-        AttributeDict.__module__, AttributeDict.__qualname__ = mod.__name__, "AttributeDict"
-        mod.AttributeDict = AttributeDict
-        sys.modules[mod.__name__] = mod
+        AttributeDict.__module__, AttributeDict.__qualname__ = names[-1], "AttributeDict"
+        mods[names[-1]].AttributeDict = AttributeDict
+        sys.modules.update(mods)
         try:
             where(ckpt, AttributeDict)
             torch.save(ckpt, p)
         finally:
-            del sys.modules[mod.__name__]
+            for n in names:
+                del sys.modules[n]
 
-    def test_classes_not_installed(self):
-        # In a part the model does not use: converted, and said so.
+    def test_lightning_classes(self):
+        # In a part the model does not use: read as inert data, converted, and said so.
         ckpt = published_checkpoint(self.model, self.arch)
-        p = self.path("foreign.pth")
+        p = self.path("lightning.pth")
 
         def in_hparams(c, cls):
             c["hyper_parameters"] = cls(c["hyper_parameters"])
             c["loops"] = {"fit_loop": cls(state="x")}
-        self.save_with_foreign_class(ckpt, in_hparams, p)
+        self.save_with_lightning_class(ckpt, in_hparams, p)
         rc, so, se, out = self.convert(p)
         self.assertEqual(rc, 0, se)
-        self.assertIn("lightning_stand_in.AttributeDict", so)
+        self.assertIn("read as inert data: pytorch_lightning.utilities.parsing.AttributeDict", so)
         self.assert_model_file(out)
         # Where the model needs it: one line naming the class.
         ckpt = published_checkpoint(self.model, self.arch, "dict")
 
         def in_config(c, cls):
             c["hyper_parameters"]["config"] = cls(c["hyper_parameters"]["config"])
-        self.save_with_foreign_class(ckpt, in_config, p)
+        self.save_with_lightning_class(ckpt, in_config, p)
         rc, so, se, out = self.convert(p)
         self.assertEqual(rc, 1)
         self.assertEqual(len(se.strip().splitlines()), 1, se)
-        self.assertIn("hyper_parameters.config is a lightning_stand_in.AttributeDict (not importable here)", se)
+        self.assertIn("hyper_parameters.config is a pytorch_lightning.utilities.parsing.AttributeDict, "
+                      "which the converter reads only as inert data", se)
         self.assertFalse(os.path.exists(out))
 
     def test_missing_needed_tensor_is_named(self):
@@ -239,8 +242,8 @@ class Published(unittest.TestCase):
         self.assertFalse(os.path.exists(out))
 
     def test_tensor_rebuilt_by_a_newer_torch_is_named(self):
-        # A file whose tensor needs a rebuild function 1.13 lacks (torch >= 2.3 writes
-        # _rebuild_tensor_v3 for uint16/32/64): the converter names it, in one line.
+        # A file whose tensor needs a rebuild function the reader lacks (torch >= 2.3 writes
+        # _rebuild_tensor_v3 for uint16/32/64): refused, naming it and where, in one line.
         ckpt = published_checkpoint(self.model, self.arch)
         data = pickle.dumps(ckpt["state_dict"]["model.backbone.cls_token"])
         self.assertIn(b"_rebuild_tensor_v2", data)
@@ -258,7 +261,7 @@ class Published(unittest.TestCase):
         rc, _, se, out = self.convert(p)
         self.assertEqual(rc, 1)
         self.assertEqual(len(se.strip().splitlines()), 1, se)
-        self.assertIn("torch._utils._rebuild_tensor_v9 (not importable here)", se)
+        self.assertIn("names torch._utils._rebuild_tensor_v9 at state_dict['model.backbone.cls_token']", se)
         self.assertFalse(os.path.exists(out))
 
 
