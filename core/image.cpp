@@ -101,6 +101,24 @@ std::vector<uint8_t> png_without_empty_idat(std::span<const uint8_t> b) {
     return out;
 }
 
+// stb sizes its IDAT buffer from the chunk lengths a PNG declares, before reading them:
+// a 59-byte file whose chunk declares 1 GiB made it allocate 2 GiB (found by fuzzing).
+// Every chunk must fit in the file, so the IDAT data stb gathers is bounded by its size.
+// Returns an empty string when the chunk lengths are possible, else the reason.
+std::string png_chunk_problem(std::span<const uint8_t> b) {
+    static const uint8_t kSignature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
+    if (b.size() < 8 || std::memcmp(b.data(), kSignature, 8) != 0) return "";
+    for (size_t p = 8; p + 8 <= b.size();) {
+        const uint64_t len = uint64_t(b[p]) << 24 | b[p + 1] << 16 | b[p + 2] << 8 | b[p + 3];
+        const std::string type(reinterpret_cast<const char*>(&b[p + 4]), 4);
+        if (type == "IEND") break;
+        if (len > b.size() - p - 8)  // data and CRC past the end (a missing CRC stb tolerates)
+            return "chunk " + type + " declares " + std::to_string(len) + " bytes, past the end of the file";
+        p += 12 + size_t(len);
+    }
+    return "";
+}
+
 // The checks every decode runs before stb allocates: the size limits and the workarounds
 // above. Returns the bytes to decode (maybe a cleaned copy in `storage`) and the size.
 std::span<const uint8_t> checked_header(std::span<const uint8_t> bytes, const std::string& source,
@@ -113,6 +131,8 @@ std::span<const uint8_t> checked_header(std::span<const uint8_t> bytes, const st
         const std::string why = jpeg_table_problem(bytes);
         NEMO_CHECK(why.empty(), "image ", source, ": corrupt JPEG (", why, ")");
     }
+    const std::string png = png_chunk_problem(bytes);
+    NEMO_CHECK(png.empty(), "image ", source, ": corrupt PNG (", png, ")");
     storage = png_without_empty_idat(bytes);
     if (!storage.empty()) bytes = storage;
     // The header first: refuse absurd sizes before the decoder allocates for them.
@@ -158,9 +178,12 @@ RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source)
 RgbImage load_image(const std::string& path) { return decode_image(read_file_bytes(path), path); }
 
 Tensor load_depth_png(const std::string& path, double scale) {
+    return decode_depth_png(read_file_bytes(path), path, scale);
+}
+
+Tensor decode_depth_png(std::span<const uint8_t> raw, const std::string& path, double scale) {
     NEMO_CHECK(std::isfinite(scale) && scale > 0, "depth image ", path, ": scale must be positive, is ",
                scale);
-    const std::vector<uint8_t> raw = read_file_bytes(path);
     std::vector<uint8_t> storage;
     int w = 0, h = 0, c = 0;
     const std::span<const uint8_t> bytes = checked_header(raw, path, storage, w, h, c);

@@ -30,6 +30,8 @@ RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source)
 // A 16-bit single-channel PNG (as depth cameras and BOP write depth) as [H, W] floats
 // raw * scale, e.g. metres with scale = metres per unit. Throws naming the file.
 Tensor load_depth_png(const std::string& path, double scale);
+// As load_depth_png, from the file's bytes; `source` names them in errors.
+Tensor decode_depth_png(std::span<const uint8_t> bytes, const std::string& source, double scale);
 
 // [H, W, 3] float tensor with values v / 255 in [0, 1].
 Tensor image_to_tensor(const RgbImage& image);

@@ -180,6 +180,7 @@ Mesh read_ply(const std::string& path, const std::string& data) {
                    ": vertex element lacks x, y or z");
         NEMO_CHECK(!is_face || (iface >= 0 && e.props[size_t(iface)].list), "mesh ", path,
                    ": face element lacks a vertex_indices list");
+        if (e.props.empty()) continue;  // items of no properties take no bytes: nothing to read
         if (is_vertex) m.vertices.reserve(size_t(e.count));
         std::vector<int> poly;
         for (int64_t i = 0; i < e.count; ++i) {
@@ -258,8 +259,11 @@ Mesh read_mesh(const std::string& path) {
     std::string ext = dot == std::string::npos ? "" : path.substr(dot + 1);
     for (char& c : ext) c = char(std::tolower(static_cast<unsigned char>(c)));
     NEMO_CHECK(ext == "ply" || ext == "obj", "mesh ", path, ": unknown mesh format (.ply or .obj)");
-    const std::string data = read_all(path);
-    Mesh m = ext == "ply" ? read_ply(path, data) : read_obj(path, data);
+    return parse_mesh(read_all(path), ext == "ply", path);
+}
+
+Mesh parse_mesh(const std::string& data, bool ply, const std::string& path) {
+    Mesh m = ply ? read_ply(path, data) : read_obj(path, data);
     for (const V3& v : m.vertices)
         NEMO_CHECK(std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2]), "mesh ", path,
                    ": a vertex is not finite");

@@ -26,6 +26,8 @@ struct Mesh {
 // PLY (ascii, binary_little_endian, binary_big_endian; BOP's models) or OBJ (v and f lines)
 // by extension. Throws nemo::Error naming the file and the problem.
 Mesh read_mesh(const std::string& path);
+// As read_mesh, from the file's bytes (`ply`: PLY, else OBJ); `path` names them in errors.
+Mesh parse_mesh(const std::string& data, bool ply, const std::string& path);
 
 // n points area-uniformly on the surface (a triangle by area, then uniform barycentric
 // coordinates), seeded: the same seed gives the same points. Needs a positive total area.

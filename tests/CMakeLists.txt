@@ -46,6 +46,27 @@ if(TARGET test_track)  # writes its own test video and runs the nemo binary on i
   target_link_libraries(test_track PRIVATE opencv_videoio)
 endif()
 
+# The fuzz targets (tests/fuzz/fuzz_*.cpp) on their committed regression inputs and seed
+# corpora, in every build (sanitized and emulated too): each target linked with a small
+# main instead of libFuzzer, so this needs no clang. scripts/fuzz does the long runs.
+file(GLOB NEMO_FUZZ_TARGETS CONFIGURE_DEPENDS fuzz/fuzz_*.cpp)
+if(NOT NEMO_WITH_OPENCV)  # geometry/ (the mesh reader) is not built
+  list(FILTER NEMO_FUZZ_TARGETS EXCLUDE REGEX "fuzz_mesh\\.cpp$")
+endif()
+foreach(src ${NEMO_FUZZ_TARGETS})
+  get_filename_component(name ${src} NAME_WE)
+  string(REGEX REPLACE "^fuzz_" "" target ${name})
+  add_executable(replay_${name} ${src} fuzz/replay_main.cpp)
+  target_link_libraries(replay_${name} PRIVATE nemo nlohmann_json::nlohmann_json)
+  set(inputs)
+  foreach(dir regressions corpus)
+    if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/${dir}/${target})
+      list(APPEND inputs ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/${dir}/${target})
+    endif()
+  endforeach()
+  add_test(NAME ${name}_replay COMMAND replay_${name} ${inputs})
+endforeach()
+
 # Tests that run the built nemo binary (tests/cli/*.sh), each a CTest test.
 if(TARGET nemo_cli)
   file(GLOB NEMO_CLI_TESTS CONFIGURE_DEPENDS cli/test_*.sh)

@@ -57,6 +57,26 @@ int64_t first_non_finite_bits(const uint8_t* p, size_t bytes, bool bf16) {
     return first == INT64_MAX ? -1 : first;
 }
 
+// An integer of the record in [lo, hi]; a float, string or out-of-range number is an error
+// (nlohmann's get<int> on 1e10 or 1e20 is undefined behaviour).
+int64_t record_int(const nlohmann::json& v, int64_t lo, int64_t hi, const std::string& what) {
+    NEMO_CHECK((v.is_number_integer() && (v.is_number_unsigned() ? v.get<uint64_t>() <= uint64_t(hi)
+                                                                  : v.get<int64_t>() >= lo && v.get<int64_t>() <= hi)),
+               what, " is ", printable(v.dump()), ", expected an integer in [", lo, ", ", hi, "]");
+    return v.get<int64_t>();
+}
+
+std::vector<int64_t> record_ints(const nlohmann::json& v, const std::string& what) {
+    NEMO_CHECK(v.is_array(), what, " is not a list of integers");
+    std::vector<int64_t> out;
+    for (const auto& x : v) out.push_back(record_int(x, INT64_MIN, INT64_MAX, what + " entry"));
+    return out;
+}
+
+// Panel dimensions: far above any model's (DINOv2 giant: 6144) and small enough that
+// PackedWeights::storage_bytes cannot overflow.
+constexpr int64_t kMaxPackedDim = int64_t(1) << 24;
+
 }  // namespace
 
 bool is_prepacked(const SafeTensorsFile& file) { return file.metadata(kPackedKey).has_value(); }
@@ -68,27 +88,26 @@ PrepackedSource::PrepackedSource(const SafeTensorsFile& file) : file_(file) {
                kPackedKey, ")");
     try {
         const auto j = nlohmann::json::parse(*text);
-        const int version = j.at("version").get<int>();
+        const int64_t version = record_int(j.at("version"), INT32_MIN, INT32_MAX, where + ": version");
         NEMO_CHECK(version == kPackedVersion, file.path(), ": pre-packed with format version ",
                    version, ", this engine reads version ", kPackedVersion,
                    ": pack the checkpoint again with `nemo pack`");
-        const int panel = j.at("panel").get<int>();
+        const int64_t panel = record_int(j.at("panel"), INT32_MIN, INT32_MAX, where + ": panel");
         NEMO_CHECK(panel == kernels::detail::kPanel, where, ": panel width ", panel, ", this engine's is ",
                    kernels::detail::kPanel);
         precision_ = parse_precision(j.at("precision").get<std::string>(), where);
         identity_ = j.at("identity").get<std::string>();
         NEMO_CHECK(!identity_.empty(), where, ": empty identity");
         for (const auto& [name, v] : j.at("ints").items())
-            ints_[name] = v.get<std::vector<int64_t>>();
+            ints_[name] = record_ints(v, where + ": ints " + printable(name));
         for (const auto& [name, v] : j.at("folded").items())
-            folded_[name] = v.get<std::vector<int64_t>>();
+            folded_[name] = record_ints(v, where + ": folded " + printable(name));
         for (const auto& [name, v] : j.at("weights").items()) {
             NEMO_CHECK(v.is_array() && v.size() == 3, where, ": weights ", printable(name),
                        ": expected [n, k, precision]");
-            Weights w{v[0].get<int64_t>(), v[1].get<int64_t>(),
+            const std::string what = where + ": weights " + printable(name);
+            Weights w{record_int(v[0], 1, kMaxPackedDim, what + " n"), record_int(v[1], 1, kMaxPackedDim, what + " k"),
                       parse_precision(v[2].get<std::string>(), where)};
-            NEMO_CHECK(w.n > 0 && w.k > 0, where, ": weights ", printable(name), " are [", w.n,
-                       ", ", w.k, "]");
             weights_[name] = w;
         }
     } catch (const nlohmann::json::exception& e) {

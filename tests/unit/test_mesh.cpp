@@ -9,6 +9,7 @@
 #include <fstream>
 
 #include "core/error.hpp"
+#include "core/timer.hpp"
 #include "geometry/mesh.hpp"
 #include "nets/nemo.hpp"
 #include "test_util.hpp"
@@ -128,6 +129,22 @@ TEST_CASE("mesh: PLY (ascii, both binaries) and OBJ read the same cube", "[geome
     CHECK_THROWS_WITH(read_mesh((d / "x.stl").string()), Catch::Contains(".ply or .obj"));
     CHECK_THROWS_WITH(read_mesh((d / "none.ply").string()), Catch::Contains("cannot open"));
     fs::remove_all(d);
+}
+
+TEST_CASE("mesh: fuzzer findings are quick errors (tests/fuzz/regressions/mesh)", "[geometry][mesh]") {
+    // Elements without properties announcing 2^31 items each were looped over item by item
+    // (2.3 s a line); 2^40 vertices or faces are refused in the header, before allocating.
+    const fs::path dir = fs::path(NEMO_TESTS_DIR) / "fuzz/regressions/mesh";
+    const std::pair<const char*, const char*> cases[] = {
+        {"ply-empty-elements-2e31.ply", "no faces (0 vertices)"},
+        {"ply-2e40-vertices.ply", "bad element line 'element vertex 1099511627776'"},
+        {"ply-2e40-faces.ply", "bad element line 'element face 1099511627776'"}};
+    for (const auto& [name, what] : cases) {
+        INFO(name);
+        const nemo::Stopwatch w;
+        CHECK_THROWS_WITH(read_mesh((dir / name).string()), Catch::Contains(name) && Catch::Contains(what));
+        CHECK(w.seconds() < 2.0);  // the old loop: 2.3 s a line in a release build
+    }
 }
 
 TEST_CASE("mesh: samples lie on the surface and fill it uniformly", "[geometry][mesh]") {

@@ -182,6 +182,24 @@ TEST_CASE("prepacked: damaged or mismatched copies are refused by name", "[prepa
         const std::string msg = load_error(packed, Precision::bf16);
         CHECK(msg.find("pre-packed for precision f32, loaded with bf16") != std::string::npos);
     }
+    SECTION("numbers that are not integers, or a panel size that overflows") {
+        // Fuzzer findings: get<int> on JSON floats was undefined behaviour; [32, 2^61] wrapped
+        // storage_bytes to a 0-byte panel that passed the size check.
+        const std::pair<std::function<void(nlohmann::json&)>, std::string> cases[] = {
+            {[](nlohmann::json& r) { r["version"] = 1e10; }, "version is 10000000000.0, expected an integer"},
+            {[](nlohmann::json& r) { r["ints"]["a"] = {1e20}; }, "ints a entry is 1e+20, expected an integer"},
+            {[&](nlohmann::json& r) { r["weights"][some][1] = 1e20; }, " k is 1e+20, expected an integer in [1, 16777216]"},
+            {[&](nlohmann::json& r) { r["weights"][some] = {32, int64_t(1) << 61, "f32"}; },
+             " k is 2305843009213693952, expected an integer in [1, 16777216]"}};
+        for (const auto& [edit, what] : cases) {
+            const std::string bad = tmp / "int.safetensors";
+            edit_record(packed, bad, edit);
+            const std::string msg = load_error(bad);
+            INFO(msg);
+            CHECK(msg.find(bad) != std::string::npos);
+            CHECK(msg.find(what) != std::string::npos);
+        }
+    }
     SECTION("panels of the wrong size") {
         const std::string bad = tmp / "size.safetensors";
         edit_record(packed, bad, [&](nlohmann::json& r) { r["weights"][some][1] = 3; });
