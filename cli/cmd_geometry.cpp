@@ -432,6 +432,9 @@ std::string six(int id) {
     return b;
 }
 
+// Instances of one object in one image, at most (BOP datasets have a few dozen).
+constexpr int kMaxInstances = 10000;
+
 // One target of the BOP targets file (BOP19: scene_id, im_id, obj_id, inst_count).
 struct BopTarget {
     int scene = 0, image = 0, obj = 0, count = 1;
@@ -451,7 +454,10 @@ std::vector<BopTarget> read_targets(const std::string& path) {
             return e[key].get<int>();
         };
         BopTarget t{id("scene_id", -1), id("im_id", -1), id("obj_id", -1), id("inst_count", 1)};
-        NEMO_CHECK(t.count >= 1, "targets file ", path, ": entry ", i, " has inst_count 0");
+        // Each missing instance becomes a failure entry: a count no image holds would fill
+        // memory with them (inst_count 2^31 did, then aborted).
+        NEMO_CHECK(t.count >= 1 && t.count <= kMaxInstances, "targets file ", path, ": entry ", i, " has inst_count ",
+                   t.count, " (1 to ", kMaxInstances, ")");
         out.push_back(t);
     }
     return out;
@@ -591,8 +597,11 @@ int cmd_bop(int argc, char** argv) {
         if (!cameras.count(scene)) cameras[scene] = read_json_file(scene_dir + "/scene_camera.json", "BOP scene camera");
         const nlohmann::json& cams = cameras[scene];
         const std::string key = std::to_string(im);
-        NEMO_CHECK(cams.contains(key) && cams[key].contains("cam_K") && cams[key]["cam_K"].is_array() &&
-                       cams[key]["cam_K"].size() == 9,
+        const auto numbers = [](const nlohmann::json& v) {
+            return v.is_array() && v.size() == 9 && std::all_of(v.begin(), v.end(), [](const auto& x) { return x.is_number(); });
+        };
+        NEMO_CHECK(cams.is_object() && cams.contains(key) && cams[key].is_object() && cams[key].contains("cam_K") &&
+                       numbers(cams[key]["cam_K"]),
                    scene_dir, "/scene_camera.json: no cam_K (9 numbers) for image ", im);
         const std::vector<double> k9 = cams[key]["cam_K"].get<std::vector<double>>();
         const geometry::Intrinsics K{k9[0], k9[4], k9[2], k9[5]};
@@ -604,7 +613,10 @@ int cmd_bop(int argc, char** argv) {
             r.progress("  no " + depth_path + ": this image's poses are not refined");
         else if (a.flag("icp")) {
             // BOP: depth in mm = raw * depth_scale; the CAD models are in mm too.
-            depth = load_depth_png(depth_path, cams[key].value("depth_scale", 1.0));
+            const nlohmann::json scale = cams[key].value("depth_scale", nlohmann::json(1.0));
+            NEMO_CHECK(scale.is_number(), scene_dir, "/scene_camera.json: image ", im, " has depth_scale ",
+                       printable(scale.dump()), ", not a number");
+            depth = load_depth_png(depth_path, scale.get<double>());
             NEMO_CHECK(depth->size(0) == image.size(0) && depth->size(1) == image.size(1), depth_path,
                        ": depth and colour image differ in size");
         }

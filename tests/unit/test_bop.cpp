@@ -221,6 +221,18 @@ TEST_CASE("bop: a tiny BOP dataset through nemo bop", "[cli][bop]") {
     fails_with("bop --dataset " + ds.string() + " --split test --targets " + (d / "targets_3.json").string() +
                    " --nemos " + (d / "nemos").string() + bad,
                "does not list");
+    // Fuzzer findings: inst_count 2^31 - 1 filled memory with failure entries; BOP JSON of
+    // the wrong type gave nlohmann's message without the file.
+    write(d / "targets_huge.json", R"([{"scene_id": 1, "im_id": 0, "obj_id": 1, "inst_count": 2147483647}])");
+    fails_with("bop --dataset " + ds.string() + " --split test --targets " + (d / "targets_huge.json").string() +
+                   " --nemos " + (d / "nemos").string() + bad,
+               "targets_huge.json: entry 0 has inst_count 2147483647 (1 to 10000)");
+    fs::copy_file(d / "nemos" / "obj_000001.nemo", d / "nemos" / "obj_000002.nemo", fs::copy_options::overwrite_existing);
+    const json k = cam(sc["intrinsics"], 0.1)["cam_K"];
+    write(scene / "scene_camera.json", json{{"0", {{"cam_K", json::array({"a", 0, 0, 0, 0, 0, 0, 0, 1})}}}}.dump());
+    fails_with(base + bad, "000001/scene_camera.json: no cam_K (9 numbers) for image 0");
+    write(scene / "scene_camera.json", json{{"0", {{"cam_K", k}, {"depth_scale", "0.1"}}}}.dump());
+    fails_with(base + bad + " --icp", "000001/scene_camera.json: image 0 has depth_scale \"0.1\", not a number");
     fs::remove_all(d);
 }
 #endif
