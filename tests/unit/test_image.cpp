@@ -152,7 +152,7 @@ TEST_CASE("image: bad files give a clear error naming the file", "[core]") {
 
     const std::pair<std::string, std::string> cases[] = {
         {"missing.png", "cannot open"},
-        {"half.png", "cannot decode"},
+        {"half.png", "corrupt PNG (chunk IDAT declares"},  // the cut chunk runs past the end
         {"text.png", "not a readable image"},
         {"empty.png", "empty"},
         {"wide.png", "exceeds the limit"},
