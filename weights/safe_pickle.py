@@ -165,8 +165,9 @@ def _rebuild_from_type_v2(func, new_type, args, state):
 
 # --- plain data --------------------------------------------------------------------------
 
-def _bytes(text, encoding):
-    """_codecs.encode, which pickle protocol 2 uses to rebuild bytes: only latin-1 text."""
+def _bytes(text="", encoding="latin1"):
+    """_codecs.encode, which pickle protocol 2 uses to rebuild bytes (and bytes() for empty
+    ones): only latin-1 text."""
     if not isinstance(text, str) or encoding not in ("latin1", "latin-1"):
         raise ValueError(f"bytes from {type(text).__name__} in encoding {encoding!r}")
     return text.encode("latin-1")
@@ -256,6 +257,7 @@ FUNCTIONS = {
     "collections.Counter": _collection(dict),
     "collections.defaultdict": _defaultdict,
     "_codecs.encode": _bytes,
+    "builtins.bytes": _bytes,
     "numpy.dtype": _numpy_dtype,
     "numpy.core.multiarray.scalar": _numpy_scalar,
     "numpy._core.multiarray.scalar": _numpy_scalar,

@@ -88,7 +88,7 @@ class Reads(unittest.TestCase):
                "param": torch.nn.Parameter(base[0].clone()),
                "hyper_parameters": {"config": OmegaConf.create(
                    {"a": {"b": 3, "c": [1, 2.5, "${a.b}"], "d": None}, "e": float("inf")})},
-               "plain": {"set": {1, 2}, "frozen": frozenset({3}), "bytes": b"\x00\xffab",
+               "plain": {"set": {1, 2}, "frozen": frozenset({3}), "bytes": b"\x00\xffab", "no bytes": b"",
                          "numpy": [np.float64(1.5), np.int64(-3), np.float32(0.25), np.bool_(True)],
                          "tuple": (1, "x", None, True), 7: [1.5, -2], "big": 2 ** 70}}
         return obj, tensors
