@@ -27,6 +27,9 @@ find_package(OpenMP REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.2 REQUIRED)
 find_path(STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb REQUIRED)
+# JPEG by libjpeg-turbo, as Pillow and OpenCV decode it (core/image.cpp); a build without
+# it (e.g. a cross build whose sysroot lacks it) decodes JPEG with stb, which differs.
+find_package(JPEG)
 
 # --- the library: core, kernels, weights, nets, and geometry when OpenCV is on ----------
 file(GLOB NEMO_SOURCES CONFIGURE_DEPENDS
@@ -68,6 +71,10 @@ target_include_directories(nemo PRIVATE ${STB_INCLUDE_DIR})
 target_compile_definitions(nemo PRIVATE ${NEMO_ISA_DEFS})
 target_link_libraries(nemo PUBLIC OpenMP::OpenMP_CXX
   PRIVATE $<BUILD_INTERFACE:Eigen3::Eigen> $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>)
+if(JPEG_FOUND)
+  target_link_libraries(nemo PRIVATE JPEG::JPEG)
+  target_compile_definitions(nemo PRIVATE NEMO_WITH_LIBJPEG=1)
+endif()
 if(NEMO_WITH_OPENCV)
   target_link_libraries(nemo PUBLIC ${OpenCV_LIBS})
   target_include_directories(nemo SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})

@@ -154,10 +154,12 @@ int cmd_pose(int argc, char** argv) {
             {"outputs", "FILE", "instead of a model: PnP on saved decoder maps (row --row)"},
             {"row", "K", "with --outputs: which query row (default 0)"},
             {"intrinsics", "FX,FY,CX,CY", "camera intrinsics of the image, pixels"},
-            {"box", "X0,Y0,X1,Y1", "square crop box; without it, every detected instance"},
+            {"box", "X0,Y0,X1,Y1", "square crop box, cut from the full image then resized; without "
+                                   "it, every detected instance"},
             {"json", "OUT", "where the poses go (JSON)"},
             {"picture", "PNG", "also draw the pose(s) over the image"},
             {"force", "", "use a NeMO encoded with other weights"},
+            resize_option(),
             {"depth", "PNG", "16-bit depth image registered to the colour image: refine by ICP"},
             {"depth-scale", "S", "metres per depth unit (default 0.001)"},
             {"icp-source", "nemo|pointmap", "ICP source: the NeMO's surface points (default with "
@@ -217,7 +219,8 @@ int cmd_pose(int argc, char** argv) {
         const std::string image_path = a.require("image");
         std::optional<geometry::Box> box;
         if (a.get("box")) box = parse_box(a, "box");
-        image = load_images({image_path})[0];
+        const RgbImage rgb = load_image(image_path);
+        image = image_to_tensor(rgb);
         if (depth)
             NEMO_CHECK(depth->depth.size(0) == image.size(0) && depth->depth.size(1) == image.size(1),
                        "--depth ", *a.get("depth"), " is ", depth->depth.size(1), " x ", depth->depth.size(0),
@@ -231,11 +234,8 @@ int cmd_pose(int argc, char** argv) {
         const geometry::DecodeFn decode = decoder_for(m, *obj, a.flag("force"));
         if (box) {
             boxes.push_back(*box);
-            const auto& b = *box;
-            const Tensor crop = geometry::crop_square(image, int(std::floor(b.x0)),
-                                                      int(std::floor(b.y0)), int(std::lround(b.width())));
-            maps.push_back(decode({crop})[0]);
-            poses.push_back(geometry::estimate_pose(maps[0].pts3d, maps[0].conf, b, K, params));
+            maps.push_back(decode({box_crop(rgb, *box, official_resize(a), m.image_size())})[0]);
+            poses.push_back(geometry::estimate_pose(maps[0].pts3d, maps[0].conf, *box, K, params));
         } else {
             r.progress("no --box: detecting instances first");
             const auto det = geometry::detect(image, decode, {}, [&](int done, int total) {
@@ -368,12 +368,14 @@ int cmd_reconstruct(int argc, char** argv) {
             {"intrinsics", "FX,FY,CX,CY", "camera intrinsics of the views (for their poses)"},
             {"json", "OUT", "with --intrinsics: each view's camera pose"},
             {"force", "", "use a NeMO encoded with other weights"},
+            resize_option(),
         },
         pose_options()));
     Args a("reconstruct", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo reconstruct [--weights W] --nemo OBJ --out PLY [--intrinsics "
-                     "FX,FY,CX,CY --json OUT] IMAGE...\n\nDecodes each view (its centre square, as "
-                     "preprocessing crops it) and fuses the confident pointmap pixels, coloured by "
+                     "FX,FY,CX,CY --json OUT] IMAGE...\n\nDecodes each view (its centre square, cut as "
+                     "the official loaders cut a camera frame; --resize model: as the model's "
+                     "own transform crops it) and fuses the confident pointmap pixels, coloured by "
                      "the image, into one point cloud in NeMO coordinates.", specs))
         return 0;
     const Reporter r = start(a);
@@ -382,11 +384,21 @@ int cmd_reconstruct(int argc, char** argv) {
     NEMO_CHECK(!a.get("json") || a.get("intrinsics"), "--json needs --intrinsics (view poses)");
     check_writable_parent(out);
     if (auto jp = a.get("json")) check_writable_parent(*jp);
-    const std::vector<Tensor> images = load_images(a.positionals());
+    const bool official = official_resize(a);
+    const std::vector<RgbImage> files = load_rgb(a.positionals());
     const NemoObject obj = load_nemo(a.require("nemo"));
     const Model m = load_model(a, r);
     const auto& cm = m.config().dpt_conf_mode;
     const auto params = pose_params(a, cm.name, cm.vmin, cm.vmax);
+    // A view needs an undistorted square crop: the centre square, as the official loaders
+    // cut a camera frame, or (--resize model) the model's own resize and crop.
+    std::vector<Tensor> images;
+    std::vector<geometry::Box> boxes;
+    for (const RgbImage& f : files) {
+        images.push_back(image_to_tensor(official ? frame_input(f, m.image_size()) : f));
+        boxes.push_back(official ? centre_square(f.height, f.width)
+                                 : center_crop_box(f.height, f.width, m.image_size()));
+    }
     // Without intrinsics the views still give points; their poses are not reported.
     const geometry::Intrinsics K =
         a.get("intrinsics") ? parse_intrinsics(a) : geometry::Intrinsics{1, 1, 0, 0};
@@ -394,8 +406,7 @@ int cmd_reconstruct(int argc, char** argv) {
     const DecodedMaps maps = m.decode(obj, images, a.flag("force"));
     std::vector<geometry::ReconstructView> views;
     for (size_t i = 0; i < images.size(); ++i)
-        views.push_back({crop_maps(maps, int64_t(i)), visible_crop(images[i], m.image_size()),
-                         center_crop_box(images[i].size(0), images[i].size(1), m.image_size()), K});
+        views.push_back({crop_maps(maps, int64_t(i)), visible_crop(images[i], m.image_size()), boxes[i], K});
     const geometry::Reconstruction rec = geometry::reconstruct(views, params);
     geometry::write_ply(out, rec.cloud,
                         a.flag("ascii") ? geometry::PlyFormat::ascii

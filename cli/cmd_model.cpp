@@ -141,12 +141,15 @@ int cmd_encode(int argc, char** argv) {
                                                "pose (R row-major, t in mesh units)"},
         {"out", "OBJ", "the NeMO file to write"},
         {"ply", "PLY", "also write the NeMO's surface points as a PLY point cloud"},
+        resize_option(),
     });
     Args a("encode", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo encode [--weights W] (--num-points N [--seed S] | --points P | "
                      "--mesh M.ply --anchor-pose R,T [--num-points N]) --out OBJ IMAGE...\n\nBuilds "
                      "a NeMO from template images; the first image is the anchor (it fixes the NeMO "
-                     "frame). With --mesh the NeMO keeps \"mesh_to_nemo\" (p_nemo = s R p_mesh + t).",
+                     "frame). With --mesh the NeMO keeps \"mesh_to_nemo\" (p_nemo = s R p_mesh + t). Each "
+                     "image is stretched to the model's S x S as the official load_image does "
+                     "(--resize model: shorter side to S, centre crop).",
                      specs))
         return 0;
     const Reporter r = start(a);
@@ -186,8 +189,10 @@ int cmd_encode(int argc, char** argv) {
                 points.data()[i * 3 + k] = float(q);
             }
     }
-    const std::vector<Tensor> images = load_images(a.positionals());
+    const bool official = official_resize(a);
+    const std::vector<RgbImage> files = load_rgb(a.positionals());
     const Model m = load_model(a, r);
+    const std::vector<Tensor> images = file_inputs(files, official, m.image_size());
     r.progress("encoding " + std::to_string(images.size()) + " template(s)");
     NemoObject obj = points.defined() ? m.encode(images, points) : m.encode(images, n, uint64_t(seed));
     if (frame) {
@@ -217,20 +222,24 @@ int cmd_decode(int argc, char** argv) {
         {"out-dir", "DIR", "where outputs.safetensors, decode.json and pictures go"},
         {"force", "", "decode even if the NeMO was encoded with other weights"},
         {"no-pictures", "", "write no PNG pictures"},
+        resize_option(),
     });
     Args a("decode", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo decode [--weights W] --nemo OBJ --out-dir DIR IMAGE...\n\n"
                      "Dense predictions for each query image: DIR/outputs.safetensors (pts3d, conf, "
                      "depth_scaled, depth_scaled_conf, mask, mask_full; one row per image),\n"
                      "DIR/decode.json, and per image queryK_masks.png (red amodal, green modal), "
-                     "queryK_conf.png, queryK_pointmap.png.", specs))
+                     "queryK_conf.png, queryK_pointmap.png. Each image is stretched to the model's S x S as the "
+                     "official load_image does (--resize model: shorter side to S, centre crop).", specs))
         return 0;
     const Reporter r = start(a);
     const std::string nemo_path = a.require("nemo"), dir = a.require("out-dir");
     NEMO_CHECK(!a.positionals().empty(), "no query images given (see nemo decode --help)");
-    const std::vector<Tensor> images = load_images(a.positionals());
+    const bool official = official_resize(a);
+    const std::vector<RgbImage> files = load_rgb(a.positionals());
     const NemoObject obj = load_nemo(nemo_path);
     const Model m = load_model(a, r);
+    const std::vector<Tensor> images = file_inputs(files, official, m.image_size());
     make_dir(dir);
     r.progress("decoding " + std::to_string(images.size()) + " query image(s)");
     Stopwatch w;

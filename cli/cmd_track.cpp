@@ -74,6 +74,7 @@ int cmd_track(int argc, char** argv) {
             {"fps", "F", "frame rate of an image sequence (time stamps, --out-video; default 30)"},
             {"max-frames", "N", "stop after N frames"},
             {"force", "", "use NeMOs encoded with other weights"},
+            resize_option(),
         },
         concat(detect_options(), pose_options())));
     Args a("track", specs, argc, argv, 2);
@@ -102,6 +103,7 @@ int cmd_track(int argc, char** argv) {
     const double image_fps = a.get_double("fps", 30.0);
     NEMO_CHECK(image_fps > 0, "--fps must be > 0");
     const geometry::DetectParams dp = detect_params(a);
+    const bool official = official_resize(a);
     std::optional<geometry::Box> fixed_box;
     if (a.get("box")) fixed_box = parse_box(a, "box");
     const geometry::Intrinsics K = parse_intrinsics(a);
@@ -145,7 +147,7 @@ int cmd_track(int argc, char** argv) {
         // last boxes are kept).
         if (!a.flag("detect")) {
             for (auto& o : objects)
-                o.box = fixed_box ? *fixed_box : center_crop_box(H, W, std::min(H, W));
+                o.box = fixed_box ? *fixed_box : official ? centre_square(H, W) : center_crop_box(H, W, std::min(H, W));
         } else if (frames % detect_every == 0) {
             for (size_t k = 0; k < objects.size(); ++k) {
                 Stopwatch w;
@@ -163,13 +165,16 @@ int cmd_track(int argc, char** argv) {
             }
         }
         // Decode: one crop for all when the boxes are shared, else each object's own.
+        // The official loaders cut and resize the 8-bit frame (exactly the decoded values).
+        const RgbImage frame8 = official ? to_rgb8(frame.rgb) : RgbImage{};
         std::vector<Tensor> crops;
         std::vector<int64_t> which;
         for (size_t k = 0; k < objects.size(); ++k)
             if (objects[k].box) {
                 which.push_back(int64_t(k));
                 if (!a.flag("detect") && !crops.empty()) continue;
-                crops.push_back(crop_of(frame.rgb, *objects[k].box));
+                crops.push_back(official ? box_crop(frame8, *objects[k].box, true, model.image_size())
+                                         : crop_of(frame.rgb, *objects[k].box));
             }
         Stopwatch decode_clock;
         DecodedMaps maps;
@@ -179,7 +184,7 @@ int cmd_track(int argc, char** argv) {
         const double decode_ms = ms_since(decode_clock);
 
         RgbImage picture;
-        if (video) picture = to_rgb8(frame.rgb);
+        if (video) picture = official ? frame8 : to_rgb8(frame.rgb);
         nlohmann::json jo = nlohmann::json::array();
         for (size_t k = 0, row = 0; k < objects.size(); ++k) {
             const Tracked& o = objects[k];

@@ -10,6 +10,8 @@
 #include "core/error.hpp"
 #include "core/image.hpp"
 #include "core/threads.hpp"
+#include "geometry/detect.hpp"
+#include "nets/preprocess.hpp"
 #include "weights/prepacked.hpp"
 
 namespace nemo::cli {
@@ -111,6 +113,45 @@ std::vector<Tensor> load_images(const std::vector<std::string>& paths) {
     out.reserve(paths.size());
     for (const std::string& p : paths) out.push_back(image_to_tensor(load_image(p)));
     return out;
+}
+
+OptionSpec resize_option() {
+    return {"resize", "official|model",
+            "official (default): the official loaders' 8-bit S x S input (a file stretched to S x S, "
+            "a box or centre square cut, then Pillow's bicubic); model: the model's own transform "
+            "(shorter side to S, centre crop, in float)"};
+}
+
+bool official_resize(const Args& args) {
+    const std::string v = args.get("resize").value_or("official");
+    NEMO_CHECK(v == "official" || v == "model", "--resize must be official or model, got '", v, "'");
+    return v == "official";
+}
+
+std::vector<RgbImage> load_rgb(const std::vector<std::string>& paths) {
+    std::vector<RgbImage> out;
+    out.reserve(paths.size());
+    for (const std::string& p : paths) out.push_back(load_image(p));
+    return out;
+}
+
+std::vector<Tensor> file_inputs(const std::vector<RgbImage>& images, bool official, int64_t side) {
+    std::vector<Tensor> out;
+    out.reserve(images.size());
+    for (const RgbImage& im : images) out.push_back(image_to_tensor(official ? file_input(im, side) : im));
+    return out;
+}
+
+Tensor box_crop(const RgbImage& image, const geometry::Box& b, bool official, int64_t side) {
+    const int x0 = int(std::floor(b.x0)), y0 = int(std::floor(b.y0)), s = int(std::lround(b.width()));
+    if (official) return image_to_tensor(box_input(image, x0, y0, s, side));
+    return geometry::crop_square(image_to_tensor(image), x0, y0, s);
+}
+
+geometry::Box centre_square(int64_t h, int64_t w) {
+    const int64_t s = std::min(h, w);
+    const double x0 = double((w - s) / 2), y0 = double((h - s) / 2);
+    return {x0, y0, x0 + double(s), y0 + double(s)};
 }
 
 geometry::Intrinsics parse_intrinsics(const Args& args) {

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "cli/args.hpp"
+#include "core/image.hpp"
 #include "core/tensor.hpp"
 #include "core/timer.hpp"
 #include "geometry/pose.hpp"
@@ -42,6 +43,22 @@ Model load_model(const Args& args, const Reporter& r);
 NemoObject load_nemo(const std::string& path);
 // Images as [H, W, 3] floats in [0, 1]; throws naming the file.
 std::vector<Tensor> load_images(const std::vector<std::string>& paths);
+
+// How an image becomes the model's S x S input (docs/usage.md, "How an image becomes the
+// model's input"): --resize official (default) makes the official loaders' 8-bit input
+// (nets/preprocess.hpp: a file stretched, a box or centre square cut, then Pillow's
+// bicubic); --resize model hands the model the whole image or cut in float, and its own
+// transform resizes the shorter side and crops the centre.
+OptionSpec resize_option();
+bool official_resize(const Args& args);
+// Decoded images; throws naming the file.
+std::vector<RgbImage> load_rgb(const std::vector<std::string>& paths);
+// The model inputs of image files: file_input, or (model) the whole image.
+std::vector<Tensor> file_inputs(const std::vector<RgbImage>& images, bool official, int64_t side);
+// The model input of a square box of an image: box_input, or (model) the cut in float.
+Tensor box_crop(const RgbImage& image, const geometry::Box& box, bool official, int64_t side);
+// The centre square that the official loaders cut from a frame (offsets (h - s) // 2).
+geometry::Box centre_square(int64_t h, int64_t w);
 
 // "fx,fy,cx,cy" -> intrinsics (finite, positive focal lengths).
 geometry::Intrinsics parse_intrinsics(const Args& args);

@@ -4,6 +4,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <climits>
 #include <cmath>
@@ -12,11 +13,23 @@
 
 #include "core/error.hpp"
 
+#if NEMO_WITH_LIBJPEG
+#include <csetjmp>
+#include <cstdio>
+// clang-format off: jpeglib.h needs <cstdio> first
+#include <jpeglib.h>
+#include <jerror.h>
+// clang-format on
+#endif
+
 // Only the formats we need: stb_image's other decoders (GIF, PSD, PIC, HDR, PNM, TGA)
 // have known memory-safety bugs in the Debian version, and a damaged file must not
-// crash the engine.
+// crash the engine. JPEG goes to libjpeg-turbo where the build has it (the decoder
+// Pillow and OpenCV use, so pixels match the official loader's), else to stb.
 #define STBI_ONLY_PNG
+#if !NEMO_WITH_LIBJPEG
 #define STBI_ONLY_JPEG
+#endif
 #define STBI_ONLY_BMP
 #define STB_IMAGE_IMPLEMENTATION
 #define STB_IMAGE_WRITE_IMPLEMENTATION
@@ -32,6 +45,7 @@ namespace nemo {
 
 namespace {
 
+#if !NEMO_WITH_LIBJPEG
 // stb_image's JPEG decoder (Debian's 2022 snapshot) writes out of bounds on Huffman
 // tables with more than 256 symbols (nothings/stb#1289) and indexes its tables with
 // symbol sizes it never checks. Walk the markers the way stb does, tolerating what it
@@ -76,6 +90,7 @@ std::string jpeg_table_problem(std::span<const uint8_t> b) {
     }
     return "";
 }
+#endif
 
 // stb hands a null buffer to memcpy for an empty IDAT chunk that comes before any image
 // data (undefined behaviour, found by fuzzing). Empty chunks add no data, so a copy
@@ -101,6 +116,13 @@ std::vector<uint8_t> png_without_empty_idat(std::span<const uint8_t> b) {
     return out;
 }
 
+void check_size(int w, int h, const std::string& source) {
+    NEMO_CHECK(w > 0 && h > 0, "image ", source, ": zero size (", w, " x ", h, ")");
+    NEMO_CHECK(w <= kMaxImageSide && h <= kMaxImageSide && int64_t(w) * h <= kMaxImagePixels,
+               "image ", source, ": ", w, " x ", h, " pixels exceeds the limit (", kMaxImageSide,
+               " per side, ", kMaxImagePixels, " pixels)");
+}
+
 // The checks every decode runs before stb allocates: the size limits and the workarounds
 // above. Returns the bytes to decode (maybe a cleaned copy in `storage`) and the size.
 std::span<const uint8_t> checked_header(std::span<const uint8_t> bytes, const std::string& source,
@@ -108,22 +130,115 @@ std::span<const uint8_t> checked_header(std::span<const uint8_t> bytes, const st
     NEMO_CHECK(!bytes.empty(), "image ", source, ": file is empty");
     NEMO_CHECK(bytes.size() <= size_t(INT_MAX), "image ", source, ": file too large (",
                bytes.size(), " bytes)");
+#if !NEMO_WITH_LIBJPEG
     // Before any stb call: stbi_info already parses the tables.
     if (bytes[0] == 0xFF) {  // what stb takes for a JPEG (it skips fill bytes before SOI)
         const std::string why = jpeg_table_problem(bytes);
         NEMO_CHECK(why.empty(), "image ", source, ": corrupt JPEG (", why, ")");
     }
+#endif
     storage = png_without_empty_idat(bytes);
     if (!storage.empty()) bytes = storage;
     // The header first: refuse absurd sizes before the decoder allocates for them.
     if (!stbi_info_from_memory(bytes.data(), int(bytes.size()), &w, &h, &c))
         fail("image ", source, ": not a readable image (", stbi_failure_reason(), ")");
-    NEMO_CHECK(w > 0 && h > 0, "image ", source, ": zero size (", w, " x ", h, ")");
-    NEMO_CHECK(w <= kMaxImageSide && h <= kMaxImageSide && int64_t(w) * h <= kMaxImagePixels,
-               "image ", source, ": ", w, " x ", h, " pixels exceeds the limit (", kMaxImageSide,
-               " per side, ", kMaxImagePixels, " pixels)");
+    check_size(w, h, source);
     return bytes;
 }
+
+#if NEMO_WITH_LIBJPEG
+// libjpeg reports errors by calling error_exit, which must not return: it jumps back into
+// run_jpeg. Everything the jump crosses is libjpeg's C code, and what run_jpeg fills
+// lives in the caller, so no C++ object is skipped or left half-updated.
+struct JpegJob {
+    jpeg_decompress_struct cinfo{};
+    jpeg_error_mgr err{};
+    std::jmp_buf jump;
+    bool truncated = false;
+    char message[JMSG_LENGTH_MAX] = {};
+};
+
+[[noreturn]] void jpeg_on_error(j_common_ptr c) {
+    JpegJob* job = static_cast<JpegJob*>(c->client_data);
+    (*c->err->format_message)(c, job->message);
+    std::longjmp(job->jump, 1);
+}
+
+// Warnings are not printed. Pillow decodes through them, except running out of data:
+// "image file is truncated", so that one fails here too.
+void jpeg_on_message(j_common_ptr c, int level) {
+    if (level < 0 && c->err->msg_code == JWRN_JPEG_EOF)
+        static_cast<JpegJob*>(c->client_data)->truncated = true;
+}
+
+// Pillow's CMYK -> RGB (Convert.c cmyk2rgb) on its "CMYK;I" pixels, the inverted values
+// it assumes every CMYK JPEG stores (Adobe's convention): channel = k - k * (255 - raw) / 255
+// with its rounded x * y / 255, raw the decoder's C, M or Y and k its K.
+uint8_t pil_cmyk_channel(int raw, int k) {
+    const int t = (255 - raw) * k + 128;
+    return uint8_t(std::clamp(k - (((t >> 8) + t) >> 8), 0, 255));
+}
+
+// Decodes as Pillow's JPEG plugin does: libjpeg's defaults (JDCT_ISLOW, fancy upsampling,
+// no scaling), output colour space RGB, grey or CMYK by the component count, then
+// convert("RGB"). Returns false with job.message set on failure; w, h set after the header.
+bool run_jpeg(JpegJob& job, std::span<const uint8_t> bytes, RgbImage& out,
+              std::vector<uint8_t>& row, const std::string& source) {
+    if (setjmp(job.jump)) return false;
+    jpeg_decompress_struct& ci = job.cinfo;
+    ci.err = jpeg_std_error(&job.err);
+    job.err.error_exit = jpeg_on_error;
+    job.err.emit_message = jpeg_on_message;
+    ci.client_data = &job;
+    jpeg_create_decompress(&ci);
+    jpeg_mem_src(&ci, bytes.data(), static_cast<unsigned long>(bytes.size()));
+    jpeg_read_header(&ci, TRUE);
+    check_size(int(ci.image_width), int(ci.image_height), source);
+    const int n = ci.num_components;
+    if (n != 1 && n != 3 && n != 4) {
+        std::snprintf(job.message, sizeof job.message, "%d colour components", n);
+        return false;
+    }
+    ci.out_color_space = n == 1 ? JCS_GRAYSCALE : n == 3 ? JCS_RGB : JCS_CMYK;
+    jpeg_start_decompress(&ci);
+    const size_t w = ci.output_width, h = ci.output_height, c = size_t(ci.output_components);
+    out.width = int(w);
+    out.height = int(h);
+    out.pixels.resize(w * h * 3);
+    row.resize(w * c);
+    while (ci.output_scanline < h) {
+        uint8_t* dst = out.pixels.data() + size_t(ci.output_scanline) * w * 3;
+        JSAMPROW rows[1] = {c == 3 ? dst : row.data()};
+        if (jpeg_read_scanlines(&ci, rows, 1) != 1 || job.truncated) break;
+        for (size_t x = 0; c != 3 && x < w; ++x)
+            for (size_t k = 0; k < 3; ++k)
+                dst[x * 3 + k] = c == 1 ? row[x] : pil_cmyk_channel(row[x * 4 + k], row[x * 4 + 3]);
+    }
+    if (job.truncated) {
+        std::snprintf(job.message, sizeof job.message, "truncated");
+        return false;
+    }
+    jpeg_finish_decompress(&ci);
+    return true;
+}
+
+RgbImage decode_jpeg(std::span<const uint8_t> bytes, const std::string& source) {
+    NEMO_CHECK(bytes.size() <= ULONG_MAX, "image ", source, ": file too large");
+    JpegJob job;
+    RgbImage out;
+    std::vector<uint8_t> row;
+    bool ok = false;
+    try {
+        ok = run_jpeg(job, bytes, out, row, source);
+    } catch (...) {  // check_size or an allocation: clean up, then pass it on
+        jpeg_destroy_decompress(&job.cinfo);
+        throw;
+    }
+    jpeg_destroy_decompress(&job.cinfo);
+    if (!ok) fail("image ", source, ": cannot decode JPEG (", job.message, ")");
+    return out;
+}
+#endif
 
 std::vector<uint8_t> read_file_bytes(const std::string& path) {
     struct stat st {};
@@ -141,16 +256,30 @@ std::vector<uint8_t> read_file_bytes(const std::string& path) {
 }  // namespace
 
 RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source) {
+#if NEMO_WITH_LIBJPEG
+    if (bytes.size() >= 2 && bytes[0] == 0xFF && bytes[1] == 0xD8) return decode_jpeg(bytes, source);
+#endif
     std::vector<uint8_t> storage;
     int w = 0, h = 0, c = 0;
     bytes = checked_header(bytes, source, storage, w, h, c);
     const int len = int(bytes.size());
-    stbi_uc* px = stbi_load_from_memory(bytes.data(), len, &w, &h, &c, 3);
-    if (!px) fail("image ", source, ": cannot decode (", stbi_failure_reason(), ")");
     RgbImage img;
     img.width = w;
     img.height = h;
-    img.pixels.assign(px, px + size_t(w) * size_t(h) * 3);
+    img.pixels.resize(size_t(w) * size_t(h) * 3);
+    if (c == 1 && stbi_is_16_bit_from_memory(bytes.data(), len)) {
+        // Pillow opens a 16-bit grey PNG as 32-bit integers ("I") and convert("RGB")
+        // clamps them to 0..255; stb's 8-bit reading would keep the high byte instead.
+        stbi_us* px = stbi_load_16_from_memory(bytes.data(), len, &w, &h, &c, 1);
+        if (!px) fail("image ", source, ": cannot decode (", stbi_failure_reason(), ")");
+        for (size_t i = 0; i < size_t(w) * size_t(h); ++i)
+            std::memset(&img.pixels[i * 3], std::min<int>(px[i], 255), 3);
+        stbi_image_free(px);
+        return img;
+    }
+    stbi_uc* px = stbi_load_from_memory(bytes.data(), len, &w, &h, &c, 3);
+    if (!px) fail("image ", source, ": cannot decode (", stbi_failure_reason(), ")");
+    std::memcpy(img.pixels.data(), px, img.pixels.size());
     stbi_image_free(px);
     return img;
 }

@@ -1,5 +1,5 @@
 #pragma once
-// Images in and out (stb_image / stb_image_write underneath), and the atomic file
+// Images in and out (libjpeg-turbo, stb_image / stb_image_write underneath), and the atomic file
 // writer that every file the engine produces goes through.
 #include <cstddef>
 #include <cstdint>
@@ -21,7 +21,11 @@ struct RgbImage {
 inline constexpr int kMaxImageSide = 16384;
 inline constexpr int64_t kMaxImagePixels = 100'000'000;
 
-// Loads a PNG, JPEG or BMP as RGB; grey and alpha are converted (alpha dropped). stb's
+// Loads a PNG, JPEG or BMP as RGB, the pixels Pillow's Image.open(path).convert("RGB")
+// gives (the official loader's): JPEG by libjpeg-turbo with Pillow's settings (stb where
+// the build has no libjpeg), PNG and BMP by stb; grey, palette and alpha converted as
+// convert("RGB") does (alpha dropped, not composited; 16-bit grey clamped to 255; CMYK
+// JPEG by Pillow's formula). EXIF orientation is ignored, as Pillow's open() does. stb's
 // other formats are left out on purpose (see image.cpp). Throws naming the file.
 RgbImage load_image(const std::string& path);
 // As load_image, from encoded bytes in memory; `source` names them in errors.

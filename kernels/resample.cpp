@@ -67,16 +67,19 @@ Taps taps_cubic_scale(int64_t in, int64_t out, double scale_factor) {
     return t;
 }
 
+// The cubic of PIL and torch's antialiased bicubic (a = -0.5, support 2).
+double cubic_a_half(double x) {
+    constexpr double a = -0.5;
+    x = std::fabs(x);
+    if (x < 1.0) return ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0;
+    if (x < 2.0) return (((x - 5.0) * x + 8.0) * x - 4.0) * a;
+    return 0.0;
+}
+
 // PIL / torch _upsample_bicubic2d_aa weights: cubic a = -0.5 stretched by the downscale
 // factor, normalised to sum 1 per output.
 Taps taps_cubic_antialias(int64_t in, int64_t out) {
-    auto filter = [](double x) {
-        constexpr double a = -0.5;
-        x = std::fabs(x);
-        if (x < 1.0) return ((a + 2.0) * x - (a + 3.0)) * x * x + 1.0;
-        if (x < 2.0) return (((x - 5.0) * x + 8.0) * x - 4.0) * a;
-        return 0.0;
-    };
+    const auto filter = cubic_a_half;
     const float scale = float(in) / float(out);
     const float support = scale >= 1.0f ? 2.0f * scale : 2.0f;
     const float invscale = scale >= 1.0f ? 1.0f / scale : 1.0f;
@@ -102,6 +105,79 @@ Taps taps_cubic_antialias(int64_t in, int64_t out) {
         }
     }
     return t;
+}
+
+// Pillow's taps (precompute_coeffs + normalize_coeffs_8bpc): the float ones above, but
+// with the centre and scale in double, each output's taps starting at lo[o], count[o] of
+// them, and the weights rounded half away from zero to kPilBits fractional bits.
+constexpr int kPilBits = 22;  // Pillow's PRECISION_BITS: 32 - 8 bits of value - 2 of headroom
+struct PilTaps {
+    int64_t n = 0;  // stride of k per output
+    std::vector<int64_t> lo, count;
+    std::vector<int32_t> k;
+};
+
+PilTaps taps_pil_bicubic(int64_t in, int64_t out) {
+    const double scale = double(float(in)) / double(out);  // Pillow's box edges are floats
+    const double filterscale = std::max(scale, 1.0);
+    const double support = 2.0 * filterscale, inv = 1.0 / filterscale;
+    PilTaps t;
+    t.n = int64_t(std::ceil(support)) * 2 + 1;
+    t.lo.resize(size_t(out));
+    t.count.resize(size_t(out));
+    t.k.assign(size_t(t.n * out), 0);
+    std::vector<double> w(size_t(t.n));
+    for (int64_t o = 0; o < out; ++o) {
+        const double center = (double(o) + 0.5) * scale;
+        const int64_t lo = std::max<int64_t>(int64_t(center - support + 0.5), 0);
+        const int64_t count = std::min<int64_t>(int64_t(center + support + 0.5), in) - lo;
+        double total = 0.0;
+        for (int64_t j = 0; j < count; ++j) {
+            w[size_t(j)] = cubic_a_half((double(j + lo) - center + 0.5) * inv);
+            total += w[size_t(j)];
+        }
+        int32_t* k = t.k.data() + o * t.n;
+        for (int64_t j = 0; j < count; ++j) {
+            const double v = (total != 0.0 ? w[size_t(j)] / total : w[size_t(j)]) * (1 << kPilBits);
+            k[j] = int32_t(v < 0 ? v - 0.5 : v + 0.5);
+        }
+        t.lo[size_t(o)] = lo;
+        t.count[size_t(o)] = count;
+    }
+    return t;
+}
+
+// Pillow's accumulator: starts at one half, kPilBits fractional bits, clamped to 0..255.
+inline uint8_t pil_clip8(int64_t acc) {
+    return uint8_t(std::clamp<int64_t>(acc >> kPilBits, 0, 255));
+}
+
+void pil_horizontal(const uint8_t* x, int64_t h, int64_t w, int64_t c, const PilTaps& t,
+                    int64_t out_w, uint8_t* y) {
+#pragma omp parallel for schedule(static) if (h * out_w * c > 16384)
+    for (int64_t r = 0; r < h; ++r)
+        for (int64_t o = 0; o < out_w; ++o) {
+            const int32_t* k = t.k.data() + o * t.n;
+            const uint8_t* s = x + (r * w + t.lo[size_t(o)]) * c;
+            for (int64_t ch = 0; ch < c; ++ch) {
+                int64_t acc = int64_t(1) << (kPilBits - 1);
+                for (int64_t j = 0; j < t.count[size_t(o)]; ++j) acc += int64_t(s[j * c + ch]) * k[j];
+                y[(r * out_w + o) * c + ch] = pil_clip8(acc);
+            }
+        }
+}
+
+void pil_vertical(const uint8_t* x, int64_t row, const PilTaps& t, int64_t out_h, uint8_t* y) {
+#pragma omp parallel for schedule(static) if (out_h * row > 16384)
+    for (int64_t o = 0; o < out_h; ++o) {
+        const int32_t* k = t.k.data() + o * t.n;
+        const uint8_t* s = x + t.lo[size_t(o)] * row;
+        for (int64_t i = 0; i < row; ++i) {
+            int64_t acc = int64_t(1) << (kPilBits - 1);
+            for (int64_t j = 0; j < t.count[size_t(o)]; ++j) acc += int64_t(s[j * row + i]) * k[j];
+            y[o * row + i] = pil_clip8(acc);
+        }
+    }
 }
 
 // y[h, out_w, c] from x[h, w, c] along the width.
@@ -199,6 +275,21 @@ void resize_bicubic_antialias(const float* x, int64_t h, int64_t w, int64_t c, i
     if (out_h != h) th = taps_cubic_antialias(h, out_h);
     separable(x, h, w, c, out_w != w ? &tw : nullptr, out_w, out_h != h ? &th : nullptr, out_h,
               y);
+}
+
+void resize_bicubic_pil(const uint8_t* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
+                        int64_t out_w, uint8_t* y) {
+    check_sizes("resize_bicubic_pil", h, w, c, out_h, out_w);
+    if (out_w == w && out_h == h) {
+        std::memcpy(y, x, size_t(h * w * c));
+        return;
+    }
+    if (out_h == h) return pil_horizontal(x, h, w, c, taps_pil_bicubic(w, out_w), out_w, y);
+    const PilTaps th = taps_pil_bicubic(h, out_h);
+    if (out_w == w) return pil_vertical(x, w * c, th, out_h, y);
+    std::vector<uint8_t> tmp(size_t(h * out_w * c));
+    pil_horizontal(x, h, w, c, taps_pil_bicubic(w, out_w), out_w, tmp.data());
+    pil_vertical(tmp.data(), out_w * c, th, out_h, y);
 }
 
 void resize_nearest(const float* x, int64_t h, int64_t w, int64_t c, int64_t out_h,

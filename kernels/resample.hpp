@@ -19,6 +19,14 @@ void resize_bicubic_scale(const float* x, int64_t h, int64_t w, int64_t c, doubl
 void resize_bicubic_antialias(const float* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
                               int64_t out_w, float* y);
 
+// Pillow's Image.resize(size, BICUBIC) on an 8-bit image (Pillow 9.4 ImagingResample, what
+// torchvision's Resize does to a PIL image), bit for bit: cubic a = -0.5 with its support
+// widened by the downscale factor, coefficients in 22-bit fixed point, a horizontal pass
+// into an 8-bit intermediate, then a vertical one, each rounded and clamped to 0..255; an
+// axis whose size does not change is not resampled.
+void resize_bicubic_pil(const uint8_t* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
+                        int64_t out_w, uint8_t* y);
+
 // torch interpolate(mode="nearest"): src = floor(dst * in / out).
 void resize_nearest(const float* x, int64_t h, int64_t w, int64_t c, int64_t out_h,
                     int64_t out_w, float* y);

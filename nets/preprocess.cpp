@@ -1,5 +1,6 @@
 #include "nets/preprocess.hpp"
 
+#include <algorithm>
 #include <cstring>
 
 #include "core/error.hpp"
@@ -12,6 +13,38 @@ constexpr float kMean[3] = {0.485f, 0.456f, 0.406f};
 constexpr float kStd[3] = {0.229f, 0.224f, 0.225f};
 
 }  // namespace
+
+RgbImage resize_pil(const RgbImage& image, int64_t width, int64_t height) {
+    NEMO_CHECK(image.width > 0 && image.height > 0 &&
+                   image.pixels.size() == size_t(image.width) * size_t(image.height) * 3,
+               "resize: ", image.width, " x ", image.height, " image holds ", image.pixels.size(),
+               " bytes, expected width * height * 3");
+    NEMO_CHECK(width > 0 && height > 0 && width <= kMaxImageSide && height <= kMaxImageSide,
+               "resize: bad target size ", width, " x ", height);
+    RgbImage out{int(width), int(height), std::vector<uint8_t>(size_t(width * height * 3))};
+    kernels::resize_bicubic_pil(image.pixels.data(), image.height, image.width, 3, height, width,
+                                out.pixels.data());
+    return out;
+}
+
+RgbImage file_input(const RgbImage& image, int64_t side) { return resize_pil(image, side, side); }
+
+RgbImage frame_input(const RgbImage& frame, int64_t side) {
+    const int64_t s = std::min(frame.width, frame.height);
+    return box_input(frame, (frame.width - s) / 2, (frame.height - s) / 2, s, side);
+}
+
+RgbImage box_input(const RgbImage& image, int64_t x0, int64_t y0, int64_t box_side, int64_t side) {
+    NEMO_CHECK(box_side >= 1 && box_side <= kMaxImageSide, "box crop: side ", box_side,
+               " must be in 1..", kMaxImageSide);
+    RgbImage crop{int(box_side), int(box_side), std::vector<uint8_t>(size_t(box_side * box_side * 3))};
+    const int64_t c0 = std::clamp<int64_t>(x0, 0, image.width);
+    const int64_t c1 = std::clamp<int64_t>(x0 + box_side, 0, image.width);
+    for (int64_t r = std::max<int64_t>(0, -y0); c1 > c0 && r < box_side && y0 + r < image.height; ++r)
+        std::memcpy(&crop.pixels[size_t((r * box_side + c0 - x0) * 3)],
+                    &image.pixels[size_t(((y0 + r) * image.width + c0) * 3)], size_t(c1 - c0) * 3);
+    return resize_pil(crop, side, side);
+}
 
 std::pair<int64_t, int64_t> resized_size(int64_t h, int64_t w, int64_t side) {
     NEMO_CHECK(h > 0 && w > 0 && side > 0, "resized_size: bad sizes ", h, "x", w, " -> ", side);

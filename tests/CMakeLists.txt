@@ -72,6 +72,20 @@ if(NEMO_AARCH64_CXX)
            ${CMAKE_BINARY_DIR}/portable)
 endif()
 
+# The official loader's 8-bit pixels (Pillow) and nemo encode/decode on photos against the
+# reference fed through it (tests/image/test_pillow_path.py), when python3-pil is installed.
+add_executable(image_probe image/image_probe.cpp)
+target_link_libraries(image_probe PRIVATE nemo)
+execute_process(COMMAND /usr/bin/python3 -c "import PIL, numpy"
+                RESULT_VARIABLE NEMO_HAVE_PIL OUTPUT_QUIET ERROR_QUIET)
+if(NEMO_HAVE_PIL EQUAL 0)
+  add_test(NAME image_pillow_path COMMAND /usr/bin/python3
+           ${CMAKE_CURRENT_SOURCE_DIR}/image/test_pillow_path.py $<TARGET_FILE:image_probe>
+           $<$<TARGET_EXISTS:nemo_cli>:${NEMO_CLI_BINARY}>)
+else()
+  message(STATUS "python3-pil not found: the Pillow image path test is skipped")
+endif()
+
 # The PyTorch reference's own tests, when Debian's python3-torch is installed.
 execute_process(COMMAND /usr/bin/python3 -c "import torch, numpy"
                 RESULT_VARIABLE NEMO_HAVE_TORCH OUTPUT_QUIET ERROR_QUIET)
