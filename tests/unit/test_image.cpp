@@ -144,6 +144,10 @@ TEST_CASE("image: bad files give a clear error naming the file", "[core]") {
     std::vector<uint8_t> png = read_bytes(tmp / "full.png");
     png.resize(png.size() / 2);
     write_bytes(tmp / "half.png", png);
+    std::vector<uint8_t> jpg;  // truncated in its entropy-coded data
+    REQUIRE(stbi_write_jpg_to_func(append_to, &jpg, 64, 64, 3, noisy.data(), 95));
+    jpg.resize(jpg.size() / 2);
+    write_bytes(tmp / "half.jpg", jpg);
     write_bytes(tmp / "text.png", {'h', 'e', 'l', 'l', 'o', ' ', 'w', 'o', 'r', 'l', 'd', '\n'});
     write_bytes(tmp / "empty.png", {});
     write_bytes(tmp / "wide.png", png_header(100000, 1));
@@ -153,6 +157,7 @@ TEST_CASE("image: bad files give a clear error naming the file", "[core]") {
     const std::pair<std::string, std::string> cases[] = {
         {"missing.png", "cannot open"},
         {"half.png", "cannot decode"},
+        {"half.jpg", "cannot decode"},
         {"text.png", "not a readable image"},
         {"empty.png", "empty"},
         {"wide.png", "exceeds the limit"},

@@ -105,3 +105,30 @@ TEST_CASE("preprocess: batches and rejects bad shapes", "[preprocess]") {
     CHECK_THROWS_AS(nemo::preprocess_image(Tensor({4, 4, 4}), 4), nemo::Error);
     CHECK_THROWS_AS(nemo::preprocess_images(std::vector<Tensor>{}, 4), nemo::Error);
 }
+
+TEST_CASE("preprocess: file, frame and box inputs cut where the official loaders cut", "[preprocess]") {
+    // What each source cuts, checked by its pixels: a 1:1 "resize" passes the cut unchanged.
+    nemo::RgbImage img{7, 4, std::vector<uint8_t>(7 * 4 * 3)};
+    for (size_t i = 0; i < img.pixels.size(); ++i) img.pixels[i] = uint8_t(i * 7 + 1);
+    const auto at = [&](const nemo::RgbImage& m, int x, int y, int c) { return m.pixels[size_t((y * m.width + x) * 3 + c)]; };
+    // The whole image, stretched: a same-size resize is the image itself.
+    REQUIRE(nemo::resize_pil(img, 7, 4).pixels == img.pixels);
+    REQUIRE(nemo::file_input(img, 3).width == 3);
+    REQUIRE(nemo::file_input(img, 3).pixels == nemo::resize_pil(img, 3, 3).pixels);
+    // A frame's centre square: offsets (7 - 4) // 2 = 1 and 0 (the model's crop would round 1.5 to 2).
+    const nemo::RgbImage f = nemo::frame_input(img, 4);
+    REQUIRE(f.width == 4);
+    for (int y = 0; y < 4; ++y)
+        for (int x = 0; x < 4; ++x)
+            for (int c = 0; c < 3; ++c) REQUIRE(at(f, x, y, c) == at(img, x + 1, y, c));
+    // A box partly outside: black there, the image inside.
+    const nemo::RgbImage b = nemo::box_input(img, 5, -1, 3, 3);
+    for (int y = 0; y < 3; ++y)
+        for (int x = 0; x < 3; ++x)
+            for (int c = 0; c < 3; ++c)
+                REQUIRE(at(b, x, y, c) == (x + 5 < 7 && y >= 1 ? at(img, x + 5, y - 1, c) : 0));
+    REQUIRE(nemo::box_input(img, 100, 100, 2, 2).pixels == std::vector<uint8_t>(12, 0));
+    CHECK_THROWS_AS(nemo::box_input(img, 0, 0, 0, 2), nemo::Error);
+    CHECK_THROWS_AS(nemo::resize_pil(img, 0, 2), nemo::Error);
+    CHECK_THROWS_AS(nemo::resize_pil(nemo::RgbImage{}, 2, 2), nemo::Error);
+}

@@ -4,6 +4,7 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <fstream>
 #include <functional>
@@ -146,6 +147,44 @@ TEST_CASE("resize_bicubic_antialias matches double precision (down and up)", "[r
                                      cubic_antialias(s.w, ow));
             require_close(y, ref, 3e-5, "bicubic antialias");
         }
+}
+
+TEST_CASE("resize_bicubic_pil matches double precision rounded per pass", "[resample]") {
+    // Pillow's algorithm in double: the antialiased cubic weights, each pass rounded half up
+    // and clamped to 8 bits. The 22-bit fixed-point weights move a value by less than 1e-3
+    // of a level, so only values that close to a rounding edge may differ, by one level.
+    // (Bit-exactness against Pillow itself: tests/image/test_pillow_path.py.)
+    std::mt19937 rng(7);
+    const auto round8 = [](double v) { return std::clamp(std::floor(v + 0.5), 0.0, 255.0); };
+    int64_t values = 0, differ = 0;
+    for (const auto [h, w, oh, ow] : {std::array<int64_t, 4>{1, 1, 3, 5}, {7, 5, 1, 1}, {13, 11, 5, 29},
+                                      {31, 17, 31, 3}, {9, 23, 40, 23}, {50, 41, 7, 6}}) {
+        std::vector<uint8_t> x(size_t(h * w * 3)), y(size_t(oh * ow * 3));
+        for (auto& v : x) v = uint8_t(rng());
+        resize_bicubic_pil(x.data(), h, w, 3, oh, ow, y.data());
+        const Weights ww = cubic_antialias(w, ow), wh = cubic_antialias(h, oh);
+        std::vector<double> t(size_t(h * ow * 3));  // the horizontal pass, unless ow == w
+        for (int64_t r = 0; r < h; ++r)
+            for (int64_t o = 0; o < ow; ++o)
+                for (int64_t c = 0; c < 3; ++c) {
+                    double v = 0;
+                    for (int64_t i = 0; i < w; ++i) v += ww[size_t(o)][size_t(i)] * x[size_t((r * w + i) * 3 + c)];
+                    t[size_t((r * ow + o) * 3 + c)] = ow == w ? x[size_t((r * w + o) * 3 + c)] : round8(v);
+                }
+        for (int64_t o = 0; o < oh; ++o)
+            for (int64_t i = 0; i < ow * 3; ++i) {
+                double v = 0;
+                for (int64_t r = 0; r < h; ++r) v += wh[size_t(o)][size_t(r)] * t[size_t(r * ow * 3 + i)];
+                const double want = oh == h ? t[size_t(o * ow * 3 + i)] : round8(v);
+                const double got = y[size_t(o * ow * 3 + i)];
+                INFO(h << "x" << w << " -> " << oh << "x" << ow << " value " << i);
+                REQUIRE(std::fabs(got - want) <= 1.0);
+                differ += got != want;
+                ++values;
+            }
+    }
+    INFO(differ << " of " << values << " values one level off");
+    REQUIRE(differ * 1000 <= values);
 }
 
 TEST_CASE("resize_nearest picks floor(dst * in / out)", "[resample]") {
