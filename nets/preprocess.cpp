@@ -35,8 +35,9 @@ RgbImage frame_input(const RgbImage& frame, int64_t side) {
 }
 
 RgbImage box_input(const RgbImage& image, int64_t x0, int64_t y0, int64_t box_side, int64_t side) {
-    NEMO_CHECK(box_side >= 1 && box_side <= kMaxImageSide, "box crop: side ", box_side,
-               " must be in 1..", kMaxImageSide);
+    NEMO_CHECK(box_side >= 1 && box_side <= kMaxImageSide && box_side * box_side <= kMaxImagePixels,
+               "box crop: side ", box_side, " must be in 1..", kMaxImageSide, " and hold at most ",
+               kMaxImagePixels, " pixels");
     RgbImage crop{int(box_side), int(box_side), std::vector<uint8_t>(size_t(box_side * box_side * 3))};
     const int64_t c0 = std::clamp<int64_t>(x0, 0, image.width);
     const int64_t c1 = std::clamp<int64_t>(x0 + box_side, 0, image.width);

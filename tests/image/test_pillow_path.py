@@ -7,16 +7,18 @@ section 2): every image the library makes from a file equals Pillow's, value for
 PROBE is tests/image/image_probe (the library's load_image, resize_pil, file_input,
 frame_input, box_input). The photos are made here with Debian's Pillow: noisy, high
 resolution for their file size, with EXIF orientation tags, as JPEG (4:2:0, 4:2:2, 4:4:4,
-progressive, grey, CMYK) and PNG (RGB, RGBA, LA, L, P with transparency, 1-bit, 16-bit
-grey) and BMP. With NEMO (and python3-torch), `nemo encode` / `nemo decode` on such photos
+progressive, grey, CMYK) and PNG (RGB, RGBA, LA, L, P with transparency, 1-bit, 2-bit,
+16-bit grey, 16-bit RGB) and BMP. With NEMO (and python3-torch), `nemo encode` / `nemo decode` on such photos
 against the PyTorch reference fed through the official loader (Pillow open, convert, resize,
 ToTensor), on both golden models: every NeMO tensor and map within 1e-4 relative
 (max |a - b| / max |b|), features_3d_updated within 1e-3.
 """
 import os
+import struct
 import subprocess
 import sys
 import tempfile
+import zlib
 
 import numpy as np
 from PIL import Image
@@ -76,6 +78,25 @@ def run_probe(probe, jobs):
         print(f"{len(jobs)} images against Pillow {Image.__version__}")
 
 
+def write_png(path, rows, bit_depth, colour_type):
+    """A PNG Pillow cannot write (16-bit RGB, 2-bit grey): rows of raw sample bytes."""
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+    h, w = len(rows), rows.width
+    ihdr = struct.pack(">IIBBBBB", w, h, bit_depth, colour_type, 0, 0, 0)
+    raw = b"".join(b"\0" + r for r in rows.data)
+    with open(path, "wb") as f:
+        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+class Rows:
+    def __init__(self, width, data):
+        self.width, self.data = width, data
+
+    def __len__(self):
+        return len(self.data)
+
+
 def make_files(tmp):
     """Photo files of several sizes, aspect ratios and kinds; returns their paths."""
     files = []
@@ -105,6 +126,12 @@ def make_files(tmp):
     depth = np.random.default_rng(2).integers(0, 700, (97, 131)).astype(np.uint16)  # some > 255
     save(Image.fromarray(depth), "grey16.png")
     save(photo(211, 97, 14), "rgb.bmp")
+    rng = np.random.default_rng(3)
+    rgb16 = rng.integers(0, 65536, (45, 67, 3)).astype(">u2")
+    write_png(os.path.join(tmp, "rgb16.png"), Rows(67, [r.tobytes() for r in rgb16]), 16, 2)
+    grey2 = rng.integers(0, 256, (33, 10), dtype=np.uint8)  # 40 two-bit samples per row
+    write_png(os.path.join(tmp, "grey2.png"), Rows(40, [r.tobytes() for r in grey2]), 2, 0)
+    files += [os.path.join(tmp, "rgb16.png"), os.path.join(tmp, "grey2.png")]
     return files
 
 
@@ -220,7 +247,7 @@ def main():
     if failures:
         print("\n".join(["FAILED:"] + failures), file=sys.stderr)
         return 1
-    print("pillow path: 0 differing values; end to end within bounds")
+    print("pillow path: 0 differing values" + ("; end to end within bounds" if len(sys.argv) == 3 else ""))
     return 0
 
 
