@@ -223,19 +223,18 @@ bool run_jpeg(JpegJob& job, std::span<const uint8_t> bytes, RgbImage& out,
 }
 
 RgbImage decode_jpeg(std::span<const uint8_t> bytes, const std::string& source) {
-    NEMO_CHECK(bytes.size() <= ULONG_MAX, "image ", source, ": file too large");
+    NEMO_CHECK(bytes.size() <= size_t(INT_MAX), "image ", source, ": file too large (",
+               bytes.size(), " bytes)");
     JpegJob job;
+    // Also when check_size or an allocation throws (jpeg_destroy accepts a struct never created).
+    struct Destroy {
+        JpegJob& job;
+        ~Destroy() { jpeg_destroy_decompress(&job.cinfo); }
+    } destroy{job};
     RgbImage out;
     std::vector<uint8_t> row;
-    bool ok = false;
-    try {
-        ok = run_jpeg(job, bytes, out, row, source);
-    } catch (...) {  // check_size or an allocation: clean up, then pass it on
-        jpeg_destroy_decompress(&job.cinfo);
-        throw;
-    }
-    jpeg_destroy_decompress(&job.cinfo);
-    if (!ok) fail("image ", source, ": cannot decode JPEG (", job.message, ")");
+    if (!run_jpeg(job, bytes, out, row, source))
+        fail("image ", source, ": cannot decode JPEG (", job.message, ")");
     return out;
 }
 #endif
