@@ -181,7 +181,7 @@ uint8_t pil_cmyk_channel(int raw, int k) {
 
 // Decodes as Pillow's JPEG plugin does: libjpeg's defaults (JDCT_ISLOW, fancy upsampling,
 // no scaling), output colour space RGB, grey or CMYK by the component count, then
-// convert("RGB"). Returns false with job.message set on failure; w, h set after the header.
+// convert("RGB"). Returns false with job.message set on failure.
 bool run_jpeg(JpegJob& job, std::span<const uint8_t> bytes, RgbImage& out,
               std::vector<uint8_t>& row, const std::string& source) {
     if (setjmp(job.jump)) return false;
@@ -266,9 +266,11 @@ RgbImage decode_image(std::span<const uint8_t> bytes, const std::string& source)
     img.width = w;
     img.height = h;
     img.pixels.resize(size_t(w) * size_t(h) * 3);
-    if (c == 1 && stbi_is_16_bit_from_memory(bytes.data(), len)) {
-        // Pillow opens a 16-bit grey PNG as 32-bit integers ("I") and convert("RGB")
-        // clamps them to 0..255; stb's 8-bit reading would keep the high byte instead.
+    // IHDR's bit depth and colour type (bytes 24, 25 of a PNG): 16-bit grey, with or without
+    // a tRNS chunk. Pillow opens it as 32-bit integers ("I") and convert("RGB") clamps them
+    // to 0..255; stb's 8-bit reading would keep the high byte instead.
+    if (bytes.size() > 25 && std::memcmp(bytes.data() + 1, "PNG", 3) == 0 && bytes[24] == 16 &&
+        bytes[25] == 0) {
         stbi_us* px = stbi_load_16_from_memory(bytes.data(), len, &w, &h, &c, 1);
         if (!px) fail("image ", source, ": cannot decode (", stbi_failure_reason(), ")");
         for (size_t i = 0; i < size_t(w) * size_t(h); ++i)

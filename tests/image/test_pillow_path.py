@@ -8,7 +8,7 @@ PROBE is tests/image/image_probe (the library's load_image, resize_pil, file_inp
 frame_input, box_input). The photos are made here with Debian's Pillow: noisy, high
 resolution for their file size, with EXIF orientation tags, as JPEG (4:2:0, 4:2:2, 4:4:4,
 progressive, grey, CMYK) and PNG (RGB, RGBA, LA, L, P with transparency, 1-bit, 2-bit,
-16-bit grey, 16-bit RGB) and BMP. With NEMO (and python3-torch), `nemo encode` / `nemo decode` on such photos
+16-bit grey with and without tRNS, 16-bit RGB) and BMP. With NEMO (and python3-torch), `nemo encode` / `nemo decode` on such photos
 against the PyTorch reference fed through the official loader (Pillow open, convert, resize,
 ToTensor), on both golden models: every NeMO tensor and map within 1e-4 relative
 (max |a - b| / max |b|), features_3d_updated within 1e-3.
@@ -78,15 +78,17 @@ def run_probe(probe, jobs):
         print(f"{len(jobs)} images against Pillow {Image.__version__}")
 
 
-def write_png(path, rows, bit_depth, colour_type):
-    """A PNG Pillow cannot write (16-bit RGB, 2-bit grey): rows of raw sample bytes."""
+def write_png(path, rows, bit_depth, colour_type, trns=None):
+    """A PNG Pillow cannot write (16-bit RGB, 2-bit grey, 16-bit grey with tRNS): rows of
+    raw sample bytes."""
     def chunk(kind, data):
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
     h, w = len(rows), rows.width
     ihdr = struct.pack(">IIBBBBB", w, h, bit_depth, colour_type, 0, 0, 0)
     raw = b"".join(b"\0" + r for r in rows.data)
     with open(path, "wb") as f:
-        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+        f.write(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + (chunk(b"tRNS", trns) if trns else b"")
+                + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
 
 
 class Rows:
@@ -131,7 +133,9 @@ def make_files(tmp):
     write_png(os.path.join(tmp, "rgb16.png"), Rows(67, [r.tobytes() for r in rgb16]), 16, 2)
     grey2 = rng.integers(0, 256, (33, 10), dtype=np.uint8)  # 40 two-bit samples per row
     write_png(os.path.join(tmp, "grey2.png"), Rows(40, [r.tobytes() for r in grey2]), 2, 0)
-    files += [os.path.join(tmp, "rgb16.png"), os.path.join(tmp, "grey2.png")]
+    write_png(os.path.join(tmp, "grey16-trns.png"), Rows(131, [r.astype(">u2").tobytes() for r in depth]),
+              16, 0, struct.pack(">H", 300))
+    files += [os.path.join(tmp, n) for n in ("rgb16.png", "grey2.png", "grey16-trns.png")]
     return files
 
 
