@@ -31,6 +31,9 @@ find_package(OpenMP REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.2 REQUIRED)
 find_path(STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb REQUIRED)
+# JPEG by libjpeg-turbo, as Pillow and OpenCV decode it (core/image.cpp); a build without
+# it (e.g. a cross build whose sysroot lacks it) decodes JPEG with stb, which differs.
+find_package(JPEG)
 
 # --- the library: core, kernels, weights, nets, and geometry when OpenCV is on ----------
 file(GLOB NEMO_SOURCES CONFIGURE_DEPENDS
@@ -75,6 +78,10 @@ target_compile_definitions(nemo PRIVATE ${NEMO_ISA_DEFS})
 # The public headers need none of these: a static library passes them on for linking only.
 target_link_libraries(nemo PRIVATE OpenMP::OpenMP_CXX
   $<BUILD_INTERFACE:Eigen3::Eigen> $<BUILD_INTERFACE:nlohmann_json::nlohmann_json>)
+if(JPEG_FOUND)
+  target_link_libraries(nemo PRIVATE JPEG::JPEG)
+  target_compile_definitions(nemo PRIVATE NEMO_WITH_LIBJPEG=1)
+endif()
 if(NEMO_WITH_OPENCV)
   target_link_libraries(nemo PRIVATE ${OpenCV_LIBS})
   target_include_directories(nemo SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
@@ -114,6 +121,9 @@ if(NEMO_WITH_OPENCV)
   foreach(lib ${OpenCV_LIBS})
     string(APPEND NEMO_PC_LIBS " -l${lib}")
   endforeach()
+endif()
+if(JPEG_FOUND)
+  string(APPEND NEMO_PC_LIBS " -ljpeg")
 endif()
 string(APPEND NEMO_PC_LIBS " ${OpenMP_CXX_FLAGS} -lstdc++ -lm")
 string(STRIP "${NEMO_PC_LIBS}" NEMO_PC_LIBS)
