@@ -16,6 +16,7 @@ option(NEMO_BUILD_TESTS "Build the test suite" ON)
 option(NEMO_BUILD_BENCH "Build nemo_microbench (needs Google Benchmark)" ON)
 option(NEMO_BUILD_CLI "Build the nemo command line tool" ON)
 option(NEMO_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(NEMO_BUILD_PYTHON "Build the Python module nemo_cpp when pybind11 is found" ON)
 
 if(NEMO_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
@@ -139,6 +140,21 @@ if(NEMO_BUILD_BENCH)
     target_link_libraries(nemo_microbench PRIVATE nemo benchmark::benchmark)
     target_compile_definitions(nemo_microbench PRIVATE
       NEMO_BUNDLED_WEIGHTS="${CMAKE_CURRENT_SOURCE_DIR}/weights/default/model.safetensors")
+  endif()
+endif()
+
+# The Python module: for the host's interpreter (Debian's /usr/bin/python3 unless
+# -DPYTHON_EXECUTABLE=...), so not in a cross build; a sanitized module could not be
+# imported by an unsanitized python3.
+if(NEMO_BUILD_PYTHON AND NEMO_WITH_OPENCV AND NOT CMAKE_CROSSCOMPILING AND NOT NEMO_SANITIZE)
+  if(NOT PYTHON_EXECUTABLE AND EXISTS /usr/bin/python3)
+    set(PYTHON_EXECUTABLE /usr/bin/python3)
+  endif()
+  find_package(pybind11 2.6 CONFIG QUIET)
+  if(pybind11_FOUND)
+    add_subdirectory(api/python)
+  else()
+    message(STATUS "pybind11 not found: the Python module nemo_cpp is skipped")
   endif()
 endif()
 

@@ -1,0 +1,19 @@
+# nemo_cpp, the Python module (a binding of the public API, nets/nemo.hpp): a package folder
+# build/python/nemo_cpp/ (__init__.py + the _core extension), importable with
+# PYTHONPATH=build/python; `cmake --install build --component python` puts it where
+# Debian's python3 looks (NEMO_PYTHON_INSTALL_DIR, README "Python").
+pybind11_add_module(nemo_cpp_core MODULE module.cpp)
+target_link_libraries(nemo_cpp_core PRIVATE nemo)
+set(NEMO_PYTHON_PACKAGE_DIR ${CMAKE_BINARY_DIR}/python/nemo_cpp)
+set_target_properties(nemo_cpp_core PROPERTIES OUTPUT_NAME _core
+                      LIBRARY_OUTPUT_DIRECTORY ${NEMO_PYTHON_PACKAGE_DIR})
+configure_file(nemo_cpp/__init__.py ${NEMO_PYTHON_PACKAGE_DIR}/__init__.py COPYONLY)
+
+execute_process(COMMAND ${PYTHON_EXECUTABLE} -c "import sysconfig; print(sysconfig.get_path('platlib'))"
+                OUTPUT_VARIABLE NEMO_PYTHON_PLATLIB OUTPUT_STRIP_TRAILING_WHITESPACE)
+set(NEMO_PYTHON_INSTALL_DIR ${NEMO_PYTHON_PLATLIB} CACHE PATH
+    "Where `cmake --install --component python` puts the nemo_cpp package")
+install(TARGETS nemo_cpp_core LIBRARY DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
+        COMPONENT python EXCLUDE_FROM_ALL)
+install(FILES nemo_cpp/__init__.py DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
+        COMPONENT python EXCLUDE_FROM_ALL)
