@@ -85,6 +85,16 @@ if(NEMO_HAVE_TORCH EQUAL 0)
   # The same numbers under every other BLAS installed here (skipped when there is none).
   add_test(NAME reference_other_blas COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/reference/other_blas.sh)
   set_tests_properties(reference_other_blas PROPERTIES SKIP_RETURN_CODE 77)
+  # The Python module's tests (pytest; exit status 5, a failure, when nothing is collected).
+  # They compare with the golden tensors through the reference's reader, so they need torch
+  # too; the module itself never imports it.
+  if(TARGET nemo_cpp_core)
+    add_test(NAME python_module
+             COMMAND ${PYTHON_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/python
+             WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+    set_tests_properties(python_module PROPERTIES
+        ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python;NEMO_CLI=$<TARGET_FILE:nemo_cli>")
+  endif()
 else()
   message(STATUS "python3-torch not found: the PyTorch reference tests are skipped")
 endif()
