@@ -93,7 +93,7 @@ if(NEMO_HAVE_TORCH EQUAL 0)
              COMMAND ${PYTHON_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/python
              WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
     set_tests_properties(python_module PROPERTIES
-        ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python;NEMO_CLI=$<TARGET_FILE:nemo_cli>")
+        ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python;NEMO_CLI=$<TARGET_FILE:nemo_cli>;NEMO_BUILD_DIR=${CMAKE_BINARY_DIR}")
   endif()
 else()
   message(STATUS "python3-torch not found: the PyTorch reference tests are skipped")

@@ -1,0 +1,20 @@
+"""The README's install command: `cmake --install build --component python` puts a
+package that Debian's python3 imports from its site directory (here under a DESTDIR)."""
+import os
+import subprocess
+import sys
+import sysconfig
+
+from conftest import ROOT
+
+
+def test_install_component(tmp_path):
+    build = os.environ.get("NEMO_BUILD_DIR", os.path.join(ROOT, "build"))
+    subprocess.run(["cmake", "--install", build, "--component", "python"], check=True,
+                   capture_output=True, env=dict(os.environ, DESTDIR=str(tmp_path)))
+    site = str(tmp_path) + sysconfig.get_path("platlib")
+    assert sorted(os.listdir(os.path.join(site, "nemo_cpp")))[0] == "__init__.py"
+    code = "import nemo_cpp; print(nemo_cpp.__file__); print(nemo_cpp.Model.from_checkpoint)"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                         cwd=str(tmp_path), env=dict(os.environ, PYTHONPATH=site)).stdout
+    assert out.startswith(os.path.join(site, "nemo_cpp", "__init__.py"))
