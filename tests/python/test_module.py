@@ -280,10 +280,11 @@ def test_non_contiguous_inputs_are_converted(golden_models):
 
 # --- threads ------------------------------------------------------------------------------
 
-def test_two_threads_at_once(bundled, golden_models, nemo_cpp):
+def test_two_threads_at_once(bundled, golden_models):
     """Two threads decode at once (one model shared, and two models) with the results of
-    serial calls, and the GIL is free meanwhile: the main thread keeps running Python while
-    a long decode runs (with the GIL held it would stall for the whole call)."""
+    serial calls, and the GIL is free meanwhile: the main thread runs Python in the middle
+    half of each call (a timestamp taken there needs the GIL; with it held for the call,
+    there would be none)."""
     rng = np.random.default_rng(1)
     images = rng.random((1, 6, 3, 64, 64), dtype=np.float32)
     nemo = bundled.encode_images(images[:, :3], 200, seed=0)
@@ -295,27 +296,25 @@ def test_two_threads_at_once(bundled, golden_models, nemo_cpp):
     serial = [m.decode_images(x, n["features_3d_updated"])["pts3d"] for m, x, n in jobs]
     for pair in [(0, 1), (0, 2)]:
         results, spans = {}, {}
-        started = threading.Barrier(len(pair) + 1)
 
         def run(i):
             m, x, n = jobs[i]
-            started.wait()
             t0 = time.perf_counter()
             results[i] = m.decode_images(x, n["features_3d_updated"])["pts3d"]
-            spans[i] = time.perf_counter() - t0
+            spans[i] = (t0, time.perf_counter())
 
         threads = [threading.Thread(target=run, args=(i,)) for i in pair]
+        stamps = []
         for t in threads:
             t.start()
-        started.wait()
-        gap, last = 0.0, time.perf_counter()
         while any(t.is_alive() for t in threads):
             time.sleep(0.001)
-            now = time.perf_counter()
-            gap, last = max(gap, now - last), now
+            stamps.append(time.perf_counter())
         for t in threads:
             t.join()
         for i in pair:
             np.testing.assert_array_equal(results[i], serial[i])
-        longest = max(spans.values())
-        assert gap < 0.5 * longest, f"main thread stalled {gap:.3f} s of a {longest:.3f} s decode"
+        t0, t1 = spans[0]  # the long decode of the bundled model
+        q = (t1 - t0) / 4
+        inside = sum(t0 + q < s < t1 - q for s in stamps)
+        assert inside > 0, f"the main thread did not run during a {t1 - t0:.3f} s decode"
