@@ -1,8 +1,10 @@
-// nemo_cpp._core: the engine as a Python module, shaped as the official package's
-// nemolib.model.Model (same method names, argument names, dict keys and shapes). numpy
-// arrays in and out: float32 C-contiguous inputs are read in place, outputs are fresh
-// arrays. The GIL is released while the engine runs. nemo::Error becomes ValueError, or
-// OSError where a file is read or written.
+// nemo_cpp._core: the engine as a Python module, a client of the public C++ face
+// (<nemo/nemo.hpp>, nemo::api), shaped as the official package's nemolib.model.Model (same
+// method names, argument names, dict keys and shapes). numpy arrays in and out: float32
+// C-contiguous inputs are read in place, outputs are new arrays. The GIL is released while
+// the engine runs. Errors: the library's status picks the exception (ValueError for bad
+// arguments and refusals, OSError where a file is read or written).
+#include <nemo/nemo.hpp>
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
@@ -13,15 +15,12 @@
 #include <string>
 #include <vector>
 
-#include "geometry/pose.hpp"
-#include "nets/nemo.hpp"
-
 namespace py = pybind11;
-using nemo::Tensor;
+namespace api = nemo::api;
 
 namespace {
 
-// A nemo::Error raised while reading or writing a file (translated to OSError).
+// A library failure while reading or writing a file (translated to OSError).
 struct FileError : std::runtime_error {
     using std::runtime_error::runtime_error;
 };
@@ -30,8 +29,9 @@ template <class F>
 auto file_op(F&& f) {
     try {
         return f();
-    } catch (const nemo::Error& e) {
-        throw FileError(e.what());
+    } catch (const api::Error& e) {
+        if (e.status() == NEMO_ERROR_FAILED) throw FileError(e.what());
+        throw;
     }
 }
 
@@ -63,34 +63,24 @@ FloatArray float_array(py::handle obj, const char* what, bool integers = false) 
     return FloatArray::ensure(a);
 }
 
-std::vector<int64_t> dims(const py::array& a) { return {a.shape(), a.shape() + a.ndim()}; }
-
-// A Tensor reading `count` floats of `a` from `offset` in place; it keeps `a` alive (its
-// reference is dropped under the GIL, wherever the last Tensor goes).
-Tensor view(const FloatArray& a, int64_t offset, std::vector<int64_t> shape) {
-    auto* keep = new py::object(a);
-    std::shared_ptr<const void> owner(keep, [](const void* p) {
-        py::gil_scoped_acquire gil;
-        delete static_cast<const py::object*>(p);
-    });
-    return Tensor::alias(std::move(owner), a.data() + offset, shape);
-}
-
-// [t, 3, H, W] planes at `src` -> t images [H, W, 3] (the engine is channels last).
-std::vector<Tensor> images_hwc(const float* src, int64_t t, int64_t h, int64_t w) {
-    std::vector<Tensor> out;
-    for (int64_t i = 0; i < t; ++i) {
-        Tensor img = Tensor::empty({h, w, 3});
-        const float* plane = src + i * 3 * h * w;
-        float* dst = img.data();
-        for (int64_t p = 0; p < h * w; ++p)
-            for (int c = 0; c < 3; ++c) dst[p * 3 + c] = plane[c * h * w + p];
-        out.push_back(std::move(img));
+// [count, 3, H, W] planes at `src` -> `count` RGB images [H, W, 3] (the library's layout),
+// in `pixels`; the returned images point into it.
+std::vector<api::Image> images_hwc(const float* src, int64_t count, int64_t h, int64_t w,
+                                   std::vector<float>& pixels) {
+    const int64_t plane = h * w;
+    pixels.resize(size_t(count * 3 * plane));
+    std::vector<api::Image> out;
+    for (int64_t i = 0; i < count; ++i) {
+        const float* in = src + i * 3 * plane;
+        float* dst = pixels.data() + i * 3 * plane;
+        for (int64_t p = 0; p < plane; ++p)
+            for (int c = 0; c < 3; ++c) dst[p * 3 + c] = in[c * plane + p];
+        out.push_back({dst, h, w});
     }
     return out;
 }
 
-// The official [b, t, C, H, W] check, then C = 3 (RGB).
+// The official [b, t, C, H, W] check, then C = 3 (RGB) and at least one image.
 FloatArray images_5d(py::handle images) {
     FloatArray a = float_array(images, "images");
     if (a.ndim() != 5)
@@ -98,253 +88,268 @@ FloatArray images_5d(py::handle images) {
                               shape_of(a));
     if (a.shape(2) != 3)
         throw py::value_error("'images' must have 3 (RGB) channels, but got shape " + shape_of(a));
+    if (a.shape(0) < 1 || a.shape(1) < 1)
+        throw py::value_error("'images' holds no image: shape " + shape_of(a));
     return a;
 }
 
-// A fresh array of `shape` holding parts[0], parts[1], ... one after the other.
-py::array_t<float> stacked(const std::vector<int64_t>& shape, const std::vector<Tensor>& parts) {
+std::vector<py::ssize_t> shape_vec(const api::Array& a, std::vector<py::ssize_t> prefix = {}) {
+    for (int i = 0; i < a.rank; ++i) prefix.push_back(a.shape[i]);
+    return prefix;
+}
+
+// A new array of `shape` holding parts[0], parts[1], ... one after the other (the
+// library's views are valid only while their handles live).
+py::array_t<float> stacked(const std::vector<py::ssize_t>& shape, const std::vector<api::Array>& parts) {
     py::array_t<float> out(shape);
     float* dst = out.mutable_data();
-    int64_t total = 0;
-    for (const Tensor& p : parts) total += p.numel();
-    NEMO_CHECK(total == out.size(), "internal: ", total, " values for an array of ", out.size());
-    for (const Tensor& p : parts) {
-        std::memcpy(dst, p.data(), size_t(p.numel()) * sizeof(float));
-        dst += p.numel();
+    for (const api::Array& p : parts) {
+        std::memcpy(dst, p.data, size_t(api::numel(p)) * sizeof(float));
+        dst += api::numel(p);
     }
     return out;
 }
 
-std::vector<int64_t> batched(int64_t b, const Tensor& t) {
-    std::vector<int64_t> s{b};
-    for (int64_t d : t.shape()) s.push_back(d);
-    return s;
-}
+constexpr std::pair<const char*, nemo_object_tensor> kNemoKeys[] = {
+    {"distances", NEMO_DISTANCES},           {"gradients", NEMO_GRADIENTS},
+    {"surface_points", NEMO_SURFACE_POINTS}, {"sample_points", NEMO_SAMPLE_POINTS},
+    {"features_3d", NEMO_FEATURES_3D},       {"features_3d_updated", NEMO_FEATURES_3D_UPDATED}};
 
-// The six NeMO arrays of `objs` (one per batch row) as the official dict, [b, n, ...],
-// with what our .nemo files record beside them.
-py::dict nemo_dict(const std::vector<nemo::NemoObject>& objs) {
+constexpr std::pair<const char*, nemo_map> kMapKeys[] = {
+    {"pts3d", NEMO_MAP_PTS3D},
+    {"conf", NEMO_MAP_CONF},
+    {"depth_scaled", NEMO_MAP_DEPTH_SCALED},
+    {"depth_scaled_conf", NEMO_MAP_DEPTH_SCALED_CONF},
+    {"mask", NEMO_MAP_MASK},
+    {"mask_full", NEMO_MAP_MASK_FULL}};
+
+// NeMOs (one per batch row) as the official dict, arrays [b, n, ...], with what our .nemo
+// files record beside them.
+py::dict nemo_dict(const std::vector<api::Nemo>& nemos) {
     py::dict d;
-    const auto field = [&](const char* key, Tensor nemo::NemoObject::*member) {
-        std::vector<Tensor> parts;
-        for (const auto& o : objs) parts.push_back(o.*member);
-        d[key] = stacked(batched(int64_t(objs.size()), parts[0]), parts);
-    };
-    field("distances", &nemo::NemoObject::distances);
-    field("gradients", &nemo::NemoObject::gradients);
-    field("surface_points", &nemo::NemoObject::surface_points);
-    field("sample_points", &nemo::NemoObject::sample_points);
-    field("features_3d", &nemo::NemoObject::features_3d);
-    field("features_3d_updated", &nemo::NemoObject::features_3d_updated);
-    const nemo::NemoObject& first = objs.front();
-    d["model_fingerprint"] = first.model_fingerprint;
-    d["num_templates"] = first.num_templates;
-    d["image_size"] = first.image_size;
-    if (first.mesh_to_nemo) {
-        const auto& m = *first.mesh_to_nemo;
+    for (const auto& [key, which] : kNemoKeys) {
+        std::vector<api::Array> parts;
+        for (const api::Nemo& n : nemos) parts.push_back(n.tensor(which));
+        d[key] = stacked(shape_vec(parts[0], {py::ssize_t(nemos.size())}), parts);
+    }
+    const api::NemoInfo info = nemos.front().info();
+    d["model_fingerprint"] = info.model_identity;
+    d["num_templates"] = info.num_templates;
+    d["image_size"] = info.image_size;
+    if (info.has_mesh_to_nemo) {
+        const api::Similarity& m = info.mesh_to_nemo;
         py::dict s;
         s["scale"] = m.scale;
-        s["R"] = std::vector<float>(m.rotation.begin(), m.rotation.end());
-        s["t"] = std::vector<float>(m.translation.begin(), m.translation.end());
+        s["R"] = std::vector<float>(m.rotation, m.rotation + 9);
+        s["t"] = std::vector<float>(m.translation, m.translation + 3);
         d["mesh_to_nemo"] = s;
     }
     return d;
 }
 
-// One NeMO from a dict of nemo_dict()'s form (arrays [1, n, ...] or [n, ...]). Arrays are
-// copied: the object may outlive the call (a Stream keeps it).
-nemo::NemoObject nemo_from_dict(const py::dict& d) {
+// One NeMO's array `key` of a dict: [1, n, c] or [n, c].
+FloatArray nemo_field(const py::dict& d, const char* key) {
+    if (!d.contains(key)) throw py::value_error(std::string("NeMO: no key `") + key + "`");
+    FloatArray a = float_array(d[key], key);
+    if (!(a.ndim() == 2 || (a.ndim() == 3 && a.shape(0) == 1)))
+        throw py::value_error(std::string("NeMO: `") + key +
+                              "` must hold one object, [1, n, c] or [n, c], but got shape " +
+                              shape_of(a));
+    return a;
+}
+
+// One NeMO from a dict of nemo_dict()'s form (the library copies the arrays).
+api::Nemo nemo_from_dict(const py::dict& d) {
     if (!d.contains("features_3d_updated"))
         throw py::value_error("NeMO: no key `features_3d_updated`, make sure you embedded the 3d "
                               "points into the features (point_encoder)");
-    nemo::NemoObject o;
-    const auto field = [&](const char* key) {
-        if (!d.contains(key)) throw py::value_error(std::string("NeMO: no key `") + key + "`");
-        FloatArray a = float_array(d[key], key);
-        std::vector<int64_t> s = dims(a);
-        if (s.size() == 3) {
-            if (s[0] != 1)
-                throw py::value_error(std::string("NeMO: `") + key +
-                                      "` must hold one object ([1, n, c] or [n, c]), got shape " +
-                                      shape_of(a));
-            s.erase(s.begin());
-        }
-        if (s.size() != 2)
-            throw py::value_error(std::string("NeMO: `") + key + "` must be [1, n, c] or [n, c], got shape " +
-                                  shape_of(a));
-        return Tensor::from(s, std::span<const float>(a.data(), size_t(a.size())));
-    };
-    o.distances = field("distances");
-    o.gradients = field("gradients");
-    o.surface_points = field("surface_points");
-    o.sample_points = field("sample_points");
-    o.features_3d = field("features_3d");
-    o.features_3d_updated = field("features_3d_updated");
-    if (d.contains("model_fingerprint")) o.model_fingerprint = d["model_fingerprint"].cast<std::string>();
-    if (d.contains("num_templates")) o.num_templates = d["num_templates"].cast<int>();
-    if (d.contains("image_size")) o.image_size = d["image_size"].cast<int>();
+    nemo_object_arrays arrays;
+    nemo_object_arrays_init(&arrays);
+    std::vector<FloatArray> keep;
+    for (const auto& [key, which] : kNemoKeys) {
+        keep.push_back(nemo_field(d, key));
+        arrays.data[which] = keep.back().data();
+    }
+    const FloatArray& f = keep.back();  // features_3d_updated
+    arrays.num_points = f.shape(f.ndim() - 2);
+    arrays.width = f.shape(f.ndim() - 1);
+    for (size_t i = 0; i < keep.size(); ++i) {
+        const FloatArray& a = keep[i];
+        const py::ssize_t c = kNemoKeys[i].second == NEMO_DISTANCES ? 1
+                              : (kNemoKeys[i].second == NEMO_FEATURES_3D ||
+                                 kNemoKeys[i].second == NEMO_FEATURES_3D_UPDATED)
+                                  ? arrays.width
+                                  : 3;
+        if (a.shape(a.ndim() - 2) != arrays.num_points || a.shape(a.ndim() - 1) != c)
+            throw py::value_error(std::string("NeMO: `") + kNemoKeys[i].first + "` must be [" +
+                                  std::to_string(arrays.num_points) + ", " + std::to_string(c) +
+                                  "] (as features_3d_updated), but got shape " + shape_of(a));
+    }
+    const std::string identity =
+        d.contains("model_fingerprint") ? d["model_fingerprint"].cast<std::string>() : "";
+    arrays.model_identity = identity.c_str();
+    if (d.contains("num_templates")) arrays.num_templates = d["num_templates"].cast<int>();
+    if (d.contains("image_size")) arrays.image_size = d["image_size"].cast<int>();
+    api::Nemo nemo = api::Nemo::create(arrays);
     if (d.contains("mesh_to_nemo") && !d["mesh_to_nemo"].is_none()) {
         const py::dict m = d["mesh_to_nemo"];
-        nemo::Similarity s;
-        s.scale = m["scale"].cast<float>();
         const auto R = m["R"].cast<std::vector<float>>();
         const auto t = m["t"].cast<std::vector<float>>();
         if (R.size() != 9 || t.size() != 3)
             throw py::value_error("NeMO: mesh_to_nemo needs R of 9 and t of 3 values");
-        std::copy(R.begin(), R.end(), s.rotation.begin());
-        std::copy(t.begin(), t.end(), s.translation.begin());
-        o.mesh_to_nemo = s;
+        api::Similarity s{};
+        std::copy(R.begin(), R.end(), s.rotation);
+        std::copy(t.begin(), t.end(), s.translation);
+        s.scale = m["scale"].cast<float>();
+        nemo.set_mesh_to_nemo(&s);
     }
-    return o;
+    return nemo;
 }
 
-// Decoded maps of b * t rows as the official dict: pts3d [b, t, S, S, 3], the rest [b, t, S, S].
-py::dict maps_dict(const nemo::DecodedMaps& m, int64_t b, int64_t t) {
-    py::dict d;
-    const auto field = [&](const char* key, const Tensor& v) {
-        std::vector<int64_t> s{b, t};
-        for (int i = 1; i < v.dim(); ++i) s.push_back(v.size(i));
-        d[key] = stacked(s, {v});
-    };
-    field("pts3d", m.pts3d);
-    field("conf", m.conf);
-    field("depth_scaled", m.depth_scaled);
-    field("depth_scaled_conf", m.depth_scaled_conf);
-    field("mask", m.mask);
-    field("mask_full", m.mask_full);
-    return d;
-}
-
-nemo::kernels::Precision parse_precision(const std::string& p) {
+nemo_precision parse_precision(const std::string& p) {
     if (p != "f32" && p != "bf16")
         throw py::value_error("precision must be \"f32\" or \"bf16\", got \"" + p + "\"");
-    return p == "bf16" ? nemo::kernels::Precision::bf16 : nemo::kernels::Precision::f32;
+    return p == "bf16" ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32;
 }
 
-py::dict encode_images(const nemo::Model& model, py::handle images, py::handle sample_points,
+// A loaded model and what it says of itself.
+struct Model {
+    api::Model model;
+    api::ModelInfo info;
+};
+
+py::dict encode_images(const Model& m, py::handle images, py::handle sample_points,
                        std::optional<uint64_t> seed) {
     const FloatArray imgs = images_5d(images);
     const int64_t b = imgs.shape(0), t = imgs.shape(1), h = imgs.shape(3), w = imgs.shape(4);
-    if (b < 1 || t < 1) throw py::value_error("'images' holds no image: shape " + shape_of(imgs));
-    std::vector<Tensor> points;  // one [n, 3] per batch row, or none: n random points each
-    int64_t random_n = 0;
+    std::optional<FloatArray> points;  // [b, n, 3], or none: `count` random points each
+    int64_t count = 0;
     if (py::isinstance<py::int_>(sample_points)) {
-        random_n = sample_points.cast<int64_t>();
-        if (random_n < 1)
-            throw py::value_error("'sample_points' must be a positive count, got " +
-                                  std::to_string(random_n));
+        count = sample_points.cast<int64_t>();
+        if (count < 1)
+            throw py::value_error("'sample_points' must be a positive count, got " + std::to_string(count));
     } else {
-        const FloatArray p = float_array(sample_points, "sample_points");
-        if (p.ndim() != 3 || p.shape(2) != 3)
+        points = float_array(sample_points, "sample_points");
+        if (points->ndim() != 3 || points->shape(2) != 3)
             throw py::value_error("'sample_points' tensor must have shape [b, n, 3], but got shape " +
-                                  shape_of(p));
-        if (p.shape(0) != b)
+                                  shape_of(*points));
+        if (points->shape(0) != b)
             throw py::value_error("Sample points has to have the same batch size as input images: " +
-                                  shape_of(p) + " for images " + shape_of(imgs));
-        for (int64_t i = 0; i < b; ++i)
-            points.push_back(view(p, i * p.shape(1) * 3, {p.shape(1), 3}));
+                                  shape_of(*points) + " for images " + shape_of(imgs));
     }
     const uint64_t base = seed ? *seed : std::random_device{}();
-    std::vector<nemo::NemoObject> objs;
+    std::vector<api::Nemo> nemos;
     {
         py::gil_scoped_release release;
+        std::vector<float> pixels;
         for (int64_t i = 0; i < b; ++i) {
-            const auto templates = images_hwc(imgs.data() + i * t * 3 * h * w, t, h, w);
-            objs.push_back(random_n ? model.encode(templates, random_n, base + uint64_t(i))
-                                    : model.encode(templates, points[size_t(i)]));
+            const auto templates = images_hwc(imgs.data() + i * t * 3 * h * w, t, h, w, pixels);
+            const int64_t n = points ? points->shape(1) : 0;
+            nemos.push_back(m.model.encode(
+                templates, points ? api::EncodeOptions::points({points->data() + i * n * 3, size_t(n * 3)})
+                                  : api::EncodeOptions::random(count, base + uint64_t(i))));
         }
     }
-    return nemo_dict(objs);
+    return nemo_dict(nemos);
 }
 
-// features_3d [b, n, d] (or [n, d] for b = 1), or a NeMO dict; one NeMO per batch row.
-std::vector<nemo::NemoObject> decoder_nemos(const nemo::Model& model, py::handle features,
-                                            int64_t b) {
-    if (py::isinstance<py::dict>(features)) {
-        if (b != 1)
-            throw py::value_error("decode_images: a NeMO dict holds one object, but images has " +
-                                  std::to_string(b) + " batch rows");
-        return {nemo_from_dict(py::reinterpret_borrow<py::dict>(features))};
-    }
-    const FloatArray f = float_array(features, "features_3d");
-    const bool batched_rows = f.ndim() == 3;
-    if (!(batched_rows || f.ndim() == 2) || (batched_rows && f.shape(0) != b) ||
-        (!batched_rows && b != 1))
-        throw py::value_error("'features_3d' must have shape [b, n, c] with b = " + std::to_string(b) +
-                              " (the images' batch size), but got shape " + shape_of(f));
-    const int64_t n = f.shape(f.ndim() - 2), d = f.shape(f.ndim() - 1);
-    std::vector<nemo::NemoObject> objs(static_cast<size_t>(b));
-    for (int64_t i = 0; i < b; ++i) {
-        objs[size_t(i)].features_3d_updated = view(f, i * n * d, {n, d});
-        objs[size_t(i)].model_fingerprint = model.identity();  // plain features: no identity to check
-    }
-    return objs;
-}
-
-py::dict decode_images(const nemo::Model& model, py::handle images, py::handle features,
-                       bool force) {
-    const FloatArray imgs = images_5d(images);
-    const int64_t b = imgs.shape(0), t = imgs.shape(1), h = imgs.shape(3), w = imgs.shape(4);
-    if (b < 1 || t < 1) throw py::value_error("'images' holds no image: shape " + shape_of(imgs));
-    const std::vector<nemo::NemoObject> objs = decoder_nemos(model, features, b);
-    nemo::DecodedMaps maps;
-    {
-        py::gil_scoped_release release;
-        // Row i * t + j: query j of batch row i against NeMO i, in one batch.
-        const Tensor queries = nemo::preprocess_images(images_hwc(imgs.data(), b * t, h, w),
-                                                       model.image_size());
-        std::vector<nemo::Model::Memory> memories;
-        for (const auto& o : objs) memories.push_back(model.project(o, force));
-        std::vector<const nemo::Model::Memory*> memory_of;
-        std::vector<int64_t> query_of;
-        for (int64_t i = 0; i < b * t; ++i) {
-            memory_of.push_back(&memories[size_t(i / t)]);
-            query_of.push_back(i);
-        }
-        maps = model.decode_preprocessed(queries, memory_of, query_of);
-    }
-    return maps_dict(maps, b, t);
-}
-
-py::array_t<float> point_encoder(const nemo::Model& model, py::handle points) {
+py::array_t<float> point_encoder(const Model& m, py::handle points) {
     const FloatArray p = float_array(points, "points");
     if (p.ndim() < 2 || p.ndim() > 3 || p.shape(p.ndim() - 1) != 3)
         throw py::value_error("'points' must have shape [b, n, 3] or [n, 3], but got shape " +
                               shape_of(p));
-    const int64_t rows = p.size() / 3;
-    const Tensor q = view(p, 0, {rows, 3});
-    if (const int64_t bad = nemo::first_non_finite(q.values()); bad >= 0)
-        throw py::value_error("point_encoder: points hold a non-finite value at flat index " +
-                              std::to_string(bad));
-    Tensor out;
+    std::vector<float> out;
     {
         py::gil_scoped_release release;
-        out = model.encoder().encode_points(q);
+        out = m.model.point_encoder({p.data(), size_t(p.size())});
     }
-    std::vector<int64_t> shape = dims(p);
-    shape.back() = out.size(1);
-    return stacked(shape, {out});
+    std::vector<py::ssize_t> shape(p.shape(), p.shape() + p.ndim());
+    shape.back() = py::ssize_t(m.info.width);
+    py::array_t<float> a(shape);
+    std::memcpy(a.mutable_data(), out.data(), out.size() * sizeof(float));
+    return a;
 }
 
-// PnP on every decoded crop (b * t of them), as the official _pnp_pose_estimation: crop
-// row k was cut along scene_bboxes[k] (square, x0, y0, x1, y1) from an image of camera
-// intrinsic[k] (3x3); one box or camera is shared by every crop.
-// (A method for the official call shape; it needs nothing of the model.)
-std::vector<nemo::geometry::PoseResult> estimate_poses(
-    const nemo::Model&, py::dict xyz_results, py::handle scene_bboxes, py::handle intrinsic, double conf_threshold,
-    double nemo_scale_factor, double confidence, int iterations, double reprojection_error,
-    double min_inlier_ratio, bool verbose) {
+// Decoded maps of every batch row (row i: its t queries) as the official dict:
+// pts3d [b, t, S, S, 3], the others [b, t, S, S].
+py::dict maps_dict(const std::vector<api::Outputs>& rows) {
+    py::dict d;
+    for (const auto& [key, which] : kMapKeys) {
+        std::vector<api::Array> parts;
+        for (const api::Outputs& o : rows) parts.push_back(o.map(which));
+        d[key] = stacked(shape_vec(parts[0], {py::ssize_t(rows.size())}), parts);
+    }
+    return d;
+}
+
+// A NeMO of features_3d_updated alone (what the official decoder takes): the encoding
+// model is this one, the other arrays are zeros and the template count 1, which decoding
+// does not read (nemo_object_create checks them all).
+api::Nemo features_nemo(const Model& m, const float* features, int64_t n, int64_t d) {
+    const std::vector<float> zeros(size_t(n * std::max<int64_t>(d, 3)), 0.0f);
+    nemo_object_arrays arrays;
+    nemo_object_arrays_init(&arrays);
+    arrays.num_points = n;
+    arrays.width = d;
+    for (auto& p : arrays.data) p = zeros.data();
+    arrays.data[NEMO_FEATURES_3D_UPDATED] = features;
+    arrays.model_identity = m.info.identity.c_str();
+    arrays.image_size = int(m.info.image_size);
+    arrays.num_templates = 1;
+    return api::Nemo::create(arrays);
+}
+
+py::dict decode_images(const Model& m, py::handle images, py::handle features, bool force) {
+    const FloatArray imgs = images_5d(images);
+    const int64_t b = imgs.shape(0), t = imgs.shape(1), h = imgs.shape(3), w = imgs.shape(4);
+    std::vector<api::Nemo> nemos;
+    std::optional<FloatArray> f;
+    if (py::isinstance<py::dict>(features)) {
+        if (b != 1)
+            throw py::value_error("decode_images: a NeMO dict holds one object, but images has " +
+                                  std::to_string(b) + " batch rows");
+        nemos.push_back(nemo_from_dict(py::reinterpret_borrow<py::dict>(features)));
+    } else {
+        f = float_array(features, "features_3d");
+        if (!((f->ndim() == 3 && f->shape(0) == b) || (f->ndim() == 2 && b == 1)))
+            throw py::value_error("'features_3d' must have shape [b, n, c] with b = " +
+                                  std::to_string(b) + " (the images' batch size), but got shape " +
+                                  shape_of(*f));
+    }
+    std::vector<api::Outputs> rows;
+    {
+        py::gil_scoped_release release;
+        if (f) {
+            const int64_t n = f->shape(f->ndim() - 2), d = f->shape(f->ndim() - 1);
+            for (int64_t i = 0; i < b; ++i) nemos.push_back(features_nemo(m, f->data() + i * n * d, n, d));
+        }
+        std::vector<float> pixels;
+        for (int64_t i = 0; i < b; ++i) {
+            const auto queries = images_hwc(imgs.data() + i * t * 3 * h * w, t, h, w, pixels);
+            rows.push_back(m.model.decode(nemos[size_t(i)], queries, force));
+        }
+    }
+    return maps_dict(rows);
+}
+
+// PnP on every decoded crop (b * t of them), as the official _pnp_pose_estimation: crop k
+// was cut along scene_bboxes[k] (square, x0, y0, x1, y1) from an image of the camera
+// intrinsic[k] (3x3); one box or camera may serve every crop.
+std::vector<api::Pose> estimate_poses(const Model&, py::dict xyz_results, py::handle scene_bboxes,
+                                      py::handle intrinsic, double conf_threshold,
+                                      double nemo_scale_factor, double confidence, int iterations,
+                                      double reprojection_error, double min_inlier_ratio,
+                                      bool verbose) {
     for (const char* key : {"pts3d", "conf"})
         if (!xyz_results.contains(key))
             throw py::value_error(std::string("xyz_results: no key `") + key + "`");
     const FloatArray pts = float_array(xyz_results["pts3d"], "pts3d");
     const FloatArray conf = float_array(xyz_results["conf"], "conf");
     if (pts.ndim() != 5 || pts.shape(4) != 3 || conf.ndim() != 4 ||
-        !std::equal(conf.shape(), conf.shape() + 4, pts.shape()))
-        throw py::value_error("xyz_results: pts3d must be [b, t, h, w, 3] and conf [b, t, h, w], got " +
+        !std::equal(conf.shape(), conf.shape() + 4, pts.shape()) || pts.shape(2) != pts.shape(3))
+        throw py::value_error("xyz_results: pts3d must be [b, t, S, S, 3] and conf [b, t, S, S], got " +
                               shape_of(pts) + " and " + shape_of(conf));
     const int64_t crops = pts.shape(0) * pts.shape(1), S = pts.shape(2);
-    if (pts.shape(3) != S) throw py::value_error("xyz_results: maps are not square: " + shape_of(pts));
     const FloatArray boxes = float_array(scene_bboxes, "scene_bboxes", true);
     const FloatArray K = float_array(intrinsic, "intrinsic", true);
     if (boxes.size() != 4 * crops && boxes.size() != 4)
@@ -353,45 +358,94 @@ std::vector<nemo::geometry::PoseResult> estimate_poses(
     if (K.size() != 9 * crops && K.size() != 9)
         throw py::value_error("intrinsic: one 3x3 matrix per crop (" + std::to_string(crops) +
                               ") expected, got shape " + shape_of(K));
-    nemo::geometry::PoseParams params;
+    api::PoseParams params;
     params.conf_threshold = conf_threshold;
     params.nemo_scale = nemo_scale_factor;
     params.ransac_confidence = confidence;
     params.ransac_iterations = iterations;
     params.reprojection_error = reprojection_error;
     params.min_inlier_ratio = min_inlier_ratio;
-    std::vector<Tensor> pts_k, conf_k;  // made under the GIL (they hold the arrays)
+    std::vector<api::Pose> poses;
     for (int64_t k = 0; k < crops; ++k) {
-        pts_k.push_back(view(pts, k * S * S * 3, {S, S, 3}));
-        conf_k.push_back(view(conf, k * S * S, {S, S}));
-    }
-    std::vector<nemo::geometry::PoseResult> results;
-    {
+        const float* bx = boxes.data() + (boxes.size() == 4 ? 0 : 4 * k);
+        const float* c = K.data() + (K.size() == 9 ? 0 : 9 * k);
+        if (c[1] != 0 || c[3] != 0 || c[6] != 0 || c[7] != 0 || c[8] != 1)
+            throw py::value_error("intrinsic " + std::to_string(k) +
+                                  ": expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]");
+        const api::Intrinsics intr{c[0], c[4], c[2], c[5]};
+        const api::Box box{bx[0], bx[1], bx[2], bx[3]};
         py::gil_scoped_release release;
-        for (int64_t k = 0; k < crops; ++k) {
-            const float* bx = boxes.data() + (boxes.size() == 4 ? 0 : 4 * k);
-            const float* m = K.data() + (K.size() == 9 ? 0 : 9 * k);
-            NEMO_CHECK(m[1] == 0 && m[3] == 0 && m[6] == 0 && m[7] == 0 && m[8] == 1,
-                       "intrinsic ", k, ": expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]");
-            const nemo::geometry::Intrinsics intr{m[0], m[4], m[2], m[5]};
-            const nemo::geometry::Box box{bx[0], bx[1], bx[2], bx[3]};
-            results.push_back(nemo::geometry::estimate_pose(pts_k[size_t(k)], conf_k[size_t(k)],
-                                                            box, intr, params));
-        }
+        poses.push_back(api::estimate_pose(pts.data() + k * S * S * 3, conf.data() + k * S * S, S,
+                                           box, intr, params));
     }
     if (verbose)
-        for (size_t k = 0; k < results.size(); ++k)
+        for (size_t k = 0; k < poses.size(); ++k)
             py::print("PnP for image", k, ":",
-                      results[k].ok ? "inlier ratio " + std::to_string(results[k].inlier_ratio)
-                                    : results[k].reason);
-    return results;
+                      poses[k].ok ? "inlier ratio " + std::to_string(poses[k].inlier_ratio)
+                                  : std::string(poses[k].reason));
+    return poses;
 }
 
-py::array_t<double> pose_array(const nemo::geometry::Pose4& T) {
+py::object pose_matrix(const api::Pose& p) {
+    if (!p.ok) return py::none();
     py::array_t<double> a({4, 4});
-    std::memcpy(a.mutable_data(), T.data(), sizeof(double) * 16);
+    std::memcpy(a.mutable_data(), p.T, sizeof(p.T));
     return a;
 }
+
+// One image as the library takes it: [3, H, W] or [1, 3, H, W] (load_image's form).
+struct OneImage {
+    std::vector<float> pixels;
+    api::Image image{};
+};
+OneImage one_image(py::handle obj, const char* what) {
+    const FloatArray a = float_array(obj, what);
+    if (!((a.ndim() == 3 && a.shape(0) == 3) || (a.ndim() == 4 && a.shape(0) == 1 && a.shape(1) == 3)))
+        throw py::value_error(std::string(what) + " must have shape [3, H, W] or [1, 3, H, W], but got shape " +
+                              shape_of(a));
+    OneImage o;
+    o.image = images_hwc(a.data(), 1, a.shape(a.ndim() - 2), a.shape(a.ndim() - 1), o.pixels)[0];
+    return o;
+}
+
+// crops [n, 3, H, W] -> n images over `pixels`.
+std::vector<api::Image> crop_images(py::handle obj, std::vector<float>& pixels) {
+    const FloatArray a = float_array(obj, "crops");
+    if (a.ndim() != 4 || a.shape(1) != 3 || a.shape(0) < 1)
+        throw py::value_error("'crops' must have shape [n, 3, H, W], but got shape " + shape_of(a));
+    return images_hwc(a.data(), a.shape(0), a.shape(2), a.shape(3), pixels);
+}
+
+// Maps of one Outputs as a dict of [rows, S, S(, 3)] arrays.
+py::dict rows_dict(const api::Outputs& o) {
+    py::dict d;
+    for (const auto& [key, which] : kMapKeys) {
+        const api::Array a = o.map(which);
+        d[key] = stacked(shape_vec(a), {a});
+    }
+    return d;
+}
+
+py::array_t<float> copied(const api::Array& a) { return stacked(shape_vec(a), {a}); }
+
+py::dict box_dict(const api::Box& b) {
+    py::dict d;
+    d["x0"] = b.x0;
+    d["y0"] = b.y0;
+    d["x1"] = b.x1;
+    d["y1"] = b.y1;
+    return d;
+}
+
+// A stream: NeMOs whose K/V are projected once, decoded against frame after frame.
+struct Stream {
+    api::Stream stream;
+};
+
+// A detection (detection_poses takes it back with the same NeMO and image).
+struct Detection {
+    api::Detection detection;
+};
 
 }  // namespace
 
@@ -401,32 +455,32 @@ PYBIND11_MODULE(_core, m) {
     py::register_exception_translator([](std::exception_ptr p) {
         try {
             if (p) std::rethrow_exception(p);
-        } catch (const nemo::Error& e) {
-            PyErr_SetString(PyExc_ValueError, e.what());
+        } catch (const api::Error& e) {
+            PyObject* type = PyExc_ValueError;  // NEMO_ERROR_ARGUMENT, NEMO_ERROR_FAILED
+            if (e.status() == NEMO_ERROR_OUT_OF_MEMORY) type = PyExc_MemoryError;
+            if (e.status() == NEMO_ERROR_UNSUPPORTED) type = PyExc_NotImplementedError;
+            if (e.status() == NEMO_ERROR_INTERNAL) type = PyExc_RuntimeError;
+            PyErr_SetString(type, e.what());
         }
     });
 
-    py::class_<nemo::geometry::PoseResult>(m, "PoseResult",
-                                           "One crop's PnP: ok, T (4x4 or None), inlier_ratio, "
-                                           "valid_points, inliers, reason (why not ok)")
-        .def_readonly("ok", &nemo::geometry::PoseResult::ok)
-        .def_property_readonly("T",
-                               [](const nemo::geometry::PoseResult& r) -> py::object {
-                                   if (!r.ok) return py::none();
-                                   return pose_array(r.T);
-                               })
-        .def_readonly("inlier_ratio", &nemo::geometry::PoseResult::inlier_ratio)
-        .def_readonly("valid_points", &nemo::geometry::PoseResult::valid_points)
-        .def_readonly("inliers", &nemo::geometry::PoseResult::inliers)
-        .def_readonly("reason", &nemo::geometry::PoseResult::reason)
-        .def("__repr__", [](const nemo::geometry::PoseResult& r) {
-            return r.ok ? "PoseResult(ok, inlier_ratio=" + std::to_string(r.inlier_ratio) + ")"
-                        : "PoseResult(failed: " + r.reason + ")";
+    py::class_<api::Pose>(m, "PoseResult",
+                          "One crop's PnP: ok, T (4x4 or None), inlier_ratio, valid_points, "
+                          "inliers, reason (why not ok)")
+        .def_property_readonly("ok", [](const api::Pose& p) { return p.ok != 0; })
+        .def_property_readonly("T", &pose_matrix)
+        .def_readonly("inlier_ratio", &api::Pose::inlier_ratio)
+        .def_readonly("valid_points", &api::Pose::valid_points)
+        .def_readonly("inliers", &api::Pose::inliers)
+        .def_property_readonly("reason", [](const api::Pose& p) { return std::string(p.reason); })
+        .def("__repr__", [](const api::Pose& p) {
+            return p.ok ? "PoseResult(ok, inlier_ratio=" + std::to_string(p.inlier_ratio) + ")"
+                        : "PoseResult(failed: " + std::string(p.reason) + ")";
         });
 
-    py::class_<nemo::Model>(m, "Model",
-                            "A loaded weights file. Methods are safe to call from several "
-                            "threads at once; the GIL is released while the engine runs.")
+    py::class_<Model>(m, "Model",
+                      "A loaded weights file. Methods may be called from several threads at "
+                      "once; the GIL is released while the engine runs.")
         .def_static(
             "from_checkpoint",
             [](const std::string& path, const std::string& precision, std::optional<int> threads,
@@ -434,23 +488,21 @@ PYBIND11_MODULE(_core, m) {
                 if (!device.is_none() && py::str(device).cast<std::string>() != "cpu")
                     throw py::value_error("nemo_cpp runs on the CPU; device " +
                                           py::str(device).cast<std::string>() + " is not available");
-                if (threads) {
-                    if (*threads < 1)
-                        throw py::value_error("threads must be at least 1, got " +
-                                              std::to_string(*threads));
-                    nemo::set_num_threads(*threads);
-                }
-                nemo::LoadOptions options;
-                options.precision = parse_precision(precision);
+                if (threads && *threads < 1)
+                    throw py::value_error("threads must be at least 1, got " + std::to_string(*threads));
+                const api::LoadOptions options(parse_precision(precision), threads.value_or(0));
                 py::gil_scoped_release release;
-                return file_op([&] { return nemo::Model::load(path, options); });
+                api::Model model = file_op([&] { return api::Model::load(path, options); });
+                api::ModelInfo info = model.info();
+                return Model{std::move(model), std::move(info)};
             },
             py::arg("path"), py::arg("precision") = "f32", py::arg("threads") = py::none(),
             py::arg("device") = py::none(),
             "Loads a weights file (.safetensors, converted or pre-packed). precision: \"f32\" "
-            "(PyTorch's results) or \"bf16\". threads: the engine's thread count (process-wide).")
-        .def("encode_images", &encode_images, py::arg("images"),
-             py::arg("sample_points") = 1000, py::arg("seed") = py::none(),
+            "(PyTorch's results) or \"bf16\". threads: this model's thread count (all cores "
+            "without).")
+        .def("encode_images", &encode_images, py::arg("images"), py::arg("sample_points") = 1000,
+             py::arg("seed") = py::none(),
              "images [b, t, 3, H, W] in [0, 1] (template views, the first the anchor); "
              "sample_points: a count (uniform in [-1, 1]^3, from `seed`, else random) or [b, n, 3]. "
              "Returns distances [b,n,1], gradients, surface_points, sample_points [b,n,3], "
@@ -486,25 +538,139 @@ PYBIND11_MODULE(_core, m) {
             py::arg("run"),
             "\"nemo\" (encode_images), \"xyz\" (decode_images) or \"pnp_pose_estimation\" "
             "(xyz_results, scene_bboxes, intrinsic, ...: a 4x4 array or None per crop).")
+        .def(
+            "detect",
+            [](const Model& m, const py::dict& nemo, py::handle image, std::vector<int> window_divisors,
+               int stride_divisor, int batch_size, double mask_threshold, int min_area,
+               bool drop_border, bool force) {
+                api::DetectParams p;
+                if (window_divisors.empty() || window_divisors.size() > NEMO_MAX_WINDOW_DIVISORS)
+                    throw py::value_error("window_divisors: 1 to " +
+                                          std::to_string(NEMO_MAX_WINDOW_DIVISORS) + " values");
+                std::copy(window_divisors.begin(), window_divisors.end(), p.window_divisors);
+                p.num_window_divisors = int(window_divisors.size());
+                p.stride_divisor = stride_divisor;
+                p.batch_size = batch_size;
+                p.mask_threshold = mask_threshold;
+                p.min_area = min_area;
+                p.drop_border = drop_border;
+                const api::Nemo obj = nemo_from_dict(nemo);
+                const OneImage img = one_image(image, "image");
+                py::gil_scoped_release release;
+                return Detection{m.model.detect(obj, img.image, p, force)};
+            },
+            py::arg("nemo"), py::arg("image"), py::arg("window_divisors") = std::vector<int>{1, 2},
+            py::arg("stride_divisor") = 3, py::arg("batch_size") = 8, py::arg("mask_threshold") = 0.5,
+            py::arg("min_area") = 1024, py::arg("drop_border") = true, py::arg("force") = false,
+            "Every instance of the NeMO's object in image [3, H, W] (sliding windows, fused): a Detection")
+        .def(
+            "detection_poses",
+            [](const Model& m, const py::dict& nemo, py::handle image, const Detection& det,
+               py::handle intrinsic, std::optional<double> conf_threshold, bool force) {
+                const FloatArray K = float_array(intrinsic, "intrinsic", true);
+                if (K.size() != 9) throw py::value_error("intrinsic: a 3x3 matrix, got shape " + shape_of(K));
+                const float* c = K.data();
+                const api::Intrinsics intr{c[0], c[4], c[2], c[5]};
+                api::PoseParams params = m.model.pose_params();
+                if (conf_threshold) params.conf_threshold = *conf_threshold;
+                const api::Nemo obj = nemo_from_dict(nemo);
+                const OneImage img = one_image(image, "image");
+                py::gil_scoped_release release;
+                return m.model.detection_poses(obj, img.image, det.detection, intr, params, force);
+            },
+            py::arg("nemo"), py::arg("image"), py::arg("detection"), py::arg("intrinsic"),
+            py::arg("conf_threshold") = py::none(), py::arg("force") = false,
+            "A PoseResult per detected instance (its pose_box cropped, decoded, PnP; the "
+            "model's confidence threshold unless given)")
         .def("eval", [](py::object self) { return self; }, "No-op (inference only), as nn.Module.eval")
-        .def_property_readonly("input_size", &nemo::Model::image_size)
-        .def_property_readonly("image_size", &nemo::Model::image_size)
-        .def_property_readonly("width", &nemo::Model::width)
-        .def_property_readonly("identity", &nemo::Model::identity)
-        .def_property_readonly("path", &nemo::Model::path)
-        .def_property_readonly("precision", [](const nemo::Model& model) {
-            return model.precision() == nemo::kernels::Precision::bf16 ? "bf16" : "f32";
+        .def_property_readonly("input_size", [](const Model& m) { return m.info.image_size; })
+        .def_property_readonly("image_size", [](const Model& m) { return m.info.image_size; })
+        .def_property_readonly("width", [](const Model& m) { return m.info.width; })
+        .def_property_readonly("identity", [](const Model& m) { return m.info.identity; })
+        .def_property_readonly("path", [](const Model& m) { return m.info.path; })
+        .def_property_readonly("precision", [](const Model& m) {
+            return m.info.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32";
         });
+
+
+    py::class_<Detection>(m, "Detection",
+                          "model.detect's result: the fused maps and the instances by score")
+        .def("__len__", [](const Detection& d) { return d.detection.size(); })
+        .def_property_readonly("maps", [](const Detection& d) {
+            py::dict out;
+            out["amodal_conf"] = copied(d.detection.map(NEMO_DETECTION_AMODAL_CONF));
+            out["modal_conf"] = copied(d.detection.map(NEMO_DETECTION_MODAL_CONF));
+            out["amodal_mask"] = copied(d.detection.map(NEMO_DETECTION_AMODAL_MASK));
+            out["modal_mask"] = copied(d.detection.map(NEMO_DETECTION_MODAL_MASK));
+            return out;
+        })
+        .def_property_readonly("instances", [](const Detection& d) {
+            py::list out;
+            for (size_t i = 0; i < d.detection.size(); ++i) {
+                const api::Instance in = d.detection.instance(i);
+                py::dict e;
+                e["box"] = box_dict(in.box);
+                e["pose_box"] = box_dict(in.pose_box);
+                e["area"] = in.area;
+                e["score"] = in.score;
+                e["amodal"] = copied(in.amodal);
+                e["modal"] = copied(in.modal);
+                out.append(e);
+            }
+            return out;
+        });
+
+    py::class_<Stream>(m, "Stream",
+                       "NeMOs (dicts) whose K/V are projected once, then decoded against frame "
+                       "after frame; maps come back as [rows, S, S(, 3)]")
+        .def(py::init([](const Model& model, const std::vector<py::dict>& nemos, bool force) {
+                 std::vector<api::Nemo> objs;
+                 for (const py::dict& d : nemos) objs.push_back(nemo_from_dict(d));
+                 std::vector<const api::Nemo*> ptrs;
+                 for (const api::Nemo& n : objs) ptrs.push_back(&n);
+                 py::gil_scoped_release release;
+                 return Stream{api::Stream(model.model, ptrs, force)};
+             }),
+             py::arg("model"), py::arg("nemos"), py::arg("force") = false)
+        .def(
+            "decode",
+            [](const Stream& s, py::handle crops, std::optional<std::vector<int64_t>> nemo_of) {
+                std::vector<float> pixels;
+                const auto images = crop_images(crops, pixels);
+                api::Outputs out;
+                {
+                    py::gil_scoped_release release;
+                    out = s.stream.decode(images, nemo_of ? std::span<const int64_t>(*nemo_of)
+                                                          : std::span<const int64_t>());
+                }
+                return rows_dict(out);
+            },
+            py::arg("crops"), py::arg("nemo_of") = py::none(),
+            "crops [n, 3, H, W]: one crop against every NeMO (row k = NeMO k), one crop per "
+            "NeMO (row k), or crop i against NeMO nemo_of[i] (row i)")
+        .def(
+            "decode_with",
+            [](const Stream& s, int64_t k, py::handle crops) {
+                std::vector<float> pixels;
+                const auto images = crop_images(crops, pixels);
+                api::Outputs out;
+                {
+                    py::gil_scoped_release release;
+                    out = s.stream.decode_with(k, images);
+                }
+                return rows_dict(out);
+            },
+            py::arg("k"), py::arg("crops"), "crops [n, 3, H, W] against NeMO k alone, row i = crop i");
 
     m.def(
         "load_nemo",
         [](const std::string& path) {
-            nemo::NemoObject o;
+            std::vector<api::Nemo> nemo;
             {
                 py::gil_scoped_release release;
-                o = file_op([&] { return nemo::NemoObject::load(path); });
+                nemo.push_back(file_op([&] { return api::Nemo::load(path); }));
             }
-            py::dict d = nemo_dict({o});
+            py::dict d = nemo_dict(nemo);
             d["scale_factor"] = py::none();
             return d;
         },
@@ -515,28 +681,28 @@ PYBIND11_MODULE(_core, m) {
             if (nemo_data.contains("scale_factor") && !nemo_data["scale_factor"].is_none())
                 throw py::value_error("save_nemo: a .nemo file keeps no scale_factor; pass it to "
                                       "pnp as nemo_scale_factor");
-            nemo::NemoObject o = nemo_from_dict(nemo_data);
-            if (o.model_fingerprint.empty())
+            const api::Nemo nemo = nemo_from_dict(nemo_data);
+            if (!nemo_data.contains("model_fingerprint"))
                 throw py::value_error("save_nemo: no `model_fingerprint` (encode_images' dict has it)");
             py::gil_scoped_release release;
-            o.validate(path);
-            file_op([&] { o.save(path); });
+            file_op([&] { nemo.save(path); });
         },
         py::arg("nemo_data"), py::arg("out_path"),
         "Writes one NeMO (a dict of encode_images' form, batch 1) as a .nemo file, atomically.");
     m.def(
         "load_image",
         [](const std::string& path) {
-            Tensor t;
+            float* rgb = nullptr;
+            int64_t h = 0, w = 0;
             {
                 py::gil_scoped_release release;
-                t = file_op([&] { return nemo::image_to_tensor(nemo::load_image(path)); });
+                file_op([&] { api::check(nemo_image_load(path.c_str(), &rgb, &h, &w)); });
             }
-            const int64_t h = t.size(0), w = t.size(1);
             py::array_t<float> out({int64_t(1), int64_t(3), h, w});
             float* dst = out.mutable_data();
             for (int64_t p = 0; p < h * w; ++p)
-                for (int c = 0; c < 3; ++c) dst[c * h * w + p] = t.data()[p * 3 + c];
+                for (int c = 0; c < 3; ++c) dst[c * h * w + p] = rgb[p * 3 + c];
+            nemo_free(rgb);
             return out;
         },
         py::arg("path"),
