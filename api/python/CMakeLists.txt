@@ -8,6 +8,9 @@ set(NEMO_PYTHON_PACKAGE_DIR ${CMAKE_BINARY_DIR}/python/nemo_cpp)
 set_target_properties(nemo_cpp_core PROPERTIES OUTPUT_NAME _core
                       LIBRARY_OUTPUT_DIRECTORY ${NEMO_PYTHON_PACKAGE_DIR})
 configure_file(nemo_cpp/__init__.py ${NEMO_PYTHON_PACKAGE_DIR}/__init__.py COPYONLY)
+# The converter's safe unpickler, for load_nemo of an official NeMO.pt.
+set(NEMO_SAFE_PICKLE ${PROJECT_SOURCE_DIR}/weights/safe_pickle.py)
+configure_file(${NEMO_SAFE_PICKLE} ${NEMO_PYTHON_PACKAGE_DIR}/_safe_pickle.py COPYONLY)
 
 execute_process(COMMAND ${PYTHON_EXECUTABLE} -c "import sysconfig; print(sysconfig.get_path('platlib'))"
                 OUTPUT_VARIABLE NEMO_PYTHON_PLATLIB OUTPUT_STRIP_TRAILING_WHITESPACE)
@@ -17,3 +20,5 @@ install(TARGETS nemo_cpp_core LIBRARY DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nem
         COMPONENT python EXCLUDE_FROM_ALL)
 install(FILES nemo_cpp/__init__.py DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
         COMPONENT python EXCLUDE_FROM_ALL)
+install(FILES ${NEMO_SAFE_PICKLE} DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
+        RENAME _safe_pickle.py COMPONENT python EXCLUDE_FROM_ALL)

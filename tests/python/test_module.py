@@ -318,3 +318,46 @@ def test_two_threads_at_once(bundled, golden_models):
         q = (t1 - t0) / 4
         inside = sum(t0 + q < s < t1 - q for s in stamps)
         assert inside > 0, f"the main thread did not run during a {t1 - t0:.3f} s decode"
+
+
+def test_load_nemo_reads_official_nemo_pt(golden_models, nemo_cpp, tmp_path):
+    """An official NeMO.pt (torch.save of the official dict, as examples/run_encoder.py
+    writes it) through the safe unpickler: the same arrays, no torch imported, and a file
+    that names code to run is refused without running it."""
+    torch = pytest.importorskip("torch")
+    model = golden_models["postnorm_posenc"]
+    inputs, _, _ = golden_case("postnorm_posenc")
+    nemo = model.encode_images(channels_first(inputs["template_images"]), inputs["sample_points"][None])
+    official = {k: torch.from_numpy(nemo[k]) for k in OFFICIAL_NEMO_KEYS | {"features_3d_updated"}}
+    official["scale_factor"] = None
+    pt = str(tmp_path / "NeMO.pt")
+    torch.save(official, pt)
+    code = (f"import sys, nemo_cpp\nn = nemo_cpp.load_nemo({pt!r})\n"
+            "assert 'torch' not in sys.modules, 'torch was imported'\n"
+            "print(sorted(n), n['features_3d_updated'].shape, n['scale_factor'])\n")
+    package_dir = os.path.dirname(os.path.dirname(nemo_cpp.__file__))
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=package_dir)).stdout
+    assert f"{tuple(nemo['features_3d_updated'].shape)} None" in out
+    back = nemo_cpp.load_nemo(pt)
+    for key in OFFICIAL_NEMO_KEYS | {"features_3d_updated"}:
+        np.testing.assert_array_equal(back[key], nemo[key], err_msg=key)
+    queries = channels_first(inputs["query_images"])
+    np.testing.assert_array_equal(model.decode_images(queries, back["features_3d_updated"])["mask"],
+                                  model.decode_images(queries, nemo["features_3d_updated"])["mask"])
+
+    sentinel = tmp_path / "ran"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {sentinel}",))
+
+    evil = str(tmp_path / "evil.pt")
+    torch.save(dict(official, scale_factor=Evil()), evil)
+    with pytest.raises(OSError, match="evil.pt"):
+        nemo_cpp.load_nemo(evil)
+    assert not sentinel.exists()
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a pytorch file at all")
+    with pytest.raises(OSError, match="junk.pt"):
+        nemo_cpp.load_nemo(str(junk))

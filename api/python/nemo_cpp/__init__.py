@@ -13,6 +13,42 @@ numpy arrays in and out (torch tensors are accepted, torch is never imported). B
 and values raise ValueError, unreadable or malformed files OSError, with the engine's
 message. The GIL is released while the engine runs.
 """
-from ._core import Detection, Model, PoseResult, Stream, load_image, load_nemo, save_nemo
+import numpy as _np
+
+from . import _core
+from ._core import Detection, Model, PoseResult, Stream, load_image, save_nemo
 
 __all__ = ["Detection", "Model", "PoseResult", "Stream", "load_image", "load_nemo", "save_nemo"]
+
+_NEMO_KEYS = ("distances", "gradients", "surface_points", "sample_points", "features_3d",
+              "features_3d_updated")
+
+
+def load_nemo(path):
+    """A NeMO file as encode_images' dict ([1, n, ...] arrays, scale_factor): our .nemo
+    files, or an official NeMO.pt (torch.save of the official dict), read by the converter's
+    safe unpickler (weights/safe_pickle.py: no code the file names runs, no torch). A NeMO.pt
+    records no model: decode its features_3d_updated (the official way), or convert it with
+    weights/convert_checkpoint.py to check the model."""
+    with open(path, "rb") as f:
+        head = f.read(9)
+    if len(head) == 9 and head[8:9] == b"{":  # safetensors: 8-byte header length, then JSON
+        return _core.load_nemo(path)
+    from . import _safe_pickle
+
+    try:
+        obj, _ = _safe_pickle.load(path)
+    except _safe_pickle.ReadError as e:  # Refused too
+        raise OSError(f"{path}: {e.detail}") from None
+    if not isinstance(obj, dict) or any(k not in obj for k in _NEMO_KEYS):
+        raise OSError(f"{path}: not a NeMO (a dict with {', '.join(_NEMO_KEYS)})")
+    nemo = {}
+    for key in _NEMO_KEYS:
+        t = obj[key]
+        if not isinstance(t, _safe_pickle.Tensor) or len(t.shape) not in (2, 3):
+            raise OSError(f"{path}: NeMO entry {key} is not a [1, n, c] or [n, c] tensor")
+        a = _np.ascontiguousarray(t.float32(), dtype=_np.float32)
+        nemo[key] = a if a.ndim == 3 else a[None]
+    scale = obj.get("scale_factor")
+    nemo["scale_factor"] = None if scale is None else float(scale)
+    return nemo
