@@ -582,6 +582,47 @@ PYBIND11_MODULE(_core, m) {
             py::arg("conf_threshold") = py::none(), py::arg("force") = false,
             "A PoseResult per detected instance (its pose_box cropped, decoded, PnP; the "
             "model's confidence threshold unless given)")
+        .def(
+            "transform",
+            [](const Model& m, const py::dict& nemo, py::handle rotation, py::handle translation,
+               float scale, bool force) {
+                const FloatArray R = float_array(rotation, "rotation", true);
+                const FloatArray t = float_array(translation, "translation", true);
+                if (R.size() != 9 || t.size() != 3)
+                    throw py::value_error("transform: rotation 3x3 and translation 3 expected, got " +
+                                          shape_of(R) + " and " + shape_of(t));
+                api::Similarity T{};
+                std::copy(R.data(), R.data() + 9, T.rotation);
+                std::copy(t.data(), t.data() + 3, T.translation);
+                T.scale = scale;
+                const api::Nemo obj = nemo_from_dict(nemo);
+                std::vector<api::Nemo> out;
+                {
+                    py::gil_scoped_release release;
+                    out.push_back(m.model.transform(obj, T, force));
+                }
+                return nemo_dict(out);
+            },
+            py::arg("nemo"), py::arg("rotation"), py::arg("translation"), py::arg("scale") = 1.0f,
+            py::arg("force") = false,
+            "The NeMO moved by p -> scale * R p + t (nemo transform): gradients rotated, distances "
+            "scaled, features_3d_updated recomputed")
+        .def(
+            "concat",
+            [](const Model& m, const std::vector<py::dict>& nemos, bool force) {
+                std::vector<api::Nemo> objs;
+                for (const py::dict& d : nemos) objs.push_back(nemo_from_dict(d));
+                std::vector<const api::Nemo*> ptrs;
+                for (const api::Nemo& n : objs) ptrs.push_back(&n);
+                std::vector<api::Nemo> out;
+                {
+                    py::gil_scoped_release release;
+                    out.push_back(m.model.concat(ptrs, force));
+                }
+                return nemo_dict(out);
+            },
+            py::arg("nemos"), py::arg("force") = false,
+            "The union of NeMOs of one object and anchor, in order (nemo merge)")
         .def("eval", [](py::object self) { return self; }, "No-op (inference only), as nn.Module.eval")
         .def_property_readonly("input_size", [](const Model& m) { return m.info.image_size; })
         .def_property_readonly("image_size", [](const Model& m) { return m.info.image_size; })

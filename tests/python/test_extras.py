@@ -56,3 +56,24 @@ def test_stream_matches_decode_images(bundled, nemo_cpp):
             np.testing.assert_allclose(rows[key][k], value[0, 0], rtol=0, atol=1e-5, err_msg=key)
     only_b = stream.decode_with(1, np.concatenate([crop, crop]))
     np.testing.assert_allclose(only_b["mask"], rows["mask"][[1, 1]], rtol=0, atol=1e-5)
+
+
+def test_transform_and_concat(golden_models):
+    model = golden_models["postnorm_posenc"]
+    images = np.random.default_rng(3).random((1, 3, 3, 40, 40), dtype=np.float32)
+    a = model.encode_images(images, 60, seed=1)
+    b = model.encode_images(images, 40, seed=2)
+    c, s = np.cos(0.3), np.sin(0.3)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], np.float32)
+    t = np.array([0.1, -0.2, 0.05], np.float32)
+    moved = model.transform(a, R, t, scale=0.5)
+    np.testing.assert_allclose(moved["surface_points"][0], 0.5 * a["surface_points"][0] @ R.T + t, atol=1e-6)
+    np.testing.assert_allclose(moved["gradients"][0], a["gradients"][0] @ R.T, atol=1e-6)
+    np.testing.assert_allclose(moved["distances"], 0.5 * a["distances"], atol=1e-7)
+    np.testing.assert_array_equal(moved["features_3d"], a["features_3d"])
+    np.testing.assert_allclose(moved["features_3d_updated"],
+                               a["features_3d"] + model.point_encoder(moved["surface_points"]), atol=1e-5)
+    both = model.concat([a, b])
+    assert both["num_templates"] == 6
+    for key in ["surface_points", "features_3d", "features_3d_updated", "distances"]:
+        np.testing.assert_array_equal(both[key], np.concatenate([a[key], b[key]], axis=1))

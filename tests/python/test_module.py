@@ -93,6 +93,26 @@ def test_forward_dispatches_as_official(golden_models):
         model.forward("segment")
 
 
+def test_threads_and_precision(golden_models, nemo_cpp):
+    path = os.path.join(ROOT, "tests", "golden", "prenorm_bnout", "model.safetensors")
+    inputs, enc, dec = golden_case("prenorm_bnout")
+    queries = channels_first(inputs["query_images"])
+    f = enc["features_3d_updated"][None]
+    one = nemo_cpp.Model.from_checkpoint(path, threads=1)
+    assert one.precision == "f32" and one.path == path
+    np.testing.assert_allclose(one.decode_images(queries, f)["pts3d"],
+                               golden_models["prenorm_bnout"].decode_images(queries, f)["pts3d"],
+                               rtol=0, atol=1e-6)
+    bf16 = nemo_cpp.Model.from_checkpoint(path, precision="bf16")
+    assert bf16.precision == "bf16"
+    out = bf16.decode_images(queries, f)
+    assert out["mask"].shape == (1,) + dec["mask"].shape and np.isfinite(out["mask"]).all()
+    with pytest.raises(ValueError, match="threads"):
+        nemo_cpp.Model.from_checkpoint(path, threads=0)
+    with pytest.raises(ValueError, match="CPU"):
+        nemo_cpp.Model.from_checkpoint(path, device="cuda")
+
+
 def test_torch_tensors_are_taken(golden_models):
     torch = pytest.importorskip("torch")
     model = golden_models["prenorm_bnout"]
