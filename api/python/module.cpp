@@ -123,15 +123,24 @@ constexpr std::pair<const char*, nemo_map> kMapKeys[] = {
     {"mask", NEMO_MAP_MASK},
     {"mask_full", NEMO_MAP_MASK_FULL}};
 
+// {key: get(handle, which) of every handle, stacked [handles, ...]} for each (key, which).
+template <class Handle, class Which, size_t N, class Get>
+py::dict stacked_dict(const std::vector<Handle>& handles,
+                      const std::pair<const char*, Which> (&keys)[N], Get get) {
+    py::dict d;
+    for (const auto& [key, which] : keys) {
+        std::vector<api::Array> parts;
+        for (const Handle& h : handles) parts.push_back(get(h, which));
+        d[key] = stacked(shape_vec(parts[0], {py::ssize_t(handles.size())}), parts);
+    }
+    return d;
+}
+
 // NeMOs (one per batch row) as the official dict, arrays [b, n, ...], with what our .nemo
 // files record beside them.
 py::dict nemo_dict(const std::vector<api::Nemo>& nemos) {
-    py::dict d;
-    for (const auto& [key, which] : kNemoKeys) {
-        std::vector<api::Array> parts;
-        for (const api::Nemo& n : nemos) parts.push_back(n.tensor(which));
-        d[key] = stacked(shape_vec(parts[0], {py::ssize_t(nemos.size())}), parts);
-    }
+    py::dict d = stacked_dict(nemos, kNemoKeys,
+                              [](const api::Nemo& n, nemo_object_tensor w) { return n.tensor(w); });
     const api::NemoInfo info = nemos.front().info();
     d["model_fingerprint"] = info.model_identity;
     d["num_templates"] = info.num_templates;
@@ -173,13 +182,14 @@ api::Nemo nemo_from_dict(const py::dict& d) {
     const FloatArray& f = keep.back();  // features_3d_updated
     arrays.num_points = f.shape(f.ndim() - 2);
     arrays.width = f.shape(f.ndim() - 1);
+    const auto columns = [&](nemo_object_tensor which) -> py::ssize_t {
+        if (which == NEMO_DISTANCES) return 1;
+        if (which == NEMO_FEATURES_3D || which == NEMO_FEATURES_3D_UPDATED) return arrays.width;
+        return 3;
+    };
     for (size_t i = 0; i < keep.size(); ++i) {
         const FloatArray& a = keep[i];
-        const py::ssize_t c = kNemoKeys[i].second == NEMO_DISTANCES ? 1
-                              : (kNemoKeys[i].second == NEMO_FEATURES_3D ||
-                                 kNemoKeys[i].second == NEMO_FEATURES_3D_UPDATED)
-                                  ? arrays.width
-                                  : 3;
+        const py::ssize_t c = columns(kNemoKeys[i].second);
         if (a.shape(a.ndim() - 2) != arrays.num_points || a.shape(a.ndim() - 1) != c)
             throw py::value_error(std::string("NeMO: `") + kNemoKeys[i].first + "` must be [" +
                                   std::to_string(arrays.num_points) + ", " + std::to_string(c) +
@@ -273,13 +283,7 @@ py::array_t<float> point_encoder(const Model& m, py::handle points) {
 // Decoded maps of every batch row (row i: its t queries) as the official dict:
 // pts3d [b, t, S, S, 3], the others [b, t, S, S].
 py::dict maps_dict(const std::vector<api::Outputs>& rows) {
-    py::dict d;
-    for (const auto& [key, which] : kMapKeys) {
-        std::vector<api::Array> parts;
-        for (const api::Outputs& o : rows) parts.push_back(o.map(which));
-        d[key] = stacked(shape_vec(parts[0], {py::ssize_t(rows.size())}), parts);
-    }
-    return d;
+    return stacked_dict(rows, kMapKeys, [](const api::Outputs& o, nemo_map w) { return o.map(w); });
 }
 
 // A NeMO of features_3d_updated alone (what the official decoder takes): the encoding

@@ -168,6 +168,8 @@ def test_nemo_files_round_trip(golden_models, tmp_path, nemo_cpp):
                                   model.decode_images(queries, back["features_3d_updated"])["conf"])
     with pytest.raises(ValueError, match="encoded with other weights"):
         golden_models["prenorm_bnout"].decode_images(queries, back)
+    with pytest.raises(ValueError, match=r"`gradients` must be \[150, 3\]"):
+        nemo_cpp.save_nemo(dict(back, gradients=back["gradients"][:, :5]), path)
 
 
 def test_cli_and_module_agree(bundled, nemo_cpp, tmp_path):
