@@ -221,6 +221,12 @@ def test_pnp_pose_estimation(bundled):
     assert isinstance(poses, list) and len(poses) == 2
     assert poses[0].shape == (4, 4) and poses[1] is None
     np.testing.assert_allclose(poses[0], T, atol=1e-4)
+    # The official example's argument types: int64 torch boxes [t, 1, 4], int64 intrinsics.
+    torch = pytest.importorskip("torch")
+    again = bundled.forward("pnp_pose_estimation", out, torch.tensor(boxes.astype(np.int64))[:, None, :],
+                            intrinsics.astype(np.int64), conf_threshold=1.2, reprojectionError=2.0,
+                            iterationsCount=500)
+    np.testing.assert_array_equal(again[0], poses[0])
     details = bundled.estimate_poses(out, boxes, K, conf_threshold=1.2, reprojectionError=2.0)
     assert details[0].ok and details[0].inlier_ratio > 0.9
     assert not details[1].ok and "too few confident points" in details[1].reason
