@@ -33,10 +33,13 @@ queries=$(IFS=,; echo "${query_files[*]}")
 cli=$tmp/cli
 mkdir -p "$cli"
 nemo=$prefix/bin/nemo-cpp
+# --resize model: the consumers hand the files' own pixels to the API, which applies the
+# model's tensor transform (as the official Model does to tensors); the command's default
+# file path (Pillow's 8-bit stretch to S x S) is not in the public API.
 "$nemo" encode --quiet --threads 2 --weights "$weights" --num-points 300 --seed 0 \
-  --out "$cli/object.nemo" "${templates[@]}"
+  --resize model --out "$cli/object.nemo" "${templates[@]}"
 "$nemo" decode --quiet --threads 2 --weights "$weights" --nemo "$cli/object.nemo" \
-  --out-dir "$cli" --no-pictures "${query_files[@]}"
+  --resize model --out-dir "$cli" --no-pictures "${query_files[@]}"
 "$nemo" pose --quiet --outputs "$cli/outputs.safetensors" --row 1 --intrinsics "$K" \
   --box "$BOX" --json "$cli/pose.json"
 
