@@ -103,15 +103,19 @@ double Args::get_double(const std::string& name, double fallback) const {
     return v ? parse_double(*v, "nemo " + command_ + " --" + name) : fallback;
 }
 
-std::vector<double> Args::get_list(const std::string& name, size_t count) const {
-    const std::string text = require(name);
+std::vector<double> parse_list(const std::string& text, size_t count, const std::string& command,
+                               const std::string& name) {
     std::vector<double> out;
     std::stringstream ss(text);
     std::string item;
-    while (std::getline(ss, item, ',')) out.push_back(parse_double(item, "nemo " + command_ + " --" + name));
-    NEMO_CHECK(out.size() == count, "nemo ", command_, ": --", name, " needs ", count,
+    while (std::getline(ss, item, ',')) out.push_back(parse_double(item, "nemo " + command + " --" + name));
+    NEMO_CHECK(out.size() == count, "nemo ", command, ": --", name, " needs ", count,
                " comma-separated numbers, got '", text, "'");
     return out;
+}
+
+std::vector<double> Args::get_list(const std::string& name, size_t count) const {
+    return parse_list(require(name), count, command_, name);
 }
 
 std::string options_help(const std::vector<OptionSpec>& specs) {

@@ -22,6 +22,7 @@ public:
          char** argv, int first);
 
     bool help() const { return help_; }
+    const std::string& command() const { return command_; }
     bool flag(const std::string& name) const { return flags_.count(name) > 0; }
     std::optional<std::string> get(const std::string& name) const;
     std::string require(const std::string& name) const;
@@ -47,5 +48,8 @@ std::string options_help(const std::vector<OptionSpec>& specs);
 
 double parse_double(const std::string& text, const std::string& what);
 int parse_int(const std::string& text, const std::string& what);
+// Comma-separated finite numbers, exactly `count` of them: the value of `nemo command --name`.
+std::vector<double> parse_list(const std::string& text, size_t count, const std::string& command,
+                               const std::string& name);
 
 }  // namespace nemo::cli

@@ -2,14 +2,15 @@
 #include <cmath>
 #include <cstdio>
 #include <algorithm>
-#include <climits>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <sstream>
 
+#include "cli/bop_io.hpp"
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/pictures.hpp"
@@ -430,11 +431,7 @@ namespace {
 nlohmann::json read_json_file(const std::string& path, const std::string& what) {
     std::ifstream in(path);
     NEMO_CHECK(in, what, " ", path, ": cannot open");
-    try {
-        return nlohmann::json::parse(in);
-    } catch (const nlohmann::json::exception& e) {
-        fail(what, " ", path, ": not valid JSON (", e.what(), ")");
-    }
+    return parse_json_text(std::string(std::istreambuf_iterator<char>(in), {}), what, path);
 }
 
 std::string six(int id) {
@@ -443,35 +440,8 @@ std::string six(int id) {
     return b;
 }
 
-// Instances of one object in one image, at most (BOP datasets have a few dozen).
-constexpr int kMaxInstances = 10000;
-
-// One target of the BOP targets file (BOP19: scene_id, im_id, obj_id, inst_count).
-struct BopTarget {
-    int scene = 0, image = 0, obj = 0, count = 1;
-};
-
 std::vector<BopTarget> read_targets(const std::string& path) {
-    const nlohmann::json j = read_json_file(path, "targets file");
-    NEMO_CHECK(j.is_array() && !j.empty(), "targets file ", path, ": expected a non-empty JSON list");
-    std::vector<BopTarget> out;
-    for (size_t i = 0; i < j.size(); ++i) {
-        const auto id = [&](const char* key, int fallback) {
-            const auto& e = j[i];
-            if (!e.contains(key) && fallback >= 0) return fallback;
-            NEMO_CHECK(e.is_object() && e.contains(key) && e[key].is_number_integer() && e[key].get<int64_t>() >= 0 &&
-                           e[key].get<int64_t>() <= INT32_MAX,
-                       "targets file ", path, ": entry ", i, " needs a non-negative integer \"", key, "\"");
-            return e[key].get<int>();
-        };
-        BopTarget t{id("scene_id", -1), id("im_id", -1), id("obj_id", -1), id("inst_count", 1)};
-        // Each missing instance becomes a failure entry: a count no image holds would fill
-        // memory with them (inst_count 2^31 did, then aborted).
-        NEMO_CHECK(t.count >= 1 && t.count <= kMaxInstances, "targets file ", path, ": entry ", i, " has inst_count ",
-                   t.count, " (1 to ", kMaxInstances, ")");
-        out.push_back(t);
-    }
-    return out;
+    return parse_targets(read_json_file(path, "targets file"), path);
 }
 
 geometry::MeshToNemo mesh_frame(const Similarity& s) {
@@ -607,16 +577,7 @@ int cmd_bop(int argc, char** argv) {
         const std::string scene_dir = root + "/" + split + "/" + six(scene);
         if (!cameras.count(scene)) cameras[scene] = read_json_file(scene_dir + "/scene_camera.json", "BOP scene camera");
         const nlohmann::json& cams = cameras[scene];
-        const std::string key = std::to_string(im);
-        const auto numbers = [](const nlohmann::json& v) {
-            return v.is_array() && v.size() == 9 && std::all_of(v.begin(), v.end(), [](const auto& x) { return x.is_number(); });
-        };
-        NEMO_CHECK(cams.is_object() && cams.contains(key) && cams[key].is_object() && cams[key].contains("cam_K") &&
-                       numbers(cams[key]["cam_K"]),
-                   scene_dir, "/scene_camera.json: no cam_K (9 numbers) for image ", im);
-        const std::vector<double> k9 = cams[key]["cam_K"].get<std::vector<double>>();
-        const geometry::Intrinsics K{k9[0], k9[4], k9[2], k9[5]};
-        NEMO_CHECK(K.fx > 0 && K.fy > 0, scene_dir, "/scene_camera.json: image ", im, " has focal lengths <= 0");
+        const geometry::Intrinsics K = bop_intrinsics(cams, im, scene_dir);
         const Tensor image = load_images({bop_image(scene_dir, im)})[0];
         std::optional<Tensor> depth;
         const std::string depth_path = scene_dir + "/depth/" + six(im) + ".png";
@@ -624,10 +585,7 @@ int cmd_bop(int argc, char** argv) {
             r.progress("  no " + depth_path + ": this image's poses are not refined");
         else if (a.flag("icp")) {
             // BOP: depth in mm = raw * depth_scale; the CAD models are in mm too.
-            const nlohmann::json scale = cams[key].value("depth_scale", nlohmann::json(1.0));
-            NEMO_CHECK(scale.is_number(), scene_dir, "/scene_camera.json: image ", im, " has depth_scale ",
-                       printable(scale.dump()), ", not a number");
-            depth = load_depth_png(depth_path, scale.get<double>());
+            depth = load_depth_png(depth_path, bop_depth_scale(cams, im, scene_dir));
             NEMO_CHECK(depth->size(0) == image.size(0) && depth->size(1) == image.size(1), depth_path,
                        ": depth and colour image differ in size");
         }

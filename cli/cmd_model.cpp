@@ -8,6 +8,7 @@
 
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
+#include "cli/option_values.hpp"
 #include "cli/pictures.hpp"
 #include "core/error.hpp"
 #include "geometry/align.hpp"
@@ -174,12 +175,10 @@ int cmd_encode(int argc, char** argv) {
         NEMO_CHECK(seed >= 0, "--seed must be >= 0, got ", seed);
     }
     if (mesh) {
-        const auto v = a.get_list("anchor-pose", 12);
-        std::array<double, 9> R;
-        std::copy(v.begin(), v.begin() + 9, R.begin());
-        nets::check_rotation(R, "--anchor-pose: R");
+        const AnchorPose anchor = anchor_pose_value(*a.get("anchor-pose"), a.command());
+        const std::array<double, 9>& R = anchor.R;
         const geometry::Mesh M = geometry::read_mesh(*a.get("mesh"));
-        frame = geometry::anchor_nemo_frame(M, R, {v[9], v[10], v[11]});
+        frame = geometry::anchor_nemo_frame(M, R, anchor.t);
         points = Tensor::empty({n, 3});
         const auto samples = geometry::sample_surface(M, n, uint64_t(seed));
         for (int i = 0; i < n; ++i)

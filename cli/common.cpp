@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <unistd.h>
 
+#include "cli/option_values.hpp"
 #include "core/error.hpp"
 #include "core/image.hpp"
 #include "core/threads.hpp"
@@ -185,20 +186,11 @@ geometry::Box centre_square(int64_t h, int64_t w) {
 }
 
 geometry::Intrinsics parse_intrinsics(const Args& args) {
-    const std::vector<double> v = args.get_list("intrinsics", 4);
-    NEMO_CHECK(v[0] > 0 && v[1] > 0, "--intrinsics: focal lengths must be positive, got fx=",
-               v[0], " fy=", v[1]);
-    return {v[0], v[1], v[2], v[3]};
+    return intrinsics_value(args.require("intrinsics"), args.command());
 }
 
 geometry::Box parse_box(const Args& args, const std::string& name) {
-    const std::vector<double> v = args.get_list(name, 4);
-    const geometry::Box b{v[0], v[1], v[2], v[3]};
-    NEMO_CHECK(b.width() > 0 && b.height() > 0, "--", name, ": x1 > x0 and y1 > y0 needed, got ",
-               v[0], ",", v[1], ",", v[2], ",", v[3]);
-    NEMO_CHECK(std::abs(b.width() - b.height()) <= 1e-6 * b.width(), "--", name,
-               ": the box must be square, got ", b.width(), " x ", b.height());
-    return b;
+    return box_value(args.require(name), args.command(), name);
 }
 
 Tensor visible_crop(const Tensor& rgb, int64_t side) { return resize_and_crop(rgb, side); }

@@ -5,12 +5,12 @@
 #include <cstdlib>
 #include <dlfcn.h>
 #include <filesystem>
-#include <glob.h>
 #include <opencv2/core/utils/logger.hpp>
 #include <unistd.h>
 #include <vector>
 
 #include "cli/common.hpp"
+#include "cli/option_values.hpp"
 #include "cli/video_backend.hpp"
 #include "core/error.hpp"
 
@@ -144,24 +144,12 @@ private:
     std::chrono::steady_clock::time_point start_;
 };
 
-std::vector<std::string> glob_files(const std::string& pattern) {
-    glob_t g{};
-    const int rc = ::glob(pattern.c_str(), 0, nullptr, &g);
-    std::vector<std::string> out;
-    if (rc == 0)
-        for (size_t i = 0; i < g.gl_pathc; ++i) out.push_back(g.gl_pathv[i]);
-    globfree(&g);
-    NEMO_CHECK(rc == 0 || rc == GLOB_NOMATCH, pattern, ": cannot expand the pattern");
-    std::sort(out.begin(), out.end());
-    return out;
-}
-
 }  // namespace
 
 std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fps) {
     quiet_opencv();
     std::vector<std::string> files;
-    if (spec.find_first_of("*?[") != std::string::npos) {
+    if (is_glob_pattern(spec)) {
         for (const auto& f : glob_files(spec))
             if (fs::is_regular_file(f)) files.push_back(f);
         NEMO_CHECK(!files.empty(), spec, ": no file matches the pattern");

@@ -1,8 +1,8 @@
 #!/usr/bin/python3
 """Writes the fuzz seed corpora (tiny, committed): corpus/safetensors,
 corpus/nemo_object, corpus/config, corpus/image, corpus/mesh, corpus/depth,
-corpus/prepacked; and the regression inputs of the findings of issue 27 (regressions/mesh,
-depth, image, prepacked), each a file that once hung, over-allocated or was undefined
+corpus/prepacked, corpus/bop, corpus/options; and the regression inputs of the findings of
+issue 27 (regressions/mesh, depth, image, prepacked, bop), each a file that once hung, over-allocated or was undefined
 behaviour. The safetensors seeds come from the Python
 reference writer (an independent
 implementation), so tests/unit/test_safetensors.cpp also reads small.safetensors to check
@@ -92,6 +92,8 @@ def main():
     meshes()
     depth_and_png()
     prepacked()
+    bop()
+    options()
 
 
 def write(kind, name, data):
@@ -182,6 +184,30 @@ def prepacked():
         rec = json.loads(json.dumps(record))
         edit(rec)
         save(os.path.join(HERE, "regressions", "prepacked", name + ".safetensors"), rec)
+
+
+def bop():
+    """BOP files as nemo bop reads them (cli/bop_io.hpp): a targets file, a scene_camera.json;
+    and the findings of issue 27's first pass: an inst_count of 2^31 - 1 (a failure entry per
+    missing instance filled memory), cam_K and depth_scale of the wrong type (nlohmann's bare
+    type_error, naming no file)."""
+    targets = [{"scene_id": 1, "im_id": 3, "obj_id": 5, "inst_count": 2}, {"scene_id": 1, "im_id": 4, "obj_id": 5}]
+    camera = {"3": {"cam_K": [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1], "depth_scale": 0.1},
+              "4": {"cam_K": [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1]}}
+    write("bop", "targets.json", json.dumps(targets).encode())
+    write("bop", "scene_camera.json", json.dumps(camera).encode())
+    regression("bop", "targets-inst-count-2e31.json", json.dumps(
+        [{"scene_id": 1, "im_id": 3, "obj_id": 5, "inst_count": 2147483647}]).encode())
+    regression("bop", "camera-cam-k-strings.json", json.dumps({"0": {"cam_K": ["572.4"] * 9}}).encode())
+    regression("bop", "camera-depth-scale-string.json", json.dumps(
+        {"0": {"cam_K": camera["3"]["cam_K"], "depth_scale": "0.1"}}).encode())
+
+
+def options():
+    """Option values as typed (cli/option_values.hpp), one per line: intrinsics, a square box,
+    an anchor pose (identity rotation), a frame glob."""
+    write("options", "typical.txt", b"572.4,573.6,325.3,242\n10,20,110,120\n1,0,0,0,1,0,0,0,1,0,0,500\n*.png\n")
+    write("options", "glob-classes.txt", b"[ab].[pj]*g\n?.png\n")
 
 
 if __name__ == "__main__":
