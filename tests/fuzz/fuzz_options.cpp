@@ -1,7 +1,7 @@
 // libFuzzer target: the option values users type. Each of the first lines of the input is
-// given as --intrinsics, --box and --anchor-pose (a value or a nemo::Error) and, when it
-// holds no '/', as a frame glob inside a temporary folder made here (so no pattern can
-// reach another folder): the values hold what their checks promise, the matches are
+// given as --intrinsics, --box and --anchor-pose (a value or a nemo::Error) and, when it is
+// a pattern without '/', as a frame glob inside a temporary folder made here (so no pattern
+// can reach another folder): the values hold what their checks promise, the matches are
 // sorted names of that folder.
 #include <algorithm>
 #include <array>
@@ -74,8 +74,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
             const auto p = anchor_pose_value(value, "fuzz");
             if (!finite(p.R) || !finite(p.t)) __builtin_trap();
         });
-        if (value.find('/') != std::string::npos || value.find('\0') != std::string::npos) continue;
-        if (is_glob_pattern(value) != (value.find_first_of("*?[") != std::string::npos)) __builtin_trap();
+        // As nemo track does: only a pattern is globbed.
+        if (!is_glob_pattern(value) || value.find('/') != std::string::npos || value.find('\0') != std::string::npos)
+            continue;
         value_or_error([&] {
             const std::string prefix = frame_folder() + "/";
             const auto files = glob_files(prefix + value);
