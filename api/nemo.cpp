@@ -11,6 +11,7 @@
 #include "api/internal.hpp"
 #include "core/image.hpp"
 #include "core/threads.hpp"
+#include "nets/preprocess.hpp"
 #include "weights/prepacked.hpp"
 #include "weights/safetensors.hpp"
 
@@ -147,6 +148,42 @@ const char* check_path(const char* path) {
     return path;
 }
 
+// A copy of an image tensor [h, w, 3] the caller frees with nemo_free.
+float* caller_copy(const Tensor& t) {
+    auto* p = static_cast<float*>(std::malloc(t.numel() * sizeof(float)));
+    if (!p) throw std::bad_alloc();
+    std::memcpy(p, t.data(), t.numel() * sizeof(float));
+    return p;
+}
+
+// The caller's options of nemo_image_official, checked before any work.
+nemo_official_options official_options(const nemo_official_options* options, int64_t side) {
+    if (side < 1 || side > kMaxImageSide || side * side > kMaxImagePixels)
+        bad_argument("side is ", side, " (1 to ", kMaxImageSide, ", at most ", kMaxImagePixels,
+                     " pixels)");
+    const nemo_official_options o = read_struct(options, nemo_official_options_init, "options");
+    if (o.crop != NEMO_OFFICIAL_WHOLE && o.crop != NEMO_OFFICIAL_CENTRE && o.crop != NEMO_OFFICIAL_BOX)
+        bad_argument("options.crop is ", int(o.crop), ", not a nemo_official_crop");
+    if (o.crop == NEMO_OFFICIAL_BOX) {
+        constexpr int64_t kMaxOffset = int64_t(1) << 31;  // x0 + side stays far from overflow
+        if (o.box_side < 1 || o.box_side > kMaxImageSide || o.box_side * o.box_side > kMaxImagePixels)
+            bad_argument("options.box_side is ", o.box_side, " (1 to ", kMaxImageSide, ", at most ",
+                         kMaxImagePixels, " pixels)");
+        if (std::abs(o.box_x0) > kMaxOffset || std::abs(o.box_y0) > kMaxOffset)
+            bad_argument("options.box_x0, box_y0 are ", o.box_x0, ", ", o.box_y0,
+                         " (at most 2^31 from the image)");
+    }
+    return o;
+}
+
+// The official input of a decoded image: the crop of `o`, then Pillow's resize.
+float* official_input(const RgbImage& image, int64_t side, const nemo_official_options& o) {
+    if (o.crop == NEMO_OFFICIAL_CENTRE) return caller_copy(image_to_tensor(frame_input(image, side)));
+    if (o.crop == NEMO_OFFICIAL_BOX)
+        return caller_copy(image_to_tensor(box_input(image, o.box_x0, o.box_y0, o.box_side, side)));
+    return caller_copy(image_to_tensor(file_input(image, side)));
+}
+
 }  // namespace
 
 extern "C" {
@@ -183,12 +220,37 @@ nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int6
         need(height, "height");
         need(width, "width");
         const Tensor t = image_to_tensor(load_image(path));
-        auto* p = static_cast<float*>(std::malloc(t.numel() * sizeof(float)));
-        if (!p) throw std::bad_alloc();
-        std::memcpy(p, t.data(), t.numel() * sizeof(float));
-        *rgb = p;
+        *rgb = caller_copy(t);
         *height = t.size(0);
         *width = t.size(1);
+    });
+}
+
+void nemo_official_options_init(nemo_official_options* o) { init_struct(o); }
+
+nemo_status nemo_image_official(const uint8_t* pixels, int64_t height, int64_t width, int64_t side,
+                                const nemo_official_options* options, float** rgb) {
+    return guard("nemo_image_official", [&] {
+        need(pixels, "pixels");
+        need(rgb, "rgb");
+        const nemo_official_options o = official_options(options, side);
+        if (height < 1 || width < 1 || height > kMaxImageSide || width > kMaxImageSide ||
+            height * width > kMaxImagePixels)
+            bad_argument("the image is ", width, " x ", height, " pixels (1 to ", kMaxImageSide,
+                         " per side, at most ", kMaxImagePixels, ")");
+        const size_t bytes = size_t(height * width * 3);
+        const RgbImage image{int(width), int(height), std::vector<uint8_t>(pixels, pixels + bytes)};
+        *rgb = official_input(image, side, o);
+    });
+}
+
+nemo_status nemo_image_load_official(const char* path, int64_t side,
+                                     const nemo_official_options* options, float** rgb) {
+    return guard("nemo_image_load_official", [&] {
+        check_path(path);
+        need(rgb, "rgb");
+        const nemo_official_options o = official_options(options, side);
+        *rgb = official_input(load_image(path), side, o);
     });
 }
 

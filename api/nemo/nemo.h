@@ -76,6 +76,33 @@ typedef struct nemo_image {
 /* Reads a PNG, JPEG or BMP file into *rgb (RGB [h, w, 3] in [0, 1]; free with nemo_free). */
 nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int64_t* width);
 
+/* The official package's model input (nemolib.utils load_image, image_to_tensor,
+ * center_crop): the 8-bit image, or a square of it, resized to side x side by Pillow's
+ * Image.resize(BICUBIC), then / 255. With side = the model's image_size its own transform
+ * passes the image unchanged, so these pixels give the official package's numbers (an
+ * image given whole is resized and cropped in float instead: `nemo-cpp --resize model`). */
+typedef enum nemo_official_crop {
+    NEMO_OFFICIAL_WHOLE = 0,  /* load_image, image_to_tensor: the whole image, stretched */
+    NEMO_OFFICIAL_CENTRE = 1, /* a frame: center_crop's square of the shorter side, at
+                                 offsets ((w - s) / 2, (h - s) / 2) rounded down */
+    NEMO_OFFICIAL_BOX = 2     /* the box below, black where it leaves the image */
+} nemo_official_crop;
+
+typedef struct nemo_official_options {
+    size_t struct_size;
+    nemo_official_crop crop;          /* NEMO_OFFICIAL_WHOLE */
+    int64_t box_x0, box_y0, box_side; /* NEMO_OFFICIAL_BOX: [x0, x0 + side) x [y0, y0 + side) */
+} nemo_official_options;
+void nemo_official_options_init(nemo_official_options* options);
+
+/* 8-bit RGB pixels [height, width, 3] (a decoded frame) -> *rgb, RGB [side, side, 3] in
+ * [0, 1] (free with nemo_free). options may be NULL (the whole image). */
+nemo_status nemo_image_official(const uint8_t* pixels, int64_t height, int64_t width,
+                                int64_t side, const nemo_official_options* options, float** rgb);
+/* The same of a PNG, JPEG or BMP file, decoded as nemo_image_load does. */
+nemo_status nemo_image_load_official(const char* path, int64_t side,
+                                     const nemo_official_options* options, float** rgb);
+
 /* Pinhole intrinsics in pixels. */
 typedef struct nemo_intrinsics {
     double fx, fy, cx, cy;

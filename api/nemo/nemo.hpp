@@ -131,6 +131,60 @@ protected:
     T* h_ = nullptr;
 };
 
+// An RGB float image [H, W, 3] in [0, 1] the library allocated; image() borrows it.
+class LoadedImage : public Handle<void, nemo_free> {
+public:
+    LoadedImage() = default;
+    LoadedImage(float* rgb, int64_t height, int64_t width) : Handle(rgb), height_(height), width_(width) {}
+    // A PNG, JPEG or BMP file at its own size.
+    static LoadedImage load(const std::string& path) {
+        float* rgb = nullptr;
+        int64_t h = 0, w = 0;
+        check(nemo_image_load(path.c_str(), &rgb, &h, &w));
+        return {rgb, h, w};
+    }
+    const float* data() const { return static_cast<const float*>(h_); }
+    int64_t height() const { return height_; }
+    int64_t width() const { return width_; }
+    Image image() const { return {data(), height_, width_}; }
+
+private:
+    int64_t height_ = 0, width_ = 0;
+};
+
+// How the official loaders cut the image before the resize (nemo_official_crop).
+struct OfficialOptions : nemo_official_options {
+    OfficialOptions() { nemo_official_options_init(this); }
+    static OfficialOptions centre() {
+        OfficialOptions o;
+        o.crop = NEMO_OFFICIAL_CENTRE;
+        return o;
+    }
+    static OfficialOptions box(int64_t x0, int64_t y0, int64_t side) {
+        OfficialOptions o;
+        o.crop = NEMO_OFFICIAL_BOX;
+        o.box_x0 = x0;
+        o.box_y0 = y0;
+        o.box_side = side;
+        return o;
+    }
+};
+
+// The official package's side x side model input of a file (nemo_image_load_official) ...
+inline LoadedImage official_image(const std::string& path, int64_t side,
+                                  const OfficialOptions& options = {}) {
+    float* rgb = nullptr;
+    check(nemo_image_load_official(path.c_str(), side, &options, &rgb));
+    return {rgb, side, side};
+}
+// ... or of 8-bit RGB pixels [height, width, 3] (nemo_image_official).
+inline LoadedImage official_image(const uint8_t* pixels, int64_t height, int64_t width, int64_t side,
+                                  const OfficialOptions& options = {}) {
+    float* rgb = nullptr;
+    check(nemo_image_official(pixels, height, width, side, &options, &rgb));
+    return {rgb, side, side};
+}
+
 // Decoded maps: row k * Q + q for NeMO k and query q; maps [rows, S, S(, 3)].
 class Outputs : public Handle<nemo_outputs, nemo_outputs_free> {
 public:

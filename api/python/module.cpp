@@ -216,6 +216,13 @@ api::Nemo nemo_from_dict(const py::dict& d) {
     return nemo;
 }
 
+// A device argument (a string or torch.device): None or the CPU.
+void check_device(py::handle device) {
+    if (!device.is_none() && py::str(device).cast<std::string>() != "cpu")
+        throw py::value_error("nemo_cpp runs on the CPU; device " + py::str(device).cast<std::string>() +
+                              " is not available");
+}
+
 nemo_precision parse_precision(const std::string& p) {
     if (p != "f32" && p != "bf16")
         throw py::value_error("precision must be \"f32\" or \"bf16\", got \"" + p + "\"");
@@ -451,6 +458,39 @@ struct Detection {
     api::Detection detection;
 };
 
+// ---- images: the official loaders ------------------------------------------------------
+
+// load_image's crop: None (the whole image), "centre" or a box (x0, y0, side).
+api::OfficialOptions official_crop(py::handle crop) {
+    if (crop.is_none()) return {};
+    if (py::isinstance<py::str>(crop)) {
+        if (crop.cast<std::string>() != "centre")
+            throw py::value_error("crop: None, \"centre\" or a box (x0, y0, side), got \"" +
+                                  crop.cast<std::string>() + "\"");
+        return api::OfficialOptions::centre();
+    }
+    const auto box = crop.cast<std::vector<int64_t>>();
+    if (box.size() != 3)
+        throw py::value_error("crop: a box is (x0, y0, side), got " + std::to_string(box.size()) + " values");
+    return api::OfficialOptions::box(box[0], box[1], box[2]);
+}
+
+// The library's RGB [H, W, 3] as the official [1, 3, H, W], normalized as torchvision's
+// Normalize ((v - mean) / std in float) if asked.
+py::array_t<float> official_tensor(const api::LoadedImage& image, bool normalize) {
+    constexpr float kMean[3] = {0.485f, 0.456f, 0.406f}, kStd[3] = {0.229f, 0.224f, 0.225f};
+    const int64_t plane = image.height() * image.width();
+    py::array_t<float> out({int64_t(1), int64_t(3), image.height(), image.width()});
+    float* dst = out.mutable_data();
+    const float* rgb = image.data();
+    for (int c = 0; c < 3; ++c)
+        for (int64_t p = 0; p < plane; ++p) {
+            const float v = rgb[p * 3 + c];
+            dst[c * plane + p] = normalize ? (v - kMean[c]) / kStd[c] : v;
+        }
+    return out;
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_core, m) {
@@ -489,9 +529,7 @@ PYBIND11_MODULE(_core, m) {
             "from_checkpoint",
             [](const std::string& path, const std::string& precision, std::optional<int> threads,
                py::object device) {
-                if (!device.is_none() && py::str(device).cast<std::string>() != "cpu")
-                    throw py::value_error("nemo_cpp runs on the CPU; device " +
-                                          py::str(device).cast<std::string>() + " is not available");
+                check_device(device);
                 if (threads && *threads < 1)
                     throw py::value_error("threads must be at least 1, got " + std::to_string(*threads));
                 const api::LoadOptions options(parse_precision(precision), threads.value_or(0));
@@ -734,23 +772,56 @@ PYBIND11_MODULE(_core, m) {
         },
         py::arg("nemo_data"), py::arg("out_path"),
         "Writes one NeMO (a dict of encode_images' form, batch 1) as a .nemo file, atomically.");
+    // ---- images: the official loaders (nemolib.utils load_image, image_to_tensor) ----------
     m.def(
         "load_image",
-        [](const std::string& path) {
+        [](const std::string& path, std::optional<int64_t> size, py::object device, bool normalize,
+           py::object crop) {
+            check_device(device);
+            const api::OfficialOptions options = official_crop(crop);
             float* rgb = nullptr;
             int64_t h = 0, w = 0;
             {
                 py::gil_scoped_release release;
-                file_op([&] { api::check(nemo_image_load(path.c_str(), &rgb, &h, &w)); });
+                file_op([&] {
+                    if (!size) return api::check(nemo_image_load(path.c_str(), &rgb, &h, &w));
+                    api::check(nemo_image_load_official(path.c_str(), *size, &options, &rgb));
+                    h = w = *size;
+                });
             }
-            py::array_t<float> out({int64_t(1), int64_t(3), h, w});
-            float* dst = out.mutable_data();
-            for (int64_t p = 0; p < h * w; ++p)
-                for (int c = 0; c < 3; ++c) dst[c * h * w + p] = rgb[p * 3 + c];
-            nemo_free(rgb);
-            return out;
+            const api::LoadedImage image(rgb, h, w);
+            return official_tensor(image, normalize);
         },
-        py::arg("path"),
-        "A PNG/JPEG/BMP file as [1, 3, H, W] float32 in [0, 1] (its own size; the model's "
-        "transform resizes).");
+        py::arg("path"), py::arg("size") = 224, py::arg("device") = py::none(),
+        py::arg("normalize") = false, py::kw_only(), py::arg("crop") = py::none(),
+        "A PNG/JPEG/BMP file as the official load_image gives it: [1, 3, size, size] float32 in "
+        "[0, 1], Pillow's bicubic resize of the 8-bit image (pass size=model.image_size for the "
+        "official numbers); normalize: ImageNet mean/std as the official option. size=None: the "
+        "file's own size, not resized (detection, the model's own transform). crop: None (the "
+        "whole image, stretched), \"centre\" (center_crop's square first, as a camera frame), or "
+        "a box (x0, y0, side) in pixels, black outside the image.");
+    m.def(
+        "image_to_tensor",
+        [](py::handle img, int64_t size, py::object device, bool normalize, py::object crop) {
+            check_device(device);
+            const api::OfficialOptions options = official_crop(crop);
+            const py::array a = py::module_::import("numpy").attr("asarray")(img);
+            if (a.ndim() != 3 || a.shape(2) != 3)
+                throw py::value_error("image_to_tensor: an RGB image [H, W, 3] expected, got shape " +
+                                      shape_of(a));
+            if (!a.dtype().is(py::dtype::of<uint8_t>()))
+                throw py::value_error("image_to_tensor: 8-bit pixels (uint8) expected, got dtype " +
+                                      py::str(a.dtype()).cast<std::string>());
+            const auto px = py::array_t<uint8_t, py::array::c_style | py::array::forcecast>::ensure(a);
+            api::LoadedImage image;
+            {
+                py::gil_scoped_release release;
+                image = api::official_image(px.data(), px.shape(0), px.shape(1), size, options);
+            }
+            return official_tensor(image, normalize);
+        },
+        py::arg("img"), py::arg("size") = 224, py::arg("device") = py::none(),
+        py::arg("normalize") = false, py::kw_only(), py::arg("crop") = py::none(),
+        "8-bit RGB pixels [H, W, 3] (a frame; a PIL RGB image) as the official image_to_tensor "
+        "gives them: [1, 3, size, size] float32, Pillow's bicubic resize. crop as load_image's.");
 }

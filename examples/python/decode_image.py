@@ -15,9 +15,9 @@ BUNDLED = os.path.join(HERE, "..", "..", "weights", "default", "model.safetensor
 
 
 def main(args):
-    images = nemo_cpp.load_image(args.image_path)[None]  # [1, 1, 3, H, W]
-    nemo = nemo_cpp.load_nemo(args.nemo_path)
     model = nemo_cpp.Model.from_checkpoint(args.checkpoint)
+    images = nemo_cpp.load_image(args.image_path, model.image_size)[None]  # [1, 1, 3, S, S]
+    nemo = nemo_cpp.load_nemo(args.nemo_path)
     decoder_output = model.decode_images(images, nemo["features_3d_updated"])
     print("##### Decoder Output Keys:")
     for key, value in decoder_output.items():

@@ -7,8 +7,6 @@ import argparse
 import glob
 import os
 
-import numpy as np
-
 import nemo_cpp
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -20,9 +18,10 @@ def main(args):
     if not image_paths:
         raise SystemExit(f"no image matches {args.image_glob!r}")
     print(f"Found `{len(image_paths)}` template images.")
-    # [1, t, 3, H, W] floats in [0, 1]; the model's own transform resizes and crops.
-    images = np.concatenate([nemo_cpp.load_image(p) for p in image_paths])[None]
     model = nemo_cpp.Model.from_checkpoint(args.checkpoint)
+    # The official loader's pixels, [1, t, 3, S, S] in [0, 1] (the official example takes
+    # load_images' default size, 224, its model's S).
+    images = nemo_cpp.load_images(image_paths, model.image_size)[None]
     nemo = model.encode_images(images, args.num_points, seed=args.seed)
     # The official example's update (encode_images returns it already, the same values).
     nemo["features_3d_updated"] = nemo["features_3d"] + model.point_encoder(nemo["surface_points"])

@@ -1,6 +1,8 @@
 """Poses on a sequence of frames (the official examples/run_pnp_on_camera_feed.py, on
-nemo_cpp, frames from files instead of a camera): each frame is cropped along a square box,
-decoded, and PnP gives the object-to-camera pose or the reason it failed.
+nemo_cpp, frames from files instead of a camera): each frame's centre square, as the
+official example cuts it, or a square box around the object, is resized to the model's
+S x S as the official image_to_tensor does, decoded, and PnP gives the object-to-camera
+pose or the reason it failed.
 
     PYTHONPATH=build/python python3 examples/python/pnp_on_frames.py --nemo-path out/obj.nemo \
         --frames 'weights/default/demo/scene.png' --intrinsics 156.2,156.2,80,80 --box 66,76,127,137
@@ -33,11 +35,18 @@ def main(args):
     if not frames:
         raise SystemExit(f"no frame matches {args.frames!r}")
     for frame_idx, path in enumerate(frames):
-        frame = nemo_cpp.load_image(path)  # [1, 3, H, W]
-        x0, y0, x1, y1 = (int(round(v)) for v in args.box)
-        crop = frame[:, :, y0:y1, x0:x1][None]  # [1, 1, 3, side, side]
+        if args.box:
+            x0, y0, x1, _ = (int(round(v)) for v in args.box)
+            side = x1 - x0
+        else:  # the official example's center_crop: the centre square of the shorter side
+            h, w = nemo_cpp.load_image(path, None).shape[2:]
+            side = min(h, w)
+            x0, y0 = (w - side) // 2, (h - side) // 2
+        # [1, 1, 3, S, S]: the square cut from the frame (black outside it), resized to S x S
+        # as the official image_to_tensor does; the box it was cut along, in frame pixels.
+        crop = nemo_cpp.load_image(path, model.image_size, crop=(x0, y0, side))[None]
+        bbox = np.array([[[x0, y0, x0 + side, y0 + side]]], np.float32)
         decoder_output = model.decode_images(crop, nemo["features_3d_updated"])
-        bbox = np.array([[[x0, y0, x1, y1]]], np.float32)
         poses = model.forward("pnp_pose_estimation", decoder_output, bbox, intrinsic,
                               conf_threshold=args.conf_threshold, reprojectionError=2.0,
                               confidence=0.99999, iterationsCount=500, min_inlier_ratio=0.0)
@@ -56,7 +65,7 @@ if __name__ == "__main__":
     parser.add_argument("--nemo-path", required=True)
     parser.add_argument("--frames", required=True, help="a glob of frame images, in order")
     parser.add_argument("--intrinsics", required=True, type=lambda t: numbers(t, 4), help="fx,fy,cx,cy")
-    parser.add_argument("--box", required=True, type=lambda t: numbers(t, 4),
-                        help="x0,y0,x1,y1: the square box around the object")
+    parser.add_argument("--box", type=lambda t: numbers(t, 4),
+                        help="x0,y0,x1,y1: a square box around the object (default: the centre square)")
     parser.add_argument("--conf-threshold", default=1.2, type=float)
     main(parser.parse_args())

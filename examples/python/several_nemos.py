@@ -22,7 +22,7 @@ def main(args):
     if len(counts) != 1:
         raise SystemExit(f"the NeMOs have different point counts {sorted(counts)}: decode them one by one")
     features = np.concatenate([n["features_3d_updated"] for n in nemos])  # [b, n, d]
-    image = nemo_cpp.load_image(args.image_path)[None]  # [1, 1, 3, H, W]
+    image = nemo_cpp.load_image(args.image_path, model.image_size)[None]  # [1, 1, 3, S, S]
     images = np.repeat(image, len(nemos), axis=0)      # [b, 1, 3, H, W]
     decoder_output = model.decode_images(images, features)
     for path, mask, conf in zip(args.nemo_paths, decoder_output["mask"], decoder_output["conf"]):

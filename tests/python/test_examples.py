@@ -29,7 +29,7 @@ def test_examples(nemo_cpp, bundled, tmp_path):
     run_example(nemo_cpp, "encode_from_images.py", "--image-glob", templates,
                 "--num-points", "400", "--seed", "6", "--out", b)
     paths = [os.path.join(DEMO, "templates", f"template_{i}.png") for i in range(4)]
-    images = np.concatenate([nemo_cpp.load_image(p) for p in paths])[None]
+    images = nemo_cpp.load_images(paths, bundled.image_size)[None]
     nemo = bundled.encode_images(images, 400, seed=5)
     saved = nemo_cpp.load_nemo(a)
     for key in ["surface_points", "features_3d", "features_3d_updated"]:
@@ -39,7 +39,7 @@ def test_examples(nemo_cpp, bundled, tmp_path):
     npz = str(tmp_path / "out.npz")
     out = run_example(nemo_cpp, "decode_image.py", "--nemo-path", a, "--image-path", scene, "--out", npz)
     assert "- pts3d [1, 1, 64, 64, 3]" in out
-    want = bundled.decode_images(nemo_cpp.load_image(scene)[None], saved["features_3d_updated"])
+    want = bundled.decode_images(nemo_cpp.load_image(scene, bundled.image_size)[None], saved["features_3d_updated"])
     with np.load(npz) as got:
         assert set(got.files) == set(want)
         for key in want:

@@ -11,7 +11,7 @@ from conftest import BUNDLED, DEMO, ROOT
 
 def demo_nemo(bundled, nemo_cpp, seed):
     paths = [os.path.join(DEMO, "templates", f"template_{i}.png") for i in range(4)]
-    return bundled.encode_images(np.concatenate([nemo_cpp.load_image(p) for p in paths])[None],
+    return bundled.encode_images(nemo_cpp.load_images(paths, bundled.image_size)[None],
                                  300, seed=seed)
 
 
@@ -28,7 +28,7 @@ def test_detect_matches_cli(bundled, nemo_cpp, tmp_path):
                     "--out-dir", str(tmp_path / "det")], check=True, capture_output=True)
     with open(tmp_path / "det" / "detections.json") as f:
         want = json.load(f)["instances"]
-    image = nemo_cpp.load_image(scene)
+    image = nemo_cpp.load_image(scene, None)  # its own size
     det = bundled.detect(nemo, image, window_divisors=[1])
     assert len(det) == len(want) >= 1
     maps = det.maps
@@ -47,7 +47,7 @@ def test_detect_matches_cli(bundled, nemo_cpp, tmp_path):
 def test_stream_matches_decode_images(bundled, nemo_cpp):
     a, b = demo_nemo(bundled, nemo_cpp, 1), demo_nemo(bundled, nemo_cpp, 2)
     stream = nemo_cpp.Stream(bundled, [a, b])
-    crop = nemo_cpp.load_image(os.path.join(DEMO, "scene.png"))  # [1, 3, H, W]
+    crop = nemo_cpp.load_image(os.path.join(DEMO, "scene.png"), None)  # [1, 3, H, W]
     rows = stream.decode(crop)  # one crop against both NeMOs
     assert rows["pts3d"].shape[0] == 2
     for k, nemo in enumerate([a, b]):

@@ -179,7 +179,7 @@ def test_cli_and_module_agree(bundled, nemo_cpp, tmp_path):
     path = str(tmp_path / "cli.nemo")
     subprocess.run([cli, "encode", "--weights", BUNDLED, "--num-points", "300", "--seed", "3",
                     "--out", path] + templates, check=True, capture_output=True)
-    images = np.concatenate([nemo_cpp.load_image(p) for p in templates])[None]
+    images = nemo_cpp.load_images(templates, bundled.image_size)[None]
     assert images.shape[:3] == (1, 4, 3) and images.dtype == np.float32
     ours = bundled.encode_images(images, 300, seed=3)
     theirs = nemo_cpp.load_nemo(path)

@@ -18,6 +18,7 @@
 #include "core/image.hpp"
 #include "geometry/detect.hpp"
 #include "nets/model.hpp"
+#include "nets/preprocess.hpp"
 
 namespace {
 
@@ -363,6 +364,46 @@ TEST_CASE("api: the C++ face throws the library's message", "[api]") {
     const Outputs out = m.decode(both, std::span(&p.image, 1));
     CHECK(out.rows() == 2);
     CHECK(m.concat(both).num_points() == 32);
+}
+
+TEST_CASE("api: the official loaders' input is the engine's, bit for bit", "[api]") {
+    using namespace nemo::api;
+    nemo::RgbImage img{37, 23, std::vector<uint8_t>(37 * 23 * 3)};
+    for (size_t i = 0; i < img.pixels.size(); ++i) img.pixels[i] = uint8_t((i * 7919) % 251);
+    const auto same = [](const LoadedImage& got, const nemo::RgbImage& want) {
+        const nemo::Tensor t = nemo::image_to_tensor(want);
+        REQUIRE(got.height() == t.size(0));
+        REQUIRE(got.width() == t.size(1));
+        return std::memcmp(got.data(), t.data(), t.numel() * sizeof(float)) == 0;
+    };
+    const uint8_t* px = img.pixels.data();
+    CHECK(same(official_image(px, 23, 37, 16), nemo::file_input(img, 16)));
+    CHECK(same(official_image(px, 23, 37, 29, OfficialOptions::centre()), nemo::frame_input(img, 29)));
+    CHECK(same(official_image(px, 23, 37, 12, OfficialOptions::box(30, -4, 11)),
+               nemo::box_input(img, 30, -4, 11, 12)));
+    const std::string scene = kDemo + "scene.png";
+    CHECK(same(official_image(scene, 64, OfficialOptions::box(66, 76, 61)),
+               nemo::box_input(nemo::load_image(scene), 66, 76, 61, 64)));
+    // NULL options: the whole image; a bad argument leaves *rgb alone, before any work.
+    float* rgb = nullptr;
+    REQUIRE(nemo_image_load_official(scene.c_str(), 64, nullptr, &rgb) == NEMO_OK);
+    CHECK(same(LoadedImage(rgb, 64, 64), nemo::file_input(nemo::load_image(scene), 64)));
+    rgb = nullptr;
+    CHECK(nemo_image_official(px, 23, 37, 0, nullptr, &rgb) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("nemo_image_official: side is 0"));
+    CHECK(nemo_image_official(px, 0, 37, 8, nullptr, &rgb) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_image_official(nullptr, 23, 37, 8, nullptr, &rgb) == NEMO_ERROR_ARGUMENT);
+    OfficialOptions bad = OfficialOptions::box(0, 0, 0);
+    CHECK(nemo_image_official(px, 23, 37, 8, &bad, &rgb) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("options.box_side is 0"));
+    bad = OfficialOptions::box(int64_t(1) << 40, 0, 5);
+    CHECK(nemo_image_official(px, 23, 37, 8, &bad, &rgb) == NEMO_ERROR_ARGUMENT);
+    bad.crop = nemo_official_crop(7);
+    CHECK(nemo_image_load_official("/nonexistent.png", 8, &bad, &rgb) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("options.crop is 7"));
+    CHECK(nemo_image_load_official("/nonexistent.png", 8, nullptr, &rgb) == NEMO_ERROR_FAILED);
+    CHECK(has("/nonexistent.png"));
+    CHECK(rgb == nullptr);
 }
 
 #if NEMO_WITH_OPENCV

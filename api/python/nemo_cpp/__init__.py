@@ -2,6 +2,7 @@
 
     import nemo_cpp
     model = nemo_cpp.Model.from_checkpoint("model.safetensors")
+    images = nemo_cpp.load_images(paths, model.image_size)[None]  # the official pixels
     nemo = model.encode_images(images, 1500)          # images [b, t, 3, H, W] in [0, 1]
     out = model.decode_images(queries, nemo["features_3d_updated"])
     poses = model.forward("pnp_pose_estimation", out, boxes, intrinsics, conf_threshold=1.2)
@@ -16,12 +17,29 @@ message. The GIL is released while the engine runs.
 import numpy as _np
 
 from . import _core
-from ._core import Detection, Model, PoseResult, Stream, load_image, save_nemo
+from ._core import Detection, Model, PoseResult, Stream, image_to_tensor, load_image, save_nemo
 
-__all__ = ["Detection", "Model", "PoseResult", "Stream", "load_image", "load_nemo", "save_nemo"]
+__all__ = ["Detection", "Model", "PoseResult", "Stream", "center_crop", "image_to_tensor",
+           "load_image", "load_images", "load_nemo", "save_nemo"]
 
 _NEMO_KEYS = ("distances", "gradients", "surface_points", "sample_points", "features_3d",
               "features_3d_updated")
+
+
+# ---- images: the official loaders (nemolib.utils) -----------------------------------------
+
+def load_images(paths, *args, **kwargs):
+    """Image files as the official load_images: load_image of each, [B, 3, size, size]."""
+    return _np.concatenate([load_image(p, *args, **kwargs) for p in paths])
+
+
+def center_crop(img):
+    """The centre square of the shorter side of an [H, W(, C)] array (a view), as the
+    official center_crop: offsets (H - s) // 2 and (W - s) // 2."""
+    h, w = img.shape[:2]
+    s = min(h, w)
+    top, left = (h - s) // 2, (w - s) // 2
+    return img[top:top + s, left:left + s]
 
 
 def load_nemo(path):
