@@ -167,6 +167,9 @@ FloatArray nemo_field(const py::dict& d, const char* key) {
     return a;
 }
 
+// d[key] is there and not None.
+bool given(const py::dict& d, const char* key) { return d.contains(key) && !d[key].is_none(); }
+
 // One NeMO from a dict of nemo_dict()'s form (the library copies the arrays).
 api::Nemo nemo_from_dict(const py::dict& d) {
     if (!d.contains("features_3d_updated"))
@@ -195,11 +198,21 @@ api::Nemo nemo_from_dict(const py::dict& d) {
                                   std::to_string(arrays.num_points) + ", " + std::to_string(c) +
                                   "] (as features_3d_updated), but got shape " + shape_of(a));
     }
-    const std::string identity =
-        d.contains("model_fingerprint") ? d["model_fingerprint"].cast<std::string>() : "";
+    // What a .nemo file records beside the arrays (an official NeMO.pt has none of it).
+    std::string missing;
+    for (const char* key : {"model_fingerprint", "num_templates", "image_size"})
+        if (!given(d, key)) missing += std::string(missing.empty() ? "" : ", ") + key;
+    if (!missing.empty())
+        throw py::value_error(
+            "NeMO: no " + missing + " (encode_images' dict has them, an official NeMO.pt has "
+            "not): pass its features_3d_updated array to decode_images, or set "
+            "nemo[\"model_fingerprint\"] = model.identity of the weights that encoded it, "
+            "nemo[\"image_size\"] = model.image_size, nemo[\"num_templates\"] = the number of "
+            "template images");
+    const std::string identity = d["model_fingerprint"].cast<std::string>();
     arrays.model_identity = identity.c_str();
-    if (d.contains("num_templates")) arrays.num_templates = d["num_templates"].cast<int>();
-    if (d.contains("image_size")) arrays.image_size = d["image_size"].cast<int>();
+    arrays.num_templates = d["num_templates"].cast<int>();
+    arrays.image_size = d["image_size"].cast<int>();
     api::Nemo nemo = api::Nemo::create(arrays);
     if (d.contains("mesh_to_nemo") && !d["mesh_to_nemo"].is_none()) {
         const py::dict m = d["mesh_to_nemo"];
@@ -765,8 +778,6 @@ PYBIND11_MODULE(_core, m) {
                 throw py::value_error("save_nemo: a .nemo file keeps no scale_factor; pass it to "
                                       "pnp as nemo_scale_factor");
             const api::Nemo nemo = nemo_from_dict(nemo_data);
-            if (!nemo_data.contains("model_fingerprint"))
-                throw py::value_error("save_nemo: no `model_fingerprint` (encode_images' dict has it)");
             py::gil_scoped_release release;
             file_op([&] { nemo.save(path); });
         },

@@ -374,6 +374,27 @@ def test_load_nemo_reads_official_nemo_pt(golden_models, nemo_cpp, tmp_path):
     np.testing.assert_array_equal(model.decode_images(queries, back["features_3d_updated"])["mask"],
                                   model.decode_images(queries, nemo["features_3d_updated"])["mask"])
 
+    # NeMO.pt -> dict -> .nemo: the file records the model, which a NeMO.pt does not.
+    out = tmp_path / "from_pt.nemo"
+    with pytest.raises(ValueError, match="no model_fingerprint, num_templates, image_size"):
+        nemo_cpp.save_nemo(back, str(out))
+    with pytest.raises(ValueError, match="pass its features_3d_updated array to decode_images"):
+        model.decode_images(queries, back)
+    with pytest.raises(ValueError, match="num_templates is 0"):
+        nemo_cpp.save_nemo(dict(back, model_fingerprint=model.identity, image_size=model.image_size,
+                                num_templates=0), str(out))
+    assert not out.exists()
+    back.update(model_fingerprint=model.identity, image_size=model.image_size,
+                num_templates=len(inputs["template_images"]))
+    nemo_cpp.save_nemo(back, str(out))
+    again = nemo_cpp.load_nemo(str(out))
+    for key in OFFICIAL_NEMO_KEYS | {"features_3d_updated"}:
+        np.testing.assert_array_equal(again[key], nemo[key], err_msg=key)
+    for key in ["model_fingerprint", "num_templates", "image_size"]:
+        assert again[key] == nemo[key], key
+    np.testing.assert_array_equal(model.decode_images(queries, again)["mask"],  # model checked
+                                  model.decode_images(queries, nemo["features_3d_updated"])["mask"])
+
     sentinel = tmp_path / "ran"
 
     class Evil:
