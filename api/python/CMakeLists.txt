@@ -7,7 +7,11 @@ target_link_libraries(nemo_cpp_core PRIVATE nemo)
 set(NEMO_PYTHON_PACKAGE_DIR ${CMAKE_BINARY_DIR}/python/nemo_cpp)
 set_target_properties(nemo_cpp_core PROPERTIES OUTPUT_NAME _core
                       LIBRARY_OUTPUT_DIRECTORY ${NEMO_PYTHON_PACKAGE_DIR})
-configure_file(nemo_cpp/__init__.py ${NEMO_PYTHON_PACKAGE_DIR}/__init__.py COPYONLY)
+# __init__.py, and model.py / utils.py: nemolib.model's and nemolib.utils' names.
+set(NEMO_PYTHON_SOURCES nemo_cpp/__init__.py nemo_cpp/model.py nemo_cpp/utils.py)
+foreach(f ${NEMO_PYTHON_SOURCES})
+  configure_file(${f} ${CMAKE_BINARY_DIR}/python/${f} COPYONLY)
+endforeach()
 # The converter's safe unpickler, for load_nemo of an official NeMO.pt.
 set(NEMO_SAFE_PICKLE ${PROJECT_SOURCE_DIR}/weights/safe_pickle.py)
 configure_file(${NEMO_SAFE_PICKLE} ${NEMO_PYTHON_PACKAGE_DIR}/_safe_pickle.py COPYONLY)
@@ -18,7 +22,7 @@ set(NEMO_PYTHON_INSTALL_DIR ${NEMO_PYTHON_PLATLIB} CACHE PATH
     "Where `cmake --install --component python` puts the nemo_cpp package")
 install(TARGETS nemo_cpp_core LIBRARY DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
         COMPONENT python EXCLUDE_FROM_ALL)
-install(FILES nemo_cpp/__init__.py DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
+install(FILES ${NEMO_PYTHON_SOURCES} DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
         COMPONENT python EXCLUDE_FROM_ALL)
 install(FILES ${NEMO_SAFE_PICKLE} DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
         RENAME _safe_pickle.py COMPONENT python EXCLUDE_FROM_ALL)

@@ -264,6 +264,19 @@ def test_bad_inputs_raise(golden_models, nemo_cpp, tmp_path):
         model.decode_images(nan, f)
     with pytest.raises(ValueError, match="non-finite"):
         model.encode_images(nan, 10)
+    f_nan = f.copy()
+    f_nan[0, 3, 4] = np.nan
+    with pytest.raises(ValueError, match="features_3d_updated has a non-finite value"):
+        model.decode_images(images, f_nan)
+    with pytest.raises(ValueError, match="sample_points has a non-finite value"):
+        model.encode_images(images, np.full((1, 5, 3), np.nan, np.float32))
+    S = model.image_size
+    maps = {"pts3d": np.full((1, 1, S, S, 3), np.nan, np.float32), "conf": np.ones((1, 1, S, S), np.float32)}
+    assert "non-finite values in the decoded maps" in model.estimate_poses(maps, [0, 0, 9, 9], np.eye(3))[0].reason
+    with pytest.raises(ValueError, match="box.x1 is not finite"):
+        model.estimate_poses(maps, [0, 0, np.nan, 9], np.eye(3))
+    with pytest.raises(ValueError, match="K.fx is not finite"):
+        model.estimate_poses(maps, [0, 0, 9, 9], np.diag([np.nan, 1, 1]))
     with pytest.raises(ValueError, match=r"features_3d_updated must be \[n, 32\]"):
         model.decode_images(images, f[..., :-1])
     with pytest.raises(ValueError, match="batch size"):
@@ -308,11 +321,38 @@ def test_non_contiguous_inputs_are_converted(golden_models):
 
 # --- threads ------------------------------------------------------------------------------
 
+def run_at_once(calls):
+    """Runs the calls in threads at once while this thread takes timestamps (each needs the
+    GIL); returns their results, their (start, end) times and the timestamps."""
+    results, spans, stamps = {}, {}, []
+
+    def run(i):
+        t0 = time.perf_counter()
+        results[i] = calls[i]()
+        spans[i] = (t0, time.perf_counter())
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(calls))]
+    for t in threads:
+        t.start()
+    while any(t.is_alive() for t in threads):
+        time.sleep(0.001)
+        stamps.append(time.perf_counter())
+    for t in threads:
+        t.join()
+    return results, spans, stamps
+
+
+def gil_was_free(span, stamps):
+    """Timestamps in the middle half of a call: with the GIL held for it there would be none."""
+    t0, t1 = span
+    q = (t1 - t0) / 4
+    return sum(t0 + q < s < t1 - q for s in stamps)
+
+
 def test_two_threads_at_once(bundled, golden_models):
     """Two threads decode at once (one model shared, and two models) with the results of
     serial calls, and the GIL is free meanwhile: the main thread runs Python in the middle
-    half of each call (a timestamp taken there needs the GIL; with it held for the call,
-    there would be none)."""
+    half of each call. An encode releases it too."""
     rng = np.random.default_rng(1)
     images = rng.random((1, 6, 3, 64, 64), dtype=np.float32)
     nemo = bundled.encode_images(images[:, :3], 200, seed=0)
@@ -323,29 +363,16 @@ def test_two_threads_at_once(bundled, golden_models):
             (other, other_images, other_nemo)]
     serial = [m.decode_images(x, n["features_3d_updated"])["pts3d"] for m, x, n in jobs]
     for pair in [(0, 1), (0, 2)]:
-        results, spans = {}, {}
-
-        def run(i):
-            m, x, n = jobs[i]
-            t0 = time.perf_counter()
-            results[i] = m.decode_images(x, n["features_3d_updated"])["pts3d"]
-            spans[i] = (t0, time.perf_counter())
-
-        threads = [threading.Thread(target=run, args=(i,)) for i in pair]
-        stamps = []
-        for t in threads:
-            t.start()
-        while any(t.is_alive() for t in threads):
-            time.sleep(0.001)
-            stamps.append(time.perf_counter())
-        for t in threads:
-            t.join()
-        for i in pair:
-            np.testing.assert_array_equal(results[i], serial[i])
-        t0, t1 = spans[0]  # the long decode of the bundled model
-        q = (t1 - t0) / 4
-        inside = sum(t0 + q < s < t1 - q for s in stamps)
-        assert inside > 0, f"the main thread did not run during a {t1 - t0:.3f} s decode"
+        calls = [lambda m=jobs[i][0], x=jobs[i][1], n=jobs[i][2]:
+                 m.decode_images(x, n["features_3d_updated"])["pts3d"] for i in pair]
+        results, spans, stamps = run_at_once(calls)
+        for k, i in enumerate(pair):
+            np.testing.assert_array_equal(results[k], serial[i])
+        # the long decode of the bundled model
+        assert gil_was_free(spans[0], stamps) > 0, "the main thread did not run during a decode"
+    results, spans, stamps = run_at_once([lambda: bundled.encode_images(images[:, :3], 200, seed=0)])
+    np.testing.assert_array_equal(results[0]["surface_points"], nemo["surface_points"])
+    assert gil_was_free(spans[0], stamps) > 0, "the main thread did not run during an encode"
 
 
 def test_load_nemo_reads_official_nemo_pt(golden_models, nemo_cpp, tmp_path):

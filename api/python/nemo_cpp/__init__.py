@@ -42,12 +42,15 @@ def center_crop(img):
     return img[top:top + s, left:left + s]
 
 
-def load_nemo(path):
+def load_nemo(path, device=None):
     """A NeMO file as encode_images' dict ([1, n, ...] arrays, scale_factor): our .nemo
     files, or an official NeMO.pt (torch.save of the official dict), read by the converter's
     safe unpickler (weights/safe_pickle.py: no code the file names runs, no torch). A NeMO.pt
-    records no model: decode its features_3d_updated (the official way), or convert it with
-    weights/convert_checkpoint.py to check the model."""
+    records no model: decode its features_3d_updated (the official way), or set the dict's
+    model_fingerprint, num_templates and image_size to save it as .nemo. device: None or
+    "cpu", as the official load_nemo's."""
+    if device is not None and str(device) != "cpu":
+        raise ValueError(f"nemo_cpp runs on the CPU; device {device} is not available")
     with open(path, "rb") as f:
         head = f.read(9)
     if len(head) == 9 and head[8:9] == b"{":  # safetensors: 8-byte header length, then JSON
