@@ -789,6 +789,8 @@ PYBIND11_MODULE(_core, m) {
         [](const std::string& path, std::optional<int64_t> size, py::object device, bool normalize,
            py::object crop) {
             check_device(device);
+            if (!size && !crop.is_none())
+                throw py::value_error("load_image: crop needs a size (the side it is resized to)");
             const api::OfficialOptions options = official_crop(crop);
             float* rgb = nullptr;
             int64_t h = 0, w = 0;

@@ -93,6 +93,8 @@ def test_loader_errors(nemo_cpp, tmp_path):
         nemo_cpp.image_to_tensor(rgb, 8, crop=(1, 1, 0))
     with pytest.raises(ValueError, match="crop"):
         nemo_cpp.image_to_tensor(rgb, 8, crop="center")
+    with pytest.raises(ValueError, match="crop needs a size"):
+        nemo_cpp.load_image(str(junk), None, crop="centre")
     with pytest.raises(ValueError, match="CPU"):
         nemo_cpp.image_to_tensor(rgb, 8, device="cuda:0")
 
