@@ -27,10 +27,12 @@ def tensor(pil):
 
 
 def differing(got, want):
-    """uint8 values that differ (the floats are v / 255: equal floats, equal bytes)."""
+    """8-bit values that differ: `got` must be v / 255 of bytes v (as ToTensor makes them),
+    then equal floats are equal bytes."""
     assert got.shape == want.shape and got.dtype == np.float32
-    return int(np.count_nonzero(np.rint(got * 255) != np.rint(want * 255))) + int(
-        np.count_nonzero(got != want))
+    v = np.rint(got * 255)
+    assert ((v >= 0) & (v <= 255)).all() and np.array_equal(v.astype(np.float32) / np.float32(255), got)
+    return int(np.count_nonzero(v.astype(np.uint8) != np.rint(want * 255).astype(np.uint8)))
 
 
 def test_loaders_give_pillows_pixels(nemo_cpp, tmp_path):
