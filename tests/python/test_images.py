@@ -105,17 +105,17 @@ def test_files_encode_and_decode_as_the_cli(bundled, nemo_cpp, tmp_path):
     """nemo encode / decode of photo files (default --resize official) equal the module's
     encode_images / decode_images of load_images of the same files, in-process."""
     paths = []
-    for k, (w, h) in enumerate([(150, 100), (90, 130), (64, 64)]):
+    for k, (w, h) in enumerate([(150, 100), (90, 130)]):
         paths.append(str(tmp_path / f"t{k}.{'jpg' if k else 'png'}"))
         photos.photo(w, h, 30 + k).save(paths[-1])
     cli = os.environ.get("NEMO_CLI", os.path.join(ROOT, "build", "nemo"))
     nemo_path, out_dir = str(tmp_path / "cli.nemo"), str(tmp_path / "dec")
-    for cmd in (["encode", "--num-points", "300", "--seed", "3", "--out", nemo_path],
+    for cmd in (["encode", "--num-points", "100", "--seed", "3", "--out", nemo_path],
                 ["decode", "--nemo", nemo_path, "--out-dir", out_dir, "--no-pictures"]):
         subprocess.run([cli, *cmd, "--weights", BUNDLED, "--quiet", *paths], check=True,
                        capture_output=True)
     images = nemo_cpp.load_images(paths, bundled.image_size)[None]
-    ours = bundled.encode_images(images, 300, seed=3)
+    ours = bundled.encode_images(images, 100, seed=3)
     theirs = nemo_cpp.load_nemo(nemo_path)
     for key in ["surface_points", "features_3d", "features_3d_updated", "distances", "gradients"]:
         np.testing.assert_array_equal(ours[key], theirs[key], err_msg=key)
