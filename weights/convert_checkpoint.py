@@ -337,6 +337,10 @@ def convert_nemo(obj, out, fingerprint, num_templates, image_size):
     for k, c in want.items():
         if tuple(ts[k].shape) != (n, c):
             fail(f"NeMO entry {k} has shape {fmt(ts[k].shape)}, expected [{n},{c}]")
+    # Checked after the arrays, so that a broken file is named as such first.
+    if num_templates is None or num_templates < 1:
+        fail("a NeMO.pt does not record how many templates encoded it: give --num-templates N "
+             "(N >= 1), the count of template images the NeMO was encoded from")
     meta = {"format": "nemo-object", "version": "1", "model_fingerprint": fingerprint,
             "num_templates": str(num_templates), "image_size": str(image_size)}
     sf = obj.get("scale_factor")
@@ -355,7 +359,8 @@ def main(argv=None):
     ap.add_argument("output")
     ap.add_argument("--dtype", choices=sorted(DTYPES), default="f32", help="weights: dtype of floating tensors")
     ap.add_argument("--fingerprint", default="unknown", help="NeMO: fingerprint of the model that encoded it")
-    ap.add_argument("--num-templates", type=int, default=0, help="NeMO: templates it was encoded from (0: unknown)")
+    ap.add_argument("--num-templates", type=int, default=None,
+                    help="NeMO: templates it was encoded from (required: a NeMO.pt does not record it)")
     ap.add_argument("--image-size", type=int, default=224, help="NeMO: image side S used to encode it")
     args = ap.parse_args(argv)
     try:

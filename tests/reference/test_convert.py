@@ -229,7 +229,11 @@ class Convert(unittest.TestCase):
             self.assertTrue(torch.equal(tensors[k], enc[k]), k)
         nemo["scale_factor"] = 0.25
         torch.save(nemo, p)
+        # nemo info refuses a NeMO of 0 templates: the converter asks for the count instead.
         rc, err = self.run_main(p, out)
+        self.assertEqual(rc, 1)
+        self.assertIn("give --num-templates N", err)
+        rc, err = self.run_main(p, out, "--num-templates", 1)
         self.assertEqual(rc, 0, err)
         _, meta, _ = st.load(out)
         self.assertEqual((meta["scale_factor"], meta["model_fingerprint"]), ("0.25", "unknown"))
