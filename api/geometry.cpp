@@ -3,9 +3,7 @@
 #include <algorithm>
 #include <cstring>
 
-#include "api/internal.hpp"
-#include "geometry/detect.hpp"
-#include "geometry/pose.hpp"
+#include "api/geometry_internal.hpp"
 #include "nets/preprocess.hpp"
 
 struct nemo_detection {
@@ -23,32 +21,14 @@ struct nemo_detection {
 using namespace nemo;
 using namespace nemo::api_impl;
 
-namespace {
-
-[[maybe_unused]] void unsupported() {
+void nemo::api_impl::unsupported() {
     throw ArgumentError("this nemo library was built without OpenCV (NEMO_WITH_OPENCV=OFF): "
-                        "no pose or detection");
-}
-
-// The status of guard(), NEMO_ERROR_UNSUPPORTED when built without OpenCV.
-template <class F>
-nemo_status geometry_guard(const char* function, F&& f) {
-#if NEMO_WITH_OPENCV
-    return guard(function, f);
-#else
-    (void)f;
-    const nemo_status s = guard(function, [] { unsupported(); });
-    return s == NEMO_ERROR_ARGUMENT ? NEMO_ERROR_UNSUPPORTED : s;
-#endif
-}
-
-nemo_status fill_pose_params(nemo_pose_params* params, double conf_threshold) {
-    nemo_pose_params_init(params);
-    params->conf_threshold = conf_threshold;
-    return NEMO_OK;
+                        "no pose, detection, reconstruction, ICP or alignment");
 }
 
 #if NEMO_WITH_OPENCV
+namespace nemo::api_impl {
+
 geometry::Box box_of(const nemo_box* b) {
     need(b, "box");
     return {finite(b->x0, "box.x0"), finite(b->y0, "box.y0"), finite(b->x1, "box.x1"),
@@ -112,6 +92,18 @@ geometry::DecodeFn decoder_for(const Model& m, const NemoObject& obj, bool force
     };
 }
 
+}  // namespace nemo::api_impl
+#endif
+
+namespace {
+
+nemo_status fill_pose_params(nemo_pose_params* params, double conf_threshold) {
+    nemo_pose_params_init(params);
+    params->conf_threshold = conf_threshold;
+    return NEMO_OK;
+}
+
+#if NEMO_WITH_OPENCV
 // Per-crop maps stacked into rows (depth_scaled and its conf are not kept by geometry).
 DecodedMaps stack(const std::vector<geometry::DecodedMaps>& rows) {
     DecodedMaps out;

@@ -22,7 +22,8 @@ enum : uint32_t {
     kObjectTag = 0x6e6f626a,   // "nobj"
     kOutputsTag = 0x6e6f7574,  // "nout"
     kStreamTag = 0x6e737472,   // "nstr"
-    kDetectionTag = 0x6e646574 // "ndet"
+    kDetectionTag = 0x6e646574,     // "ndet"
+    kReconstructionTag = 0x6e726563 // "nrec"
 };
 
 struct nemo_model {

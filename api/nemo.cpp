@@ -141,6 +141,15 @@ constexpr const char* kTensorNames[NEMO_OBJECT_TENSOR_COUNT] = {
     "gradients"};
 constexpr int64_t kTensorCols[NEMO_OBJECT_TENSOR_COUNT] = {3, -1, -1, 3, 1, 3};  // -1: d
 
+// A copy the caller frees with nemo_free (possibly an empty one: malloc of 0 bytes).
+float* malloc_copy(const Tensor& t) {
+    const size_t n = size_t(t.numel());
+    auto* p = static_cast<float*>(std::malloc(std::max<size_t>(n, 1) * sizeof(float)));
+    if (!p) throw std::bad_alloc();
+    std::memcpy(p, t.data(), n * sizeof(float));
+    return p;
+}
+
 const char* check_path(const char* path) {
     need(path, "path");
     if (!*path) bad_argument("path is empty");
@@ -183,12 +192,46 @@ nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int6
         need(height, "height");
         need(width, "width");
         const Tensor t = image_to_tensor(load_image(path));
-        auto* p = static_cast<float*>(std::malloc(t.numel() * sizeof(float)));
-        if (!p) throw std::bad_alloc();
-        std::memcpy(p, t.data(), t.numel() * sizeof(float));
-        *rgb = p;
+        *rgb = malloc_copy(t);
         *height = t.size(0);
         *width = t.size(1);
+    });
+}
+
+nemo_status nemo_depth_load(const char* path, double scale, float** depth, int64_t* height,
+                            int64_t* width) {
+    return guard("nemo_depth_load", [&] {
+        check_path(path);
+        if (!(finite(scale, "scale") > 0)) bad_argument("scale must be positive, is ", scale);
+        need(depth, "depth");
+        need(height, "height");
+        need(width, "width");
+        const Tensor t = load_depth_png(path, scale);
+        *depth = malloc_copy(t);
+        *height = t.size(0);
+        *width = t.size(1);
+    });
+}
+
+nemo_status nemo_sample_points_load(const char* path, float** points, int64_t* n) {
+    return guard("nemo_sample_points_load", [&] {
+        check_path(path);
+        need(points, "points");
+        need(n, "n");
+        const Tensor t = weights::SafeTensorsFile::open(path).load("sample_points", {-1, 3});
+        *points = malloc_copy(t);
+        *n = t.size(0);
+    });
+}
+
+nemo_status nemo_file_fingerprint(const char* path, char* buf, size_t size) {
+    return guard("nemo_file_fingerprint", [&] {
+        check_path(path);
+        need(buf, "buf");
+        const std::string f = weights::SafeTensorsFile::open(path).fingerprint();
+        if (size < f.size() + 1)
+            bad_argument("size is ", size, ", the fingerprint needs ", f.size() + 1, " bytes");
+        std::memcpy(buf, f.c_str(), f.size() + 1);
     });
 }
 

@@ -75,6 +75,20 @@ typedef struct nemo_image {
 
 /* Reads a PNG, JPEG or BMP file into *rgb (RGB [h, w, 3] in [0, 1]; free with nemo_free). */
 nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int64_t* width);
+/* Reads a 16-bit single-channel PNG (a depth camera's, BOP's) into *depth [h, w] as
+ * raw * scale (scale: metres per unit, e.g. 0.001); 0 = no measurement. Free with nemo_free. */
+nemo_status nemo_depth_load(const char* path, double scale, float** depth, int64_t* height,
+                            int64_t* width);
+/* Reads the tensor "sample_points" [n, 3] of a safetensors file (what `nemo-cpp encode
+ * --points` takes) into *points; free with nemo_free. */
+nemo_status nemo_sample_points_load(const char* path, float** points, int64_t* n);
+
+/* Bytes nemo_file_fingerprint writes, its terminating NUL included. */
+#define NEMO_FINGERPRINT_SIZE 17
+/* The fingerprint of a safetensors file (16 hex digits over its header and data; what a NeMO
+ * records of weights without a checkpoint_id), into buf of `size` bytes (at least
+ * NEMO_FINGERPRINT_SIZE). Reads the whole file. */
+nemo_status nemo_file_fingerprint(const char* path, char* buf, size_t size);
 
 /* Pinhole intrinsics in pixels. */
 typedef struct nemo_intrinsics {
@@ -342,6 +356,123 @@ nemo_status nemo_model_detection_poses(const nemo_model* model, const nemo_objec
                                        const nemo_image* image, const nemo_detection* detection,
                                        const nemo_intrinsics* K, const nemo_pose_params* params,
                                        int force, nemo_pose* poses, nemo_outputs** maps);
+
+/* ---- reconstruction, ICP with depth, alignment (need OpenCV) ---------------------------- */
+
+typedef struct nemo_reconstruction nemo_reconstruction;
+
+/* Decodes `count` views (images of any size, through the model's preprocessing) in one batch
+ * and fuses the confident pointmap pixels (conf > params->conf_threshold, times
+ * params->nemo_scale; non-finite ones skipped), coloured by the crop the model saw, into one
+ * cloud in the NeMO frame, view by view in row-major pixel order. With K, each view also gets
+ * its camera pose by PnP; boxes[i] is then the square box in the camera image that view i
+ * was cut from (NULL: the box preprocessing cuts, nemo_model_crop_box). K NULL: no poses
+ * (each view's pose has ok = 0) and boxes are not read. params NULL: the model's defaults. */
+nemo_status nemo_model_reconstruct(const nemo_model* model, const nemo_object* nemo,
+                                   const nemo_image* views, size_t count, const nemo_box* boxes,
+                                   const nemo_intrinsics* K, const nemo_pose_params* params,
+                                   int force, nemo_reconstruction** reconstruction);
+void nemo_reconstruction_free(nemo_reconstruction* reconstruction);
+/* The cloud: xyz [n, 3] (a view valid while the handle lives) and, if rgb is not NULL, its
+ * colours [n, 3] bytes round(255 * clamp(crop, 0, 1)) the same way. */
+nemo_status nemo_reconstruction_points(const nemo_reconstruction* reconstruction, nemo_array* xyz,
+                                       const uint8_t** rgb);
+size_t nemo_reconstruction_view_count(const nemo_reconstruction* reconstruction); /* 0: bad handle */
+/* View i's camera pose (object-to-camera; not ok without K) and the points it added. */
+nemo_status nemo_reconstruction_view(const nemo_reconstruction* reconstruction, size_t i,
+                                     nemo_pose* pose, int64_t* points);
+
+/* A depth image [height, width] in metres (0 or non-finite = no measurement), borrowed for
+ * the call, registered to the camera image the boxes are in. */
+typedef struct nemo_depth {
+    const float* data;
+    int64_t height, width;
+} nemo_depth;
+
+typedef enum nemo_icp_source {
+    NEMO_ICP_SOURCE_NEMO = 0,    /* the NeMO's surface points, front-most per image cell */
+    NEMO_ICP_SOURCE_POINTMAP = 1 /* the crop's confident pointmap pixels (3x3 medians) */
+} nemo_icp_source;
+
+typedef struct nemo_icp_params {
+    size_t struct_size;
+    nemo_icp_source source;     /* NEMO_ICP_SOURCE_NEMO */
+    int estimate_scale;         /* 1: similarity (the NeMO's unit is not metric); 0: rigid */
+    int max_iterations;         /* 30 */
+    int min_correspondences;    /* 30: fewer source points meeting depth: no refinement */
+    double min_inlier_fraction; /* 0.3: inliers / correspondences at the end */
+    double max_scale_change;    /* 1.5: the fitted scale lies in [1/x, x] */
+    int normal_radius;          /* 2: depth normals from a (2r+1)^2 window */
+} nemo_icp_params;
+void nemo_icp_params_init(nemo_icp_params* params);
+
+typedef struct nemo_icp_result {
+    size_t struct_size;
+    int ok;
+    double T[16];         /* refined object-to-camera, row-major; the PnP pose unless ok */
+    double scale;         /* metric object points = scale * source points (1 when rigid) */
+    int target_points;    /* depth pixels in the crop's modal mask with a surface normal */
+    int correspondences;  /* source points projecting onto such a pixel (last step) */
+    int inliers;          /* correspondences within the robust cut-off */
+    double inlier_rmse;   /* point-to-plane RMS over the inliers, depth units */
+    int iterations;
+    char reason[256];     /* why not ok; "" when ok */
+} nemo_icp_result;
+void nemo_icp_result_init(nemo_icp_result* result);
+
+/* Refines a PnP pose of row `row` (decoded along the square `box`) with depth by robust
+ * point-to-plane ICP against the depth pixels inside the row's modal mask (`nemo-cpp pose
+ * --depth`). nemo: the NeMO the row was decoded with, for NEMO_ICP_SOURCE_NEMO (NULL with
+ * the pointmap source). params: the PnP parameters (conf threshold, nemo_scale) of `pnp`.
+ * A PnP pose that is not ok, or depth that does not fit, is NEMO_OK with result->ok = 0. */
+nemo_status nemo_outputs_refine_pose(const nemo_outputs* outputs, int64_t row, const nemo_box* box,
+                                     const nemo_intrinsics* K, const nemo_pose* pnp,
+                                     const nemo_depth* depth, const nemo_object* nemo,
+                                     const nemo_pose_params* params,
+                                     const nemo_icp_params* icp, nemo_icp_result* result);
+/* The same on maps given as arrays: pts3d [S, S, 3], conf and mask [S, S]; source points
+ * [num_points, 3] for NEMO_ICP_SOURCE_NEMO (NULL, 0 with the pointmap source). */
+nemo_status nemo_pose_refine(const float* pts3d, const float* conf, const float* mask,
+                             int64_t side, const nemo_box* box, const nemo_intrinsics* K,
+                             const nemo_pose* pnp, const nemo_depth* depth,
+                             const float* points, int64_t num_points,
+                             const nemo_pose_params* params, const nemo_icp_params* icp,
+                             nemo_icp_result* result);
+
+/* Alignment of the NeMO frame with a ground-truth object frame (the paper's supplementary
+ * Algorithm 1, for evaluation): T^_i = [R_i R, s (R_i t + t_i)] fitted to ground truth. */
+typedef struct nemo_align_params {
+    size_t struct_size;
+    int k;                      /* 5: templates fitted, those whose proposals fit best */
+    int iterations;             /* 3000 Adam steps */
+    double learning_rate;       /* 1e-2 */
+    double huber_delta;         /* 1 */
+    double translation_divisor; /* 10: BOP millimetres to centimetres */
+} nemo_align_params;
+void nemo_align_params_init(nemo_align_params* params);
+
+typedef struct nemo_alignment {
+    size_t struct_size;
+    double scale;
+    double r[3];  /* axis-angle of R */
+    double R[9];  /* row-major */
+    double t[3];  /* offset, NeMO units */
+    double loss;  /* the best loss reached */
+    int num_used; /* templates fitted (their indices in `used` of nemo_align_poses) */
+} nemo_alignment;
+void nemo_alignment_init(nemo_alignment* alignment);
+
+/* Fits the alignment to `count` pairs of object-to-camera poses (row-major 4x4 each, 16 *
+ * count doubles) of the same templates. used, if not NULL, receives the indices of the
+ * templates fitted (count ints at most; alignment->num_used of them). */
+nemo_status nemo_align_poses(const double* T_est, const double* T_gt, size_t count,
+                             const nemo_align_params* params, nemo_alignment* alignment,
+                             int* used);
+/* The corrected pose of an estimate: T = [R_est R, s (R_est t + t_est)]. */
+nemo_status nemo_alignment_apply(const nemo_alignment* alignment, const double T_est[16],
+                                 double T[16]);
+/* Rodrigues: an axis-angle vector (radians) -> row-major rotation. */
+nemo_status nemo_axis_angle_to_rotation(const double r[3], double R[9]);
 
 /* ---- streams (a video, a camera) ------------------------------------------------------- */
 

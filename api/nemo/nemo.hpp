@@ -14,7 +14,10 @@
 // arrays the handles own are returned as Array views (valid while the handle lives).
 #include <nemo/nemo.h>
 
+#include <array>
 #include <cstdint>
+#include <cstdlib>
+#include <memory>
 #include <span>
 #include <stdexcept>
 #include <string>
@@ -50,6 +53,42 @@ inline int64_t numel(const Array& a) {
     int64_t n = 1;
     for (int i = 0; i < a.rank; ++i) n *= a.shape[i];
     return a.data ? n : 0;
+}
+
+namespace detail {
+// Takes ownership of floats the library allocated (nemo_free).
+inline std::vector<float> take(float* p, size_t n) {
+    const std::unique_ptr<float, void (*)(void*)> owned(p, nemo_free);
+    return std::vector<float>(p, p + n);
+}
+}  // namespace detail
+
+// A depth image in metres, owned; depth() is the view the library takes.
+struct DepthImage {
+    std::vector<float> values;  // [height, width]
+    int64_t height = 0, width = 0;
+    nemo_depth depth() const { return {values.data(), height, width}; }
+};
+// A 16-bit depth PNG as raw * scale (metres per unit).
+inline DepthImage load_depth(const std::string& path, double scale) {
+    float* p = nullptr;
+    DepthImage d;
+    check(nemo_depth_load(path.c_str(), scale, &p, &d.height, &d.width));
+    d.values = detail::take(p, size_t(d.height * d.width));
+    return d;
+}
+// The "sample_points" [n, 3] of a safetensors file, flat.
+inline std::vector<float> load_sample_points(const std::string& path) {
+    float* p = nullptr;
+    int64_t n = 0;
+    check(nemo_sample_points_load(path.c_str(), &p, &n));
+    return detail::take(p, size_t(n * 3));
+}
+// A safetensors file's fingerprint (16 hex digits).
+inline std::string file_fingerprint(const std::string& path) {
+    char buf[NEMO_FINGERPRINT_SIZE];
+    check(nemo_file_fingerprint(path.c_str(), buf, sizeof buf));
+    return buf;
 }
 
 // The C structs, filled with their defaults by construction.
@@ -88,6 +127,20 @@ struct DetectParams : nemo_detect_params {
 };
 struct Instance : nemo_instance {
     Instance() { nemo_instance_init(this); }
+};
+
+struct IcpParams : nemo_icp_params {
+    IcpParams() { nemo_icp_params_init(this); }
+};
+struct IcpResult : nemo_icp_result {
+    IcpResult() { nemo_icp_result_init(this); }
+};
+struct AlignParams : nemo_align_params {
+    AlignParams() { nemo_align_params_init(this); }
+};
+struct Alignment : nemo_alignment {
+    Alignment() { nemo_alignment_init(this); }
+    std::vector<int> used;  // the templates fitted
 };
 
 struct ModelInfo {
@@ -161,6 +214,16 @@ public:
         return p;
     }
 
+    // ICP with depth of a PnP pose of one row (see nemo_outputs_refine_pose); nemo: the
+    // NeMO the row was decoded with, for the NeMO source (nullptr with the pointmap source).
+    IcpResult refine_pose(int64_t row, const Box& box, const Intrinsics& K, const Pose& pnp,
+                          const nemo_depth& depth, const nemo_object* nemo,
+                          const PoseParams& params, const IcpParams& icp = {}) const {
+        IcpResult r;
+        check(nemo_outputs_refine_pose(h_, row, &box, &K, &pnp, &depth, nemo, &params, &icp, &r));
+        return r;
+    }
+
 private:
     std::pair<int64_t, int64_t> size() const {
         int64_t r = 0, s = 0;
@@ -215,6 +278,33 @@ public:
         Instance in;
         check(nemo_detection_instance(h_, i, &in));
         return in;
+    }
+};
+
+// A fused point cloud in the NeMO frame and each view's camera pose.
+class Reconstruction : public Handle<nemo_reconstruction, nemo_reconstruction_free> {
+public:
+    using Handle::Handle;
+    Array points() const {  // [n, 3]
+        Array a{};
+        check(nemo_reconstruction_points(h_, &a, nullptr));
+        return a;
+    }
+    std::span<const uint8_t> colors() const {  // [n, 3] bytes
+        Array a{};
+        const uint8_t* rgb = nullptr;
+        check(nemo_reconstruction_points(h_, &a, &rgb));
+        return {rgb, size_t(a.shape[0] * 3)};
+    }
+    size_t views() const { return nemo_reconstruction_view_count(h_); }
+    struct View {
+        Pose pose;           // not ok without intrinsics
+        int64_t points = 0;  // points this view added
+    };
+    View view(size_t i) const {
+        View v;
+        check(nemo_reconstruction_view(h_, i, &v.pose, &v.points));
+        return v;
     }
 };
 
@@ -301,6 +391,20 @@ public:
         return b;
     }
 
+    // Views decoded and fused into one cloud; with K (not nullptr) each view's pose, boxes
+    // (empty: the preprocessing crop) the square boxes they were cut along. params nullptr:
+    // this model's defaults.
+    Reconstruction reconstruct(const Nemo& nemo, std::span<const Image> views,
+                               std::span<const Box> boxes = {}, const Intrinsics* K = nullptr,
+                               const PoseParams* params = nullptr, bool force = false) const {
+        if (!boxes.empty() && boxes.size() != views.size())
+            throw Error(NEMO_ERROR_ARGUMENT, "reconstruct: one box per view, or none");
+        nemo_reconstruction* r = nullptr;
+        check(nemo_model_reconstruct(h_, nemo.get(), views.data(), views.size(),
+                                     boxes.empty() ? nullptr : boxes.data(), K, params, force, &r));
+        return Reconstruction(r);
+    }
+
     Detection detect(const Nemo& nemo, const Image& image, const DetectParams& params = {},
                      bool force = false) const {
         nemo_detection* d = nullptr;
@@ -328,6 +432,42 @@ inline Pose estimate_pose(const float* pts3d, const float* conf, int64_t side, c
     Pose p;
     check(nemo_pose_estimate(pts3d, conf, side, &box, &K, &params, &p));
     return p;
+}
+
+// ICP with depth on maps given as arrays (see nemo_pose_refine); points [n, 3] flat for the
+// NeMO source, empty with the pointmap source.
+inline IcpResult refine_pose(const float* pts3d, const float* conf, const float* mask,
+                             int64_t side, const Box& box, const Intrinsics& K, const Pose& pnp,
+                             const nemo_depth& depth, std::span<const float> points,
+                             const PoseParams& params, const IcpParams& icp = {}) {
+    IcpResult r;
+    check(nemo_pose_refine(pts3d, conf, mask, side, &box, &K, &pnp, &depth,
+                           points.empty() ? nullptr : points.data(), int64_t(points.size() / 3),
+                           &params, &icp, &r));
+    return r;
+}
+
+// Alignment of the NeMO frame with ground truth: poses row-major 4x4, 16 doubles each.
+inline Alignment align_poses(std::span<const double> T_est, std::span<const double> T_gt,
+                             const AlignParams& params = {}) {
+    if (T_est.size() != T_gt.size() || T_est.size() % 16)
+        throw Error(NEMO_ERROR_ARGUMENT, "align_poses: as many 4x4 estimates as ground truths");
+    Alignment a;
+    a.used.resize(T_est.size() / 16);
+    check(nemo_align_poses(T_est.data(), T_gt.data(), T_est.size() / 16, &params, &a,
+                           a.used.data()));
+    a.used.resize(size_t(a.num_used));
+    return a;
+}
+inline std::array<double, 16> apply_alignment(const Alignment& a, const std::array<double, 16>& T_est) {
+    std::array<double, 16> T{};
+    check(nemo_alignment_apply(&a, T_est.data(), T.data()));
+    return T;
+}
+inline std::array<double, 9> axis_angle_to_rotation(const std::array<double, 3>& r) {
+    std::array<double, 9> R{};
+    check(nemo_axis_angle_to_rotation(r.data(), R.data()));
+    return R;
 }
 
 // NeMOs projected once, decoded against frame after frame.

@@ -15,9 +15,18 @@
 #include <thread>
 #include <vector>
 
+#include <filesystem>
+#include <unistd.h>
+
 #include "core/image.hpp"
+#include "geometry/align.hpp"
 #include "geometry/detect.hpp"
+#include "geometry/icp.hpp"
+#include "geometry/reconstruct.hpp"
 #include "nets/model.hpp"
+#include "nets/preprocess.hpp"
+#include "test_util.hpp"
+#include "weights/safetensors.hpp"
 
 namespace {
 
@@ -470,3 +479,351 @@ TEST_CASE("api: a stream decodes as the model does", "[api]") {
     nemo_object_free(objs[1]);
     nemo_model_free(m);
 }
+
+TEST_CASE("api: sample points, depth and fingerprints are read as the engine reads them", "[api]") {
+    namespace fs = std::filesystem;
+    const fs::path dir = fs::path(NEMO_BUILD_DIR) / ("test_api_files." + std::to_string(::getpid()));
+    fs::create_directories(dir);
+    const std::string pts = (dir / "points.safetensors").string(), png = (dir / "depth.png").string();
+    {
+        nemo::weights::SafeTensorsWriter w;
+        w.add("sample_points", nemo::Tensor::from({3, 3}, std::vector<float>{0, 1, 2, 3, 4, 5, 6, 7, 0.5f}));
+        w.write(pts);
+    }
+    std::vector<uint16_t> raw(5 * 7);
+    for (size_t i = 0; i < raw.size(); ++i) raw[i] = uint16_t(1000 + 37 * i);
+    test_util::write_png16(png, 7, 5, raw);
+
+    float* p = nullptr;
+    int64_t n = 0, h = 0, w = 0;
+    REQUIRE(nemo_sample_points_load(pts.c_str(), &p, &n) == NEMO_OK);
+    REQUIRE(n == 3);
+    CHECK(p[8] == 0.5f);
+    nemo_free(p);
+    CHECK(nemo::api::load_sample_points(pts).size() == 9);
+    REQUIRE(nemo_depth_load(png.c_str(), 0.001, &p, &h, &w) == NEMO_OK);
+    const nemo::Tensor ref = nemo::load_depth_png(png, 0.001);
+    REQUIRE(h == 5);
+    REQUIRE(w == 7);
+    CHECK(std::memcmp(p, ref.data(), 35 * sizeof(float)) == 0);
+    nemo_free(p);
+    CHECK(nemo::api::file_fingerprint(kWeights) ==
+          nemo::weights::SafeTensorsFile::open(kWeights).fingerprint());
+
+    // Bad arguments and files.
+    char small[8];
+    CHECK(nemo_file_fingerprint(kWeights.c_str(), small, sizeof small) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("needs 17 bytes"));
+    CHECK(nemo_file_fingerprint(png.c_str(), small, sizeof small) == NEMO_ERROR_FAILED);
+    CHECK(nemo_depth_load(png.c_str(), 0, &p, &h, &w) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_depth_load(png.c_str(), NAN, &p, &h, &w) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_depth_load(nullptr, 0.001, &p, &h, &w) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_depth_load(pts.c_str(), 0.001, &p, &h, &w) == NEMO_ERROR_FAILED);
+    CHECK(nemo_sample_points_load(png.c_str(), &p, &n) == NEMO_ERROR_FAILED);
+    CHECK(nemo_sample_points_load(kWeights.c_str(), &p, &n) == NEMO_ERROR_FAILED);
+    CHECK(has("sample_points"));
+    CHECK(nemo_sample_points_load(pts.c_str(), nullptr, &n) == NEMO_ERROR_ARGUMENT);
+    fs::remove_all(dir);
+}
+
+#if NEMO_WITH_OPENCV
+TEST_CASE("api: reconstruction is the engine's", "[api]") {
+    nemo_model* m = load();
+    const nemo::Model engine = nemo::Model::load(kWeights);
+    std::vector<nemo::Tensor> imgs;
+    for (const char* f : {"templates/template_0.png", "templates/template_3.png", "scene.png"})
+        imgs.push_back(nemo::image_to_tensor(nemo::load_image(kDemo + f)));
+    std::vector<nemo_image> views;
+    for (const auto& t : imgs) views.push_back({t.data(), t.size(0), t.size(1)});
+    const Picture pic(64, 64);
+    nemo_object* obj = encode(m, pic, 80);
+    const nemo::Tensor pt = nemo::Tensor::from({64, 64, 3}, pic.rgb);
+    const nemo::NemoObject ref = engine.encode(std::span(&pt, 1), 80, 0);
+    const nemo::geometry::Intrinsics K{94.7, 94.7, 29.9, 34.0};
+    const nemo_intrinsics k{K.fx, K.fy, K.cx, K.cy};
+    nemo_pose_params pp;
+    REQUIRE(nemo_model_pose_params(m, &pp) == NEMO_OK);
+    pp.conf_threshold = 0;
+    pp.min_points = 6;
+    nemo::geometry::PoseParams gp;
+    gp.conf_threshold = 0;
+    gp.min_points = 6;
+    const int64_t S = engine.image_size();
+    const nemo::DecodedMaps maps = engine.decode(ref, imgs);
+    std::vector<nemo::geometry::ReconstructView> rv;
+    std::vector<nemo_box> boxes;
+    for (size_t i = 0; i < imgs.size(); ++i) {
+        const auto [x0, y0, x1, y1] = nemo::center_crop_square(imgs[i].size(0), imgs[i].size(1), S);
+        const int64_t r = int64_t(i);
+        rv.push_back({{maps.pts3d[r], maps.conf[r], maps.mask[r], maps.mask_full[r]},
+                      nemo::resize_and_crop(imgs[i], S), {x0, y0, x1, y1}, K});
+        boxes.push_back({x0, y0, x1, y1});
+    }
+    const nemo::geometry::Reconstruction want = nemo::geometry::reconstruct(rv, gp);
+    REQUIRE(want.cloud.size() > 0);
+    for (const nemo_box* b : {static_cast<const nemo_box*>(nullptr), static_cast<const nemo_box*>(boxes.data())}) {
+        nemo_reconstruction* rec = nullptr;
+        REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), b, &k, &pp, 0, &rec) == NEMO_OK);
+        nemo_array xyz{};
+        const uint8_t* rgb = nullptr;
+        REQUIRE(nemo_reconstruction_points(rec, &xyz, &rgb) == NEMO_OK);
+        REQUIRE(xyz.shape[0] == int64_t(want.cloud.size()));
+        CHECK(std::memcmp(xyz.data, want.cloud.xyz.data(), want.cloud.xyz.size() * sizeof(float)) == 0);
+        CHECK(std::memcmp(rgb, want.cloud.rgb.data(), want.cloud.rgb.size()) == 0);
+        REQUIRE(nemo_reconstruction_view_count(rec) == 3);
+        for (size_t i = 0; i < 3; ++i) {
+            nemo_pose pose;
+            nemo_pose_init(&pose);
+            int64_t points = -1;
+            REQUIRE(nemo_reconstruction_view(rec, i, &pose, &points) == NEMO_OK);
+            CHECK(points == want.views[i].points);
+            CHECK(pose.ok == want.views[i].pose.ok);
+            CHECK(std::memcmp(pose.T, want.views[i].pose.T.data(), sizeof pose.T) == 0);
+        }
+        nemo_reconstruction_free(rec);
+    }
+    // Without intrinsics: the same points, no poses.
+    nemo_reconstruction* rec = nullptr;
+    REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), nullptr, nullptr, &pp, 0, &rec) == NEMO_OK);
+    nemo_array xyz{};
+    REQUIRE(nemo_reconstruction_points(rec, &xyz, nullptr) == NEMO_OK);
+    CHECK(std::memcmp(xyz.data, want.cloud.xyz.data(), want.cloud.xyz.size() * sizeof(float)) == 0);
+    nemo_pose pose;
+    nemo_pose_init(&pose);
+    int64_t points = 0;
+    REQUIRE(nemo_reconstruction_view(rec, 2, &pose, &points) == NEMO_OK);
+    CHECK(pose.ok == 0);
+    CHECK(std::string(pose.reason) == "no intrinsics given");
+
+    // Mistakes.
+    CHECK(nemo_reconstruction_view(rec, 3, &pose, &points) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_reconstruction_view(rec, 0, nullptr, &points) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_reconstruction_points(reinterpret_cast<nemo_reconstruction*>(obj), &xyz, nullptr) ==
+          NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_reconstruction_view_count(nullptr) == 0);
+    nemo_reconstruction_free(rec);
+    nemo_reconstruction* none = nullptr;
+    CHECK(nemo_model_reconstruct(m, obj, views.data(), 0, nullptr, &k, &pp, 0, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_model_reconstruct(m, nullptr, views.data(), 1, nullptr, &k, &pp, 0, &none) == NEMO_ERROR_ARGUMENT);
+    nemo_box bad = boxes[0];
+    bad.x1 = NAN;
+    CHECK(nemo_model_reconstruct(m, obj, views.data(), 1, &bad, &k, &pp, 0, &none) == NEMO_ERROR_ARGUMENT);
+    nemo_pose_params short_pp = pp;
+    short_pp.struct_size = 2;
+    CHECK(nemo_model_reconstruct(m, obj, views.data(), 1, nullptr, &k, &short_pp, 0, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(none == nullptr);
+    nemo_object_free(obj);
+    nemo_model_free(m);
+}
+
+TEST_CASE("api: ICP with depth is the engine's", "[api]") {
+    // A curved patch z = 0.5 (x^2 + y^2) seen by a crop, PnP's pose 10 % too far, depth of the
+    // patch where it really is: ICP runs, and the API's result is geometry's bit for bit.
+    constexpr int64_t S = 32;
+    const nemo::geometry::Box box{16, 8, 80, 72};
+    const nemo::geometry::Intrinsics K{120, 120, 48, 40};
+    std::vector<float> pts(S * S * 3), conf(S * S, 2.0f), mask(S * S, 1.0f);
+    for (int64_t v = 0; v < S; ++v)
+        for (int64_t u = 0; u < S; ++u) {
+            const double x = (u - S / 2.0) / S * 0.4, y = (v - S / 2.0) / S * 0.4;
+            float* p = &pts[size_t((v * S + u) * 3)];
+            p[0] = float(x);
+            p[1] = float(y);
+            p[2] = float(0.5 * (x * x + y * y));
+        }
+    std::vector<float> depth(96 * 80);
+    for (int64_t y = 0; y < 80; ++y)
+        for (int64_t x = 0; x < 96; ++x) {
+            const double X = (x - K.cx) / K.fx, Y = (y - K.cy) / K.fy;
+            depth[size_t(y * 96 + x)] = float(1.0 + 0.5 * (X * X + Y * Y));
+        }
+    nemo::geometry::PoseResult pnp;
+    pnp.ok = true;
+    pnp.T[11] = 1.1;
+    nemo_pose p;
+    nemo_pose_init(&p);
+    p.ok = 1;
+    p.T[11] = 1.1;
+    const nemo_box b{box.x0, box.y0, box.x1, box.y1};
+    const nemo_intrinsics k{K.fx, K.fy, K.cx, K.cy};
+    const nemo_depth d{depth.data(), 80, 96};
+    nemo_pose_params pp;
+    nemo_pose_params_init(&pp);
+    pp.conf_threshold = 1;
+    nemo::geometry::PoseParams gp;
+    gp.conf_threshold = 1;
+    const nemo::Tensor P = nemo::Tensor::from({S, S, 3}, pts), C = nemo::Tensor::from({S, S}, conf),
+                       M = nemo::Tensor::from({S, S}, mask), D = nemo::Tensor::from({80, 96}, depth);
+    const nemo::geometry::DecodedMaps maps{P, C, M, nemo::Tensor()};
+    for (const nemo_icp_source source : {NEMO_ICP_SOURCE_POINTMAP, NEMO_ICP_SOURCE_NEMO}) {
+        nemo_icp_params ip;
+        nemo_icp_params_init(&ip);
+        ip.source = source;
+        const bool from_nemo = source == NEMO_ICP_SOURCE_NEMO;
+        nemo_icp_result r;
+        nemo_icp_result_init(&r);
+        REQUIRE(nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &b, &k, &p, &d,
+                                 from_nemo ? pts.data() : nullptr, from_nemo ? S * S : 0, &pp, &ip,
+                                 &r) == NEMO_OK);
+        const nemo::geometry::IcpResult want = nemo::geometry::refine_crop_pose(
+            pnp, maps, box, K, D, from_nemo ? nemo::geometry::IcpSource::nemo : nemo::geometry::IcpSource::pointmap,
+            P.reshape(std::vector<int64_t>{S * S, 3}), gp);
+        INFO(want.reason);
+        REQUIRE(want.iterations >= 1);  // ICP ran
+        CHECK(r.ok == want.ok);
+        CHECK(std::memcmp(r.T, want.T.data(), sizeof r.T) == 0);
+        CHECK(r.scale == want.scale);
+        CHECK(r.inliers == want.inliers);
+        CHECK(r.correspondences == want.correspondences);
+        CHECK(r.target_points == want.target_points);
+        CHECK(r.inlier_rmse == want.inlier_rmse);
+        CHECK(r.iterations == want.iterations);
+        CHECK(std::string(r.reason) == want.reason);
+    }
+
+    // Mistakes: null pointers, sizes, NaN, a NeMO source without points, out-of-range params.
+    nemo_icp_params ip;
+    nemo_icp_params_init(&ip);
+    nemo_icp_result r;
+    nemo_icp_result_init(&r);
+    const auto run = [&](const nemo_depth* dd, const nemo_pose* pn, const nemo_icp_params* ipp) {
+        return nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &b, &k, pn, dd, pts.data(),
+                                S * S, &pp, ipp, &r);
+    };
+    CHECK(run(&d, &p, &ip) == NEMO_OK);
+    CHECK(run(nullptr, &p, &ip) == NEMO_ERROR_ARGUMENT);
+    CHECK(run(&d, nullptr, &ip) == NEMO_ERROR_ARGUMENT);
+    const nemo_depth empty{depth.data(), 0, 96};
+    CHECK(run(&empty, &p, &ip) == NEMO_ERROR_ARGUMENT);
+    nemo_pose nan_pose = p;
+    nan_pose.T[3] = NAN;
+    CHECK(run(&d, &nan_pose, &ip) == NEMO_ERROR_ARGUMENT);
+    nemo_icp_params bad = ip;
+    bad.max_scale_change = 1;
+    CHECK(run(&d, &p, &bad) == NEMO_ERROR_ARGUMENT);
+    bad = ip;
+    bad.source = nemo_icp_source(7);
+    CHECK(run(&d, &p, &bad) == NEMO_ERROR_ARGUMENT);
+    bad = ip;
+    bad.struct_size = sizeof bad + 8;
+    CHECK(run(&d, &p, &bad) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &b, &k, &p, &d, nullptr, 0, &pp, &ip, &r) ==
+          NEMO_ERROR_ARGUMENT);
+    CHECK(has("NEMO_ICP_SOURCE_POINTMAP"));
+    CHECK(nemo_pose_refine(pts.data(), conf.data(), nullptr, S, &b, &k, &p, &d, nullptr, 0, &pp, &ip, &r) ==
+          NEMO_ERROR_ARGUMENT);
+    // A PnP pose that is not ok is an outcome, not an error.
+    nemo_pose failed;
+    nemo_pose_init(&failed);
+    REQUIRE(run(&d, &failed, &ip) == NEMO_OK);
+    CHECK(r.ok == 0);
+    CHECK(std::string(r.reason) == "no PnP pose to refine");
+
+    // The handle form on decoded rows: the same as geometry on the row's maps.
+    nemo_model* m = load();
+    const nemo::Tensor img = nemo::image_to_tensor(nemo::load_image(kDemo + "templates/template_3.png"));
+    const nemo_image im = {img.data(), img.size(0), img.size(1)};
+    const nemo::Model engine = nemo::Model::load(kWeights);
+    const Picture pic(64, 64);
+    nemo_object* obj = encode(m, pic, 80);
+    const nemo::Tensor pt = nemo::Tensor::from({64, 64, 3}, pic.rgb);
+    const nemo::NemoObject ref = engine.encode(std::span(&pt, 1), 80, 0);
+    nemo_outputs* out = nullptr;
+    REQUIRE(nemo_model_decode(m, &obj, 1, &im, 1, 0, &out) == NEMO_OK);
+    std::vector<float> flat(size_t(img.size(0) * img.size(1)), 0.8f);
+    const nemo_depth dd{flat.data(), img.size(0), img.size(1)};
+    const nemo_box whole{0, 0, double(img.size(1)), double(img.size(0))};
+    const nemo_intrinsics kk{94.7, 94.7, 29.9, 34.0};
+    nemo_pose_init(&p);
+    p.ok = 1;
+    p.T[11] = 0.9;
+    pnp.T[11] = 0.9;
+    REQUIRE(nemo_outputs_refine_pose(out, 0, &whole, &kk, &p, &dd, obj, &pp, &ip, &r) == NEMO_OK);
+    const nemo::DecodedMaps om = engine.decode(ref, std::span(&img, 1));
+    const nemo::geometry::IcpResult want = nemo::geometry::refine_crop_pose(
+        pnp, {om.pts3d[0], om.conf[0], om.mask[0], om.mask_full[0]}, {whole.x0, whole.y0, whole.x1, whole.y1},
+        {kk.fx, kk.fy, kk.cx, kk.cy}, nemo::Tensor::from({img.size(0), img.size(1)}, flat),
+        nemo::geometry::IcpSource::nemo, ref.surface_points, gp);
+    CHECK(r.ok == want.ok);
+    CHECK(r.target_points == want.target_points);
+    CHECK(std::memcmp(r.T, want.T.data(), sizeof r.T) == 0);
+    CHECK(std::string(r.reason) == want.reason);
+    CHECK(nemo_outputs_refine_pose(out, 1, &whole, &kk, &p, &dd, obj, &pp, &ip, &r) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_outputs_refine_pose(out, 0, &whole, &kk, &p, &dd, nullptr, &pp, &ip, &r) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_outputs_refine_pose(reinterpret_cast<nemo_outputs*>(obj), 0, &whole, &kk, &p, &dd, obj, &pp, &ip,
+                                   &r) == NEMO_ERROR_ARGUMENT);
+    nemo_outputs_free(out);
+    nemo_object_free(obj);
+    nemo_model_free(m);
+}
+
+TEST_CASE("api: alignment and axis-angle rotations are the engine's", "[api]") {
+    // Estimates and their ground truth under a known correction.
+    std::vector<nemo::geometry::Pose4> est, gt;
+    nemo::geometry::Alignment truth;
+    truth.scale = 40;
+    truth.r = {0.3, -0.2, 0.5};
+    truth.R = nemo::geometry::axis_angle_to_rotation(truth.r);
+    truth.t = {0.05, -0.02, 0.1};
+    for (int i = 0; i < 7; ++i) {
+        const auto R = nemo::geometry::axis_angle_to_rotation({0.4 * i, 1.0 - 0.3 * i, 0.2});
+        nemo::geometry::Pose4 T{R[0], R[1], R[2], 0.1 * i, R[3], R[4], R[5], -0.05, R[6], R[7], R[8], 2.0 + 0.1 * i,
+                                0, 0, 0, 1};
+        est.push_back(T);
+        gt.push_back(nemo::geometry::apply_alignment(truth, T));
+    }
+    nemo::geometry::AlignParams gp;
+    gp.iterations = 200;
+    const nemo::geometry::Alignment want = nemo::geometry::align_poses(est, gt, gp);
+    nemo_align_params ap;
+    nemo_align_params_init(&ap);
+    ap.iterations = 200;
+    nemo_alignment a;
+    nemo_alignment_init(&a);
+    std::vector<int> used(est.size(), -1);
+    REQUIRE(nemo_align_poses(est[0].data(), gt[0].data(), est.size(), &ap, &a, used.data()) == NEMO_OK);
+    CHECK(a.scale == want.scale);
+    CHECK(a.loss == want.loss);
+    CHECK(std::memcmp(a.R, want.R.data(), sizeof a.R) == 0);
+    CHECK(std::memcmp(a.t, want.t.data(), sizeof a.t) == 0);
+    REQUIRE(a.num_used == int(want.used.size()));
+    for (size_t i = 0; i < want.used.size(); ++i) CHECK(used[i] == want.used[i]);
+    double T[16];
+    REQUIRE(nemo_alignment_apply(&a, est[2].data(), T) == NEMO_OK);
+    const nemo::geometry::Pose4 T2 = nemo::geometry::apply_alignment(want, est[2]);
+    CHECK(std::memcmp(T, T2.data(), sizeof T) == 0);
+    // The C++ face.
+    std::vector<double> fe, fg;
+    for (size_t i = 0; i < est.size(); ++i) {
+        fe.insert(fe.end(), est[i].begin(), est[i].end());
+        fg.insert(fg.end(), gt[i].begin(), gt[i].end());
+    }
+    nemo::api::AlignParams cp;
+    cp.iterations = 200;
+    const nemo::api::Alignment ca = nemo::api::align_poses(fe, fg, cp);
+    CHECK(ca.used == want.used);
+    CHECK(nemo::api::apply_alignment(ca, est[2]) == T2);
+    CHECK(nemo::api::axis_angle_to_rotation({0.3, -0.2, 0.5}) == truth.R);
+
+    // Mistakes.
+    CHECK(nemo_align_poses(est[0].data(), gt[0].data(), 0, &ap, &a, nullptr) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_align_poses(nullptr, gt[0].data(), 1, &ap, &a, nullptr) == NEMO_ERROR_ARGUMENT);
+    nemo_align_params bad = ap;
+    bad.k = 0;
+    CHECK(nemo_align_poses(est[0].data(), gt[0].data(), est.size(), &bad, &a, nullptr) == NEMO_ERROR_ARGUMENT);
+    bad = ap;
+    bad.learning_rate = INFINITY;
+    CHECK(nemo_align_poses(est[0].data(), gt[0].data(), est.size(), &bad, &a, nullptr) == NEMO_ERROR_ARGUMENT);
+    std::vector<nemo::geometry::Pose4> nan_gt = gt;
+    nan_gt[3][5] = NAN;
+    CHECK(nemo_align_poses(est[0].data(), nan_gt[0].data(), est.size(), &ap, &a, nullptr) == NEMO_ERROR_ARGUMENT);
+    nemo_alignment short_a = a;
+    short_a.struct_size = 4;
+    CHECK(nemo_align_poses(est[0].data(), gt[0].data(), est.size(), &ap, &short_a, nullptr) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_alignment_apply(&a, est[2].data(), nullptr) == NEMO_ERROR_ARGUMENT);
+    const double nan_r[3] = {0, NAN, 0};
+    double R[9];
+    CHECK(nemo_axis_angle_to_rotation(nan_r, R) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_axis_angle_to_rotation(nullptr, R) == NEMO_ERROR_ARGUMENT);
+}
+#endif
