@@ -451,6 +451,258 @@ struct Detection {
     api::Detection detection;
 };
 
+// ---- reconstruction, ICP with depth, alignment, depth and sample-point files --------------
+// (bind_refine adds them to the module and to Model; api/refine.cpp is what they call.)
+
+// obj as exactly n float64 values (boxes, intrinsics, poses: not rounded to float32).
+std::vector<double> doubles(py::handle obj, const char* what, py::ssize_t n) {
+    const py::array_t<double, py::array::c_style | py::array::forcecast> a =
+        py::module_::import("numpy").attr("asarray")(obj, "float64");
+    if (a.size() != n)
+        throw py::value_error(std::string(what) + ": " + std::to_string(n) +
+                              " numbers expected, got shape " + shape_of(a));
+    return {a.data(), a.data() + n};
+}
+
+api::Intrinsics intrinsics_3x3(py::handle obj) {
+    const std::vector<double> c = doubles(obj, "intrinsic", 9);
+    if (c[1] != 0 || c[3] != 0 || c[6] != 0 || c[7] != 0 || c[8] != 1)
+        throw py::value_error("intrinsic: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]");
+    return {c[0], c[4], c[2], c[5]};
+}
+
+api::Box box_of(py::handle obj, const char* what) {
+    const std::vector<double> b = doubles(obj, what, 4);
+    return {b[0], b[1], b[2], b[3]};
+}
+
+py::array_t<double> matrix(const double* values, py::ssize_t rows, py::ssize_t cols) {
+    py::array_t<double> a({rows, cols});
+    std::memcpy(a.mutable_data(), values, size_t(rows * cols) * sizeof(double));
+    return a;
+}
+
+// The model's PnP defaults, with the given conf threshold and NeMO scale.
+api::PoseParams pose_params_of(const Model& m, std::optional<double> conf_threshold,
+                               double nemo_scale) {
+    api::PoseParams p = m.model.pose_params();
+    if (conf_threshold) p.conf_threshold = *conf_threshold;
+    p.nemo_scale = nemo_scale;
+    return p;
+}
+
+// The keys of `nemo pose --depth`'s "icp" entry, the refined "T" beside them.
+py::dict icp_dict(const api::IcpResult& r) {
+    py::dict d;
+    d["ok"] = r.ok != 0;
+    d["T"] = matrix(r.T, 4, 4);
+    d["scale"] = r.scale;
+    d["inlier_rmse"] = r.inlier_rmse;
+    d["inliers"] = r.inliers;
+    d["correspondences"] = r.correspondences;
+    d["depth_points"] = r.target_points;
+    d["iterations"] = r.iterations;
+    d["reason"] = std::string(r.reason);
+    return d;
+}
+
+py::dict reconstruct(const Model& m, const py::dict& nemo, const py::sequence& views,
+                     py::object boxes, py::object intrinsic, std::optional<double> conf_threshold,
+                     double nemo_scale, int min_points, double min_inlier_ratio, bool force) {
+    std::vector<OneImage> imgs;
+    for (const py::handle v : views) imgs.push_back(one_image(v, "views[i]"));
+    if (imgs.empty()) throw py::value_error("reconstruct: no views given");
+    std::vector<api::Image> images;
+    for (const OneImage& o : imgs) images.push_back(o.image);
+    std::vector<api::Box> bx;
+    if (!boxes.is_none()) {
+        const std::vector<double> b = doubles(boxes, "boxes", py::ssize_t(4 * imgs.size()));
+        for (size_t i = 0; i < imgs.size(); ++i) bx.push_back({b[4 * i], b[4 * i + 1], b[4 * i + 2], b[4 * i + 3]});
+    }
+    std::optional<api::Intrinsics> K;
+    if (!intrinsic.is_none()) K = intrinsics_3x3(intrinsic);
+    api::PoseParams params = pose_params_of(m, conf_threshold, nemo_scale);
+    params.min_points = min_points;
+    params.min_inlier_ratio = min_inlier_ratio;
+    const api::Nemo obj = nemo_from_dict(nemo);
+    api::Reconstruction rec;
+    {
+        py::gil_scoped_release release;
+        rec = m.model.reconstruct(obj, images, bx, K ? &*K : nullptr, &params, force);
+    }
+    py::dict d;
+    const api::Array xyz = rec.points();
+    const std::vector<py::ssize_t> shape{py::ssize_t(xyz.shape[0]), 3};
+    py::array_t<float> points(shape);
+    if (xyz.shape[0]) std::memcpy(points.mutable_data(), xyz.data, size_t(xyz.shape[0] * 3) * sizeof(float));
+    d["points"] = points;
+    py::array_t<uint8_t> rgb(shape);
+    const std::span<const uint8_t> c = rec.colors();
+    if (!c.empty()) std::memcpy(rgb.mutable_data(), c.data(), c.size());
+    d["colors"] = rgb;
+    py::list vs;
+    for (size_t i = 0; i < rec.views(); ++i) {
+        const api::Reconstruction::View v = rec.view(i);
+        py::dict e;
+        e["pose"] = py::cast(v.pose);
+        e["points"] = v.points;
+        vs.append(e);
+    }
+    d["views"] = vs;
+    return d;
+}
+
+py::dict refine_pose(const Model& m, py::handle pose, const py::dict& maps, py::handle box,
+                     py::handle intrinsic, py::handle depth, py::object nemo,
+                     std::optional<double> conf_threshold, double nemo_scale, bool rigid) {
+    for (const char* key : {"pts3d", "conf", "mask"})
+        if (!maps.contains(key)) throw py::value_error(std::string("maps: no key `") + key + "`");
+    const FloatArray pts = float_array(maps["pts3d"], "pts3d"), conf = float_array(maps["conf"], "conf"),
+                     mask = float_array(maps["mask"], "mask");
+    const py::ssize_t S = pts.ndim() == 3 ? pts.shape(0) : 0;
+    if (pts.ndim() != 3 || pts.shape(1) != S || pts.shape(2) != 3 || conf.ndim() != 2 ||
+        conf.shape(0) != S || conf.shape(1) != S || mask.ndim() != 2 || mask.shape(0) != S ||
+        mask.shape(1) != S)
+        throw py::value_error("maps: one crop's pts3d [S, S, 3], conf and mask [S, S] expected, got " +
+                              shape_of(pts) + ", " + shape_of(conf) + " and " + shape_of(mask));
+    // A PoseResult, or a 4x4 pose to start from.
+    api::Pose pnp;
+    if (py::isinstance<api::Pose>(pose)) {
+        pnp = pose.cast<api::Pose>();
+    } else {
+        const std::vector<double> T = doubles(pose, "pose", 16);
+        std::copy(T.begin(), T.end(), pnp.T);
+        pnp.ok = 1;
+    }
+    const FloatArray d = float_array(depth, "depth");
+    if (d.ndim() != 2) throw py::value_error("depth must be [H, W] metres, got shape " + shape_of(d));
+    api::IcpParams icp;
+    icp.estimate_scale = !rigid;
+    icp.source = nemo.is_none() ? NEMO_ICP_SOURCE_POINTMAP : NEMO_ICP_SOURCE_NEMO;
+    FloatArray points;
+    if (!nemo.is_none()) points = nemo_field(nemo.cast<py::dict>(), "surface_points");
+    const api::PoseParams params = pose_params_of(m, conf_threshold, nemo_scale);
+    const api::Box b = box_of(box, "box");
+    const api::Intrinsics K = intrinsics_3x3(intrinsic);
+    const nemo_depth dv{d.data(), d.shape(0), d.shape(1)};
+    const std::span<const float> src = nemo.is_none() ? std::span<const float>()
+                                                      : std::span(points.data(), size_t(points.size()));
+    api::IcpResult r;
+    {
+        py::gil_scoped_release release;
+        r = api::refine_pose(pts.data(), conf.data(), mask.data(), S, b, K, pnp, dv, src, params, icp);
+    }
+    return icp_dict(r);
+}
+
+py::dict align_poses(py::handle T_est, py::handle T_gt, int k, int iterations, double learning_rate,
+                     double huber_delta, double translation_divisor) {
+    const py::array est = py::module_::import("numpy").attr("asarray")(T_est);
+    if (est.ndim() != 3 || est.shape(1) != 4 || est.shape(2) != 4)
+        throw py::value_error("T_est must be [n, 4, 4], got shape " + shape_of(est));
+    const py::ssize_t n = est.shape(0);
+    const std::vector<double> e = doubles(T_est, "T_est", 16 * n), g = doubles(T_gt, "T_gt", 16 * n);
+    api::AlignParams p;
+    p.k = k;
+    p.iterations = iterations;
+    p.learning_rate = learning_rate;
+    p.huber_delta = huber_delta;
+    p.translation_divisor = translation_divisor;
+    api::Alignment a;
+    {
+        py::gil_scoped_release release;
+        a = api::align_poses(e, g, p);
+    }
+    py::dict d;
+    d["scale"] = a.scale;
+    d["r"] = matrix(a.r, 1, 3).attr("reshape")(3);
+    d["R"] = matrix(a.R, 3, 3);
+    d["t"] = matrix(a.t, 1, 3).attr("reshape")(3);
+    d["loss"] = a.loss;
+    d["used"] = a.used;
+    return d;
+}
+
+py::array_t<double> apply_alignment(const py::dict& alignment, py::handle T_est) {
+    api::Alignment a;
+    for (const char* key : {"scale", "R", "t"})
+        if (!alignment.contains(key)) throw py::value_error(std::string("alignment: no key `") + key + "`");
+    a.scale = alignment["scale"].cast<double>();
+    const std::vector<double> R = doubles(alignment["R"], "alignment R", 9), t = doubles(alignment["t"], "alignment t", 3);
+    std::copy(R.begin(), R.end(), a.R);
+    std::copy(t.begin(), t.end(), a.t);
+    std::array<double, 16> T;
+    const std::vector<double> e = doubles(T_est, "T_est", 16);
+    std::copy(e.begin(), e.end(), T.begin());
+    const std::array<double, 16> out = api::apply_alignment(a, T);
+    return matrix(out.data(), 4, 4);
+}
+
+void bind_refine(py::module_& m) {
+    auto model = py::reinterpret_borrow<py::class_<Model>>(m.attr("Model"));
+    model.def("reconstruct", &reconstruct, py::arg("nemo"), py::arg("views"), py::arg("boxes") = py::none(),
+              py::arg("intrinsic") = py::none(), py::arg("conf_threshold") = py::none(),
+              py::arg("nemo_scale") = 1.0, py::arg("min_points") = 256, py::arg("min_inlier_ratio") = 0.3,
+              py::arg("force") = false,
+              "nemo reconstruct: views (each [3, H, W], any size, the model's preprocessing) decoded "
+              "against the NeMO; their confident pixels, coloured by the crop the model saw, fused in "
+              "the NeMO frame. With intrinsic (3x3) each view's camera pose by PnP, cut along "
+              "boxes [n, 4] (default: the preprocessing crop). Returns points [n, 3], colors [n, 3] "
+              "uint8 and views [{pose, points}].");
+    model.def("refine_pose", &refine_pose, py::arg("pose"), py::arg("maps"), py::arg("box"),
+              py::arg("intrinsic"), py::arg("depth"), py::arg("nemo") = py::none(),
+              py::arg("conf_threshold") = py::none(), py::arg("nemo_scale") = 1.0, py::arg("rigid") = false,
+              "nemo pose --depth: a PoseResult (or a 4x4 pose) of one crop (maps: its pts3d [S, S, 3], conf, mask "
+              "[S, S]; box: the square box it was cut along) refined by point-to-plane ICP against "
+              "depth [H, W] (metres) inside its mask; source: the NeMO dict's surface points, or "
+              "without nemo the confident pointmap pixels. Returns the icp entry's keys and T.");
+    m.def("align_poses", &align_poses, py::arg("T_est"), py::arg("T_gt"), py::arg("k") = 5,
+          py::arg("iterations") = 3000, py::arg("learning_rate") = 1e-2, py::arg("huber_delta") = 1.0,
+          py::arg("translation_divisor") = 10.0,
+          "The paper's Algorithm 1: T_est, T_gt [n, 4, 4] object-to-camera poses of the same "
+          "templates -> {scale, r, R, t, loss, used}");
+    m.def("apply_alignment", &apply_alignment, py::arg("alignment"), py::arg("T_est"),
+          "An estimate [4, 4] corrected by align_poses' result: [R_est R, s (R_est t + t_est)]");
+    m.def(
+        "axis_angle_to_rotation",
+        [](py::handle r) {
+            const std::vector<double> v = doubles(r, "r", 3);
+            const std::array<double, 9> R = api::axis_angle_to_rotation({v[0], v[1], v[2]});
+            return matrix(R.data(), 3, 3);
+        },
+        py::arg("r"), "Rodrigues: axis-angle (radians) -> [3, 3] rotation");
+    m.def(
+        "load_depth",
+        [](const std::string& path, double scale) {
+            api::DepthImage d;
+            {
+                py::gil_scoped_release release;
+                d = file_op([&] { return api::load_depth(path, scale); });
+            }
+            py::array_t<float> out(std::vector<py::ssize_t>{d.height, d.width});
+            std::memcpy(out.mutable_data(), d.values.data(), d.values.size() * sizeof(float));
+            return out;
+        },
+        py::arg("path"), py::arg("scale") = 0.001,
+        "A 16-bit depth PNG as [H, W] float32 raw * scale (metres per unit; 0 = no measurement)");
+    m.def(
+        "load_sample_points",
+        [](const std::string& path) {
+            const std::vector<float> p = file_op([&] { return api::load_sample_points(path); });
+            py::array_t<float> out(std::vector<py::ssize_t>{py::ssize_t(p.size() / 3), 3});
+            if (!p.empty()) std::memcpy(out.mutable_data(), p.data(), p.size() * sizeof(float));
+            return out;
+        },
+        py::arg("path"), "sample_points [n, 3] of a safetensors file (nemo encode --points)");
+    m.def(
+        "file_fingerprint",
+        [](const std::string& path) {
+            py::gil_scoped_release release;
+            return file_op([&] { return api::file_fingerprint(path); });
+        },
+        py::arg("path"), "A safetensors file's fingerprint (16 hex digits; reads the whole file)");
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_core, m) {
@@ -636,6 +888,7 @@ PYBIND11_MODULE(_core, m) {
         .def_property_readonly("precision", [](const Model& m) {
             return m.info.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32";
         });
+    bind_refine(m);
 
 
     py::class_<Detection>(m, "Detection",

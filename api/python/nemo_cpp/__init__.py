@@ -8,6 +8,8 @@
     nemo_cpp.save_nemo(nemo, "obj.nemo"); nemo = nemo_cpp.load_nemo("obj.nemo")
     detection = model.detect(nemo, image)           # beyond the official surface, with
     stream = nemo_cpp.Stream(model, [nemo])         # detection_poses and Stream.decode
+    cloud = model.reconstruct(nemo, views, intrinsic=K)  # points, colors, view poses
+    icp = model.refine_pose(pose, row_maps, box, K, nemo_cpp.load_depth("d.png"), nemo)
 
 numpy arrays in and out (torch tensors are accepted, torch is never imported). Bad shapes
 and values raise ValueError, unreadable or malformed files OSError, with the engine's
@@ -17,8 +19,13 @@ import numpy as _np
 
 from . import _core
 from ._core import Detection, Model, PoseResult, Stream, load_image, save_nemo
+# Reconstruction, ICP with depth and alignment (Model.reconstruct and Model.refine_pose too).
+from ._core import (align_poses, apply_alignment, axis_angle_to_rotation, file_fingerprint,
+                    load_depth, load_sample_points)
 
-__all__ = ["Detection", "Model", "PoseResult", "Stream", "load_image", "load_nemo", "save_nemo"]
+__all__ = ["Detection", "Model", "PoseResult", "Stream", "load_image", "load_nemo", "save_nemo",
+           "align_poses", "apply_alignment", "axis_angle_to_rotation", "file_fingerprint",
+           "load_depth", "load_sample_points"]
 
 _NEMO_KEYS = ("distances", "gradients", "surface_points", "sample_points", "features_3d",
               "features_3d_updated")
