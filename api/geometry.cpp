@@ -125,6 +125,24 @@ DecodedMaps stack(const std::vector<geometry::DecodedMaps>& rows) {
     return out;
 }
 
+geometry::DetectParams detect_params_of(const nemo_detect_params& q) {
+    if (q.num_window_divisors < 1 || q.num_window_divisors > NEMO_MAX_WINDOW_DIVISORS)
+        bad_argument("params.num_window_divisors is ", q.num_window_divisors, " (1 to ",
+                     NEMO_MAX_WINDOW_DIVISORS, ")");
+    geometry::DetectParams d;
+    d.window_divisors.assign(q.window_divisors, q.window_divisors + q.num_window_divisors);
+    for (int v : d.window_divisors)
+        if (v < 1) bad_argument("params.window_divisors must be >= 1, got ", v);
+    d.stride_divisor = q.stride_divisor;
+    d.batch_size = q.batch_size;
+    d.mask_threshold = finite(q.mask_threshold, "params.mask_threshold");
+    d.min_area = q.min_area;
+    d.drop_border = q.drop_border != 0;
+    if (d.stride_divisor < 1 || d.batch_size < 1 || d.min_area < 0)
+        bad_argument("params: stride_divisor and batch_size must be >= 1, min_area >= 0");
+    return d;
+}
+
 const nemo_detection& detection_of(const nemo_detection* d) {
     return handle(d, kDetectionTag, "detection");
 }
@@ -243,20 +261,7 @@ nemo_status nemo_model_detect(const nemo_model* m, const nemo_object* nemo,
         const Tensor img = images(image, 1, "image")[0];
         need(detection, "detection");
         const nemo_detect_params q = read_struct(params, nemo_detect_params_init, "params");
-        if (q.num_window_divisors < 1 || q.num_window_divisors > NEMO_MAX_WINDOW_DIVISORS)
-            bad_argument("params.num_window_divisors is ", q.num_window_divisors, " (1 to ",
-                         NEMO_MAX_WINDOW_DIVISORS, ")");
-        geometry::DetectParams d;
-        d.window_divisors.assign(q.window_divisors, q.window_divisors + q.num_window_divisors);
-        for (int v : d.window_divisors)
-            if (v < 1) bad_argument("params.window_divisors must be >= 1, got ", v);
-        d.stride_divisor = q.stride_divisor;
-        d.batch_size = q.batch_size;
-        d.mask_threshold = finite(q.mask_threshold, "params.mask_threshold");
-        d.min_area = q.min_area;
-        d.drop_border = q.drop_border != 0;
-        if (d.stride_divisor < 1 || d.batch_size < 1 || d.min_area < 0)
-            bad_argument("params: stride_divisor and batch_size must be >= 1, min_area >= 0");
+        const geometry::DetectParams d = detect_params_of(q);
         geometry::ProgressFn progress;
         if (q.progress)
             progress = [&q](int done, int total) { q.progress(done, total, q.user); };
@@ -268,6 +273,19 @@ nemo_status nemo_model_detect(const nemo_model* m, const nemo_object* nemo,
                 geometry::square_box_around(in.box, int(img.size(1)), int(img.size(0))));
         out->batch_size = d.batch_size;
         *detection = out.release();
+#endif
+    });
+}
+
+nemo_status nemo_detect_window_count(int64_t height, int64_t width,
+                                     const nemo_detect_params* params, size_t* count) {
+    return geometry_guard("nemo_detect_window_count", [&] {
+#if NEMO_WITH_OPENCV
+        if (height < 1 || width < 1 || height > (1 << 16) || width > (1 << 16))
+            bad_argument("the image is ", width, " x ", height, " pixels (1 to 65536 per side)");
+        need(count, "count");
+        const nemo_detect_params q = read_struct(params, nemo_detect_params_init, "params");
+        *count = geometry::window_layout(int(height), int(width), detect_params_of(q)).size();
 #endif
     });
 }

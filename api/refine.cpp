@@ -7,6 +7,7 @@
 #include "api/geometry_internal.hpp"
 #include "geometry/align.hpp"
 #include "geometry/icp.hpp"
+#include "geometry/mesh.hpp"
 #include "geometry/reconstruct.hpp"
 #include "nets/preprocess.hpp"
 
@@ -352,6 +353,25 @@ nemo_status nemo_alignment_apply(const nemo_alignment* alignment, const double T
         for (size_t i = 0; i < 16; ++i) est[i] = finite(T_est[i], "T_est");
         const geometry::Pose4 out = geometry::apply_alignment(a, est);
         std::copy(out.begin(), out.end(), T);
+#endif
+    });
+}
+
+nemo_status nemo_object_mesh_pose(const nemo_object* nemo, const double T[16], double mesh_T[16]) {
+    return geometry_guard("nemo_object_mesh_pose", [&] {
+#if NEMO_WITH_OPENCV
+        const NemoObject& obj = object_of(nemo).obj;
+        need(T, "T");
+        need(mesh_T, "mesh_T");
+        if (!obj.mesh_to_nemo) bad_argument("the NeMO has no mesh_to_nemo (encode it from a mesh)");
+        geometry::MeshToNemo f;
+        f.scale = obj.mesh_to_nemo->scale;
+        std::copy(obj.mesh_to_nemo->rotation.begin(), obj.mesh_to_nemo->rotation.end(), f.R.begin());
+        std::copy(obj.mesh_to_nemo->translation.begin(), obj.mesh_to_nemo->translation.end(), f.t.begin());
+        geometry::Pose4 P;
+        for (size_t i = 0; i < 16; ++i) P[i] = finite(T[i], "T");
+        const geometry::Pose4 out = geometry::mesh_pose(P, f);
+        std::copy(out.begin(), out.end(), mesh_T);
 #endif
     });
 }

@@ -325,6 +325,10 @@ void nemo_detect_params_init(nemo_detect_params* params);
 nemo_status nemo_model_detect(const nemo_model* model, const nemo_object* nemo,
                               const nemo_image* image, const nemo_detect_params* params,
                               int force, nemo_detection** detection);
+/* How many windows nemo_model_detect decodes for a height x width image (params NULL: the
+ * defaults), e.g. to report progress. */
+nemo_status nemo_detect_window_count(int64_t height, int64_t width,
+                                     const nemo_detect_params* params, size_t* count);
 void nemo_detection_free(nemo_detection* detection);
 
 typedef enum nemo_detection_map {
@@ -471,6 +475,11 @@ nemo_status nemo_align_poses(const double* T_est, const double* T_gt, size_t cou
 /* The corrected pose of an estimate: T = [R_est R, s (R_est t + t_est)]. */
 nemo_status nemo_alignment_apply(const nemo_alignment* alignment, const double T_est[16],
                                  double T[16]);
+/* The mesh-to-camera pose of a NeMO encoded from a CAD model (nemo_object_info's
+ * mesh_to_nemo) from T, a pose found with params.nemo_scale = 1 / mesh_to_nemo.scale (NeMO
+ * units as mesh units): [R Rm | R tm / s + t], translation in mesh units. A NeMO without
+ * mesh_to_nemo is an error. */
+nemo_status nemo_object_mesh_pose(const nemo_object* nemo, const double T[16], double mesh_T[16]);
 /* Rodrigues: an axis-angle vector (radians) -> row-major rotation. */
 nemo_status nemo_axis_angle_to_rotation(const double r[3], double R[9]);
 

@@ -261,8 +261,21 @@ public:
                 i.has_mesh_to_nemo != 0, i.mesh_to_nemo};
     }
     int64_t num_points() const { return info().num_points; }
+    // The mesh-to-camera pose of T (see nemo_object_mesh_pose).
+    std::array<double, 16> mesh_pose(const std::array<double, 16>& T) const {
+        std::array<double, 16> out{};
+        check(nemo_object_mesh_pose(h_, T.data(), out.data()));
+        return out;
+    }
     void set_mesh_to_nemo(const Similarity* s) { check(nemo_object_set_mesh_to_nemo(h_, s)); }
 };
+
+// The number of windows detect() decodes for a height x width image.
+inline size_t detect_window_count(int64_t height, int64_t width, const DetectParams& params = {}) {
+    size_t n = 0;
+    check(nemo_detect_window_count(height, width, &params, &n));
+    return n;
+}
 
 // Detection result: fused maps [H, W] and instances by descending score.
 class Detection : public Handle<nemo_detection, nemo_detection_free> {

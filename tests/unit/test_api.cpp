@@ -22,6 +22,7 @@
 #include "geometry/align.hpp"
 #include "geometry/detect.hpp"
 #include "geometry/icp.hpp"
+#include "geometry/mesh.hpp"
 #include "geometry/reconstruct.hpp"
 #include "nets/model.hpp"
 #include "nets/preprocess.hpp"
@@ -825,5 +826,50 @@ TEST_CASE("api: alignment and axis-angle rotations are the engine's", "[api]") {
     double R[9];
     CHECK(nemo_axis_angle_to_rotation(nan_r, R) == NEMO_ERROR_ARGUMENT);
     CHECK(nemo_axis_angle_to_rotation(nullptr, R) == NEMO_ERROR_ARGUMENT);
+}
+#endif
+
+#if NEMO_WITH_OPENCV
+TEST_CASE("api: detection window counts and mesh poses are the engine's", "[api]") {
+    nemo::geometry::DetectParams gp;
+    gp.window_divisors = {1, 3};
+    gp.stride_divisor = 4;
+    nemo_detect_params dp;
+    nemo_detect_params_init(&dp);
+    dp.window_divisors[1] = 3;
+    dp.stride_divisor = 4;
+    size_t n = 0;
+    REQUIRE(nemo_detect_window_count(97, 131, &dp, &n) == NEMO_OK);
+    CHECK(n == nemo::geometry::window_layout(97, 131, gp).size());
+    CHECK(nemo::api::detect_window_count(160, 160) ==
+          nemo::geometry::window_layout(160, 160, nemo::geometry::DetectParams{}).size());
+    CHECK(nemo_detect_window_count(0, 131, &dp, &n) == NEMO_ERROR_ARGUMENT);
+    dp.num_window_divisors = 0;
+    CHECK(nemo_detect_window_count(97, 131, &dp, &n) == NEMO_ERROR_ARGUMENT);
+
+    nemo_model* m = load();
+    nemo_object* obj = encode(m, Picture(40, 40), 16);
+    const double T[16] = {0, -1, 0, 0.1, 1, 0, 0, 0.2, 0, 0, 1, 3, 0, 0, 0, 1};
+    double out[16];
+    CHECK(nemo_object_mesh_pose(obj, T, out) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("no mesh_to_nemo"));
+    const nemo_similarity s = {{0, 0, 1, 0, 1, 0, -1, 0, 0}, {0.5f, -0.25f, 0.125f}, 0.01f};
+    REQUIRE(nemo_object_set_mesh_to_nemo(obj, &s) == NEMO_OK);
+    REQUIRE(nemo_object_mesh_pose(obj, T, out) == NEMO_OK);
+    nemo::geometry::MeshToNemo f;
+    f.scale = s.scale;
+    std::copy(s.rotation, s.rotation + 9, f.R.begin());
+    std::copy(s.translation, s.translation + 3, f.t.begin());
+    nemo::geometry::Pose4 P;
+    std::copy(T, T + 16, P.begin());
+    const nemo::geometry::Pose4 want = nemo::geometry::mesh_pose(P, f);
+    CHECK(std::memcmp(out, want.data(), sizeof out) == 0);
+    double bad[16];
+    std::copy(T, T + 16, bad);
+    bad[7] = NAN;
+    CHECK(nemo_object_mesh_pose(obj, bad, out) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_object_mesh_pose(obj, T, nullptr) == NEMO_ERROR_ARGUMENT);
+    nemo_object_free(obj);
+    nemo_model_free(m);
 }
 #endif
