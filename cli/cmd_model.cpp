@@ -11,9 +11,7 @@
 #include "cli/option_values.hpp"
 #include "cli/pictures.hpp"
 #include "core/error.hpp"
-#include "geometry/align.hpp"
 #include "geometry/mesh.hpp"
-#include "geometry/reconstruct.hpp"
 #include "weights/config.hpp"
 #include "weights/identity.hpp"
 #include "weights/prepacked.hpp"
@@ -23,10 +21,6 @@ namespace nemo::cli {
 namespace {
 
 using weights::SafeTensorsFile;
-
-std::string file_fingerprint(const std::string& path) {
-    return SafeTensorsFile::open(path).fingerprint();
-}
 
 }  // namespace
 
@@ -167,7 +161,8 @@ int cmd_encode(int argc, char** argv) {
     int n = 0, seed = 0;
     std::optional<geometry::MeshToNemo> frame;
     if (auto p = a.get("points")) {
-        points = SafeTensorsFile::open(*p).load("sample_points", {-1, 3});
+        const std::vector<float> xyz = api::load_sample_points(*p);
+        points = Tensor::from({int64_t(xyz.size() / 3), 3}, xyz);
     } else {
         n = a.get_int("num-points", mesh ? 1500 : 0);
         NEMO_CHECK(n >= 1, "--num-points must be >= 1, got ", n);
@@ -206,10 +201,8 @@ int cmd_encode(int argc, char** argv) {
     obj.save(out);
     const Tensor surface = tensor_of(obj.tensor(NEMO_SURFACE_POINTS));
     if (auto ply = a.get("ply")) {
-        geometry::PointCloud cloud;
-        cloud.xyz.assign(surface.data(), surface.data() + surface.numel());
-        cloud.rgb.assign(cloud.xyz.size(), 200);
-        geometry::write_ply(*ply, cloud);
+        const std::vector<uint8_t> grey(size_t(surface.numel()), 200);
+        write_cloud(*ply, surface.data(), grey.data(), size_t(surface.size(0)), false);
     }
     r.summary("encode", std::to_string(surface.size(0)) + " points from " +
                             std::to_string(images.size()) + " templates -> " + out);
@@ -253,7 +246,7 @@ int cmd_decode(int argc, char** argv) {
     j["outputs"] = dir + "/outputs.safetensors";
     j["images"] = a.positionals();
     j["model_fingerprint"] = info.identity;
-    j["nemo_fingerprint"] = file_fingerprint(nemo_path);
+    j["nemo_fingerprint"] = api::file_fingerprint(nemo_path);
     j["timings"] = {{"decode_s", decode_s}, {"total_s", r.total.seconds()}};
     if (!a.flag("no-pictures")) {
         const Tensor pts3d = tensor_of(maps.map(NEMO_MAP_PTS3D)), conf = tensor_of(maps.map(NEMO_MAP_CONF)),
@@ -318,10 +311,12 @@ int cmd_merge(int argc, char** argv) {
     const std::string out = a.require("out");
     NEMO_CHECK(a.positionals().size() >= 2, "give at least two NeMO files to merge");
     check_writable_parent(out);
-    std::vector<NemoObject> objs;
-    for (const auto& p : a.positionals()) objs.push_back(load_nemo(p));
-    const Model m = load_model(a, r);
-    const NemoObject merged = m.concat(objs, a.flag("force"));
+    std::vector<api::Nemo> objs;
+    for (const auto& p : a.positionals()) objs.push_back(api::Nemo::load(p));
+    std::vector<const api::Nemo*> list;
+    for (const api::Nemo& o : objs) list.push_back(&o);
+    const api::Model m = open_model(a, r);
+    const api::Nemo merged = m.concat(list, a.flag("force"));
     merged.save(out);
     r.summary("merge", std::to_string(merged.num_points()) + " points -> " + out);
     return 0;
@@ -348,16 +343,13 @@ int cmd_transform(int argc, char** argv) {
     check_writable_parent(out);
     NEMO_CHECK(!(a.get("rotation") && a.get("axis-angle")),
                "give at most one of --rotation and --axis-angle");
-    Similarity T;
+    api::Similarity T{{1, 0, 0, 0, 1, 0, 0, 0, 1}, {0, 0, 0}, 1};
     if (a.get("rotation")) {
         const auto v = a.get_list("rotation", 9);
         for (int i = 0; i < 9; ++i) T.rotation[i] = float(v[i]);
-        std::array<double, 9> R;
-        std::copy(v.begin(), v.end(), R.begin());
-        nets::check_rotation(R, "--rotation");
     } else if (a.get("axis-angle")) {
         const auto r3 = a.get_list("axis-angle", 3);
-        const auto R = geometry::axis_angle_to_rotation({r3[0], r3[1], r3[2]});
+        const auto R = api::axis_angle_to_rotation({r3[0], r3[1], r3[2]});
         for (int i = 0; i < 9; ++i) T.rotation[i] = float(R[i]);
     }
     if (a.get("translation")) {
@@ -366,8 +358,8 @@ int cmd_transform(int argc, char** argv) {
     }
     T.scale = float(a.get_double("scale", 1.0));
     NEMO_CHECK(T.scale > 0, "--scale must be positive, got ", T.scale);
-    const NemoObject obj = load_nemo(in);
-    const Model m = load_model(a, r);
+    const api::Nemo obj = api::Nemo::load(in);
+    const api::Model m = open_model(a, r);
     m.transform(obj, T, a.flag("force")).save(out);
     r.summary("transform", in + " -> " + out);
     return 0;

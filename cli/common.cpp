@@ -12,6 +12,7 @@
 #include "core/image.hpp"
 #include "core/threads.hpp"
 #include "geometry/detect.hpp"
+#include "geometry/reconstruct.hpp"
 #include "nets/preprocess.hpp"
 #include "weights/prepacked.hpp"
 
@@ -214,6 +215,43 @@ nlohmann::json matrix_json(const geometry::Pose4& T) {
     return j;
 }
 
+nlohmann::json matrix_json(const double (&T)[16]) { return matrix_json(pose4(T)); }
+
+geometry::Pose4 pose4(const double (&T)[16]) {
+    geometry::Pose4 P;
+    std::copy(T, T + 16, P.begin());
+    return P;
+}
+
+nlohmann::json pose_json(const api::Pose& p) {
+    geometry::PoseResult r;
+    r.ok = p.ok != 0;
+    r.T = pose4(p.T);
+    r.inlier_ratio = p.inlier_ratio;
+    r.valid_points = p.valid_points;
+    r.inliers = p.inliers;
+    r.reason = p.reason;
+    return pose_json(r);
+}
+
+api::Box api_box(const geometry::Box& b) { return {b.x0, b.y0, b.x1, b.y1}; }
+geometry::Box cli_box(const api::Box& b) { return {b.x0, b.y0, b.x1, b.y1}; }
+api::Intrinsics api_intrinsics(const geometry::Intrinsics& K) { return {K.fx, K.fy, K.cx, K.cy}; }
+
+std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool official, int64_t side) {
+    std::vector<Tensor> out;
+    out.reserve(images.size());
+    for (const RgbImage& im : images) out.push_back(image_to_tensor(official ? frame_input(im, side) : im));
+    return out;
+}
+
+void write_cloud(const std::string& path, const float* xyz, const uint8_t* rgb, size_t n, bool ascii) {
+    geometry::PointCloud cloud;
+    cloud.xyz.assign(xyz, xyz + 3 * n);
+    cloud.rgb.assign(rgb, rgb + 3 * n);
+    geometry::write_ply(path, cloud, ascii ? geometry::PlyFormat::ascii : geometry::PlyFormat::binary_little_endian);
+}
+
 nlohmann::json pose_json(const geometry::PoseResult& p) {
     nlohmann::json j;
     j["ok"] = p.ok;
@@ -239,16 +277,30 @@ void make_dir(const std::string& dir) {
                ec ? ec.message() : "exists and is not a directory", ")");
 }
 
-void nemo_bounds(const NemoObject& nemo, double scale, std::array<double, 3>& lo,
-                 std::array<double, 3>& hi) {
+namespace {
+
+void bounds(const float* p, int64_t n, double scale, std::array<double, 3>& lo,
+            std::array<double, 3>& hi) {
     lo = {1e30, 1e30, 1e30};
     hi = {-1e30, -1e30, -1e30};
-    const float* p = nemo.surface_points.data();
-    for (int64_t i = 0; i < nemo.num_points(); ++i)
+    for (int64_t i = 0; i < n; ++i)
         for (int c = 0; c < 3; ++c) {
             lo[c] = std::min(lo[c], scale * p[i * 3 + c]);
             hi[c] = std::max(hi[c], scale * p[i * 3 + c]);
         }
+}
+
+}  // namespace
+
+void nemo_bounds(const NemoObject& nemo, double scale, std::array<double, 3>& lo,
+                 std::array<double, 3>& hi) {
+    bounds(nemo.surface_points.data(), nemo.num_points(), scale, lo, hi);
+}
+
+void nemo_bounds(const api::Nemo& nemo, double scale, std::array<double, 3>& lo,
+                 std::array<double, 3>& hi) {
+    const api::Array a = nemo.tensor(NEMO_SURFACE_POINTS);
+    bounds(a.data, a.shape[0], scale, lo, hi);
 }
 
 }  // namespace nemo::cli

@@ -87,13 +87,29 @@ geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i);
 
 // A 4x4 row-major pose as nested lists.
 nlohmann::json matrix_json(const geometry::Pose4& T);
+nlohmann::json matrix_json(const double (&T)[16]);
 // Pose result as the interfaces' JSON entry ("ok", "T", "inlier_ratio", ...).
 nlohmann::json pose_json(const geometry::PoseResult& p);
+nlohmann::json pose_json(const api::Pose& p);
+// The API's pose as an array, and its box and intrinsics as geometry's and back (the same
+// fields), for the CLI's option values and pictures.
+geometry::Pose4 pose4(const double (&T)[16]);
+api::Box api_box(const geometry::Box& b);
+geometry::Box cli_box(const api::Box& b);
+api::Intrinsics api_intrinsics(const geometry::Intrinsics& K);
+// Frames as the model's input (reconstruct's views): the official loaders' centre square
+// (frame_input), or (model) the whole image.
+std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool official, int64_t side);
+// A point cloud (xyz [n, 3], rgb [n, 3]) as a PLY file, binary or ASCII, written atomically.
+void write_cloud(const std::string& path, const float* xyz, const uint8_t* rgb, size_t n,
+                 bool ascii);
 void write_json(const std::string& path, const nlohmann::json& j);
 // Creates `dir` (and parents) if needed; throws naming it when it cannot.
 void make_dir(const std::string& dir);
 // The NeMO's surface point bounds, for drawing its 3D box.
 void nemo_bounds(const NemoObject& nemo, double scale, std::array<double, 3>& lo,
+                 std::array<double, 3>& hi);
+void nemo_bounds(const api::Nemo& nemo, double scale, std::array<double, 3>& lo,
                  std::array<double, 3>& hi);
 
 }  // namespace nemo::cli

@@ -1,0 +1,229 @@
+// nemo bop
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+
+#include "cli/bop_io.hpp"
+#include "cli/commands.hpp"
+#include "cli/common.hpp"
+#include "cli/pose_options.hpp"
+#include "core/error.hpp"
+#include "core/image.hpp"
+#include "geometry/detect.hpp"
+#include "geometry/icp.hpp"
+#include "geometry/mesh.hpp"
+
+namespace nemo::cli {
+
+namespace {
+
+geometry::DecodeFn decoder_for(const Model& m, const NemoObject& obj, bool force) {
+    return [&m, &obj, force](const std::vector<Tensor>& crops) {
+        const DecodedMaps maps = m.decode(obj, crops, force);
+        std::vector<geometry::DecodedMaps> out;
+        for (int64_t i = 0; i < int64_t(crops.size()); ++i) out.push_back(crop_maps(maps, i));
+        return out;
+    };
+}
+
+}  // namespace
+
+namespace {
+
+nlohmann::json read_json_file(const std::string& path, const std::string& what) {
+    std::ifstream in(path);
+    NEMO_CHECK(in, what, " ", path, ": cannot open");
+    return parse_json_text(std::string(std::istreambuf_iterator<char>(in), {}), what, path);
+}
+
+std::string six(int id) {
+    char b[16];
+    std::snprintf(b, sizeof b, "%06d", id);
+    return b;
+}
+
+std::vector<BopTarget> read_targets(const std::string& path) {
+    return parse_targets(read_json_file(path, "targets file"), path);
+}
+
+geometry::MeshToNemo mesh_frame(const Similarity& s) {
+    geometry::MeshToNemo m;
+    m.scale = s.scale;
+    for (int i = 0; i < 9; ++i) m.R[size_t(i)] = s.rotation[size_t(i)];
+    for (int i = 0; i < 3; ++i) m.t[size_t(i)] = s.translation[size_t(i)];
+    return m;
+}
+
+// The BOP image file of a scene: rgb/ (PNG or JPEG as datasets store them) or gray/.
+std::string bop_image(const std::string& scene_dir, int im) {
+    for (const char* sub : {"rgb", "gray"})
+        for (const char* ext : {".png", ".jpg"}) {
+            const std::string p = scene_dir + "/" + sub + "/" + six(im) + ext;
+            if (std::filesystem::exists(p)) return p;
+        }
+    fail("BOP dataset: no image ", six(im), " in ", scene_dir, "/rgb or gray");
+}
+
+// Detection, pose (and ICP with depth) of one target: a CSV line without its time per
+// pose, the 2D detections, a failure entry per instance without a pose.
+void bop_target(const BopTarget& t, const Tensor& image, const std::optional<Tensor>& depth,
+                const geometry::Intrinsics& K, const Model& m, const NemoObject& obj,
+                const geometry::PoseParams& base, const geometry::DetectParams& dp, bool force,
+                std::vector<std::string>& rows, std::vector<nlohmann::json>& dets, nlohmann::json& fails) {
+    const geometry::MeshToNemo frame = mesh_frame(*obj.mesh_to_nemo);
+    geometry::PoseParams params = base;
+    params.nemo_scale = 1 / frame.scale;  // PnP in mesh units (mm for BOP models)
+    const auto decode = decoder_for(m, obj, force);
+    std::vector<geometry::Instance> inst = geometry::detect(image, decode, dp).instances;
+    for (const auto& in : inst)
+        dets.push_back({{"scene_id", t.scene}, {"image_id", t.image}, {"category_id", t.obj}, {"score", in.score},
+                        {"bbox", {in.box.x0, in.box.y0, in.box.width(), in.box.height()}}});
+    const auto fail_entry = [&](const std::string& reason) {
+        fails.push_back({{"scene_id", t.scene}, {"im_id", t.image}, {"obj_id", t.obj}, {"reason", reason}});
+    };
+    const int found = int(inst.size());
+    if (found > t.count) inst.resize(size_t(t.count));  // by descending score
+    std::vector<geometry::DecodedMaps> maps;
+    const auto poses = geometry::instance_poses(image, inst, decode, K, params, dp.batch_size, &maps);
+    geometry::IcpParams icp_params;
+    icp_params.estimate_scale = false;  // the CAD model's size is metric
+    for (size_t i = 0; i < poses.size(); ++i) {
+        if (!poses[i].ok) {
+            fail_entry("pose: " + poses[i].reason);
+            continue;
+        }
+        geometry::Pose4 T = poses[i].T;
+        if (depth) {
+            const auto box = geometry::square_box_around(inst[i].box, int(image.size(1)), int(image.size(0)));
+            const auto icp = geometry::refine_crop_pose(poses[i], maps[i], box, K, *depth, geometry::IcpSource::nemo,
+                                                        obj.surface_points, params, icp_params);
+            if (icp.ok) T = icp.T;
+        }
+        const geometry::Pose4 P = geometry::mesh_pose(T, frame);
+        char row[512];
+        std::snprintf(row, sizeof row, "%d,%d,%d,%.6g,%.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g,%.6f %.6f %.6f,",
+                      t.scene, t.image, t.obj, inst[i].score, P[0], P[1], P[2], P[4], P[5], P[6], P[8], P[9], P[10],
+                      P[3], P[7], P[11]);
+        rows.push_back(row);
+    }
+    for (int k = found; k < t.count; ++k)
+        fail_entry("not detected (" + std::to_string(found) + " of " + std::to_string(t.count) + " instances found)");
+}
+
+}  // namespace
+
+int cmd_bop(int argc, char** argv) {
+    const auto specs = with_common(concat(
+        {
+            {"weights", "W", "model weights (default: the bundled model)"},
+            {"dataset", "DIR", "BOP dataset folder (SPLIT/SCENE/scene_camera.json, rgb/, depth/, models/)"},
+            {"split", "SPLIT", "the split folder (e.g. test)"},
+            {"targets", "FILE", "targets JSON (e.g. test_targets_bop19.json)"},
+            {"nemos", "DIR", "NeMOs named obj_OBJID.nemo (six digits), encoded with --mesh"},
+            {"out", "X.csv", "BOP19 results; targets without a pose go to X.failures.json"},
+            {"detections", "D.json", "also the 2D detections (BOP challenge JSON)"},
+            {"icp", "", "refine each pose with the depth image by rigid ICP (the CAD scale is metric)"},
+            {"force", "", "use NeMOs encoded with other weights"},
+        },
+        concat(detect_options(), pose_options())));
+    Args a("bop", specs, argc, argv, 2);
+    if (show_help(a, "usage: nemo bop --dataset DIR --split SPLIT --targets FILE --nemos DIR --out X.csv "
+                     "[--detections D.json] [--icp]\n\nDetection and pose for every target of a BOP "
+                     "dataset. Writes the BOP19 CSV (scene_id,im_id,obj_id,score,R,t,time: R row-major "
+                     "and t in mm, space-separated; time = seconds for the whole image), "
+                     "X.failures.json (scene_id, im_id, obj_id, reason of each instance without a "
+                     "pose) and with --detections the 2D detections (scene_id, image_id, "
+                     "category_id, score, bbox [x,y,w,h], time).", specs))
+        return 0;
+    const Reporter r = start(a);
+    const std::string root = a.require("dataset"), split = a.require("split"), out = a.require("out");
+    NEMO_CHECK(out.size() > 4 && out.substr(out.size() - 4) == ".csv", "--out must end in .csv, got '", out, "'");
+    const std::string failures_path = out.substr(0, out.size() - 4) + ".failures.json";
+    check_writable_parent(out);
+    if (auto d = a.get("detections")) check_writable_parent(*d);
+    NEMO_CHECK(!a.get("nemo-scale"), "nemo bop takes the scale from each NeMO's mesh_to_nemo: no --nemo-scale");
+    const geometry::DetectParams dp = detect_params(a);
+    const std::vector<BopTarget> targets = read_targets(a.require("targets"));
+    const nlohmann::json info = read_json_file(root + "/models/models_info.json", "BOP models info");
+    std::map<int, NemoObject> nemos;
+    for (const BopTarget& t : targets) {
+        NEMO_CHECK(info.contains(std::to_string(t.obj)), "targets name object ", t.obj, ", which ", root,
+                   "/models/models_info.json does not list");
+        if (nemos.count(t.obj)) continue;
+        const std::string p = a.require("nemos") + "/obj_" + six(t.obj) + ".nemo";
+        NEMO_CHECK(std::filesystem::exists(p), "no NeMO for object ", t.obj, ": ", p, " does not exist");
+        NemoObject o = load_nemo(p);
+        NEMO_CHECK(o.mesh_to_nemo, p, " has no mesh_to_nemo: encode it with --mesh and --anchor-pose "
+                                      "so that poses are in the model's frame");
+        nemos.emplace(t.obj, std::move(o));
+    }
+    const Model m = load_model(a, r);
+    const auto& cm = m.config().dpt_conf_mode;
+    const geometry::PoseParams base = pose_params(a, cm.name, cm.vmin, cm.vmax);
+
+    // Images in the targets' order, each with its targets.
+    std::vector<std::pair<std::pair<int, int>, std::vector<BopTarget>>> images;
+    for (const BopTarget& t : targets) {
+        auto it = std::find_if(images.begin(), images.end(),
+                               [&](const auto& e) { return e.first == std::make_pair(t.scene, t.image); });
+        if (it == images.end()) images.push_back({{t.scene, t.image}, {t}});
+        else it->second.push_back(t);
+    }
+    std::map<int, nlohmann::json> cameras;
+    std::string csv = "scene_id,im_id,obj_id,score,R,t,time\n";
+    nlohmann::json fails = nlohmann::json::array(), dets = nlohmann::json::array();
+    int poses_written = 0;
+    for (size_t ii = 0; ii < images.size(); ++ii) {
+        const auto [scene, im] = images[ii].first;
+        Stopwatch w;
+        const std::string scene_dir = root + "/" + split + "/" + six(scene);
+        if (!cameras.count(scene)) cameras[scene] = read_json_file(scene_dir + "/scene_camera.json", "BOP scene camera");
+        const nlohmann::json& cams = cameras[scene];
+        const geometry::Intrinsics K = bop_intrinsics(cams, im, scene_dir);
+        const Tensor image = load_images({bop_image(scene_dir, im)})[0];
+        std::optional<Tensor> depth;
+        const std::string depth_path = scene_dir + "/depth/" + six(im) + ".png";
+        if (a.flag("icp") && !std::filesystem::exists(depth_path))
+            r.progress("  no " + depth_path + ": this image's poses are not refined");
+        else if (a.flag("icp")) {
+            // BOP: depth in mm = raw * depth_scale; the CAD models are in mm too.
+            depth = load_depth_png(depth_path, bop_depth_scale(cams, im, scene_dir));
+            NEMO_CHECK(depth->size(0) == image.size(0) && depth->size(1) == image.size(1), depth_path,
+                       ": depth and colour image differ in size");
+        }
+        r.progress("scene " + std::to_string(scene) + " image " + std::to_string(im) + " (" +
+                   std::to_string(ii + 1) + "/" + std::to_string(images.size()) + ")");
+        std::vector<std::string> rows;
+        std::vector<nlohmann::json> image_dets;
+        for (const BopTarget& t : images[ii].second)
+            bop_target(t, image, depth, K, m, nemos.at(t.obj), base, dp, a.flag("force"), rows, image_dets, fails);
+        // BOP19: every estimate of an image carries the same time, the image's whole run.
+        const double seconds = w.seconds();
+        char tbuf[32];
+        std::snprintf(tbuf, sizeof tbuf, "%.6f\n", seconds);
+        for (const std::string& row : rows) csv += row + tbuf;
+        poses_written += int(rows.size());
+        for (auto& d : image_dets) {
+            d["time"] = seconds;
+            dets.push_back(d);
+        }
+    }
+    // All outputs at the end, each atomically: an error above leaves none of them.
+    {
+        AtomicFile f(out);
+        f.write(csv.data(), csv.size());
+        f.commit();
+    }
+    write_json(failures_path, fails);
+    if (auto d = a.get("detections")) write_json(*d, dets);
+    r.summary("bop", std::to_string(poses_written) + " poses, " + std::to_string(fails.size()) +
+                         " failures -> " + out);
+    return 0;
+}
+
+}  // namespace nemo::cli
