@@ -1,4 +1,5 @@
-// nemo bop
+// nemo bop: a client of the public API (nemo/nemo.hpp) and the CLI's helpers (BOP files,
+// options, images).
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
@@ -12,26 +13,8 @@
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/pose_options.hpp"
-#include "core/error.hpp"
-#include "core/image.hpp"
-#include "geometry/detect.hpp"
-#include "geometry/icp.hpp"
-#include "geometry/mesh.hpp"
 
 namespace nemo::cli {
-
-namespace {
-
-geometry::DecodeFn decoder_for(const Model& m, const NemoObject& obj, bool force) {
-    return [&m, &obj, force](const std::vector<Tensor>& crops) {
-        const DecodedMaps maps = m.decode(obj, crops, force);
-        std::vector<geometry::DecodedMaps> out;
-        for (int64_t i = 0; i < int64_t(crops.size()); ++i) out.push_back(crop_maps(maps, i));
-        return out;
-    };
-}
-
-}  // namespace
 
 namespace {
 
@@ -51,14 +34,6 @@ std::vector<BopTarget> read_targets(const std::string& path) {
     return parse_targets(read_json_file(path, "targets file"), path);
 }
 
-geometry::MeshToNemo mesh_frame(const Similarity& s) {
-    geometry::MeshToNemo m;
-    m.scale = s.scale;
-    for (int i = 0; i < 9; ++i) m.R[size_t(i)] = s.rotation[size_t(i)];
-    for (int i = 0; i < 3; ++i) m.t[size_t(i)] = s.translation[size_t(i)];
-    return m;
-}
-
 // The BOP image file of a scene: rgb/ (PNG or JPEG as datasets store them) or gray/.
 std::string bop_image(const std::string& scene_dir, int im) {
     for (const char* sub : {"rgb", "gray"})
@@ -71,45 +46,57 @@ std::string bop_image(const std::string& scene_dir, int im) {
 
 // Detection, pose (and ICP with depth) of one target: a CSV line without its time per
 // pose, the 2D detections, a failure entry per instance without a pose.
-void bop_target(const BopTarget& t, const Tensor& image, const std::optional<Tensor>& depth,
-                const geometry::Intrinsics& K, const Model& m, const NemoObject& obj,
-                const geometry::PoseParams& base, const geometry::DetectParams& dp, bool force,
-                std::vector<std::string>& rows, std::vector<nlohmann::json>& dets, nlohmann::json& fails) {
-    const geometry::MeshToNemo frame = mesh_frame(*obj.mesh_to_nemo);
-    geometry::PoseParams params = base;
-    params.nemo_scale = 1 / frame.scale;  // PnP in mesh units (mm for BOP models)
-    const auto decode = decoder_for(m, obj, force);
-    std::vector<geometry::Instance> inst = geometry::detect(image, decode, dp).instances;
-    for (const auto& in : inst)
-        dets.push_back({{"scene_id", t.scene}, {"image_id", t.image}, {"category_id", t.obj}, {"score", in.score},
-                        {"bbox", {in.box.x0, in.box.y0, in.box.width(), in.box.height()}}});
+void bop_target(const BopTarget& t, const RgbImage& rgb, const Tensor& image,
+                const std::optional<api::DepthImage>& depth, const api::Intrinsics& K,
+                const api::Model& m, const api::Nemo& obj, const api::PoseParams& base,
+                const api::DetectParams& dp, bool force, std::vector<std::string>& rows,
+                std::vector<nlohmann::json>& dets, nlohmann::json& fails) {
+    api::PoseParams params = base;
+    params.nemo_scale = 1 / double(obj.info().mesh_to_nemo.scale);  // PnP in mesh units (mm for BOP models)
+    const api::Detection det = m.detect(obj, api_images({image})[0], dp, force);
+    for (size_t i = 0; i < det.size(); ++i) {
+        const api::Box b = det.instance(i).box;
+        dets.push_back({{"scene_id", t.scene}, {"image_id", t.image}, {"category_id", t.obj},
+                        {"score", det.instance(i).score}, {"bbox", {b.x0, b.y0, b.x1 - b.x0, b.y1 - b.y0}}});
+    }
     const auto fail_entry = [&](const std::string& reason) {
         fails.push_back({{"scene_id", t.scene}, {"im_id", t.image}, {"obj_id", t.obj}, {"reason", reason}});
     };
-    const int found = int(inst.size());
-    if (found > t.count) inst.resize(size_t(t.count));  // by descending score
-    std::vector<geometry::DecodedMaps> maps;
-    const auto poses = geometry::instance_poses(image, inst, decode, K, params, dp.batch_size, &maps);
-    geometry::IcpParams icp_params;
-    icp_params.estimate_scale = false;  // the CAD model's size is metric
-    for (size_t i = 0; i < poses.size(); ++i) {
-        if (!poses[i].ok) {
-            fail_entry("pose: " + poses[i].reason);
-            continue;
+    const int found = int(det.size());
+    const size_t kept = size_t(std::min(found, t.count));  // by descending score
+    api::IcpParams icp;
+    icp.estimate_scale = 0;  // the CAD model's size is metric
+    const int64_t S = m.info().image_size;
+    // The kept instances' crops, decoded batch by batch as detection_poses does.
+    for (size_t b0 = 0; b0 < kept; b0 += size_t(dp.batch_size)) {
+        const size_t b1 = std::min(kept, b0 + size_t(dp.batch_size));
+        std::vector<api::Box> boxes;
+        std::vector<Tensor> crops;
+        for (size_t i = b0; i < b1; ++i) {
+            boxes.push_back(det.instance(i).pose_box);
+            crops.push_back(box_crop(rgb, cli_box(boxes.back()), false, S));
         }
-        geometry::Pose4 T = poses[i].T;
-        if (depth) {
-            const auto box = geometry::square_box_around(inst[i].box, int(image.size(1)), int(image.size(0)));
-            const auto icp = geometry::refine_crop_pose(poses[i], maps[i], box, K, *depth, geometry::IcpSource::nemo,
-                                                        obj.surface_points, params, icp_params);
-            if (icp.ok) T = icp.T;
+        const api::Outputs maps = m.decode(obj, api_images(crops), force);
+        for (size_t i = b0; i < b1; ++i) {
+            const int64_t row = int64_t(i - b0);
+            const api::Pose pose = maps.pose(row, boxes[i - b0], K, params);
+            if (!pose.ok) {
+                fail_entry("pose: " + std::string(pose.reason));
+                continue;
+            }
+            std::array<double, 16> T = pose4(pose.T);
+            if (depth) {
+                const api::IcpResult r = maps.refine_pose(row, boxes[i - b0], K, pose, depth->depth(), obj.get(),
+                                                          params, icp);
+                if (r.ok) std::copy(r.T, r.T + 16, T.begin());
+            }
+            const std::array<double, 16> P = obj.mesh_pose(T);
+            char line[512];
+            std::snprintf(line, sizeof line, "%d,%d,%d,%.6g,%.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g,%.6f %.6f %.6f,",
+                          t.scene, t.image, t.obj, det.instance(i).score, P[0], P[1], P[2], P[4], P[5], P[6], P[8],
+                          P[9], P[10], P[3], P[7], P[11]);
+            rows.push_back(line);
         }
-        const geometry::Pose4 P = geometry::mesh_pose(T, frame);
-        char row[512];
-        std::snprintf(row, sizeof row, "%d,%d,%d,%.6g,%.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g %.9g,%.6f %.6f %.6f,",
-                      t.scene, t.image, t.obj, inst[i].score, P[0], P[1], P[2], P[4], P[5], P[6], P[8], P[9], P[10],
-                      P[3], P[7], P[11]);
-        rows.push_back(row);
     }
     for (int k = found; k < t.count; ++k)
         fail_entry("not detected (" + std::to_string(found) + " of " + std::to_string(t.count) + " instances found)");
@@ -147,24 +134,23 @@ int cmd_bop(int argc, char** argv) {
     check_writable_parent(out);
     if (auto d = a.get("detections")) check_writable_parent(*d);
     NEMO_CHECK(!a.get("nemo-scale"), "nemo bop takes the scale from each NeMO's mesh_to_nemo: no --nemo-scale");
-    const geometry::DetectParams dp = detect_params(a);
+    const api::DetectParams dp = api_detect_params(a);
     const std::vector<BopTarget> targets = read_targets(a.require("targets"));
     const nlohmann::json info = read_json_file(root + "/models/models_info.json", "BOP models info");
-    std::map<int, NemoObject> nemos;
+    std::map<int, api::Nemo> nemos;
     for (const BopTarget& t : targets) {
         NEMO_CHECK(info.contains(std::to_string(t.obj)), "targets name object ", t.obj, ", which ", root,
                    "/models/models_info.json does not list");
         if (nemos.count(t.obj)) continue;
         const std::string p = a.require("nemos") + "/obj_" + six(t.obj) + ".nemo";
         NEMO_CHECK(std::filesystem::exists(p), "no NeMO for object ", t.obj, ": ", p, " does not exist");
-        NemoObject o = load_nemo(p);
-        NEMO_CHECK(o.mesh_to_nemo, p, " has no mesh_to_nemo: encode it with --mesh and --anchor-pose "
+        api::Nemo o = api::Nemo::load(p);
+        NEMO_CHECK(o.info().has_mesh_to_nemo, p, " has no mesh_to_nemo: encode it with --mesh and --anchor-pose "
                                       "so that poses are in the model's frame");
         nemos.emplace(t.obj, std::move(o));
     }
-    const Model m = load_model(a, r);
-    const auto& cm = m.config().dpt_conf_mode;
-    const geometry::PoseParams base = pose_params(a, cm.name, cm.vmin, cm.vmax);
+    const api::Model m = open_model(a, r);
+    const api::PoseParams base = pose_params(a, m.pose_params());
 
     // Images in the targets' order, each with its targets.
     std::vector<std::pair<std::pair<int, int>, std::vector<BopTarget>>> images;
@@ -184,16 +170,17 @@ int cmd_bop(int argc, char** argv) {
         const std::string scene_dir = root + "/" + split + "/" + six(scene);
         if (!cameras.count(scene)) cameras[scene] = read_json_file(scene_dir + "/scene_camera.json", "BOP scene camera");
         const nlohmann::json& cams = cameras[scene];
-        const geometry::Intrinsics K = bop_intrinsics(cams, im, scene_dir);
-        const Tensor image = load_images({bop_image(scene_dir, im)})[0];
-        std::optional<Tensor> depth;
+        const api::Intrinsics K = api_intrinsics(bop_intrinsics(cams, im, scene_dir));
+        const RgbImage rgb = load_rgb({bop_image(scene_dir, im)})[0];
+        const Tensor image = image_to_tensor(rgb);
+        std::optional<api::DepthImage> depth;
         const std::string depth_path = scene_dir + "/depth/" + six(im) + ".png";
         if (a.flag("icp") && !std::filesystem::exists(depth_path))
             r.progress("  no " + depth_path + ": this image's poses are not refined");
         else if (a.flag("icp")) {
             // BOP: depth in mm = raw * depth_scale; the CAD models are in mm too.
-            depth = load_depth_png(depth_path, bop_depth_scale(cams, im, scene_dir));
-            NEMO_CHECK(depth->size(0) == image.size(0) && depth->size(1) == image.size(1), depth_path,
+            depth = api::load_depth(depth_path, bop_depth_scale(cams, im, scene_dir));
+            NEMO_CHECK(depth->height == image.size(0) && depth->width == image.size(1), depth_path,
                        ": depth and colour image differ in size");
         }
         r.progress("scene " + std::to_string(scene) + " image " + std::to_string(im) + " (" +
@@ -201,7 +188,8 @@ int cmd_bop(int argc, char** argv) {
         std::vector<std::string> rows;
         std::vector<nlohmann::json> image_dets;
         for (const BopTarget& t : images[ii].second)
-            bop_target(t, image, depth, K, m, nemos.at(t.obj), base, dp, a.flag("force"), rows, image_dets, fails);
+            bop_target(t, rgb, image, depth, K, m, nemos.at(t.obj), base, dp, a.flag("force"), rows, image_dets,
+                       fails);
         // BOP19: every estimate of an image carries the same time, the image's whole run.
         const double seconds = w.seconds();
         char tbuf[32];
