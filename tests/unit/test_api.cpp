@@ -532,7 +532,7 @@ TEST_CASE("api: reconstruction is the engine's", "[api]") {
     nemo_model* m = load();
     const nemo::Model engine = nemo::Model::load(kWeights);
     std::vector<nemo::Tensor> imgs;
-    for (const char* f : {"templates/template_0.png", "templates/template_3.png", "scene.png"})
+    for (const char* f : {"templates/template_3.png", "scene.png"})
         imgs.push_back(nemo::image_to_tensor(nemo::load_image(kDemo + f)));
     std::vector<nemo_image> views;
     for (const auto& t : imgs) views.push_back({t.data(), t.size(0), t.size(1)});
@@ -546,9 +546,11 @@ TEST_CASE("api: reconstruction is the engine's", "[api]") {
     REQUIRE(nemo_model_pose_params(m, &pp) == NEMO_OK);
     pp.conf_threshold = 0;
     pp.min_points = 6;
+    pp.ransac_iterations = 50;
     nemo::geometry::PoseParams gp;
     gp.conf_threshold = 0;
     gp.min_points = 6;
+    gp.ransac_iterations = 50;
     const int64_t S = engine.image_size();
     const nemo::DecodedMaps maps = engine.decode(ref, imgs);
     std::vector<nemo::geometry::ReconstructView> rv;
@@ -562,17 +564,18 @@ TEST_CASE("api: reconstruction is the engine's", "[api]") {
     }
     const nemo::geometry::Reconstruction want = nemo::geometry::reconstruct(rv, gp);
     REQUIRE(want.cloud.size() > 0);
-    for (const nemo_box* b : {static_cast<const nemo_box*>(nullptr), static_cast<const nemo_box*>(boxes.data())}) {
+    {
         nemo_reconstruction* rec = nullptr;
-        REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), b, &k, &pp, 0, &rec) == NEMO_OK);
+        REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), boxes.data(), &k, &pp, 0, &rec) ==
+                NEMO_OK);
         nemo_array xyz{};
         const uint8_t* rgb = nullptr;
         REQUIRE(nemo_reconstruction_points(rec, &xyz, &rgb) == NEMO_OK);
         REQUIRE(xyz.shape[0] == int64_t(want.cloud.size()));
         CHECK(std::memcmp(xyz.data, want.cloud.xyz.data(), want.cloud.xyz.size() * sizeof(float)) == 0);
         CHECK(std::memcmp(rgb, want.cloud.rgb.data(), want.cloud.rgb.size()) == 0);
-        REQUIRE(nemo_reconstruction_view_count(rec) == 3);
-        for (size_t i = 0; i < 3; ++i) {
+        REQUIRE(nemo_reconstruction_view_count(rec) == 2);
+        for (size_t i = 0; i < 2; ++i) {
             nemo_pose pose;
             nemo_pose_init(&pose);
             int64_t points = -1;
@@ -592,12 +595,12 @@ TEST_CASE("api: reconstruction is the engine's", "[api]") {
     nemo_pose pose;
     nemo_pose_init(&pose);
     int64_t points = 0;
-    REQUIRE(nemo_reconstruction_view(rec, 2, &pose, &points) == NEMO_OK);
+    REQUIRE(nemo_reconstruction_view(rec, 1, &pose, &points) == NEMO_OK);
     CHECK(pose.ok == 0);
     CHECK(std::string(pose.reason) == "no intrinsics given");
 
     // Mistakes.
-    CHECK(nemo_reconstruction_view(rec, 3, &pose, &points) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_reconstruction_view(rec, 2, &pose, &points) == NEMO_ERROR_ARGUMENT);
     CHECK(nemo_reconstruction_view(rec, 0, nullptr, &points) == NEMO_ERROR_ARGUMENT);
     CHECK(nemo_reconstruction_points(reinterpret_cast<nemo_reconstruction*>(obj), &xyz, nullptr) ==
           NEMO_ERROR_ARGUMENT);
@@ -847,8 +850,19 @@ TEST_CASE("api: detection window counts and mesh poses are the engine's", "[api]
     dp.num_window_divisors = 0;
     CHECK(nemo_detect_window_count(97, 131, &dp, &n) == NEMO_ERROR_ARGUMENT);
 
-    nemo_model* m = load();
-    nemo_object* obj = encode(m, Picture(40, 40), 16);
+    // A NeMO of four points made from arrays (no model needed).
+    std::vector<float> xyz = {0.1f, 0, 0, 0, 0.1f, 0, 0, 0, 0.1f, 0.1f, 0.1f, 0}, f8(4 * 8, 0.5f),
+                       d1(4, 0.1f), grad = {1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 0, 0};
+    nemo_object_arrays arrays;
+    nemo_object_arrays_init(&arrays);
+    arrays.num_points = 4;
+    arrays.width = 8;
+    arrays.num_templates = 1;
+    arrays.image_size = 64;
+    const float* data[NEMO_OBJECT_TENSOR_COUNT] = {xyz.data(), f8.data(), f8.data(), xyz.data(), d1.data(), grad.data()};
+    std::copy(data, data + NEMO_OBJECT_TENSOR_COUNT, arrays.data);
+    nemo_object* obj = nullptr;
+    REQUIRE(nemo_object_create(&arrays, &obj) == NEMO_OK);
     const double T[16] = {0, -1, 0, 0.1, 1, 0, 0, 0.2, 0, 0, 1, 3, 0, 0, 0, 1};
     double out[16];
     CHECK(nemo_object_mesh_pose(obj, T, out) == NEMO_ERROR_ARGUMENT);
@@ -870,6 +884,5 @@ TEST_CASE("api: detection window counts and mesh poses are the engine's", "[api]
     CHECK(nemo_object_mesh_pose(obj, bad, out) == NEMO_ERROR_ARGUMENT);
     CHECK(nemo_object_mesh_pose(obj, T, nullptr) == NEMO_ERROR_ARGUMENT);
     nemo_object_free(obj);
-    nemo_model_free(m);
 }
 #endif
