@@ -20,11 +20,12 @@ std::vector<float> random_vec(size_t n) {
 }
 
 void conv_bench(benchmark::State& state, int64_t h, int64_t w, int64_t cin, int64_t cout, int k,
-                int stride, int pad, kernels::Precision p = kernels::Precision::f32) {
+                int stride, int pad, kernels::Precision p = kernels::Precision::f32,
+                kernels::Epilogue act = kernels::Epilogue::none) {
     const auto x = random_vec(size_t(h * w * cin));
     const auto wt = random_vec(size_t(cout * cin * k * k)), b = random_vec(size_t(cout));
     const auto conv =
-        kernels::PackedConv::pack(wt.data(), b.data(), cout, cin, k, k, {stride, pad}, p);
+        kernels::PackedConv::pack(wt.data(), b.data(), cout, cin, k, k, {stride, pad, act}, p);
     std::vector<float> y(size_t(conv.out_h(h) * conv.out_w(w) * cout));
     run_flops(
         state, conv.flops(1, h, w),
@@ -38,6 +39,14 @@ void conv_bench(benchmark::State& state, int64_t h, int64_t w, int64_t cin, int6
 // Args: h, w, cin, cout.
 void BM_Conv3x3(benchmark::State& state) {
     conv_bench(state, state.range(0), state.range(1), state.range(2), state.range(3), 3, 1, 1);
+}
+// The same 3x3 by im2col + GEMM, against BM_Conv3x3's Winograd: a LeakyReLU epilogue is one
+// Winograd's output loop does not apply, so PackedConv packs it for im2col (the epilogue's
+// cost, one pass over the output in the GEMM's store, is small beside the GEMM). GFLOPS
+// counts what each executes: compare the times.
+void BM_Conv3x3Im2col(benchmark::State& state) {
+    conv_bench(state, state.range(0), state.range(1), state.range(2), state.range(3), 3, 1, 1,
+               kernels::Precision::f32, kernels::Epilogue::leaky_relu);
 }
 // Precision::bf16 (fraction of the bf16 peak).
 void BM_Conv3x3Bf16(benchmark::State& state) {
@@ -72,6 +81,12 @@ void BM_ConvTranspose4(benchmark::State& state) { BM_ConvTranspose<4>(state); }
 void BM_ConvTranspose2(benchmark::State& state) { BM_ConvTranspose<2>(state); }
 
 BENCHMARK(BM_Conv3x3)
+    ->Args({64, 64, 768, 256})
+    ->Args({64, 64, 256, 256})
+    ->Args({128, 128, 256, 256})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Conv3x3Im2col)
     ->Args({64, 64, 768, 256})
     ->Args({64, 64, 256, 256})
     ->Args({128, 128, 256, 256})
