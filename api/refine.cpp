@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <type_traits>
 
 #include "api/geometry_internal.hpp"
 #include "geometry/align.hpp"
@@ -60,10 +61,13 @@ Tensor depth_of(const nemo_depth* d) {
 
 geometry::IcpParams icp_params_of(const nemo_icp_params* p, geometry::IcpSource* source) {
     const nemo_icp_params q = read_struct(p, nemo_icp_params_init, "icp");
-    if (q.source != NEMO_ICP_SOURCE_NEMO && q.source != NEMO_ICP_SOURCE_POINTMAP)
-        bad_argument("icp.source is ", int(q.source), " (0 nemo, 1 pointmap)");
-    *source = q.source == NEMO_ICP_SOURCE_NEMO ? geometry::IcpSource::nemo
-                                               : geometry::IcpSource::pointmap;
+    // The caller's bytes as an integer: a value outside the enum may not be read as one.
+    std::underlying_type_t<nemo_icp_source> raw;
+    static_assert(sizeof raw == sizeof q.source);
+    std::memcpy(&raw, &q.source, sizeof raw);
+    if (raw != NEMO_ICP_SOURCE_NEMO && raw != NEMO_ICP_SOURCE_POINTMAP)
+        bad_argument("icp.source is ", raw, " (0 nemo, 1 pointmap)");
+    *source = raw == NEMO_ICP_SOURCE_NEMO ? geometry::IcpSource::nemo : geometry::IcpSource::pointmap;
     geometry::IcpParams g;
     g.estimate_scale = q.estimate_scale != 0;
     g.max_iterations = q.max_iterations;
