@@ -23,7 +23,8 @@ enum : uint32_t {
     kOutputsTag = 0x6e6f7574,  // "nout"
     kStreamTag = 0x6e737472,   // "nstr"
     kDetectionTag = 0x6e646574,     // "ndet"
-    kReconstructionTag = 0x6e726563 // "nrec"
+    kReconstructionTag = 0x6e726563, // "nrec"
+    kFileTag = 0x6e66696c            // "nfil"
 };
 
 struct nemo_model {

@@ -10,19 +10,9 @@
 #include "cli/common.hpp"
 #include "cli/option_values.hpp"
 #include "cli/pictures.hpp"
-#include "core/error.hpp"
-#include "geometry/mesh.hpp"
-#include "weights/config.hpp"
-#include "weights/identity.hpp"
-#include "weights/prepacked.hpp"
-#include "weights/safetensors.hpp"
+#include "geometry/mesh.hpp"  // encode --mesh: a CAD model's surface sampled in the anchor's frame
 
 namespace nemo::cli {
-namespace {
-
-using weights::SafeTensorsFile;
-
-}  // namespace
 
 int cmd_info(int argc, char** argv) {
     const std::vector<OptionSpec> specs = {
@@ -37,89 +27,64 @@ int cmd_info(int argc, char** argv) {
         return 0;
     NEMO_CHECK(a.positionals().size() == 1, "give exactly one FILE (see nemo info --help)");
     const std::string path = a.positionals()[0];
-    const SafeTensorsFile f = SafeTensorsFile::open(path);
-    const std::string format = f.metadata("format").value_or("(none)");
+    const api::File f = api::File::open(path);
+    const std::string format = f.metadata("format", "(none)");
     const bool weights = format == "nemo-model";
-    const std::optional<weights::PrepackedSource> packed =
-        weights && weights::is_prepacked(f) ? std::optional<weights::PrepackedSource>(f)
-                                            : std::nullopt;
-    if (weights && a.flag("check")) {  // throws listing every problem
-        LoadOptions o;
-        if (packed) o.precision = packed->precision();
-        Model::load(path, o);
-    }
-    // What NeMOs encoded with this file record and decode compares (weights/identity.hpp);
-    // a malformed checkpoint_id is refused before anything is printed.
-    const auto id = weights ? weights::checkpoint_id(f, path) : std::nullopt;
+    if (weights && a.flag("check"))  // throws listing every problem
+        (void)api::Model::load(path, api::LoadOptions());
+    // What NeMOs encoded with this file record and decode compares; a malformed
+    // checkpoint_id or config is refused before anything is printed.
+    std::optional<nemo_weights_info> w;
+    if (weights) w = f.weights_info();
     std::printf("file:        %s\nformat:      %s\nfingerprint: %s\ntensors:     %zu\n",
                 path.c_str(), format.c_str(),
                 weights && !a.flag("fingerprint") ? "(not computed: --fingerprint)"
-                                                  : f.fingerprint().c_str(),
-                f.names().size());
-    if (weights) {
-        std::printf("identity:    %s\n",
-                    packed ? weights::describe_identity(packed->identity()).c_str()
-                    : id   ? (weights::kCheckpointIdentityPrefix + *id).c_str()
-                           : "the file fingerprint (no checkpoint_id in the metadata)");
-        const auto config = f.metadata("config");
-        NEMO_CHECK(config.has_value(), path, ": metadata has no \"config\"");
-        const auto c = weights::ModelConfig::from_json(*config, path);
-        // The checkpoint's tensors: a pre-packed file's kept ones and those it folded into
-        // packed operators (its packed parts, named with '@', are not parameters).
-        std::map<std::string, std::vector<int64_t>> shapes;
-        for (const auto& n : f.names())
-            if (!packed || n.find('@') == std::string::npos) shapes[n] = f.info(n).shape;
-        if (packed) shapes.insert(packed->folded().begin(), packed->folded().end());
-        double params = 0;
-        for (const auto& [n, shape] : shapes) {
-            double k = 1;
-            for (int64_t d : shape) k *= double(d);
-            params += k;
-        }
-        // Widths from shapes, as Model::load reads them.
-        const auto dim = [&](const char* name, size_t axis) -> long long {
-            const auto it = shapes.find(name);
-            if (it == shapes.end()) return 0;
-            return axis < it->second.size() ? (long long)it->second[axis] : 0;
-        };
-        const long long patch = dim("backbone.patch_embed.proj.weight", 2);
+                                                  : api::file_fingerprint(path).c_str(),
+                f.tensors());
+    if (w) {
+        std::printf("identity:    %s\n", w->identity);
         std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %d px, grid %lld\n"
                     "width d:     %lld\nencoder:     %d cross-view layers, lifting %d decoder + "
                     "%d cross + %d self, posenc %d\ndecoder:     %d decoder layers + %d cross/%d "
                     "self, head %s (%d channels), %s\n",
-                    params / 1e6, c.backbone_name.c_str(), c.backbone_type.c_str(), c.img_size,
-                    patch > 0 ? c.img_size / patch : 0,
-                    dim("point_encoder.skip_mlp.output_layer.weight", 0), c.encoder_layers,
-                    c.lifting_decoder_layers, c.lifting_cross_attention_layers,
-                    c.lifting_self_attention_layers, c.pos_enc_length, c.decoder_layers,
-                    c.cross_attention_layers, c.self_attention_layers, c.head_type.c_str(),
-                    c.dpt_output_channel, c.norm_first ? "pre-norm" : "post-norm");
-        if (packed)
+                    w->parameters / 1e6, w->backbone_name, w->backbone_type, w->img_size,
+                    w->patch > 0 ? (long long)(w->img_size / w->patch) : 0LL, (long long)w->width,
+                    w->encoder_layers, w->lifting_decoder_layers, w->lifting_cross_attention_layers,
+                    w->lifting_self_attention_layers, w->pos_enc_length, w->decoder_layers,
+                    w->cross_attention_layers, w->self_attention_layers, w->head_type,
+                    w->dpt_output_channel, w->norm_first ? "pre-norm" : "post-norm");
+        if (w->prepacked)
             std::printf("pre-packed:  %s panels (nemo pack format %d)\n",
-                        kernels::precision_name(packed->precision()), weights::kPackedVersion);
+                        w->packed_precision == NEMO_PRECISION_BF16 ? "bf16" : "f32", w->packed_version);
     } else if (format == "nemo-object") {
-        const NemoObject o = NemoObject::load(path);
+        const api::Nemo o = api::Nemo::load(path);
+        const api::NemoInfo i = o.info();
         std::array<double, 3> lo, hi;
         nemo_bounds(o, 1.0, lo, hi);
         std::printf("points:      %lld\nwidth d:     %lld\ntemplates:   %d\nimage size:  %d\n"
                     "model:       %s\nbounds:      [%.3f, %.3f] x [%.3f, %.3f] x [%.3f, %.3f]\n",
-                    (long long)o.num_points(), (long long)o.dim(), o.num_templates, o.image_size,
-                    o.model_fingerprint.c_str(), lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]);
-        if (const auto& mt = o.mesh_to_nemo)
+                    (long long)i.num_points, (long long)i.width, i.num_templates, i.image_size,
+                    i.model_identity.c_str(), lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]);
+        if (i.has_mesh_to_nemo) {
+            const api::Similarity& mt = i.mesh_to_nemo;
             std::printf("mesh_to_nemo: scale %.6g, t (%.4f, %.4f, %.4f) (p_nemo = s R p_mesh + t)\n",
-                        mt->scale, mt->translation[0], mt->translation[1], mt->translation[2]);
+                        mt.scale, mt.translation[0], mt.translation[1], mt.translation[2]);
+        }
     } else if (format == "nemo-outputs") {
-        const auto& s = f.info("pts3d").shape;
+        std::optional<nemo_tensor_info> pts;
+        for (size_t k = 0; k < f.tensors() && !pts; ++k)
+            if (const nemo_tensor_info t = f.tensor(k); std::string(t.name) == "pts3d") pts = t;
+        NEMO_CHECK(pts, path, ": no tensor 'pts3d'");
         std::printf("queries:     %lld\ncrop size:   %lld\nmodel:       %s\n",
-                    (long long)(s.empty() ? 0 : s[0]), (long long)(s.size() > 1 ? s[1] : 0),
-                    f.metadata("model_fingerprint").value_or("?").c_str());
+                    (long long)(pts->rank > 0 ? pts->shape[0] : 0), (long long)(pts->rank > 1 ? pts->shape[1] : 0),
+                    f.metadata("model_fingerprint", "?").c_str());
     }
     if (a.flag("tensors") || (format != "nemo-model" && format != "nemo-object" &&
                               format != "nemo-outputs"))
-        for (const auto& n : f.names()) {
-            const auto& i = f.info(n);
-            std::printf("  %-70s %-5s %s\n", n.c_str(), weights::dtype_name(i.dtype),
-                        shape_str(i.shape).c_str());
+        for (size_t k = 0; k < f.tensors(); ++k) {
+            const nemo_tensor_info t = f.tensor(k);
+            std::printf("  %-70s %-5s %s\n", t.name, t.dtype,
+                        shape_str(std::span<const int64_t>(t.shape, size_t(t.rank))).c_str());
         }
     return 0;
 }

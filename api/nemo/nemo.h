@@ -154,6 +154,53 @@ typedef struct nemo_model_info {
 void nemo_model_info_init(nemo_model_info* info);
 nemo_status nemo_model_get_info(const nemo_model* model, nemo_model_info* info);
 
+/* ---- files (any of the library's safetensors files) ----------------------------------- */
+
+typedef struct nemo_file nemo_file; /* a file's validated header; the data is not read */
+
+nemo_status nemo_file_open(const char* path, nemo_file** file);
+void nemo_file_free(nemo_file* file);
+/* The metadata value of `key` ("format": "nemo-model", "nemo-object", "nemo-outputs"); NULL
+ * when absent (or a bad handle). Lives as long as the handle. */
+const char* nemo_file_metadata(const nemo_file* file, const char* key);
+size_t nemo_file_tensor_count(const nemo_file* file); /* 0 for a bad handle */
+
+#define NEMO_MAX_RANK 8
+typedef struct nemo_tensor_info {
+    size_t struct_size;
+    const char* name;  /* strings live as long as the handle */
+    const char* dtype; /* "F32", "F16", "BF16" */
+    int rank;
+    int64_t shape[NEMO_MAX_RANK];
+} nemo_tensor_info;
+void nemo_tensor_info_init(nemo_tensor_info* info);
+/* Tensor i in the order of the file's data area. */
+nemo_status nemo_file_tensor(const nemo_file* file, size_t i, nemo_tensor_info* info);
+
+/* What a weights file (format "nemo-model") says of its model, from the header alone. */
+typedef struct nemo_weights_info {
+    size_t struct_size;
+    const char* identity;      /* what NeMOs encoded with it record, described: "checkpoint:<id>",
+                                  the file fingerprint, or a pre-packed file's source's */
+    double parameters;         /* the checkpoint's parameter count (a pre-packed file's folded
+                                  tensors included, its packed parts not) */
+    int prepacked;             /* 1 for a file of `nemo-cpp pack` */
+    nemo_precision packed_precision; /* its panels' precision */
+    int packed_version;        /* the pack format this library writes */
+    int64_t width;             /* d, from the point encoder's output */
+    int64_t patch;             /* the ViT patch, from the patch embedding */
+    /* the checkpoint config (hyper_parameters.config) */
+    const char* backbone_name;
+    const char* backbone_type;
+    const char* head_type;
+    int img_size, pos_enc_length, encoder_layers, lifting_decoder_layers,
+        lifting_cross_attention_layers, lifting_self_attention_layers, decoder_layers,
+        cross_attention_layers, self_attention_layers, dpt_output_channel, norm_first;
+} nemo_weights_info;
+void nemo_weights_info_init(nemo_weights_info* info);
+/* Fails for a file of another format, a malformed config or checkpoint_id. */
+nemo_status nemo_file_weights_info(const nemo_file* file, nemo_weights_info* info);
+
 /* ---- NeMO objects ---------------------------------------------------------------------- */
 
 typedef enum nemo_object_tensor {

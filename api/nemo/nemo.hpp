@@ -91,6 +91,49 @@ inline std::string file_fingerprint(const std::string& path) {
     return buf;
 }
 
+// A safetensors file's header: metadata, tensors, and a weights file's description.
+class File {
+public:
+    static File open(const std::string& path) {
+        File f;
+        check(nemo_file_open(path.c_str(), &f.h_));
+        return f;
+    }
+    File() = default;
+    File(File&& o) noexcept : h_(std::exchange(o.h_, nullptr)) {}
+    File& operator=(File&& o) noexcept {
+        if (this != &o) {
+            nemo_file_free(h_);
+            h_ = std::exchange(o.h_, nullptr);
+        }
+        return *this;
+    }
+    ~File() { nemo_file_free(h_); }
+    // The value of `key`, or `fallback` when the file has none.
+    std::string metadata(const std::string& key, const std::string& fallback = "") const {
+        const char* v = nemo_file_metadata(h_, key.c_str());
+        return v ? v : fallback;
+    }
+    bool has_metadata(const std::string& key) const { return nemo_file_metadata(h_, key.c_str()) != nullptr; }
+    size_t tensors() const { return nemo_file_tensor_count(h_); }
+    nemo_tensor_info tensor(size_t i) const {
+        nemo_tensor_info t;
+        nemo_tensor_info_init(&t);
+        check(nemo_file_tensor(h_, i, &t));
+        return t;
+    }
+    // A weights file's model (strings valid while this File lives).
+    nemo_weights_info weights_info() const {
+        nemo_weights_info w;
+        nemo_weights_info_init(&w);
+        check(nemo_file_weights_info(h_, &w));
+        return w;
+    }
+
+private:
+    nemo_file* h_ = nullptr;
+};
+
 // The C structs, filled with their defaults by construction.
 struct LoadOptions : nemo_load_options {
     LoadOptions() { nemo_load_options_init(this); }

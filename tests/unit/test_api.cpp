@@ -27,6 +27,7 @@
 #include "nets/model.hpp"
 #include "nets/preprocess.hpp"
 #include "test_util.hpp"
+#include "weights/config.hpp"
 #include "weights/safetensors.hpp"
 
 namespace {
@@ -886,3 +887,72 @@ TEST_CASE("api: detection window counts and mesh poses are the engine's", "[api]
     nemo_object_free(obj);
 }
 #endif
+
+TEST_CASE("api: a file's header and a weights file's model are the readers'", "[api]") {
+    const auto st = nemo::weights::SafeTensorsFile::open(kWeights);
+    nemo_file* f = nullptr;
+    REQUIRE(nemo_file_open(kWeights.c_str(), &f) == NEMO_OK);
+    CHECK(std::string(nemo_file_metadata(f, "format")) == "nemo-model");
+    CHECK(nemo_file_metadata(f, "no such key") == nullptr);
+    const std::vector<std::string> names = st.names();
+    REQUIRE(nemo_file_tensor_count(f) == names.size());
+    for (size_t i = 0; i < names.size(); ++i) {
+        nemo_tensor_info t;
+        nemo_tensor_info_init(&t);
+        REQUIRE(nemo_file_tensor(f, i, &t) == NEMO_OK);
+        const auto& want = st.info(names[i]);
+        CHECK(t.name == names[i]);
+        CHECK(std::string(t.dtype) == nemo::weights::dtype_name(want.dtype));
+        CHECK(std::vector<int64_t>(t.shape, t.shape + t.rank) == want.shape);
+    }
+    nemo_weights_info w;
+    nemo_weights_info_init(&w);
+    REQUIRE(nemo_file_weights_info(f, &w) == NEMO_OK);
+    const auto c = nemo::weights::ModelConfig::from_json(*st.metadata("config"), kWeights);
+    const nemo::Model engine = nemo::Model::load(kWeights);
+    CHECK(w.width == engine.width());
+    CHECK(w.img_size == c.img_size);
+    CHECK(w.img_size / w.patch == engine.token_grid());
+    CHECK(w.decoder_layers == c.decoder_layers);
+    CHECK(std::string(w.head_type) == c.head_type);
+    CHECK(w.prepacked == 0);
+    double params = 0;
+    for (const auto& n : names) {
+        double k = 1;
+        for (int64_t d : st.info(n).shape) k *= double(d);
+        params += k;
+    }
+    CHECK(w.parameters == params);
+
+    // Mistakes, and files of other kinds.
+    nemo_tensor_info t;
+    nemo_tensor_info_init(&t);
+    CHECK(nemo_file_tensor(f, names.size(), &t) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_file_tensor(nullptr, 0, &t) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_file_tensor(reinterpret_cast<nemo_file*>(&t), 0, &t) == NEMO_ERROR_ARGUMENT);
+    nemo_weights_info small = w;
+    small.struct_size = 3;
+    CHECK(nemo_file_weights_info(f, &small) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_file_metadata(nullptr, "format") == nullptr);
+    CHECK(nemo_file_tensor_count(nullptr) == 0);
+    nemo_file_free(f);
+    nemo_file* g = nullptr;
+    CHECK(nemo_file_open((kDemo + "scene.png").c_str(), &g) == NEMO_ERROR_FAILED);
+    CHECK(nemo_file_open(nullptr, &g) == NEMO_ERROR_ARGUMENT);
+    CHECK(g == nullptr);
+    const std::string outputs = std::string(NEMO_BUILD_DIR) + "/test_api_file." + std::to_string(::getpid()) + ".safetensors";
+    {
+        nemo::weights::SafeTensorsWriter wr;
+        wr.add("pts3d", nemo::Tensor::from({1, 2, 2, 3}, std::vector<float>(12, 0.5f)));
+        wr.set_metadata("format", "nemo-outputs");
+        wr.write(outputs);
+    }
+    REQUIRE(nemo_file_open(outputs.c_str(), &g) == NEMO_OK);
+    CHECK(nemo_file_weights_info(g, &w) == NEMO_ERROR_FAILED);
+    CHECK(has("not a weights file"));
+    const nemo::api::File cf = nemo::api::File::open(outputs);
+    CHECK(cf.metadata("format") == "nemo-outputs");
+    CHECK(cf.tensor(0).shape[3] == 3);
+    nemo_file_free(g);
+    std::filesystem::remove(outputs);
+}
