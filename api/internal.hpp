@@ -9,6 +9,7 @@
 #include <optional>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "core/error.hpp"
@@ -127,6 +128,16 @@ void write_struct(const T& value, T* out, const char* what) {
     check_size(size, sizeof value, what);
     std::memcpy(static_cast<void*>(out), &value, size);
     out->struct_size = size;
+}
+
+// An enum field of a caller's struct as its integer: a value outside the enum (a caller's
+// mistake, checked after this) may not be loaded as the enum itself.
+template <class E>
+std::underlying_type_t<E> enum_value(const E& field) {
+    std::underlying_type_t<E> v;
+    static_assert(sizeof v == sizeof field);
+    std::memcpy(&v, &field, sizeof v);
+    return v;
 }
 
 // Frees a handle of its kind; NULL and handles of other kinds are left alone.

@@ -248,8 +248,9 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
         check_path(path);
         need(model, "model");
         const nemo_load_options o = read_struct(options, nemo_load_options_init, "options");
-        if (o.precision < NEMO_PRECISION_DEFAULT || o.precision > NEMO_PRECISION_BF16)
-            bad_argument("options.precision is ", int(o.precision), " (-1, 0 or 1)");
+        const auto precision = enum_value(o.precision);
+        if (precision < NEMO_PRECISION_DEFAULT || precision > NEMO_PRECISION_BF16)
+            bad_argument("options.precision is ", precision, " (-1, 0 or 1)");
         if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
         auto m = std::make_unique<nemo_model>();
         m->threads = o.threads;

@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <type_traits>
 
 #include "api/geometry_internal.hpp"
 #include "geometry/align.hpp"
@@ -61,10 +60,7 @@ Tensor depth_of(const nemo_depth* d) {
 
 geometry::IcpParams icp_params_of(const nemo_icp_params* p, geometry::IcpSource* source) {
     const nemo_icp_params q = read_struct(p, nemo_icp_params_init, "icp");
-    // The caller's bytes as an integer: a value outside the enum may not be read as one.
-    std::underlying_type_t<nemo_icp_source> raw;
-    static_assert(sizeof raw == sizeof q.source);
-    std::memcpy(&raw, &q.source, sizeof raw);
+    const auto raw = enum_value(q.source);
     if (raw != NEMO_ICP_SOURCE_NEMO && raw != NEMO_ICP_SOURCE_POINTMAP)
         bad_argument("icp.source is ", raw, " (0 nemo, 1 pointmap)");
     *source = raw == NEMO_ICP_SOURCE_NEMO ? geometry::IcpSource::nemo : geometry::IcpSource::pointmap;

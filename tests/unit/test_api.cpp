@@ -703,11 +703,19 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     nemo_pose nan_pose = p;
     nan_pose.T[3] = NAN;
     CHECK(run(&d, &nan_pose, &ip) == NEMO_ERROR_ARGUMENT);
+    // An enum field the caller filled with a value outside it (its bytes, as a C caller may).
     nemo_icp_params bad = ip;
-    bad.max_scale_change = 1;
+    const int seven = 7;
+    std::memcpy(&bad.source, &seven, sizeof seven);
     CHECK(run(&d, &p, &bad) == NEMO_ERROR_ARGUMENT);
+    nemo_load_options lo;
+    nemo_load_options_init(&lo);
+    std::memcpy(&lo.precision, &seven, sizeof seven);
+    nemo_model* none_model = nullptr;
+    CHECK(nemo_model_load(kWeights.c_str(), &lo, &none_model) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("options.precision is 7"));
     bad = ip;
-    bad.source = nemo_icp_source(7);
+    bad.max_scale_change = 1;
     CHECK(run(&d, &p, &bad) == NEMO_ERROR_ARGUMENT);
     bad = ip;
     bad.struct_size = sizeof bad + 8;
