@@ -142,18 +142,19 @@ constexpr const char* kTensorNames[NEMO_OBJECT_TENSOR_COUNT] = {
     "gradients"};
 constexpr int64_t kTensorCols[NEMO_OBJECT_TENSOR_COUNT] = {3, -1, -1, 3, 1, 3};  // -1: d
 
+// A copy the caller frees with nemo_free (possibly an empty one: malloc of 0 bytes).
+float* malloc_copy(const Tensor& t) {
+    const size_t n = size_t(t.numel());
+    auto* p = static_cast<float*>(std::malloc(std::max<size_t>(n, 1) * sizeof(float)));
+    if (!p) throw std::bad_alloc();
+    std::memcpy(p, t.data(), n * sizeof(float));
+    return p;
+}
+
 const char* check_path(const char* path) {
     need(path, "path");
     if (!*path) bad_argument("path is empty");
     return path;
-}
-
-// A copy of an image tensor [h, w, 3] the caller frees with nemo_free.
-float* caller_copy(const Tensor& t) {
-    auto* p = static_cast<float*>(std::malloc(t.numel() * sizeof(float)));
-    if (!p) throw std::bad_alloc();
-    std::memcpy(p, t.data(), t.numel() * sizeof(float));
-    return p;
 }
 
 // The caller's options of nemo_image_official, checked before any work.
@@ -178,10 +179,10 @@ nemo_official_options official_options(const nemo_official_options* options, int
 
 // The official input of a decoded image: the crop of `o`, then Pillow's resize.
 float* official_input(const RgbImage& image, int64_t side, const nemo_official_options& o) {
-    if (o.crop == NEMO_OFFICIAL_CENTRE) return caller_copy(image_to_tensor(frame_input(image, side)));
+    if (o.crop == NEMO_OFFICIAL_CENTRE) return malloc_copy(image_to_tensor(frame_input(image, side)));
     if (o.crop == NEMO_OFFICIAL_BOX)
-        return caller_copy(image_to_tensor(box_input(image, o.box_x0, o.box_y0, o.box_side, side)));
-    return caller_copy(image_to_tensor(file_input(image, side)));
+        return malloc_copy(image_to_tensor(box_input(image, o.box_x0, o.box_y0, o.box_side, side)));
+    return malloc_copy(image_to_tensor(file_input(image, side)));
 }
 
 }  // namespace
@@ -220,7 +221,7 @@ nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int6
         need(height, "height");
         need(width, "width");
         const Tensor t = image_to_tensor(load_image(path));
-        *rgb = caller_copy(t);
+        *rgb = malloc_copy(t);
         *height = t.size(0);
         *width = t.size(1);
     });
@@ -254,6 +255,43 @@ nemo_status nemo_image_load_official(const char* path, int64_t side,
     });
 }
 
+nemo_status nemo_depth_load(const char* path, double scale, float** depth, int64_t* height,
+                            int64_t* width) {
+    return guard("nemo_depth_load", [&] {
+        check_path(path);
+        if (!(finite(scale, "scale") > 0)) bad_argument("scale must be positive, is ", scale);
+        need(depth, "depth");
+        need(height, "height");
+        need(width, "width");
+        const Tensor t = load_depth_png(path, scale);
+        *depth = malloc_copy(t);
+        *height = t.size(0);
+        *width = t.size(1);
+    });
+}
+
+nemo_status nemo_sample_points_load(const char* path, float** points, int64_t* n) {
+    return guard("nemo_sample_points_load", [&] {
+        check_path(path);
+        need(points, "points");
+        need(n, "n");
+        const Tensor t = weights::SafeTensorsFile::open(path).load("sample_points", {-1, 3});
+        *points = malloc_copy(t);
+        *n = t.size(0);
+    });
+}
+
+nemo_status nemo_file_fingerprint(const char* path, char* buf, size_t size) {
+    return guard("nemo_file_fingerprint", [&] {
+        check_path(path);
+        need(buf, "buf");
+        const std::string f = weights::SafeTensorsFile::open(path).fingerprint();
+        if (size < f.size() + 1)
+            bad_argument("size is ", size, ", the fingerprint needs ", f.size() + 1, " bytes");
+        std::memcpy(buf, f.c_str(), f.size() + 1);
+    });
+}
+
 // ---- model -------------------------------------------------------------------------------
 
 void nemo_load_options_init(nemo_load_options* o) {
@@ -267,8 +305,9 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
         check_path(path);
         need(model, "model");
         const nemo_load_options o = read_struct(options, nemo_load_options_init, "options");
-        if (o.precision < NEMO_PRECISION_DEFAULT || o.precision > NEMO_PRECISION_BF16)
-            bad_argument("options.precision is ", int(o.precision), " (-1, 0 or 1)");
+        const auto precision = enum_value(o.precision);
+        if (precision < NEMO_PRECISION_DEFAULT || precision > NEMO_PRECISION_BF16)
+            bad_argument("options.precision is ", precision, " (-1, 0 or 1)");
         if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
         auto m = std::make_unique<nemo_model>();
         m->threads = o.threads;
