@@ -48,7 +48,7 @@ def test_reconstruct_matches_cli(golden_models, nemo_cpp, work, tmp_path):
         "--intrinsics", "94.7,94.7,29.9,34.0", "--json", str(tmp_path / "r.json"),
         "--conf-threshold", "0", "--min-points", "6", "--min-inlier-ratio", "0", "--resize", "model",
         *views)
-    got = model.reconstruct(nemo_cpp.load_nemo(nemo), [nemo_cpp.load_image(v) for v in views],
+    got = model.reconstruct(nemo_cpp.load_nemo(nemo), [nemo_cpp.load_image(v, None) for v in views],
                             intrinsic=[[94.7, 0, 29.9], [0, 94.7, 34.0], [0, 0, 1]],
                             conf_threshold=0, min_points=6, min_inlier_ratio=0)
     with open(tmp_path / "r.ply") as f:
@@ -66,7 +66,7 @@ def test_reconstruct_matches_cli(golden_models, nemo_cpp, work, tmp_path):
         if w["ok"]:
             np.testing.assert_array_equal(v["pose"].T, np.array(w["T"]))
     # Without intrinsics: the same cloud, no poses.
-    bare = model.reconstruct(nemo_cpp.load_nemo(nemo), [nemo_cpp.load_image(v) for v in views],
+    bare = model.reconstruct(nemo_cpp.load_nemo(nemo), [nemo_cpp.load_image(v, None) for v in views],
                              conf_threshold=0)
     np.testing.assert_array_equal(bare["points"], got["points"])
     assert not any(v["pose"].ok for v in bare["views"])
@@ -87,7 +87,7 @@ def test_refine_pose_matches_cli(golden_models, nemo_cpp, work, tmp_path, source
     want = json.load(open(out))["poses"][0]
     assert want["ok"], want  # a PnP pose to refine
     obj = nemo_cpp.load_nemo(nemo)
-    maps = model.decode_images(nemo_cpp.load_image(SCENE)[None], obj)
+    maps = model.decode_images(nemo_cpp.load_image(SCENE, None)[None], obj)
     row = {k: maps[k][0, 0] for k in ("pts3d", "conf", "mask")}
     depth = nemo_cpp.load_depth(str(d / "depth.png"))
     got = model.refine_pose(np.array(want["icp"]["T_before"]), row, [0, 0, 160, 160], K, depth,
