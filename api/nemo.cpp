@@ -196,7 +196,10 @@ nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int6
 
 void nemo_load_options_init(nemo_load_options* o) {
     init_struct(o);
-    if (o) o->precision = NEMO_PRECISION_DEFAULT;
+    if (o) {
+        o->precision = NEMO_PRECISION_DEFAULT;
+        o->cache = 1;
+    }
 }
 
 nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
@@ -210,7 +213,10 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
         if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
         auto m = std::make_unique<nemo_model>();
         m->threads = o.threads;
+        if (o.cache != 0 && o.cache != 1) bad_argument("options.cache is ", o.cache, " (0 or 1)");
         LoadOptions lo;
+        lo.cache = o.cache == 1;
+        if (o.cache_dir) lo.cache_dir = o.cache_dir;
         if (std::filesystem::exists(path)) {
             const auto file = weights::SafeTensorsFile::open(path);
             m->config_json = file.metadata("config").value_or("");

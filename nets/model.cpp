@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <optional>
 #include <vector>
 
@@ -14,6 +15,7 @@
 #include "nets/preprocess.hpp"
 #include "weights/identity.hpp"
 #include "weights/loader.hpp"
+#include "weights/pack_cache.hpp"
 #include "weights/prepacked.hpp"
 #include "weights/safetensors.hpp"
 
@@ -53,10 +55,13 @@ void check_images_finite(std::span<const Tensor> images, const char* what) {
         check_finite(images[i], std::string(what) + " " + std::to_string(i));
 }
 
+// An error's first line, for a one-line note.
+std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
+
 }  // namespace
 
 Model Model::build(const std::string& weights_path, const LoadOptions& options,
-                   weights::PackRecorder* recorder, const std::string& out_path) {
+                   const BuildMode& mode) {
     auto file = weights::SafeTensorsFile::open(weights_path);
     const auto format = file.metadata("format");
     NEMO_CHECK(format && *format == kModelFormat, weights_path, ": not a nemo model file (metadata "
@@ -65,9 +70,9 @@ Model Model::build(const std::string& weights_path, const LoadOptions& options,
     const auto config_json = file.metadata("config");
     NEMO_CHECK(config_json.has_value(), weights_path, ": metadata has no \"config\"");
 
-    weights::Loader loader(file, options.precision, recorder);
+    weights::Loader loader(file, options.precision, mode.recorder);
     auto impl = std::make_shared<Impl>(Impl{
-        weights_path, weights::ModelConfig::from_json(*config_json, weights_path),
+        mode.source.empty() ? weights_path : mode.source, weights::ModelConfig::from_json(*config_json, weights_path),
         loader.prepacked() ? loader.prepacked()->identity()
                            : weights::model_identity(file, weights_path),
         {}, {}, {}, {}, {}, 0});
@@ -126,8 +131,21 @@ Model Model::build(const std::string& weights_path, const LoadOptions& options,
         for (const auto& p : problems) msg += "\n" + p;
         throw Error(msg);
     }
-    if (recorder)
-        recorder->write(file, loader.kept(), options.precision, impl->identity, out_path);
+    if (mode.recorder && mode.to_cache) {
+        try {
+            std::filesystem::create_directories(std::filesystem::path(mode.out_path).parent_path());
+            mode.recorder->write(file, loader.kept(), options.precision, impl->identity,
+                                 mode.out_path);
+            weights::cache_note("packed " + weights_path + " for fast loading, once: " +
+                                mode.out_path + " (" + weights::kCacheDirEnv + "=off: no cache)");
+        } catch (const std::exception& e) {  // Error or std::filesystem::filesystem_error
+            weights::cache_note("cannot cache the packed weights of " + weights_path + " (" +
+                                first_line(e.what()) + "); loaded without the cache");
+        }
+    } else if (mode.recorder) {
+        mode.recorder->write(file, loader.kept(), options.precision, impl->identity,
+                             mode.out_path);
+    }
     impl->grid = cfg.img_size / impl->backbone.patch_size();
     kernels::release_scratch();  // the fused DPT packs' products grew it at load
 #ifdef __GLIBC__
@@ -141,13 +159,38 @@ Model Model::build(const std::string& weights_path, const LoadOptions& options,
 }
 
 Model Model::load(const std::string& weights_path, const LoadOptions& options) {
-    return build(weights_path, options, nullptr, {});
+    const std::string dir = options.cache ? weights::cache_directory(options.cache_dir) : "";
+    if (dir.empty()) return build(weights_path, options, {});
+    std::string identity, cached;
+    {
+        const auto file = weights::SafeTensorsFile::open(weights_path);
+        // A pre-packed file is what the cache would hold; anything else not a model is
+        // refused by build(), with its message.
+        if (weights::is_prepacked(file) || file.metadata("format") != kModelFormat)
+            return build(weights_path, options, {});
+        identity = weights::model_identity(file, weights_path);
+        cached = weights::cache_file(dir, file, identity, options.precision);
+    }
+    std::error_code ec;
+    if (std::filesystem::exists(cached, ec)) {
+        try {
+            Model m = build(cached, options, {nullptr, {}, false, weights_path});
+            NEMO_CHECK(m.identity() == identity, cached, ": the packing of another model (",
+                       weights::describe_identity(m.identity()), ")");
+            return m;
+        } catch (const Error& e) {  // damaged, truncated, of another packing version
+            weights::cache_note("cannot use the cached packing of " + weights_path + " (" +
+                                first_line(e.what()) + "); packing it again");
+        }
+    }
+    weights::PackRecorder recorder;
+    return build(weights_path, options, {&recorder, cached, true, {}});
 }
 
 void Model::pack(const std::string& weights_path, const std::string& out_path,
                  const LoadOptions& options) {
     weights::PackRecorder recorder;
-    build(weights_path, options, &recorder, out_path);
+    build(weights_path, options, {&recorder, out_path, false, {}});
 }
 
 const std::string& Model::path() const { return impl_->path; }

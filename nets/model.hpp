@@ -36,6 +36,14 @@ struct LoadOptions {
     // through (point encoder, lifting, UDF) stay f32 in both: bf16 there moves the surface
     // points 6x more.
     kernels::Precision precision = kernels::Precision::f32;
+    // The packing cache (weights/pack_cache.hpp): a plain weights file is packed on its
+    // first load into a pre-packed copy in `cache_dir`, and later loads map that copy (the
+    // same numbers, loaded several times faster). `cache_dir` empty: $NEMO_CACHE_DIR, else
+    // $XDG_CACHE_HOME/nemo-cpp, else ~/.cache/nemo-cpp ("off" in either: no cache).
+    // cache = false loads the file as it is. A copy that cannot be read or written is
+    // said in one line on stderr and the file is loaded as it is.
+    bool cache = true;
+    std::string cache_dir;
 };
 
 class Model {
@@ -44,7 +52,8 @@ public:
     // config as JSON) and builds every module. All missing, mis-shaped, unexpected or
     // inconsistent tensors are reported together in one nemo::Error naming the file.
     // A pre-packed file (`nemo pack`) loads the same way, mapping its panels instead of
-    // computing them; it must be loaded with the precision it was packed with.
+    // computing them; it must be loaded with the precision it was packed with. A plain
+    // file goes through the packing cache (LoadOptions::cache).
     static Model load(const std::string& weights_path, const LoadOptions& options = {});
     // Writes a pre-packed copy of a weights file (weights/prepacked.hpp) to `out_path`,
     // atomically: loads it as load() does, recording every packed operator. The copy
@@ -121,10 +130,18 @@ public:
 private:
     struct Impl;
     std::shared_ptr<const Impl> impl_;
-    // load() and pack(): with a recorder, the packed operators are recorded and, once the
-    // model is built, written to out_path.
+    // How build() goes: with a recorder, the packed operators are recorded and, once the
+    // model is built, written to out_path (for the cache: a failed write is a note on
+    // stderr, not an error). source: the path the model reports, when the file built is
+    // the cache's copy of it.
+    struct BuildMode {
+        weights::PackRecorder* recorder = nullptr;
+        std::string out_path;
+        bool to_cache = false;
+        std::string source;
+    };
     static Model build(const std::string& weights_path, const LoadOptions& options,
-                       weights::PackRecorder* recorder, const std::string& out_path);
+                       const BuildMode& mode);
     void check_nemo(const NemoObject& nemo, bool force, const char* what) const;
     void check_queries(const Tensor& queries) const;
 };

@@ -4,6 +4,19 @@
 find_package(Catch2 2 REQUIRED)
 include(Catch)
 
+# No test writes to the user's packing cache (weights/pack_cache.hpp): every test runs with
+# NEMO_CACHE_DIR=off; the cache's own tests name a directory of theirs.
+set(NEMO_TEST_ENV NEMO_CACHE_DIR=off)
+function(nemo_tests_without_cache)
+  get_property(tests DIRECTORY PROPERTY TESTS)
+  foreach(t ${tests})
+    get_test_property(${t} ENVIRONMENT env)
+    if(NOT env MATCHES "NEMO_CACHE_DIR=")
+      set_property(TEST ${t} APPEND PROPERTY ENVIRONMENT ${NEMO_TEST_ENV})
+    endif()
+  endforeach()
+endfunction()
+
 add_library(nemo_catch_main OBJECT catch_main.cpp)
 target_link_libraries(nemo_catch_main PUBLIC Catch2::Catch2)
 
@@ -35,7 +48,7 @@ foreach(src ${NEMO_TEST_SOURCES})
   target_compile_definitions(${name} PRIVATE
     NEMO_TESTS_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
     NEMO_BUILD_DIR="${CMAKE_BINARY_DIR}")
-  catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST)
+  catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES ENVIRONMENT ${NEMO_TEST_ENV})
   # These also run the built nemo command (test_util.hpp run_nemo).
   if(TARGET nemo_cli AND name MATCHES "^test_(icp|mesh|bop)$")
     target_compile_definitions(${name} PRIVATE NEMO_CLI="${NEMO_CLI_BINARY}")
@@ -84,6 +97,7 @@ endif()
 
 # What follows checks the host's build and the Python reference: a cross build (run under
 # an emulator, scripts/test --aarch64) has the tests above only.
+nemo_tests_without_cache()
 if(CMAKE_CROSSCOMPILING)
   return()
 endif()
@@ -145,3 +159,4 @@ if(NEMO_HAVE_TORCH EQUAL 0)
 else()
   message(STATUS "python3-torch not found: the PyTorch reference tests are skipped")
 endif()
+nemo_tests_without_cache()

@@ -132,6 +132,12 @@ uint64_t hash64(std::span<const uint8_t> bytes, uint64_t seed) {
     return s.finish(bytes.data() + whole, bytes.size() - whole, bytes.size());
 }
 
+std::string hex16(uint64_t v) {
+    char buf[17];
+    std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(v));
+    return buf;
+}
+
 bool parse_dtype(const std::string& s, DType* d) {
     if (s == "F32") *d = DType::F32;
     else if (s == "F16") *d = DType::F16;
@@ -501,7 +507,7 @@ std::span<const uint8_t> SafeTensorsFile::data_area() const {
 
 std::string SafeTensorsFile::fingerprint() const {
     std::call_once(impl_->fingerprint_once, [&] {
-        const uint64_t h = hash64({impl_->bytes + 8, size_t(impl_->header_len)}, 0);
+        const uint64_t h = hash64(header_bytes(), 0);
         // In chunks, each chunk's pages dropped from this process once hashed (they stay
         // in the page cache), so hashing a mapped file never holds all of it.
         const std::span<const uint8_t> area = data_area();
@@ -513,13 +519,16 @@ std::string SafeTensorsFile::fingerprint() const {
             s.add_blocks(area.data() + off, n);
             if (impl_->map) release_pages(area.data() + off, n);
         }
-        const uint64_t d = s.finish(area.data() + whole, area.size() - whole, area.size());
-        char buf[17];
-        std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(d));
-        impl_->fingerprint = buf;
+        impl_->fingerprint = hex16(s.finish(area.data() + whole, area.size() - whole, area.size()));
     });
     return impl_->fingerprint;
 }
+
+std::span<const uint8_t> SafeTensorsFile::header_bytes() const {
+    return {impl_->bytes + 8, size_t(impl_->header_len)};
+}
+
+std::string digest_hex(std::span<const uint8_t> bytes) { return hex16(hash64(bytes, 0)); }
 
 void SafeTensorsWriter::add(const std::string& name, const Tensor& t, DType dtype) {
     NEMO_CHECK(t.defined(), "SafeTensorsWriter: tensor ", name, " is undefined");

@@ -69,12 +69,17 @@ public:
     // run and machine; any changed tensor value, dtype, name or metadata changes it. Not
     // cryptographic. Computed once per file (one pass over the data), then cached.
     std::string fingerprint() const;
+    // The header's bytes (its JSON: names, dtypes, shapes, offsets, metadata).
+    std::span<const uint8_t> header_bytes() const;
 
     struct Impl;
 
 private:
     std::shared_ptr<const Impl> impl_;
 };
+
+// 16 lowercase hex digits of the fingerprint's hash ("nemo-fp1") over `bytes`.
+std::string digest_hex(std::span<const uint8_t> bytes);
 
 // Collects tensors and metadata, then writes them to a temporary file next to
 // the target and renames it into place, so a failure never leaves a half file.

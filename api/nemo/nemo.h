@@ -112,6 +112,14 @@ typedef struct nemo_load_options {
     size_t struct_size;
     nemo_precision precision; /* NEMO_PRECISION_DEFAULT */
     int threads;              /* threads of this model's calls; 0 (default) = all cores */
+    /* The packing cache: a plain weights file is packed once, on its first load, into a
+     * pre-packed copy there, which later loads map (same numbers, faster load). 1
+     * (default) on, 0 off. A copy that cannot be used or written is one line on stderr
+     * and a load without it. */
+    int cache;
+    /* Its directory; NULL (default): $NEMO_CACHE_DIR, else $XDG_CACHE_HOME/nemo-cpp, else
+     * ~/.cache/nemo-cpp ("off" in either: no cache). */
+    const char* cache_dir;
 } nemo_load_options;
 void nemo_load_options_init(nemo_load_options* options);
 

@@ -34,4 +34,24 @@ expect_fail "pack a packed file" "pre-packed already" "$NEMO" pack $q --weights 
 cp "$W2" w.safetensors
 expect_fail "--out is --weights" "is the weights file itself" "$NEMO" pack $q --weights w.safetensors --out ./w.safetensors
 expect_fail "no --out" "missing --out" "$NEMO" pack $q --weights "$W2"
+# The packing cache, as a user meets it: one line when a first load packs, silence after,
+# one line and a plain load when the copy is damaged or cannot be written.
+c="$TMP/cache"
+NEMO_CACHE_DIR=$c "$NEMO" info --check "$W2" >/dev/null 2>first.log
+[ "$(wc -l <first.log)" -eq 1 ] && grep -q "^nemo-cpp: packed .*prenorm_bnout/model.safetensors for fast loading, once: $c/" first.log \
+  && pass "a first load packs into the cache, one line" || bad "first load: $(cat first.log)"
+NEMO_CACHE_DIR=$c "$NEMO" decode $q --weights "$W2" --nemo p.safetensors.nemo --out-dir dc --no-pictures \
+  "$IMGS/scene.png" 2>hit.log
+[ ! -s hit.log ] && cmp -s "d_$(basename "$W2")/outputs.safetensors" dc/outputs.safetensors \
+  && pass "a later load maps the copy: silent, the same maps" || bad "cache hit: $(cat hit.log)"
+for f in "$c"/*.safetensors; do head -c 1000 "$f" >"$f.cut" && mv "$f.cut" "$f"; done
+NEMO_CACHE_DIR=$c "$NEMO" info --check "$W2" >/dev/null 2>cut.log
+grep -q "^nemo-cpp: cannot use the cached packing of .*; packing it again" cut.log \
+  && pass "a truncated copy is packed again" || bad "truncated copy: $(cat cut.log)"
+: >blocker
+NEMO_CACHE_DIR=$PWD/blocker/c "$NEMO" info --check "$W2" >/dev/null 2>ro.log
+[ "$(wc -l <ro.log)" -eq 1 ] && grep -q "^nemo-cpp: cannot cache the packed weights of .*loaded without the cache" ro.log \
+  && pass "an unwritable cache: a plain load, one line" || bad "unwritable cache: $(cat ro.log)"
+NEMO_CACHE_DIR=off "$NEMO" info --check "$W2" >/dev/null 2>off.log
+[ ! -s off.log ] && pass "NEMO_CACHE_DIR=off: no cache" || bad "cache off: $(cat off.log)"
 finish

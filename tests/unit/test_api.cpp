@@ -11,8 +11,10 @@
 #include <cmath>
 #include <cstddef>
 #include <cstring>
+#include <filesystem>
 #include <string>
 #include <thread>
+#include <unistd.h>
 #include <vector>
 
 #include "core/image.hpp"
@@ -469,4 +471,39 @@ TEST_CASE("api: a stream decodes as the model does", "[api]") {
     nemo_object_free(objs[0]);
     nemo_object_free(objs[1]);
     nemo_model_free(m);
+}
+
+TEST_CASE("api: the packing cache: on by default, off, or in a given directory", "[api][cache]") {
+    namespace fs = std::filesystem;
+    const fs::path dir = fs::path(NEMO_BUILD_DIR) / ("test_api_cache." + std::to_string(::getpid()));
+    fs::remove_all(dir);
+    nemo_load_options o;
+    nemo_load_options_init(&o);
+    CHECK(o.cache == 1);
+    CHECK(o.cache_dir == nullptr);
+    const auto files = [&] {
+        return fs::exists(dir) ? std::distance(fs::directory_iterator(dir), fs::directory_iterator()) : 0;
+    };
+    const std::string d = dir.string();
+    o.cache_dir = d.c_str();
+    o.cache = 0;
+    nemo_model* m = nullptr;
+    REQUIRE(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_OK);
+    nemo_model_free(m);
+    CHECK(files() == 0);
+    o.cache = 1;
+    REQUIRE(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_OK);  // packs into dir
+    nemo_model_free(m);
+    CHECK(files() == 1);
+    REQUIRE(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_OK);  // maps the copy
+    nemo_model_info info;
+    nemo_model_info_init(&info);
+    REQUIRE(nemo_model_get_info(m, &info) == NEMO_OK);
+    CHECK(std::string(info.path) == kWeights);
+    nemo_model_free(m);
+    CHECK(files() == 1);
+    o.cache = 2;
+    CHECK(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_ERROR_ARGUMENT);
+    CHECK(std::string(nemo_last_error()).find("options.cache is 2") != std::string::npos);
+    fs::remove_all(dir);
 }

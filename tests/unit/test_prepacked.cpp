@@ -9,6 +9,7 @@
 #include <fstream>
 #include <functional>
 #include <limits>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <unistd.h>
@@ -16,12 +17,12 @@
 
 #include "../golden/golden_compare.hpp"
 #include "core/error.hpp"
-#include "core/error.hpp"
 #include "core/image.hpp"
 #include "core/threads.hpp"
 #include "nets/model.hpp"
 #include "nets/preprocess.hpp"
 #include "nets/stream.hpp"
+#include "weights/pack_cache.hpp"
 #include "weights/prepacked.hpp"
 #include "weights/safetensors.hpp"
 
@@ -244,4 +245,137 @@ TEST_CASE("prepacked: damaged or mismatched copies are refused by name", "[prepa
         }
         CHECK_FALSE(fs::exists(tmp / "again.safetensors"));
     }
+}
+
+// The packing cache (weights/pack_cache.hpp): the first load of a plain file writes its
+// packed copy, later loads map it, and a copy that cannot be used or written costs a
+// repack or a plain load, never an error.
+TEST_CASE("pack cache: packed once, then mapped, the same numbers", "[prepacked][cache]") {
+    TmpDir tmp;
+    const std::string name = "postnorm_posenc", src = golden::model_file(name, "model.safetensors");
+    const std::string dir = tmp / "cache";
+    const nemo::LoadOptions cached{.cache_dir = dir};
+    const std::string file = nemo::weights::cache_file(
+        dir, SafeTensorsFile::open(src), nemo::Model::load(src, {.cache = false}).identity(),
+        Precision::f32);
+    REQUIRE_FALSE(fs::exists(file));
+    const nemo::Model first = nemo::Model::load(src, cached);  // a miss: packs and writes
+    REQUIRE(fs::exists(file));
+    CHECK(nemo::weights::is_prepacked(SafeTensorsFile::open(file)));
+    const auto written = fs::last_write_time(file);
+    const nemo::Model second = nemo::Model::load(src, cached);  // a hit: maps the copy
+    CHECK(fs::last_write_time(file) == written);
+    CHECK(second.path() == src);
+    CHECK(second.identity() == first.identity());
+    check_models_agree(name, nemo::Model::load(src, {.cache = false}), second);
+
+    // Each precision has its copy; bf16 numbers as a plain bf16 load gives them.
+    const nemo::Model b = nemo::Model::load(src, {.precision = Precision::bf16, .cache_dir = dir});
+    CHECK(b.precision() == Precision::bf16);
+    CHECK(std::distance(fs::directory_iterator(dir), fs::directory_iterator()) == 2);
+    check_models_agree(name, nemo::Model::load(src, {.precision = Precision::bf16, .cache = false}),
+                       nemo::Model::load(src, {.precision = Precision::bf16, .cache_dir = dir}));
+    // A pre-packed file is loaded as it is, not cached again.
+    const std::string packed = tmp / "p.safetensors";
+    nemo::Model::pack(src, packed);
+    nemo::Model::load(packed, cached);
+    CHECK(std::distance(fs::directory_iterator(dir), fs::directory_iterator()) == 2);
+}
+
+TEST_CASE("pack cache: a stale, damaged or unwritable copy", "[prepacked][cache]") {
+    TmpDir tmp;
+    const std::string name = "prenorm_bnout", src = golden::model_file(name, "model.safetensors");
+    const std::string dir = tmp / "cache";
+    const nemo::LoadOptions cached{.cache_dir = dir};
+    const nemo::Model plain = nemo::Model::load(src, {.cache = false});
+    const std::string file =
+        nemo::weights::cache_file(dir, SafeTensorsFile::open(src), plain.identity(), Precision::f32);
+    nemo::Model::load(src, cached);
+    const std::vector<uint8_t> good = read_bytes(file);
+    // Each damage is repacked in place: the load gives the plain numbers, the copy is whole.
+    const auto repacked = [&](const char* what) {
+        INFO(what);
+        check_models_agree(name, plain, nemo::Model::load(src, cached));
+        CHECK(read_bytes(file) == good);
+    };
+    SECTION("an older packing version") {
+        edit_record(file, file + ".old", [](nlohmann::json& r) { r["version"] = 1; });
+        fs::rename(file + ".old", file);
+        repacked("version 1");
+    }
+    SECTION("truncated") {
+        write_bytes(file, {good.begin(), good.begin() + int64_t(good.size() / 2)});
+        repacked("half the file");
+    }
+    SECTION("not a safetensors file, or empty") {
+        write_bytes(file, std::vector<uint8_t>(100, 'x'));
+        repacked("garbage");
+        write_bytes(file, {});
+        repacked("empty");
+    }
+    SECTION("the packing of another model under its name") {
+        nemo::Model::pack(golden::model_file("postnorm_posenc", "model.safetensors"), file);
+        repacked("another model");
+    }
+    SECTION("a directory that cannot be made: a plain load, nothing written") {
+        write_bytes(tmp / "blocker", {});
+        const nemo::LoadOptions blocked{.cache_dir = tmp / "blocker/cache"};
+        check_models_agree(name, plain, nemo::Model::load(src, blocked));
+        CHECK(fs::is_regular_file(tmp / "blocker"));
+    }
+    SECTION("off: nothing read or written") {
+        fs::remove(file);
+        nemo::Model::load(src, {.cache = false});
+        nemo::Model::load(src, {.cache_dir = "off"});
+        CHECK_FALSE(fs::exists(file));
+    }
+}
+
+TEST_CASE("pack cache: its directory and its file names", "[prepacked][cache]") {
+    using nemo::weights::cache_directory;
+    // Restores the variables this test changes.
+    struct Env {
+        std::vector<std::pair<std::string, std::optional<std::string>>> saved;
+        void set(const char* k, const char* v) {
+            const char* old = std::getenv(k);
+            saved.emplace_back(k, old ? std::optional<std::string>(old) : std::nullopt);
+            v ? ::setenv(k, v, 1) : ::unsetenv(k);
+        }
+        ~Env() {
+            for (auto it = saved.rbegin(); it != saved.rend(); ++it)
+                it->second ? ::setenv(it->first.c_str(), it->second->c_str(), 1)
+                           : ::unsetenv(it->first.c_str());
+        }
+    } env;
+    env.set("NEMO_CACHE_DIR", nullptr);
+    env.set("XDG_CACHE_HOME", nullptr);
+    env.set("HOME", "/home/u");
+    CHECK(cache_directory("") == "/home/u/.cache/nemo-cpp");
+    env.set("XDG_CACHE_HOME", "/x");
+    CHECK(cache_directory("") == "/x/nemo-cpp");
+    env.set("NEMO_CACHE_DIR", "/n");
+    CHECK(cache_directory("") == "/n");
+    CHECK(cache_directory("/given") == "/given");
+    env.set("NEMO_CACHE_DIR", "off");
+    CHECK(cache_directory("") == "");
+    CHECK(cache_directory("/given") == "/given");  // an explicit directory wins
+    CHECK(cache_directory("off") == "");
+    env.set("NEMO_CACHE_DIR", nullptr);
+    env.set("XDG_CACHE_HOME", nullptr);
+    env.set("HOME", nullptr);
+    CHECK(cache_directory("") == "");
+
+    // The key: identity, header (dtypes: the F32 and BF16 files of one checkpoint share
+    // the identity) and precision each change the name.
+    const SafeTensorsFile a = SafeTensorsFile::open(golden::model_file("postnorm_posenc", "model.safetensors"));
+    const SafeTensorsFile b = SafeTensorsFile::open(golden::model_file("prenorm_bnout", "model.safetensors"));
+    const std::string base = nemo::weights::cache_file("/c", a, "checkpoint:00", Precision::f32);
+    CHECK(base.rfind("/c/", 0) == 0);
+    CHECK(base.size() == std::string("/c/").size() + 16 + std::string(".f32.safetensors").size());
+    CHECK(nemo::weights::cache_file("/c", a, "checkpoint:00", Precision::f32) == base);
+    CHECK(nemo::weights::cache_file("/c", a, "checkpoint:01", Precision::f32) != base);
+    CHECK(nemo::weights::cache_file("/c", b, "checkpoint:00", Precision::f32) != base);
+    const std::string b16 = nemo::weights::cache_file("/c", a, "checkpoint:00", Precision::bf16);
+    CHECK(b16.substr(3, 16) != base.substr(3, 16));
+    CHECK(b16.substr(19) == ".bf16.safetensors");
 }
