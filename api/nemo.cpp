@@ -147,6 +147,29 @@ const char* check_path(const char* path) {
     return path;
 }
 
+// The engine's load options from the caller's (checked); `config_json`: the file's config.
+LoadOptions engine_load_options(const char* path, const nemo_load_options& o,
+                                std::string* config_json) {
+    if (o.precision < NEMO_PRECISION_DEFAULT || o.precision > NEMO_PRECISION_BF16)
+        bad_argument("options.precision is ", int(o.precision), " (-1, 0 or 1)");
+    if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
+    if (o.cache != 0 && o.cache != 1) bad_argument("options.cache is ", o.cache, " (0 or 1)");
+    LoadOptions lo;
+    lo.cache = o.cache == 1;
+    if (o.cache_dir) lo.cache_dir = o.cache_dir;
+    if (std::filesystem::exists(path)) {
+        const auto file = weights::SafeTensorsFile::open(path);
+        *config_json = file.metadata("config").value_or("");
+        // A pre-packed file loads in the precision it was packed with.
+        if (o.precision == NEMO_PRECISION_DEFAULT && weights::is_prepacked(file))
+            lo.precision = weights::PrepackedSource(file).precision();
+    }
+    if (o.precision != NEMO_PRECISION_DEFAULT)
+        lo.precision = o.precision == NEMO_PRECISION_BF16 ? kernels::Precision::bf16
+                                                          : kernels::Precision::f32;
+    return lo;
+}
+
 }  // namespace
 
 extern "C" {
@@ -208,28 +231,25 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
         check_path(path);
         need(model, "model");
         const nemo_load_options o = read_struct(options, nemo_load_options_init, "options");
-        if (o.precision < NEMO_PRECISION_DEFAULT || o.precision > NEMO_PRECISION_BF16)
-            bad_argument("options.precision is ", int(o.precision), " (-1, 0 or 1)");
-        if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
         auto m = std::make_unique<nemo_model>();
         m->threads = o.threads;
-        if (o.cache != 0 && o.cache != 1) bad_argument("options.cache is ", o.cache, " (0 or 1)");
-        LoadOptions lo;
-        lo.cache = o.cache == 1;
-        if (o.cache_dir) lo.cache_dir = o.cache_dir;
-        if (std::filesystem::exists(path)) {
-            const auto file = weights::SafeTensorsFile::open(path);
-            m->config_json = file.metadata("config").value_or("");
-            // A pre-packed file loads in the precision it was packed with.
-            if (o.precision == NEMO_PRECISION_DEFAULT && weights::is_prepacked(file))
-                lo.precision = weights::PrepackedSource(file).precision();
-        }
-        if (o.precision != NEMO_PRECISION_DEFAULT)
-            lo.precision = o.precision == NEMO_PRECISION_BF16 ? kernels::Precision::bf16
-                                                              : kernels::Precision::f32;
+        const LoadOptions lo = engine_load_options(path, o, &m->config_json);
         const ModelThreads threads(*m);
         m->model = Model::load(path, lo);
         *model = m.release();
+    });
+}
+
+nemo_status nemo_model_pack(const char* path, const nemo_load_options* options,
+                            const char* out_path) {
+    return guard("nemo_model_pack", [&] {
+        check_path(path);
+        check_path(out_path);
+        const nemo_load_options o = read_struct(options, nemo_load_options_init, "options");
+        std::string config;
+        const LoadOptions lo = engine_load_options(path, o, &config);
+        const ModelThreads threads(o.threads);
+        Model::pack(path, out_path, lo);
     });
 }
 

@@ -296,9 +296,11 @@ int cmd_pack(int argc, char** argv) {
     NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file");
     NEMO_CHECK(std::filesystem::weakly_canonical(path) != std::filesystem::weakly_canonical(out),
                "--out ", out, " is the weights file itself");
-    const LoadOptions o = load_options(a);
-    r.progress("packing " + path + " (" + kernels::precision_name(o.precision) + ")");
-    Model::pack(path, out, o);
+    const bool bf16 = load_options(a).precision == kernels::Precision::bf16;
+    r.progress("packing " + path + (bf16 ? " (bf16)" : " (f32)"));
+    api::Model::pack(path, out,
+                     api::LoadOptions(bf16 ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32,
+                                      a.get_int("threads", 0)));
     r.summary("pack", path + " -> " + out + " (" +
                           std::to_string(std::filesystem::file_size(out) >> 20) + " MiB)");
     return 0;

@@ -127,6 +127,12 @@ void nemo_load_options_init(nemo_load_options* options);
  * options may be NULL (defaults). Every problem of the file is in one message. */
 nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
                             nemo_model** model);
+/* Writes a pre-packed copy of the weights file `path` to `out_path`, atomically (nothing
+ * there on failure): what loading computes, so that loading the copy maps it instead
+ * (`nemo-cpp pack`). options: precision (the copy's; default f32) and threads as for
+ * nemo_model_load; cache is not used. A pre-packed `path` is refused. */
+nemo_status nemo_model_pack(const char* path, const nemo_load_options* options,
+                            const char* out_path);
 void nemo_model_free(nemo_model* model);
 /* The thread count of this model's later calls (0 = all cores); each call applies it on
  * its calling thread only, so two models may run with different counts at once. */

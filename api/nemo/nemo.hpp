@@ -236,6 +236,11 @@ public:
         check(nemo_model_load(path.c_str(), &options, &m));
         return Model(m);
     }
+    // A pre-packed copy of the weights file `path` (nemo_model_pack).
+    static void pack(const std::string& path, const std::string& out_path,
+                     const LoadOptions& options = {}) {
+        check(nemo_model_pack(path.c_str(), &options, out_path.c_str()));
+    }
     void set_threads(int threads) { check(nemo_model_set_threads(h_, threads)); }
     ModelInfo info() const {
         nemo_model_info i;

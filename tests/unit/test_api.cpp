@@ -505,5 +505,19 @@ TEST_CASE("api: the packing cache: on by default, off, or in a given directory",
     o.cache = 2;
     CHECK(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_ERROR_ARGUMENT);
     CHECK(std::string(nemo_last_error()).find("options.cache is 2") != std::string::npos);
+
+    // nemo_model_pack (`nemo pack`): a copy that loads in its precision; a packed input refused.
+    const std::string packed = (dir / "p.safetensors").string(), again = (dir / "q.safetensors").string();
+    nemo_load_options_init(&o);
+    o.precision = NEMO_PRECISION_BF16;
+    REQUIRE(nemo_model_pack(kWeights.c_str(), &o, packed.c_str()) == NEMO_OK);
+    REQUIRE(nemo_model_load(packed.c_str(), nullptr, &m) == NEMO_OK);
+    REQUIRE(nemo_model_get_info(m, &info) == NEMO_OK);
+    CHECK(info.precision == NEMO_PRECISION_BF16);
+    nemo_model_free(m);
+    CHECK(nemo_model_pack(packed.c_str(), nullptr, again.c_str()) == NEMO_ERROR_FAILED);
+    CHECK(std::string(nemo_last_error()).find("pre-packed already") != std::string::npos);
+    CHECK_FALSE(fs::exists(again));
+    CHECK(nemo_model_pack(kWeights.c_str(), nullptr, nullptr) == NEMO_ERROR_ARGUMENT);
     fs::remove_all(dir);
 }
