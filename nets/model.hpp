@@ -43,7 +43,7 @@ struct LoadOptions {
     // cache = false loads the file as it is. A copy that cannot be read or written is
     // said in one line on stderr and the file is loaded as it is.
     bool cache = true;
-    std::string cache_dir;
+    std::string cache_dir{};
 };
 
 class Model {

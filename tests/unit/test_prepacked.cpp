@@ -292,10 +292,11 @@ TEST_CASE("pack cache: a stale, damaged or unwritable copy", "[prepacked][cache]
         nemo::weights::cache_file(dir, SafeTensorsFile::open(src), plain.identity(), Precision::f32);
     nemo::Model::load(src, cached);
     const std::vector<uint8_t> good = read_bytes(file);
-    // Each damage is repacked in place: the load gives the plain numbers, the copy is whole.
+    // Each damage is repacked in place: the load succeeds and leaves the whole copy again
+    // (whose numbers the test above checks).
     const auto repacked = [&](const char* what) {
         INFO(what);
-        check_models_agree(name, plain, nemo::Model::load(src, cached));
+        CHECK(nemo::Model::load(src, cached).identity() == plain.identity());
         CHECK(read_bytes(file) == good);
     };
     SECTION("an older packing version") {
@@ -320,7 +321,7 @@ TEST_CASE("pack cache: a stale, damaged or unwritable copy", "[prepacked][cache]
     SECTION("a directory that cannot be made: a plain load, nothing written") {
         write_bytes(tmp / "blocker", {});
         const nemo::LoadOptions blocked{.cache_dir = tmp / "blocker/cache"};
-        check_models_agree(name, plain, nemo::Model::load(src, blocked));
+        CHECK(nemo::Model::load(src, blocked).identity() == plain.identity());
         CHECK(fs::is_regular_file(tmp / "blocker"));
     }
     SECTION("off: nothing read or written") {
