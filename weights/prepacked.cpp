@@ -151,7 +151,8 @@ PackedWeights PrepackedSource::weights(const std::string& name) const {
     NEMO_CHECK(info.end - info.begin == bytes, file_.path(), ": packed weights ", name, " [", w.n,
                ", ", w.k, "] hold ", info.end - info.begin, " bytes, expected ", bytes);
     std::shared_ptr<const uint8_t> data = file_.bytes(name);
-    if (reinterpret_cast<uintptr_t>(data.get()) % 64 != 0) {
+    const bool mapped = reinterpret_cast<uintptr_t>(data.get()) % 64 == 0;
+    if (!mapped) {
         // Not written by `nemo pack` (which aligns every panel): an aligned copy.
         std::shared_ptr<float[]> copy = allocate_floats(int64_t(bytes / 4));
         std::memcpy(copy.get(), data.get(), bytes);
@@ -160,6 +161,9 @@ PackedWeights PrepackedSource::weights(const std::string& name) const {
     const int64_t bad = first_non_finite_bits(data.get(), bytes, bf16);
     NEMO_CHECK(bad < 0, file_.path(), ": packed weights ", name,
                " hold a non-finite value at flat index ", bad);
+    // Checked, the panels leave this process's RSS until a product reads them: a decode
+    // then holds the decoder's weights, not the encoder's too (and an encode the reverse).
+    if (mapped) file_.release(name);
     read_.insert(name);
     // The mapping is private and the kernels only read panels: the const goes for the type.
     auto* p = const_cast<uint8_t*>(data.get());

@@ -485,6 +485,11 @@ std::shared_ptr<const uint8_t> SafeTensorsFile::bytes(const std::string& name) c
     return {impl_, impl_->data() + info(name).begin};
 }
 
+void SafeTensorsFile::release(const std::string& name) const {
+    const TensorInfo& t = info(name);
+    if (impl_->map) release_pages(impl_->data() + t.begin, t.end - t.begin);
+}
+
 void SafeTensorsFile::prefetch() const {
 #ifdef MADV_POPULATE_READ
     if (impl_->map) ::madvise(impl_->map, size_t(impl_->size), MADV_POPULATE_READ);

@@ -58,6 +58,10 @@ public:
     // Maps every page of the file into this process in one call (MADV_POPULATE_READ), for a
     // file that is read whole, such as a pre-packed one; a hint, without effect on failure.
     void prefetch() const;
+    // Drops the pages wholly inside the tensor's bytes from this process (a mapped file;
+    // no-op otherwise). They stay in the page cache, and the next read maps them again, so
+    // the process's RSS holds only what it has read since.
+    void release(const std::string& name) const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
