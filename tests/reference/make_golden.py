@@ -6,6 +6,10 @@
                                  that any correct float32 BLAS and thread count meet (CHECK_BOUNDS)
   make_golden.py --full DIR      a vitb14-size model with random weights + inputs/outputs in DIR
                                  (not committed; for scripts/validate-full and benchmarks)
+  make_golden.py --full-f32 FILE the same model with ordinary float32 weights (not rounded to
+                                 bf16), as F32 with the converter's checkpoint_id: what a real
+                                 checkpoint converted with the defaults is (model file only; for
+                                 the benchmarks' f32 and footprint figures)
 
 Layout and tensor names: tests/golden/README.md. Weights are rounded to bf16 first and the
 reference computes in float32 with those values, so the BF16 model files are exact.
@@ -24,7 +28,7 @@ import nemo_ref as R  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "weights"))
 import safetensors_io as st  # noqa: E402
-from convert_checkpoint import config_json  # noqa: E402  (the one JSON form of a config)
+from convert_checkpoint import checkpoint_id, config_json  # noqa: E402  (the converter's own)
 
 GOLDEN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "golden")
 INF = float("inf")
@@ -152,16 +156,28 @@ def calibrate(model, inp):
         standardize(pl, slice(c * PP, (c + 1) * PP), dec["dpt.raw"][..., c], 0.0, 1.0)
 
 
-def build(spec):
-    """Deterministic model + inputs of one spec; weights bf16-exact."""
+def build(spec, bf16=True):
+    """Deterministic model + inputs of one spec; weights bf16-exact unless not `bf16`."""
     gen = torch.Generator().manual_seed(spec["seed"])
     model = R.Model(spec["arch"]).eval()
     init_weights(model, gen)
     inp = make_inputs(spec, gen)
-    round_bf16(model)
+    if bf16:
+        round_bf16(model)
     calibrate(model, inp)
-    round_bf16(model)
+    if bf16:
+        round_bf16(model)
     return model, inp
+
+
+def write_f32_model(spec, path):
+    """The model of `spec` with ordinary float32 weights, written as the converter writes a
+    checkpoint with its defaults: F32 tensors, metadata format, config and checkpoint_id."""
+    model, _ = build(spec, bf16=False)
+    tensors = [(k, v.to(torch.float32).contiguous()) for k, v in model.state_dict().items()]
+    config = config_json(spec["arch"].config())
+    st.save(path, tensors, metadata={"format": "nemo-model", "config": config,
+                                     "checkpoint_id": checkpoint_id(tensors, config)})
 
 
 def model_tensors(model):
@@ -311,9 +327,15 @@ def main():
     ap.add_argument("--check", action="store_true", help="compare a fresh run with the committed files")
     ap.add_argument("--report", action="store_true", help="with --check: print every tensor's error")
     ap.add_argument("--full", metavar="DIR", help="write the vitb14-size model and its tensors to DIR")
+    ap.add_argument("--full-f32", metavar="FILE",
+                    help="write the vitb14-size model with ordinary float32 weights to FILE")
     args = ap.parse_args()
     if args.check:  # on the host's own thread count: the bounds hold for any
         return check(args.report)
+    if args.full_f32:
+        write_f32_model(FULL, args.full_f32)
+        print(f"wrote {args.full_f32}")
+        return 0
     if args.full:
         generate(FULL, args.full, "full_vitb14")
         print(f"wrote {args.full}")
