@@ -58,6 +58,10 @@ public:
     // Maps every page of the file into this process in one call (MADV_POPULATE_READ), for a
     // file that is read whole, such as a pre-packed one; a hint, without effect on failure.
     void prefetch() const;
+    // Drops the pages wholly inside the tensor's bytes from this process (a mapped file;
+    // no-op otherwise). They stay in the page cache, and the next read maps them again, so
+    // the process's RSS holds only what it has read since.
+    void release(const std::string& name) const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
@@ -69,12 +73,17 @@ public:
     // run and machine; any changed tensor value, dtype, name or metadata changes it. Not
     // cryptographic. Computed once per file (one pass over the data), then cached.
     std::string fingerprint() const;
+    // The header's bytes (its JSON: names, dtypes, shapes, offsets, metadata).
+    std::span<const uint8_t> header_bytes() const;
 
     struct Impl;
 
 private:
     std::shared_ptr<const Impl> impl_;
 };
+
+// 16 lowercase hex digits of the fingerprint's hash ("nemo-fp1") over `bytes`.
+std::string digest_hex(std::span<const uint8_t> bytes);
 
 // Collects tensors and metadata, then writes them to a temporary file next to
 // the target and renames it into place, so a failure never leaves a half file.
