@@ -11,6 +11,7 @@
 
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
+#include "cli/jsonl_sink.hpp"
 #include "cli/pictures.hpp"
 #include "cli/pose_options.hpp"
 #include "cli/video.hpp"
@@ -23,11 +24,20 @@ namespace {
 volatile std::sig_atomic_t g_interrupted = 0;
 void on_sigint(int) { g_interrupted = 1; }
 
-// Restores the previous SIGINT handler when the command ends, however it ends.
-struct SigintGuard {
-    void (*previous)(int);
-    SigintGuard() : previous(std::signal(SIGINT, on_sigint)) { g_interrupted = 0; }
-    ~SigintGuard() { std::signal(SIGINT, previous); }
+// Ctrl-C stops after the current frame; a reader of --out - that goes away is seen as
+// EPIPE (SIGPIPE ignored) and stops the run the same way. Both handlers are restored when
+// the command ends, however it ends.
+struct SignalGuard {
+    void (*previous_int)(int);
+    void (*previous_pipe)(int);
+    SignalGuard()
+        : previous_int(std::signal(SIGINT, on_sigint)), previous_pipe(std::signal(SIGPIPE, SIG_IGN)) {
+        g_interrupted = 0;
+    }
+    ~SignalGuard() {
+        std::signal(SIGINT, previous_int);
+        std::signal(SIGPIPE, previous_pipe);
+    }
 };
 
 const std::array<std::array<uint8_t, 3>, 6> kColours = {
@@ -69,7 +79,7 @@ int cmd_track(int argc, char** argv) {
             {"detect", "", "find each NeMO by detection, then crop around its last box"},
             {"detect-every", "K", "with --detect: detect on every K-th frame (default 1)"},
             {"intrinsics", "FX,FY,CX,CY", "camera intrinsics of the frames, pixels"},
-            {"out", "FILE.jsonl", "one JSON object per line and frame"},
+            {"out", "FILE.jsonl|-", "one JSON object per line and frame, appended and flushed line by line; - for stdout"},
             {"out-video", "FILE", "the annotated frames as a video (.mp4, .mov, .avi, .mkv)"},
             {"fps", "F", "frame rate of an image sequence (time stamps, --out-video; default 30)"},
             {"max-frames", "N", "stop after N frames"},
@@ -80,9 +90,11 @@ int cmd_track(int argc, char** argv) {
     Args a("track", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo track [--weights W] (--video FILE|DIR|GLOB | --camera N) --nemo A.nemo "
                      "[--nemo B.nemo ...] [--box X0,Y0,X1,Y1 | --detect [--detect-every K]] "
-                     "--intrinsics FX,FY,CX,CY --out FILE.jsonl [--out-video FILE]\n\n"
+                     "--intrinsics FX,FY,CX,CY --out FILE.jsonl|- [--out-video FILE]\n\n"
                      "Every frame through decode -> mask -> pose for each NeMO. FILE.jsonl gets one "
-                     "line per frame: \"frame\", \"t\" (seconds), \"latency_ms\", \"decode_ms\" and "
+                     "line per frame, appended and written whole as soon as the frame is done (a "
+                     "reader tailing it sees whole lines only; a killed run keeps every finished "
+                     "frame); --out - writes the lines to stdout and nothing else there. A line: \"frame\", \"t\" (seconds), \"latency_ms\", \"decode_ms\" and "
                      "\"objects\", per NeMO its \"box\" (null when not detected), \"mask_area\" and "
                      "\"amodal_area\" (frame pixels), \"pose\" as in nemo pose --json and "
                      "\"latency_ms\" (its detection and PnP). Progress and frames per second on "
@@ -108,7 +120,7 @@ int cmd_track(int argc, char** argv) {
     if (a.get("box")) fixed_box = parse_box(a, "box");
     const geometry::Intrinsics K = parse_intrinsics(a);
     const std::string out_path = a.require("out");
-    check_writable_parent(out_path);
+    if (out_path != "-") check_writable_parent(out_path);
 
     std::unique_ptr<FrameSource> source =
         a.get("video") ? open_video(*a.get("video"), image_fps) : open_camera(a.get_int("camera", 0));
@@ -132,14 +144,15 @@ int cmd_track(int argc, char** argv) {
     const Stream stream(model, std::move(nemos), a.flag("force"));
     r.progress("tracking " + std::to_string(objects.size()) + " NeMO(s) on " + source->name());
 
-    AtomicFile jsonl(out_path);
-    const SigintGuard sigint;
+    JsonlSink jsonl(out_path);
+    const SignalGuard signals;
+    bool reader_gone = false;
     Frame frame;
     int frames = 0, with_pose = 0;
     double latency_total = 0;
     Stopwatch since_report;
     int frames_at_report = 0;
-    while (!g_interrupted && (max_frames < 0 || frames < max_frames) && source->next(frame)) {
+    while (!g_interrupted && !reader_gone && (max_frames < 0 || frames < max_frames) && source->next(frame)) {
         Stopwatch frame_clock;
         const int64_t H = frame.rgb.size(0), W = frame.rgb.size(1);
         std::vector<double> object_ms(objects.size(), 0.0);
@@ -220,7 +233,7 @@ int cmd_track(int argc, char** argv) {
                                      {"objects", jo},       {"latency_ms", latency_ms},
                                      {"decode_ms", decode_ms}};
         const std::string text = line.dump() + "\n";
-        jsonl.write(text.data(), text.size());
+        reader_gone = !jsonl.write_line(text);
         if (video) video->write(picture);
         latency_total += latency_ms;
         ++frames;
@@ -234,12 +247,12 @@ int cmd_track(int argc, char** argv) {
         }
     }
     NEMO_CHECK(frames > 0, source->name(), ": no frame was processed");
-    jsonl.commit();
+    jsonl.finish();
     if (video) video->commit();
     char buf[200];
     std::snprintf(buf, sizeof buf, "%d frame(s)%s, %.1f ms per frame, %d pose(s) found -> %s",
-                  frames, g_interrupted ? " (stopped by Ctrl-C)" : "", latency_total / frames,
-                  with_pose, out_path.c_str());
+                  frames, g_interrupted ? " (stopped by Ctrl-C)" : reader_gone ? " (the reader of stdout went away)" : "",
+                  latency_total / frames, with_pose, jsonl.name().c_str());
     r.summary("track", buf);
     return 0;
 }
