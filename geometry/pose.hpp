@@ -43,11 +43,14 @@ struct PoseParams {
     // The right value depends on the checkpoint's conf mode: pass it explicitly.
     double conf_threshold = 0.1;
     int min_points = 256;              // the reference needs 16 * 16 confident pixels
-    int ransac_iterations = 500;       // paper
+    int ransac_iterations = 500;       // paper; the most hypotheses RANSAC draws
     double reprojection_error = 6.0;   // paper, pixels of the scaled crop camera
     double ransac_confidence = 0.99999;  // the reference code's solvePnPRansac confidence
     double min_inlier_ratio = 0.3;     // paper: inliers / confident pixels
     double nemo_scale = 1.0;           // 3D points are pts3d * nemo_scale
+    // Each hypothesis is scored on at most this many of the confident points (a fixed
+    // random subset); the best one's inliers are then counted on all of them.
+    int max_scored_points = 2000;
 };
 
 // The conf threshold for a checkpoint's confidence mode: 1.2 for "tanh" in [1, 2] (the
@@ -64,6 +67,9 @@ struct PoseResult {
     int valid_points = 0;     // pixels with conf > threshold
     int inliers = 0;
     std::string reason;  // why not ok; empty when ok
+    // The work RANSAC did: hypotheses drawn and points projected (all of them together).
+    int hypotheses = 0;
+    int64_t projections = 0;
 };
 
 // The crop-to-image mapping of section 8 for a square box and crop side S.
@@ -78,8 +84,9 @@ struct CropMapping {
 // non-finite side, or S < 1: a non-square box is a caller bug, not a data outcome.
 CropMapping crop_mapping(const Box& box, int S, const Intrinsics& K);
 
-// PnP (OpenCV solvePnPRansac, SOLVEPNP_SQPNP, no distortion) on the confident pixels of one
-// decoded crop. pts3d [S,S,3], conf [S,S]; box is the square crop box in the camera image.
+// PnP on the confident pixels of one decoded crop: RANSAC over minimal 4-point AP3P
+// hypotheses, then SQPnP (OpenCV, no distortion) on the best hypothesis's inliers, as
+// OpenCV's solvePnPRansac(SOLVEPNP_SQPNP) does, with a bounded cost (pose.cpp). pts3d [S,S,3], conf [S,S]; box is the square crop box in the camera image.
 // Throws nemo::Error on wrong shapes, a non-square box or bad intrinsics/params (caller
 // bugs). Returns ok=false with a distinct reason for data outcomes: non-finite values in
 // the maps, too few confident points, RANSAC failure, inlier ratio below the minimum.

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 #include <random>
+#include <vector>
 
 #include <opencv2/calib3d.hpp>
 
@@ -158,6 +159,80 @@ TEST_CASE("pose: noise-free correspondences give the pose to high precision", "[
     REQUIRE(rotation_error_deg(res.T, sc.R) < 1e-3);
     const cv::Vec3d t(res.T[3], res.T[7], res.T[11]);
     REQUIRE(cv::norm(t - sc.t) / cv::norm(sc.t) < 1e-5);
+}
+
+// The pose of OpenCV's solvePnPRansac (SQPnP, the paper's parameters), which estimate_pose
+// called before it ran its own bounded RANSAC, on the same correspondences built here.
+TEST_CASE("pose: a present object gives solvePnPRansac's pose", "[geometry]") {
+    Scene sc;
+    for (uint32_t seed : {4u, 5u, 6u}) {
+        const Rendered r = render(sc, 0.5, 0.2, seed);
+        const PoseParams params = demo_params(sc);
+        const PoseResult res = estimate_pose(r.pts3d, r.conf, sc.box, sc.K, params);
+        REQUIRE(res.ok);
+        // The same correspondences, built here: crop pixel (u, v) -> (u + x0 s, v + y0 s), K' = s K.
+        const double s = sc.S / sc.box.width();
+        std::vector<cv::Point3f> obj;
+        std::vector<cv::Point2f> img;
+        for (int v = 0; v < sc.S; ++v)
+            for (int u = 0; u < sc.S; ++u) {
+                const int i = v * sc.S + u;
+                if (!(r.conf.data()[i] > 1.2f)) continue;
+                const float* p = r.pts3d.data() + 3 * i;
+                obj.emplace_back(float(p[0] * sc.nemo_scale), float(p[1] * sc.nemo_scale), float(p[2] * sc.nemo_scale));
+                img.emplace_back(float(u + sc.box.x0 * s), float(v + sc.box.y0 * s));
+            }
+        const cv::Matx33d Ks(sc.K.fx * s, 0, sc.K.cx * s, 0, sc.K.fy * s, sc.K.cy * s, 0, 0, 1);
+        cv::Mat rvec, tvec;
+        std::vector<int> inliers;
+        REQUIRE(cv::solvePnPRansac(obj, img, Ks, cv::noArray(), rvec, tvec, false, 500, 6.0f, 0.99999,
+                                   inliers, cv::SOLVEPNP_SQPNP));
+        cv::Matx33d R;
+        cv::Rodrigues(rvec, R);
+        const double rot = rotation_error_deg(res.T, R);
+        const cv::Vec3d t(res.T[3], res.T[7], res.T[11]);
+        const double dt = cv::norm(t - cv::Vec3d(tvec)) / cv::norm(cv::Vec3d(tvec));
+        const double to_truth = rotation_error_deg(res.T, sc.R), cv_to_truth = rotation_error_deg(
+            {R(0, 0), R(0, 1), R(0, 2), 0, R(1, 0), R(1, 1), R(1, 2), 0, R(2, 0), R(2, 1), R(2, 2), 0, 0, 0, 0, 1}, sc.R);
+        INFO("seed " << seed << ": rotation " << rot << " deg, translation " << dt * 100 << " %, inliers "
+                     << res.inliers << " vs " << inliers.size() << "; to the truth " << to_truth << " vs "
+                     << cv_to_truth << " deg");
+        // Measured over these seeds: at most 0.16 deg and 0.022 % apart, inlier counts 6 apart
+        // in 14,500; each within 0.14 deg of the truth. The sphere's rotation is weakly
+        // determined, and the two refits see inlier sets that differ by a few outliers that
+        // happen to reproject within 6 px.
+        CHECK(rot < 0.3);
+        CHECK(dt < 1e-3);
+        CHECK(std::abs(res.inliers - int(inliers.size())) < 0.001 * res.valid_points);
+        CHECK(to_truth < 0.5);  // the bound of the known-pose test above
+        CHECK(cv_to_truth < 0.5);
+    }
+}
+
+// Maps of no object: every pixel confident, NeMO points at random. RANSAC draws its 500
+// hypotheses, and each is refused by the preliminary test: the frame costs fewer
+// projections than a present object's (which scores few hypotheses, then every point).
+TEST_CASE("pose: a frame without the object is rejected at a bounded cost", "[geometry]") {
+    Scene sc;
+    std::mt19937 rng(7);
+    std::uniform_real_distribution<float> uni(-1.0f, 1.0f);
+    Tensor pts3d({sc.S, sc.S, 3}), conf({sc.S, sc.S});
+    for (float& x : pts3d.values()) x = uni(rng);
+    for (float& c : conf.values()) c = 1.8f;
+    const PoseParams params = demo_params(sc);
+    const PoseResult absent = estimate_pose(pts3d, conf, sc.box, sc.K, params);
+    CHECK_FALSE(absent.ok);
+    CHECK(absent.valid_points == sc.S * sc.S);
+    CHECK(absent.hypotheses == params.ransac_iterations);
+    INFO("absent: " << absent.projections << " projections");
+    // At most the preliminary test's 32 points per hypothesis, and the odd one scored in full.
+    CHECK(absent.projections <= int64_t(params.ransac_iterations) * 32 + 5 * params.max_scored_points);
+    const Rendered r = render(sc, 0.5, 0.2, 8);
+    const PoseResult present = estimate_pose(r.pts3d, r.conf, sc.box, sc.K, params);
+    REQUIRE(present.ok);
+    INFO("present: " << present.hypotheses << " hypotheses, " << present.projections << " projections");
+    CHECK(present.hypotheses < 100);
+    CHECK(absent.projections < present.projections);
 }
 
 TEST_CASE("pose: failures say why", "[geometry]") {
