@@ -560,25 +560,32 @@ nemo_status nemo_stream_create(const nemo_model* m, const nemo_object* const* li
 
 void nemo_stream_free(nemo_stream* s) { free_handle(s, kStreamTag); }
 
+namespace {
+
+// nemo_stream_decode's work; `times`, if given, receives the stages' seconds.
+void stream_decode(const nemo_stream* s, const nemo_image* crops, size_t count, const int64_t* nemo_of,
+                   Model::DecodeTimes* times, nemo_outputs** outputs) {
+    const nemo_stream& st = handle(s, kStreamTag, "stream");
+    const std::vector<Tensor> c = images(crops, count, "crops");
+    need(outputs, "outputs");
+    if (nemo_of)
+        for (size_t i = 0; i < count; ++i)
+            if (nemo_of[i] < 0 || nemo_of[i] >= st.stream.size())
+                bad_argument("nemo_of[", i, "] is ", nemo_of[i], ", the stream has ",
+                             st.stream.size(), " NeMOs");
+    if (!nemo_of && count != 1 && int64_t(count) != st.stream.size())
+        bad_argument(count, " crops for ", st.stream.size(),
+                     " NeMOs: give one crop, one per NeMO, or nemo_of");
+    const ModelThreads threads(st.threads);
+    *outputs = outputs_for(st.stream.model(),
+                           st.stream.decode_timed(c, nemo_of ? std::span(nemo_of, count) : std::span<const int64_t>(), times));
+}
+
+}  // namespace
+
 nemo_status nemo_stream_decode(const nemo_stream* s, const nemo_image* crops, size_t count,
                                const int64_t* nemo_of, nemo_outputs** outputs) {
-    return guard("nemo_stream_decode", [&] {
-        const nemo_stream& st = handle(s, kStreamTag, "stream");
-        const std::vector<Tensor> c = images(crops, count, "crops");
-        need(outputs, "outputs");
-        if (nemo_of)
-            for (size_t i = 0; i < count; ++i)
-                if (nemo_of[i] < 0 || nemo_of[i] >= st.stream.size())
-                    bad_argument("nemo_of[", i, "] is ", nemo_of[i], ", the stream has ",
-                                 st.stream.size(), " NeMOs");
-        if (!nemo_of && count != 1 && int64_t(count) != st.stream.size())
-            bad_argument(count, " crops for ", st.stream.size(),
-                         " NeMOs: give one crop, one per NeMO, or nemo_of");
-        const ModelThreads threads(st.threads);
-        *outputs = outputs_for(st.stream.model(),
-                               nemo_of ? st.stream.decode(c, std::span(nemo_of, count))
-                                       : st.stream.decode(c));
-    });
+    return guard("nemo_stream_decode", [&] { stream_decode(s, crops, count, nemo_of, nullptr, outputs); });
 }
 
 nemo_status nemo_stream_decode_with(const nemo_stream* s, int64_t k, const nemo_image* crops,
@@ -591,6 +598,28 @@ nemo_status nemo_stream_decode_with(const nemo_stream* s, int64_t k, const nemo_
         need(outputs, "outputs");
         const ModelThreads threads(st.threads);
         *outputs = outputs_for(st.stream.model(), st.stream.decode_with(k, c));
+    });
+}
+
+// ---- stream timings --------------------------------------------------------------------------
+
+void nemo_stream_timings_init(nemo_stream_timings* t) { init_struct(t); }
+
+nemo_status nemo_stream_decode_timed(const nemo_stream* s, const nemo_image* crops, size_t count,
+                                     const int64_t* nemo_of, nemo_stream_timings* timings,
+                                     nemo_outputs** outputs) {
+    return guard("nemo_stream_decode_timed", [&] {
+        if (timings) check_size(timings->struct_size, sizeof *timings, "timings");
+        Model::DecodeTimes t;
+        stream_decode(s, crops, count, nemo_of, timings ? &t : nullptr, outputs);
+        if (!timings) return;
+        nemo_stream_timings ms;
+        init_struct(&ms);
+        ms.preprocess_ms = t.preprocess * 1e3;
+        ms.backbone_ms = t.backbone * 1e3;
+        ms.tokens_ms = t.tokens * 1e3;
+        ms.head_ms = t.head * 1e3;
+        write_struct(ms, timings, "timings");
     });
 }
 

@@ -2,6 +2,12 @@
 
 #include <algorithm>
 #include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <exception>
+#include <mutex>
+#include <optional>
+#include <thread>
 #include <cstdlib>
 #include <dlfcn.h>
 #include <filesystem>
@@ -86,8 +92,10 @@ public:
         : name_(std::move(name)), files_(std::move(files)), fps_(fps) {}
     bool next(Frame& f) override {
         if (next_ == files_.size()) return false;
-        f.rgb = image_to_tensor(load_image(files_[next_]));
+        f.rgb = load_image(files_[next_]);
         f.time_s = double(next_) / fps_;
+        f.index = int64_t(next_);
+        f.captured = std::chrono::steady_clock::now();
         ++next_;
         return true;
     }
@@ -122,13 +130,15 @@ public:
         } else if (!read(p)) {
             return false;
         }
-        f.time_s = camera_ ? std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count()
-                           : p.time_s;
-        f.rgb = image_to_tensor(RgbImage{p.width, p.height, std::move(p.rgb)});
+        f.captured = std::chrono::steady_clock::now();
+        f.time_s = camera_ ? std::chrono::duration<double>(f.captured - start_).count() : p.time_s;
+        f.rgb = RgbImage{p.width, p.height, std::move(p.rgb)};
+        f.index = read_++;
         return true;
     }
     double fps() const override { return fps_; }
     const std::string& name() const override { return name_; }
+    bool is_camera() const override { return camera_; }
 
 private:
     bool read(videoio::Picture& p) {
@@ -142,6 +152,86 @@ private:
     bool have_first_ = false;
     double fps_ = 30;
     std::chrono::steady_clock::time_point start_;
+    int64_t read_ = 0;
+};
+
+// A source read on its own thread (see Delivery). The frames go through a queue of at most
+// two (every frame: the reader waits for room) or one (newest frame: a new frame replaces
+// the one waiting, which is counted as dropped).
+class ReadAhead : public FrameSource {
+public:
+    ReadAhead(std::unique_ptr<FrameSource> source, Delivery delivery, bool realtime)
+        : source_(std::move(source)), newest_(delivery == Delivery::newest_frame), realtime_(realtime) {
+        thread_ = std::thread([this] { run(); });
+    }
+    ~ReadAhead() override {
+        {
+            std::lock_guard<std::mutex> l(m_);
+            stop_ = true;
+        }
+        changed_.notify_all();
+        thread_.join();
+    }
+    bool next(Frame& f) override {
+        std::unique_lock<std::mutex> l(m_);
+        changed_.wait(l, [&] { return !queue_.empty() || done_; });
+        if (queue_.empty()) {
+            if (error_) std::rethrow_exception(error_);
+            return false;
+        }
+        f = std::move(queue_.front());
+        queue_.pop_front();
+        // Read ahead of time, a frame of a file in order counts from when it is taken.
+        if (!newest_) f.captured = std::chrono::steady_clock::now();
+        changed_.notify_all();
+        return true;
+    }
+    double fps() const override { return source_->fps(); }
+    const std::string& name() const override { return source_->name(); }
+    bool is_camera() const override { return source_->is_camera(); }
+
+private:
+    void run() {
+        try {
+            using clock = std::chrono::steady_clock;
+            const clock::time_point start = clock::now();
+            std::optional<double> first_time;
+            for (Frame f; source_->next(f);) {
+                std::unique_lock<std::mutex> l(m_);
+                if (realtime_) {  // released at its time stamp, as a camera would give it
+                    if (!first_time) first_time = f.time_s;
+                    const auto due = start + std::chrono::duration_cast<clock::duration>(
+                                                 std::chrono::duration<double>(f.time_s - *first_time));
+                    if (changed_.wait_until(l, due, [&] { return stop_; })) return;
+                    f.captured = clock::now();
+                }
+                f.dropped = newest_ && !queue_.empty() ? queue_.front().dropped + 1 : 0;
+                if (newest_) {
+                    queue_.clear();
+                } else {
+                    changed_.wait(l, [&] { return queue_.size() < 2 || stop_; });
+                }
+                if (stop_) return;
+                queue_.push_back(std::move(f));
+                changed_.notify_all();
+            }
+        } catch (...) {
+            std::lock_guard<std::mutex> l(m_);
+            error_ = std::current_exception();
+        }
+        std::lock_guard<std::mutex> l(m_);
+        done_ = true;
+        changed_.notify_all();
+    }
+
+    std::unique_ptr<FrameSource> source_;
+    const bool newest_, realtime_;
+    std::mutex m_;
+    std::condition_variable changed_;
+    std::deque<Frame> queue_;
+    bool stop_ = false, done_ = false;
+    std::exception_ptr error_;
+    std::thread thread_;  // last: started once the members above exist
 };
 
 }  // namespace
@@ -166,6 +256,11 @@ std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fp
     std::unique_ptr<videoio::Reader> reader = backend(spec).open_file(spec);
     NEMO_CHECK(reader, spec, ": cannot open as a video (damaged, or a format FFmpeg does not read)");
     return std::make_unique<Capture>(spec, std::move(reader), false);
+}
+
+std::unique_ptr<FrameSource> read_ahead(std::unique_ptr<FrameSource> source, Delivery delivery,
+                                        bool realtime) {
+    return std::make_unique<ReadAhead>(std::move(source), delivery, realtime);
 }
 
 std::unique_ptr<FrameSource> open_camera(int index) {

@@ -1,8 +1,10 @@
 #pragma once
 // Frames in and out for `nemo track`. In: a video file, a camera, or the images of a
-// directory or of a glob pattern in name order. Videos and cameras go through OpenCV's
+// directory or of a glob pattern in name order, read on a thread of their own (read_ahead). Videos and cameras go through OpenCV's
 // videoio in the module libnemo_videoio.so, loaded on first use (cli/video_backend.hpp). Out: an annotated video written to a temporary file next to the
 // target and renamed onto it by commit(), so a failed run leaves no partial video.
+#include <chrono>
+#include <cstdint>
 #include <memory>
 #include <string>
 
@@ -12,8 +14,12 @@
 namespace nemo::cli {
 
 struct Frame {
-    Tensor rgb;          // [H, W, 3] in [0, 1]
+    RgbImage rgb;
     double time_s = 0;   // video position, seconds since the first camera frame, or index / fps
+    int64_t index = 0;   // the frame's number in its source, from 0
+    // When a camera gave it, --realtime released it, or (every frame in order) it was taken.
+    std::chrono::steady_clock::time_point captured;
+    int64_t dropped = 0;  // frames of the source skipped since the one delivered before it
 };
 
 class FrameSource {
@@ -24,6 +30,7 @@ public:
     virtual bool next(Frame& frame) = 0;
     virtual double fps() const = 0;  // for the output video
     virtual const std::string& name() const = 0;
+    virtual bool is_camera() const { return false; }
 };
 
 // A directory (its PNG/JPEG/BMP images), a glob pattern (contains *, ? or [), or a video
@@ -32,6 +39,16 @@ public:
 std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fps);
 // Camera N (V4L2 /dev/videoN); throws when it cannot be opened or gives no frame.
 std::unique_ptr<FrameSource> open_camera(int index);
+
+// How frames reach the engine. Every frame in order (files by default): a reader thread
+// keeps up to two decoded frames ahead. The newest frame only (cameras; files with
+// --realtime, released by the clock at their time stamps as a camera would): a capture
+// thread reads on and keeps the last frame; a frame replaced before it was taken is
+// dropped and counted in the next one's `dropped`.
+enum class Delivery { every_frame, newest_frame };
+// Reads `source` on its own thread from now on (an error there is thrown by next()).
+std::unique_ptr<FrameSource> read_ahead(std::unique_ptr<FrameSource> source, Delivery delivery,
+                                        bool realtime);
 
 class VideoSink {
 public:

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "core/error.hpp"
+#include "core/timer.hpp"
 #include "kernels/gemm.hpp"
 #include "kernels/scratch.hpp"
 #include "nets/preprocess.hpp"
@@ -217,7 +218,7 @@ void Model::check_queries(const Tensor& queries) const {
 }
 
 DecodedMaps Model::decode_preprocessed(const Tensor& queries, std::span<const Memory* const> memories,
-                                       std::span<const int64_t> query_of) const {
+                                       std::span<const int64_t> query_of, DecodeTimes* times) const {
     check_queries(queries);
     const int64_t g = impl_->grid;
     NEMO_CHECK(!memories.empty() && memories.size() == query_of.size(),
@@ -227,6 +228,9 @@ DecodedMaps Model::decode_preprocessed(const Tensor& queries, std::span<const Me
         NEMO_CHECK(q >= 0 && q < Q, "decode: query index ", q, " out of range (", Q, " queries)");
 
     // The backbone runs once per query; blocks that reuse a query copy its tokens.
+    DecodeTimes ignored;
+    DecodeTimes& t = times ? *times : ignored;
+    Stopwatch clock;
     const Tensor tokens = impl_->backbone.forward(queries);  // [Q, g*g, d]
     bool identity = B == Q;
     for (int64_t b = 0; identity && b < B; ++b) identity = query_of[size_t(b)] == b;
@@ -238,7 +242,14 @@ DecodedMaps Model::decode_preprocessed(const Tensor& queries, std::span<const Me
             std::memcpy(batch.data() + b * block, tokens.data() + query_of[size_t(b)] * block,
                         size_t(block) * sizeof(float));
     }
-    return impl_->head(impl_->decoder.forward(batch, memories));
+    t.backbone = clock.seconds();
+    clock.restart();
+    const auto decoded = impl_->decoder.forward(batch, memories);
+    t.tokens = clock.seconds();
+    clock.restart();
+    DecodedMaps maps = impl_->head(decoded);
+    t.head = clock.seconds();
+    return maps;
 }
 
 DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const Tensor& queries,

@@ -90,10 +90,15 @@ public:
     // layer that attends to it, projected once (the NeMO is checked as in decode()).
     using Memory = nets::TokenDecoder::Memory;
     Memory project(const NemoObject& nemo, bool force = false) const;
+    // Seconds of one stream decode by stage (nets/stream.hpp fills preprocess; the rest here).
+    struct DecodeTimes {
+        double preprocess = 0, backbone = 0, tokens = 0, head = 0;
+    };
     // Preprocessed queries [Q, S, S, 3]; result row b decodes query query_of[b] against
-    // *memories[b] (memories.size() == query_of.size(), every index < Q).
+    // *memories[b] (memories.size() == query_of.size(), every index < Q). `times`, if
+    // given, receives the backbone, token decoder and head times.
     DecodedMaps decode_preprocessed(const Tensor& queries, std::span<const Memory* const> memories,
-                                    std::span<const int64_t> query_of) const;
+                                    std::span<const int64_t> query_of, DecodeTimes* times = nullptr) const;
 
     // NeMO operations that need the model (features_3d_updated is recomputed with its
     // point encoder) or check that the objects belong to it. `force` as in decode().

@@ -26,12 +26,18 @@ public:
     DecodedMaps decode(std::span<const Tensor> crops) const;
     // Crop i against NeMO nemo_of[i], row i (objects that have a box this frame).
     DecodedMaps decode(std::span<const Tensor> crops, std::span<const int64_t> nemo_of) const;
+    // Either of the above (nemo_of empty: the first); its time by stage into *times if given.
+    DecodedMaps decode_timed(std::span<const Tensor> crops, std::span<const int64_t> nemo_of,
+                             Model::DecodeTimes* times) const;
     // Crops against NeMO k alone, row i = crop i (detection windows of one object).
     DecodedMaps decode_with(int64_t k, std::span<const Tensor> crops) const;
 
 private:
     DecodedMaps run(std::span<const Tensor> crops, std::span<const int64_t> nemo_of,
-                    std::span<const int64_t> query_of) const;
+                    std::span<const int64_t> query_of, Model::DecodeTimes* times = nullptr) const;
+    // Block b decodes crop query_of[b] against NeMO blocks[b], as decode_timed says.
+    void blocks(size_t crops, std::span<const int64_t> nemo_of, std::vector<int64_t>& blocks,
+                std::vector<int64_t>& query_of) const;
 
     Model model_;
     std::vector<NemoObject> nemos_;

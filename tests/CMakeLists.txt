@@ -88,6 +88,13 @@ if(CMAKE_CROSSCOMPILING)
   return()
 endif()
 
+# nemo track's memory over 5,000 frames (tests/cli/soak_track.sh, ~15 s): a native figure,
+# so not under the sanitizers (nor, above, the emulator).
+if(TARGET nemo_cli AND NOT NEMO_SANITIZE)
+  add_test(NAME track_soak COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli/soak_track.sh
+           ${NEMO_CLI_BINARY} ${CMAKE_SOURCE_DIR})
+endif()
+
 # find_package(nemo CONFIG) from an installed tree, as a user's project does.
 add_test(NAME install_consumer COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install/run.sh
          ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})

@@ -359,6 +359,23 @@ nemo_status nemo_stream_decode_with(const nemo_stream* stream, int64_t k,
                                     const nemo_image* crops, size_t count,
                                     nemo_outputs** outputs);
 
+/* ---- stream timings (a frame's decode by stage) ------------------------------------ */
+
+/* Milliseconds one nemo_stream_decode_timed call spent in each stage. */
+typedef struct nemo_stream_timings {
+    size_t struct_size;
+    double preprocess_ms; /* crops -> the model's normalized S x S inputs */
+    double backbone_ms;   /* the ViT and backbone_out, once per crop */
+    double tokens_ms;     /* the token decoder against the NeMOs */
+    double head_ms;       /* the DPT (or linear) head and its postprocess */
+} nemo_stream_timings;
+void nemo_stream_timings_init(nemo_stream_timings* timings);
+/* nemo_stream_decode that also fills *timings (fill it with nemo_stream_timings_init;
+ * NULL: not measured). */
+nemo_status nemo_stream_decode_timed(const nemo_stream* stream, const nemo_image* crops,
+                                     size_t count, const int64_t* nemo_of,
+                                     nemo_stream_timings* timings, nemo_outputs** outputs);
+
 #ifdef __cplusplus
 }
 #endif

@@ -352,4 +352,18 @@ public:
     }
 };
 
+// ---- stream timings (a frame's decode by stage) ----
+
+struct StreamTimings : nemo_stream_timings {
+    StreamTimings() { nemo_stream_timings_init(this); }
+};
+// Stream::decode that also fills `timings` (milliseconds by stage).
+inline Outputs decode_timed(const Stream& stream, std::span<const Image> crops,
+                            std::span<const int64_t> nemo_of, StreamTimings& timings) {
+    nemo_outputs* o = nullptr;
+    check(nemo_stream_decode_timed(stream.get(), crops.data(), crops.size(),
+                                   nemo_of.empty() ? nullptr : nemo_of.data(), &timings, &o));
+    return Outputs(o);
+}
+
 }  // namespace nemo::api

@@ -7,7 +7,7 @@ cd "$TMP"
 T="$IMGS/templates"
 "$NEMO" encode --quiet --weights "$W" --num-points 64 --out a.nemo "$T/template_0.png" "$T/template_1.png"
 mkdir frames
-for i in $(seq -w 0 499); do ln -s "$IMGS/scene.png" "frames/f$i.png"; done
+/usr/bin/python3 -c "import os, sys; [os.symlink(sys.argv[1], f'frames/f{i:04d}.png') for i in range(500)]" "$IMGS/scene.png"
 track=("$NEMO" track --threads 1 --weights "$W" --nemo a.nemo --intrinsics 156.21,156.21,80,80 --video frames)
 # whole_lines FILE MIN: every line of FILE is a JSON object with "frame", the file ends in a
 # newline, and it holds at least MIN lines.

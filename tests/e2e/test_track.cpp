@@ -1,7 +1,8 @@
 // `nemo track` end to end with the bundled trained model: a short video the test writes
 // itself (OpenCV VideoWriter) from the demo scene (rendered by scripts/make_demo_images.py)
 // moved by a few pixels per frame, then a frame without the object; the same frames as a
-// glob of PNG images, tracked by two NeMOs with detection; and the inputs that must fail
+// glob of PNG images, tracked by two NeMOs with detection; a fast clip with --realtime (the
+// newest frame only); and the inputs that must fail
 // with one line and no output: a missing video, damaged videos, a camera that does not exist.
 #include <catch2/catch.hpp>
 
@@ -182,6 +183,41 @@ TEST_CASE("track: a video, an image glob, and the inputs that fail", "[e2e][trac
                 CHECK(o["pose"]["reason"] == "not detected");
             }
         }
+    }
+
+    SECTION("--realtime: the newest frame only, every skipped frame counted") {
+        // 40 frames at 400 fps: the clock releases the whole clip in 0.1 s, far sooner than
+        // 40 frames decode, so the engine sees some of them; each line says which.
+        const std::string fast = (dir / "fast.avi").string();
+        constexpr int kFrames = 40;
+        {
+            cv::VideoWriter w(fast, cv::CAP_FFMPEG, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 400,
+                              cv::Size(scene.width, scene.height));
+            REQUIRE(w.isOpened());
+            cv::Mat rgb(scene.height, scene.width, CV_8UC3, const_cast<uint8_t*>(scene.pixels.data())), bgr;
+            cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+            for (int i = 0; i < kFrames; ++i) w.write(bgr);
+        }
+        const fs::path out = dir / "track.jsonl";
+        const Run r = run("track --quiet --threads 1 --realtime --video " + fast + " --nemo " + obj + " --box " +
+                              kBox + " --intrinsics " + kIntrinsics + " --out " + out.string(), dir);
+        REQUIRE(r.status == 0);
+        std::ifstream f(out);
+        std::vector<nlohmann::json> lines;
+        for (std::string line; std::getline(f, line);) lines.push_back(nlohmann::json::parse(line));
+        REQUIRE(!lines.empty());
+        CHECK(lines.size() < size_t(kFrames));
+        int64_t expected = 0;
+        for (const auto& l : lines) {
+            // Source frames in order: this one follows the last one and the frames dropped between.
+            CHECK(l["frame"].get<int64_t>() == expected + l["dropped_before"].get<int64_t>());
+            expected = l["frame"].get<int64_t>() + 1;
+            CHECK(l["t"].get<double>() == Approx(l["frame"].get<double>() / 400).margin(1e-3));
+            for (const char* stage : {"wait", "preprocess", "backbone", "tokens", "head", "pnp", "annotate"})
+                CHECK(l["stages_ms"][stage].get<double>() >= 0);
+            CHECK(l["latency_ms"].get<double>() >= l["stages_ms"]["backbone"].get<double>());
+        }
+        CHECK(expected == kFrames);  // the last frame is always processed
     }
 
     SECTION("bad sources: one line, exit non-zero, no output") {
