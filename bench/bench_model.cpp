@@ -201,6 +201,7 @@ void BM_ModelDecode(benchmark::State& state) {
 
 // One frame of a stream (nemo::Stream, `nemo track`): query 0 against K NeMOs whose K/V
 // were projected before, as a stream keeps them across frames (no preprocessing).
+// Counters backbone_ms, tokens_ms, head_ms: the split `nemo track` reports per frame.
 void BM_StreamFrame(benchmark::State& state) {
     const Setup* s = setup(state);
     if (!s) return;
@@ -209,10 +210,21 @@ void BM_StreamFrame(benchmark::State& state) {
     const std::vector<const Model::Memory*> memories(size_t(k), &s->memory);
     const std::vector<int64_t> query_of(size_t(k), 0);
     const auto f = s->model.decode_flops(k, 1, s->nemo.surface_points.size(0));
+    Model::DecodeTimes sum;
+    int64_t frames = -1;  // run()'s warm-up call is not counted
     run(state, f.total() - f.memory, [&] {
-        auto maps = s->model.decode_preprocessed(query, memories, query_of);
+        Model::DecodeTimes t;
+        auto maps = s->model.decode_preprocessed(query, memories, query_of, &t);
         benchmark::DoNotOptimize(maps.pts3d.data());
+        if (frames++ < 0) return;
+        sum.backbone += t.backbone;
+        sum.tokens += t.tokens;
+        sum.head += t.head;
     });
+    const double per = frames > 0 ? 1e3 / double(frames) : 0;
+    state.counters["backbone_ms"] = sum.backbone * per;
+    state.counters["tokens_ms"] = sum.tokens * per;
+    state.counters["head_ms"] = sum.head * per;
 }
 
 void BM_ModelEncode(benchmark::State& state) {
