@@ -13,7 +13,6 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 
-#include "cli/api_options.hpp"
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/jsonl_sink.hpp"
@@ -162,7 +161,7 @@ int cmd_track(int argc, char** argv) {
     for (const auto& p : nemo_paths) nemos.push_back(api::Nemo::load(p));
     const api::Model model = open_model(a, r);
     const api::ModelInfo info = model.info();
-    const api::PoseParams params = api_pose_params(a, info);
+    const api::PoseParams params = pose_params(a, model.pose_params());
     std::vector<Tracked> objects;
     std::vector<const api::Nemo*> handles;
     for (size_t k = 0; k < nemos.size(); ++k) {
@@ -219,7 +218,7 @@ int cmd_track(int argc, char** argv) {
             if (objects[k].box) {
                 which.push_back(int64_t(k));
                 if (!detect && !crops.empty()) continue;
-                crops.push_back(box_crop(frame.rgb, box_of(*objects[k].box), official, info.image_size));
+                crops.push_back(box_crop(frame.rgb, cli_box(*objects[k].box), official, info.image_size));
             }
         const double cut_ms = stage.seconds() * 1e3;
         stage.restart();
@@ -264,13 +263,13 @@ int cmd_track(int argc, char** argv) {
                 e["amodal_area"] = mask_area(full, b);
                 if (video) {
                     const auto& colour = kColours[k % kColours.size()];
-                    tint_mask(picture, mask, box_of(b), colour);
+                    tint_mask(picture, mask, cli_box(b), colour);
                     if (poses[k].ok) {
                         std::array<double, 16> T;
                         std::copy(poses[k].T, poses[k].T + 16, T.begin());
-                        draw_pose(picture, T, intrinsics_of(K), o.axis, o.lo, o.hi);
+                        draw_pose(picture, T, {K.fx, K.fy, K.cx, K.cy}, o.axis, o.lo, o.hi);
                     }
-                    draw_box(picture, box_of(b), o.label + (poses[k].ok ? "" : " (no pose)"), colour);
+                    draw_box(picture, cli_box(b), o.label + (poses[k].ok ? "" : " (no pose)"), colour);
                 }
             }
             with_pose += poses[k].ok;
