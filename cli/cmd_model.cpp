@@ -254,7 +254,7 @@ int cmd_pack(int argc, char** argv) {
     NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file");
     NEMO_CHECK(std::filesystem::weakly_canonical(path) != std::filesystem::weakly_canonical(out),
                "--out ", out, " is the weights file itself");
-    const bool bf16 = load_options(a).precision == kernels::Precision::bf16;
+    const bool bf16 = precision_option(a) == NEMO_PRECISION_BF16;
     r.progress("packing " + path + (bf16 ? " (bf16)" : " (f32)"));
     api::Model::pack(path, out,
                      api::LoadOptions(bf16 ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32,

@@ -14,7 +14,6 @@
 #include "geometry/detect.hpp"
 #include "geometry/reconstruct.hpp"
 #include "nets/preprocess.hpp"
-#include "weights/prepacked.hpp"
 
 namespace nemo::cli {
 
@@ -80,32 +79,12 @@ std::string weights_path(const Args& args) {
     return std::string(NEMO_SOURCE_DIR) + "/weights/default/model.safetensors";
 }
 
-LoadOptions load_options(const Args& args) {
-    LoadOptions o;
-    if (const auto p = args.get("precision")) {
-        NEMO_CHECK(*p == "f32" || *p == "bf16", "--precision must be f32 or bf16, got \"",
-                   printable(*p), "\"");
-        o.precision = *p == "bf16" ? kernels::Precision::bf16 : kernels::Precision::f32;
-    } else if (const std::string path = weights_path(args); std::filesystem::exists(path)) {
-        // A pre-packed file loads in the precision it was packed with.
-        const auto file = weights::SafeTensorsFile::open(path);
-        if (weights::is_prepacked(file)) o.precision = weights::PrepackedSource(file).precision();
-    }
-    return o;
-}
-
-Model load_model(const Args& args, const Reporter& r) {
-    const std::string path = weights_path(args);
-    NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
-               args.get("weights") ? "" : " (the bundled default; pass --weights)");
-    Stopwatch w;
-    Model m = Model::load(path, load_options(args));
-    char line[256];
-    std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld, %s) in %.2f s", path.c_str(),
-                  (long long)m.image_size(), (long long)m.width(),
-                  kernels::precision_name(m.precision()), w.seconds());
-    r.progress(line);
-    return m;
+nemo_precision precision_option(const Args& args) {
+    const auto p = args.get("precision");
+    if (!p) return NEMO_PRECISION_DEFAULT;
+    NEMO_CHECK(*p == "f32" || *p == "bf16", "--precision must be f32 or bf16, got \"", printable(*p),
+               "\"");
+    return *p == "bf16" ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32;
 }
 
 api::Model open_model(const Args& args, const Reporter& r) {
@@ -113,10 +92,8 @@ api::Model open_model(const Args& args, const Reporter& r) {
     NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
                args.get("weights") ? "" : " (the bundled default; pass --weights)");
     Stopwatch w;
-    const bool bf16 = load_options(args).precision == kernels::Precision::bf16;
-    api::Model m = api::Model::load(
-        path, api::LoadOptions(bf16 ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32,
-                               args.get_int("threads", 0)));
+    // Without --precision the API loads f32, or a pre-packed file in its packed precision.
+    api::Model m = api::Model::load(path, api::LoadOptions(precision_option(args), args.get_int("threads", 0)));
     const api::ModelInfo i = m.info();
     char line[256];
     std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld, %s) in %.2f s", path.c_str(),
@@ -125,8 +102,6 @@ api::Model open_model(const Args& args, const Reporter& r) {
     r.progress(line);
     return m;
 }
-
-NemoObject load_nemo(const std::string& path) { return NemoObject::load(path); }
 
 std::vector<api::Image> api_images(const std::vector<Tensor>& images) {
     std::vector<api::Image> v;
@@ -199,10 +174,6 @@ Tensor visible_crop(const Tensor& rgb, int64_t side) { return resize_and_crop(rg
 geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side) {
     const auto [x0, y0, x1, y1] = center_crop_square(h, w, side);
     return {x0, y0, x1, y1};
-}
-
-geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i) {
-    return {maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]};
 }
 
 nlohmann::json matrix_json(const geometry::Pose4& T) {
@@ -291,11 +262,6 @@ void bounds(const float* p, int64_t n, double scale, std::array<double, 3>& lo,
 }
 
 }  // namespace
-
-void nemo_bounds(const NemoObject& nemo, double scale, std::array<double, 3>& lo,
-                 std::array<double, 3>& hi) {
-    bounds(nemo.surface_points.data(), nemo.num_points(), scale, lo, hi);
-}
 
 void nemo_bounds(const api::Nemo& nemo, double scale, std::array<double, 3>& lo,
                  std::array<double, 3>& hi) {

@@ -8,16 +8,11 @@
 #include <vector>
 
 #include "cli/args.hpp"
+#include "core/error.hpp"
 #include "core/image.hpp"
 #include "core/tensor.hpp"
 #include "core/timer.hpp"
 #include "geometry/pose.hpp"
-#include "core/error.hpp"
-#include "core/image.hpp"
-#include "core/threads.hpp"
-#include "nets/model.hpp"
-#include "nets/preprocess.hpp"
-#include "nets/stream.hpp"
 
 namespace nemo::cli {
 
@@ -43,10 +38,8 @@ Reporter start(const Args& args);
 std::filesystem::path executable_dir();
 // --weights, or the bundled default model (weights/default/model.safetensors).
 std::string weights_path(const Args& args);
-// --precision; when absent, f32, or the precision a pre-packed --weights file was packed with.
-LoadOptions load_options(const Args& args);
-Model load_model(const Args& args, const Reporter& r);
-NemoObject load_nemo(const std::string& path);
+// --precision f32|bf16; NEMO_PRECISION_DEFAULT when absent.
+nemo_precision precision_option(const Args& args);
 // The same model through the public API (nemo/nemo.hpp), --threads its thread count.
 api::Model open_model(const Args& args, const Reporter& r);
 // Views of images for the API (valid while the tensors live).
@@ -82,9 +75,6 @@ Tensor visible_crop(const Tensor& rgb, int64_t side);
 // The square box, in image pixels, that preprocessing cuts from an h x w image.
 geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side);
 
-// Row i of batched decoder maps as the per-crop maps geometry works on.
-geometry::DecodedMaps crop_maps(const DecodedMaps& maps, int64_t i);
-
 // A 4x4 row-major pose as nested lists.
 nlohmann::json matrix_json(const geometry::Pose4& T);
 nlohmann::json matrix_json(const double (&T)[16]);
@@ -107,8 +97,6 @@ void write_json(const std::string& path, const nlohmann::json& j);
 // Creates `dir` (and parents) if needed; throws naming it when it cannot.
 void make_dir(const std::string& dir);
 // The NeMO's surface point bounds, for drawing its 3D box.
-void nemo_bounds(const NemoObject& nemo, double scale, std::array<double, 3>& lo,
-                 std::array<double, 3>& hi);
 void nemo_bounds(const api::Nemo& nemo, double scale, std::array<double, 3>& lo,
                  std::array<double, 3>& hi);
 
