@@ -163,8 +163,9 @@ nemo_official_options official_options(const nemo_official_options* options, int
         bad_argument("side is ", side, " (1 to ", kMaxImageSide, ", at most ", kMaxImagePixels,
                      " pixels)");
     const nemo_official_options o = read_struct(options, nemo_official_options_init, "options");
-    if (o.crop != NEMO_OFFICIAL_WHOLE && o.crop != NEMO_OFFICIAL_CENTRE && o.crop != NEMO_OFFICIAL_BOX)
-        bad_argument("options.crop is ", int(o.crop), ", not a nemo_official_crop");
+    const auto crop = enum_value(o.crop);  // a caller's out-of-range value is not UB
+    if (crop != NEMO_OFFICIAL_WHOLE && crop != NEMO_OFFICIAL_CENTRE && crop != NEMO_OFFICIAL_BOX)
+        bad_argument("options.crop is ", crop, ", not a nemo_official_crop");
     if (o.crop == NEMO_OFFICIAL_BOX) {
         constexpr int64_t kMaxOffset = int64_t(1) << 31;  // x0 + side stays far from overflow
         if (o.box_side < 1 || o.box_side > kMaxImageSide || o.box_side * o.box_side > kMaxImagePixels)
