@@ -387,6 +387,7 @@ void AtomicFile::commit() {
     NEMO_CHECK(fd_ >= 0 && !committed_, "cannot write ", path_, ": file already committed");
     NEMO_CHECK(::fsync(fd_) == 0, "cannot write ", path_, ": fsync failed (",
                std::strerror(errno), ")");
+    if (evict_) ::posix_fadvise(fd_, 0, 0, POSIX_FADV_DONTNEED);
     const int rc = ::close(fd_);
     fd_ = -1;
     NEMO_CHECK(rc == 0, "cannot write ", path_, ": close failed (", std::strerror(errno), ")");

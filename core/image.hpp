@@ -56,13 +56,18 @@ public:
     AtomicFile& operator=(const AtomicFile&) = delete;
 
     void write(const void* data, size_t bytes);
+    // After commit()'s fsync the file's (then clean) pages are dropped from the page
+    // cache (POSIX_FADV_DONTNEED, a hint), so that the next reader that maps it with
+    // MADV_HUGEPAGE reads it from disk in 2 MiB folios rather than mapping the 4 KiB pages
+    // the writes left: a large file read whole and often, such as a pre-packed one.
+    void evict_on_commit() { evict_ = true; }
     void commit();
     const std::string& path() const { return path_; }
 
 private:
     std::string path_, tmp_;
     int fd_ = -1;
-    bool committed_ = false;
+    bool committed_ = false, evict_ = false;
 };
 
 }  // namespace nemo

@@ -22,39 +22,50 @@ Precision parse_precision(const std::string& s, const std::string& where) {
     fail(where, ": unknown precision \"", printable(s), "\" (f32 or bf16)");
 }
 
-// The first value whose exponent is all ones (Inf/NaN) in 32-bit or bf16 storage, or -1.
-// In chunks across the threads, each scanned block-wise so the loop vectorises: this pass
-// over every panel is most of what loading a pre-packed file costs.
-int64_t first_non_finite_bits(const uint8_t* p, size_t bytes, bool bf16) {
-    const size_t width = bf16 ? 2 : 4, n = bytes / width;
-    constexpr size_t kChunk = size_t(1) << 18, kBlock = 256;
-    const int64_t chunks = int64_t((n + kChunk - 1) / kChunk);
-    int64_t first = INT64_MAX;
-#pragma omp parallel for reduction(min : first) schedule(static)
-    for (int64_t c = 0; c < chunks; ++c) {
-        const size_t end = std::min(n, size_t(c + 1) * kChunk);
-        for (size_t b = size_t(c) * kChunk; b < end && first == INT64_MAX; b += kBlock) {
+// The first value whose exponent is all ones (Inf/NaN) among `panels` (32-bit or bf16
+// storage): {panel index, flat index}, or {-1, -1}. One pass across the threads in equal
+// chunks of all panels together (most panels alone are too small to split evenly), each
+// chunk scanned block-wise so the loop vectorises: this pass over every panel is most of
+// what loading a pre-packed file costs.
+struct PanelBytes {
+    const uint8_t* p;
+    size_t bytes;
+    bool bf16;
+};
+
+std::pair<int64_t, int64_t> first_non_finite_bits(const std::vector<PanelBytes>& panels) {
+    constexpr size_t kChunk = size_t(1) << 16, kBlock = 256;
+    std::vector<std::pair<size_t, size_t>> chunks;  // {panel, first element}
+    for (size_t i = 0; i < panels.size(); ++i)
+        for (size_t b = 0; b < panels[i].bytes / (panels[i].bf16 ? 2 : 4); b += kChunk)
+            chunks.emplace_back(i, b);
+    std::vector<int64_t> bad(chunks.size(), -1);
+#pragma omp parallel for schedule(static)
+    for (int64_t c = 0; c < int64_t(chunks.size()); ++c) {
+        const PanelBytes& panel = panels[chunks[size_t(c)].first];
+        const size_t n = panel.bytes / (panel.bf16 ? 2 : 4), begin = chunks[size_t(c)].second;
+        const size_t end = std::min(n, begin + kChunk);
+        const auto* h = reinterpret_cast<const uint16_t*>(panel.p);
+        const auto* w = reinterpret_cast<const uint32_t*>(panel.p);
+        for (size_t b = begin; b < end && bad[size_t(c)] < 0; b += kBlock) {
             const size_t e = std::min(end, b + kBlock);
             uint32_t any = 0;
-            if (bf16) {
-                const auto* h = reinterpret_cast<const uint16_t*>(p);
+            if (panel.bf16)
                 for (size_t i = b; i < e; ++i) any |= uint32_t((h[i] & 0x7f80u) == 0x7f80u);
-            } else {
-                const auto* w = reinterpret_cast<const uint32_t*>(p);
+            else
                 for (size_t i = b; i < e; ++i) any |= uint32_t((w[i] & 0x7f800000u) == 0x7f800000u);
-            }
-            if (!any) continue;
-            for (size_t i = b; i < e; ++i) {
-                const uint32_t bits = bf16 ? uint32_t(reinterpret_cast<const uint16_t*>(p)[i]) << 16
-                                           : reinterpret_cast<const uint32_t*>(p)[i];
+            for (size_t i = b; any && i < e; ++i) {
+                const uint32_t bits = panel.bf16 ? uint32_t(h[i]) << 16 : w[i];
                 if ((bits & 0x7f800000u) == 0x7f800000u) {
-                    first = int64_t(i);
+                    bad[size_t(c)] = int64_t(i);
                     break;
                 }
             }
         }
     }
-    return first == INT64_MAX ? -1 : first;
+    for (size_t c = 0; c < chunks.size(); ++c)
+        if (bad[c] >= 0) return {int64_t(chunks[c].first), bad[c]};
+    return {-1, -1};
 }
 
 // An integer of the record in [lo, hi]; a float, string or out-of-range number is an error
@@ -116,6 +127,60 @@ PrepackedSource::PrepackedSource(const SafeTensorsFile& file) : file_(file) {
     for (const auto& [name, shape] : folded_)
         NEMO_CHECK(!file.contains(name), where, ": tensor ", printable(name),
                    " is listed as folded but is in the file");
+    check_mapped_panels();
+}
+
+std::pair<const uint8_t*, bool> PrepackedSource::panel(const std::string& name) const {
+    const auto it = weights_.find(name);
+    NEMO_CHECK(it != weights_.end() && file_.contains(name), file_.path(),
+               ": pre-packed file lacks the packed weights ", name);
+    const Weights& w = it->second;
+    const TensorInfo& info = file_.info(name);
+    const bool bf16 = info.dtype == DType::BF16;
+    NEMO_CHECK(info.dtype == DType::F32 || bf16, file_.path(), ": packed weights ", name,
+               " are stored as ", dtype_name(info.dtype), " (F32 or BF16 panels)");
+    const size_t bytes = PackedWeights::storage_bytes(w.n, w.k, bf16);
+    NEMO_CHECK(info.end - info.begin == bytes, file_.path(), ": packed weights ", name, " [", w.n,
+               ", ", w.k, "] hold ", info.end - info.begin, " bytes, expected ", bytes);
+    return {file_.data_area().data() + info.begin, bf16};
+}
+
+void PrepackedSource::check_panels(const std::vector<std::string>& names,
+                                   const std::vector<const uint8_t*>& data) const {
+    std::vector<PanelBytes> panels;
+    for (size_t i = 0; i < names.size(); ++i) {
+        const Weights& w = weights_.at(names[i]);
+        const bool bf16 = file_.info(names[i]).dtype == DType::BF16;
+        panels.push_back({data[i], PackedWeights::storage_bytes(w.n, w.k, bf16), bf16});
+    }
+    const auto [which, at] = first_non_finite_bits(panels);
+    NEMO_CHECK(which < 0, file_.path(), ": packed weights ", names[size_t(which)],
+               " hold a non-finite value at flat index ", at);
+}
+
+// Every panel `nemo pack` wrote (64-byte aligned in the mapping) is checked here, in one
+// pass; then the panels leave this process's RSS until a product reads them, so a decode
+// holds the decoder's weights, not the encoder's too (and an encode the reverse). They are
+// released in runs of neighbouring panels: a release ending inside a huge page splits it.
+void PrepackedSource::check_mapped_panels() {
+    std::vector<std::pair<const uint8_t*, std::string>> mapped;  // in file order
+    for (const auto& [name, w] : weights_) {
+        const auto [p, bf16] = panel(name);
+        if (reinterpret_cast<uintptr_t>(p) % 64 == 0) mapped.emplace_back(p, name);
+    }
+    std::sort(mapped.begin(), mapped.end());
+    std::vector<std::string> names;
+    std::vector<const uint8_t*> data;
+    for (const auto& [p, name] : mapped) names.push_back(name), data.push_back(p);
+    check_panels(names, data);
+    for (size_t i = 0; i < mapped.size();) {
+        const uint8_t* begin = mapped[i].first;
+        const uint8_t* end = begin;
+        for (; i < mapped.size() && mapped[i].first == end; ++i)
+            end += file_.info(mapped[i].second).end - file_.info(mapped[i].second).begin;
+        file_.release(std::span<const uint8_t>(begin, size_t(end - begin)));
+    }
+    checked_.insert(names.begin(), names.end());
 }
 
 std::vector<int64_t> PrepackedSource::ints(const std::string& name, size_t count) const {
@@ -139,31 +204,17 @@ std::vector<float> PrepackedSource::floats(const std::string& name, int64_t coun
 }
 
 PackedWeights PrepackedSource::weights(const std::string& name) const {
-    const auto it = weights_.find(name);
-    NEMO_CHECK(it != weights_.end() && file_.contains(name), file_.path(),
-               ": pre-packed file lacks the packed weights ", name);
-    const Weights& w = it->second;
-    const TensorInfo& info = file_.info(name);
-    const bool bf16 = info.dtype == DType::BF16;
-    NEMO_CHECK(info.dtype == DType::F32 || bf16, file_.path(), ": packed weights ", name,
-               " are stored as ", dtype_name(info.dtype), " (F32 or BF16 panels)");
+    const bool bf16 = panel(name).second;
+    const Weights& w = weights_.at(name);
     const size_t bytes = PackedWeights::storage_bytes(w.n, w.k, bf16);
-    NEMO_CHECK(info.end - info.begin == bytes, file_.path(), ": packed weights ", name, " [", w.n,
-               ", ", w.k, "] hold ", info.end - info.begin, " bytes, expected ", bytes);
     std::shared_ptr<const uint8_t> data = file_.bytes(name);
-    const bool mapped = reinterpret_cast<uintptr_t>(data.get()) % 64 == 0;
-    if (!mapped) {
-        // Not written by `nemo pack` (which aligns every panel): an aligned copy.
+    if (!checked_.count(name)) {
+        // Not written by `nemo pack` (which aligns every panel): an aligned copy, checked.
         std::shared_ptr<float[]> copy = allocate_floats(int64_t(bytes / 4));
         std::memcpy(copy.get(), data.get(), bytes);
         data = std::shared_ptr<const uint8_t>(copy, reinterpret_cast<const uint8_t*>(copy.get()));
+        check_panels({name}, {data.get()});
     }
-    const int64_t bad = first_non_finite_bits(data.get(), bytes, bf16);
-    NEMO_CHECK(bad < 0, file_.path(), ": packed weights ", name,
-               " hold a non-finite value at flat index ", bad);
-    // Checked, the panels leave this process's RSS until a product reads them: a decode
-    // then holds the decoder's weights, not the encoder's too (and an encode the reverse).
-    if (mapped) file_.release(name);
     read_.insert(name);
     // The mapping is private and the kernels only read panels: the const goes for the type.
     auto* p = const_cast<uint8_t*>(data.get());
@@ -207,6 +258,7 @@ void PackRecorder::write(const SafeTensorsFile& source, const std::set<std::stri
                                      {"folded", nlohmann::ordered_json::object()}};
     SafeTensorsWriter out;
     out.align_data(64);
+    out.evict_after_write();  // so that its loads map huge pages
     // Panels first: each is a multiple of 128 bytes, so all of them start 64-byte aligned.
     for (const auto& [name, w] : weights_) {
         const bool bf16 = w.bf16_storage();

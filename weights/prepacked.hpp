@@ -26,9 +26,10 @@ inline constexpr int kPackedVersion = 2;
 
 bool is_prepacked(const SafeTensorsFile& file);
 
-// Reads the parts of a pre-packed file. The record is parsed and checked when made;
-// each part is checked when handed out (present, dtype and size, finite), and panels
-// come as views of the file's mapping, not copies.
+// Reads the parts of a pre-packed file. The record is parsed and checked when made, and
+// every panel in it (present, dtype and size, finite: one pass over them all); the other
+// parts are checked when handed out, and panels come as views of the file's mapping, not
+// copies.
 class PrepackedSource final : public kernels::PackSource {
 public:
     explicit PrepackedSource(const SafeTensorsFile& file);
@@ -49,12 +50,21 @@ private:
         int64_t n = 0, k = 0;
         kernels::Precision precision = kernels::Precision::f32;
     };
+    // A recorded panel's bytes in the file and whether they are bf16; throws when the
+    // file lacks it or holds it in another dtype or size.
+    std::pair<const uint8_t*, bool> panel(const std::string& name) const;
+    // Throws naming the first panel (in the order given) that holds Inf or NaN.
+    void check_panels(const std::vector<std::string>& names,
+                      const std::vector<const uint8_t*>& data) const;
+    void check_mapped_panels();
+
     const SafeTensorsFile& file_;
     kernels::Precision precision_ = kernels::Precision::f32;
     std::string identity_;
     std::map<std::string, std::vector<int64_t>> ints_, folded_;
     std::map<std::string, Weights> weights_;
     mutable std::set<std::string> read_;
+    std::set<std::string> checked_;  // the mapped panels, checked when made
 };
 
 // Collects the parts while a checkpoint loads (Loader with a sink), then writes the file.

@@ -357,6 +357,13 @@ SafeTensorsFile SafeTensorsFile::open(const std::string& path) {
         ::close(fd);
         NEMO_CHECK(m != MAP_FAILED, "safetensors file ", path, ": mmap failed (",
                    std::strerror(err), ")");
+#ifdef MADV_HUGEPAGE
+        // A hint: pages read from disk through this mapping come in 2 MiB folios, which
+        // later mappings of the file map as huge pages. Each first touch of a page costs a
+        // page-table fill (under a hypervisor's shadow paging, an exit), so a pre-packed
+        // file's 4 KiB pages were most of its load time.
+        ::madvise(m, size_t(impl->size), MADV_HUGEPAGE);
+#endif
         impl->map = m;
         impl->map_len = size_t(impl->size);
         impl->bytes = static_cast<const uint8_t*>(m);
@@ -487,7 +494,15 @@ std::shared_ptr<const uint8_t> SafeTensorsFile::bytes(const std::string& name) c
 
 void SafeTensorsFile::release(const std::string& name) const {
     const TensorInfo& t = info(name);
-    if (impl_->map) release_pages(impl_->data() + t.begin, t.end - t.begin);
+    release(std::span<const uint8_t>(impl_->data() + t.begin, t.end - t.begin));
+}
+
+void SafeTensorsFile::release(std::span<const uint8_t> bytes) const {
+    if (!impl_->map) return;
+    const std::span<const uint8_t> area = data_area();
+    NEMO_CHECK(bytes.data() >= area.data() && bytes.data() + bytes.size() <= area.data() + area.size(),
+               "safetensors file ", impl_->path, ": release of bytes outside its data area");
+    release_pages(bytes.data(), bytes.size());
 }
 
 void SafeTensorsFile::prefetch() const {
@@ -597,6 +612,7 @@ void SafeTensorsWriter::write(const std::string& path) const {
     const uint64_t len = text.size();
 
     AtomicFile file(path);
+    if (evict_) file.evict_on_commit();
     file.write(&len, 8);
     file.write(text.data(), text.size());
     std::vector<uint16_t> buf;

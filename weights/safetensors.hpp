@@ -62,6 +62,9 @@ public:
     // no-op otherwise). They stay in the page cache, and the next read maps them again, so
     // the process's RSS holds only what it has read since.
     void release(const std::string& name) const;
+    // The same for bytes inside the data area, such as a run of neighbouring tensors (one
+    // call, and no huge page split at the tensors' borders inside the run).
+    void release(std::span<const uint8_t> bytes) const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).
@@ -100,6 +103,9 @@ public:
     // file is mapped. Default 8.
     void align_data(size_t bytes);
     void set_metadata(const std::string& key, const std::string& value);
+    // The written file leaves the page cache (AtomicFile::evict_on_commit): for a file
+    // that is mapped later and read whole, such as a pre-packed one.
+    void evict_after_write() { evict_ = true; }
     void write(const std::string& path) const;
 
 private:
@@ -113,6 +119,7 @@ private:
     };
     std::vector<Entry> entries_;
     size_t align_ = 8;
+    bool evict_ = false;
     std::map<std::string, std::string> metadata_;
 };
 

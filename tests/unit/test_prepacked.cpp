@@ -177,6 +177,32 @@ TEST_CASE("prepacked: damaged or mismatched copies are refused by name", "[prepa
         CHECK(msg.find(some) != std::string::npos);
         CHECK(msg.find("non-finite") != std::string::npos);
     }
+    SECTION("a NaN in the last panel, mapped or copied") {
+        // The mapped panels are checked in one pass over all of them, a panel that is not
+        // 64-byte aligned (a file not written by `nemo pack`) when it is copied.
+        std::string last;
+        uint64_t end = 0;
+        for (const auto& [name, v] : record["weights"].items())
+            if (f.info(name).end > end) end = f.info(name).end, last = name;
+        REQUIRE(last != some);
+        std::vector<uint8_t> b = read_bytes(packed);
+        uint64_t header;
+        std::memcpy(&header, b.data(), 8);
+        const auto& info = f.info(last);
+        const size_t off = 8 + header + info.end - 4;  // its last value (an f32's high half)
+        b[off + 2] = 0xc0, b[off + 3] = 0x7f;           // a NaN in either storage
+        const std::string bad = tmp / "nan-last.safetensors";
+        write_bytes(bad, b);
+        const std::string unaligned = tmp / "nan-last-unaligned.safetensors";
+        edit_header(bad, unaligned, [](nlohmann::json& h) { h["__metadata__"]["pad"] = "x"; });
+        REQUIRE(reinterpret_cast<uintptr_t>(SafeTensorsFile::open(unaligned).bytes(last).get()) % 64 != 0);
+        for (const std::string& file : {bad, unaligned}) {
+            const std::string msg = load_error(file);
+            INFO(msg);
+            CHECK(msg.find(file) != std::string::npos);
+            CHECK(msg.find("packed weights " + last + " hold a non-finite value") != std::string::npos);
+        }
+    }
     SECTION("another format version") {
         const std::string bad = tmp / "v.safetensors";
         edit_record(packed, bad, [](nlohmann::json& r) { r["version"] = 99; });
