@@ -72,6 +72,22 @@ struct IsaKernels {
     // m_new); corr[r] = 2^(m[r] - m_new); l[r] = l[r] * corr[r] + sum_c s[r, c].
     void (*softmax_rows)(float* s, int64_t ld, int rows, int cols, float* m, float* l,
                          float* corr);
+    // Winograd F(m x m, 3x3) tile transforms (kernels/winograd.cpp) over c channels, m = 2
+    // or 4, a = m + 2, element k = row * side + col of a tile. Input: v + k * ldv gets
+    // (B^T d B)[k] for the a x a tile whose element k is the c floats at d[k] (null: zeros),
+    // relu'd first when relu_input.
+    void (*winograd_in)(int m, const float* const* d, bool relu_input, int64_t c, float* v,
+                        int64_t ldv);
+    // Output: y[k] (null: outside the image) = ep((A^T M A)[k] + bias) + residual[k] (when
+    // residual is not null) for the m x m tile, M's element k being the c floats at
+    // mo + k * ldm; ep is none or relu.
+    void (*winograd_out)(int m, const float* mo, int64_t ldm, int64_t c, const float* bias,
+                         Epilogue ep, float* const* y, const float* const* residual);
+    // out[i] = base[i] + w[0] src[0][i] + w[1] src[1][i] + ... over n floats, each product
+    // rounded and then added in that order (no fused multiply-add: resampling keeps torch's
+    // arithmetic); without base, out starts from w[0] src[0][i]. relu: max(out, 0) last.
+    void (*weighted_sum)(float* out, const float* base, const float* const* src,
+                         const float* w, int taps, int64_t n, bool relu);
     // Peak probe for the benchmarks: `rounds` rounds of independent register-resident
     // FMAs at the ISA's widest vector; returns the flops done (and a sum, so the work
     // cannot be optimised away, through *sink).
@@ -102,6 +118,26 @@ const IsaKernels& avx512_bf16_kernels();
 #if NEMO_ARM
 const IsaKernels& neon_kernels();
 #endif
+
+// Winograd F(m, 3) (Lavin & Gray): B^T [a x a] and A^T [m x a], a = m + 2, row-major;
+// small integers, exact in float. (G, applied to the weights at pack time, is in
+// kernels/winograd.cpp.)
+template <int M>
+struct WinogradMatrices;
+template <>
+struct WinogradMatrices<2> {
+    static constexpr int m = 2, a = 4;
+    static constexpr float bt[16] = {1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 1, 0, 0, 1, 0, -1};
+    static constexpr float at[8] = {1, 1, 1, 0, 0, 1, -1, -1};
+};
+template <>
+struct WinogradMatrices<4> {
+    static constexpr int m = 4, a = 6;
+    static constexpr float bt[36] = {4, 0, -5, 0, 1, 0,  0, -4, -4, 1, 1, 0,  0, 4, -4, -1, 1, 0,
+                                     0, -2, -1, 2, 1, 0, 0, 2, -1, -2, 1, 0,  0, 4, 0, -5, 0, 1};
+    static constexpr float at[24] = {1, 1, 1, 1, 1, 0,  0, 1, -1, 2, -2, 0,
+                                     0, 1, 1, 4, 4, 0,  0, 1, -1, 8, -8, 1};
+};
 
 // Polynomials shared by every ISA's math, fitted by relative-weighted least squares in
 // double on Chebyshev nodes (numpy), lowest power first; errors measured in float Horner.

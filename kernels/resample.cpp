@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "core/error.hpp"
+#include "kernels/microkernels.hpp"
 
 namespace nemo::kernels {
 
@@ -183,42 +184,29 @@ void pil_vertical(const uint8_t* x, int64_t row, const PilTaps& t, int64_t out_h
 // y[h, out_w, c] from x[h, w, c] along the width.
 void pass_horizontal(const float* x, int64_t h, int64_t w, int64_t c, const Taps& t,
                      int64_t out_w, float* y) {
+    const auto weighted_sum = detail::active_kernels().weighted_sum;
 #pragma omp parallel for schedule(static) if (h * out_w * c > 16384)
     for (int64_t r = 0; r < h; ++r) {
         const float* xr = x + r * w * c;
+        std::vector<const float*> src(size_t(t.n));
         for (int64_t o = 0; o < out_w; ++o) {
             const int64_t* idx = t.idx.data() + o * t.n;
-            const float* wt = t.w.data() + o * t.n;
-            float* dst = y + (r * out_w + o) * c;
-            const float* s0 = xr + idx[0] * c;
-#pragma omp simd
-            for (int64_t ch = 0; ch < c; ++ch) dst[ch] = s0[ch] * wt[0];
-            for (int64_t j = 1; j < t.n; ++j) {
-                const float* s = xr + idx[j] * c;
-                const float wj = wt[j];
-#pragma omp simd
-                for (int64_t ch = 0; ch < c; ++ch) dst[ch] += s[ch] * wj;
-            }
+            for (int64_t j = 0; j < t.n; ++j) src[size_t(j)] = xr + idx[j] * c;
+            weighted_sum(y + (r * out_w + o) * c, nullptr, src.data(), t.w.data() + o * t.n,
+                         int(t.n), c, false);
         }
     }
 }
 
 // y[out_h, row] from x[h, row] along the height (row = w*c contiguous floats).
 void pass_vertical(const float* x, int64_t row, const Taps& t, int64_t out_h, float* y) {
+    const auto weighted_sum = detail::active_kernels().weighted_sum;
 #pragma omp parallel for schedule(static) if (out_h * row > 16384)
     for (int64_t o = 0; o < out_h; ++o) {
         const int64_t* idx = t.idx.data() + o * t.n;
-        const float* wt = t.w.data() + o * t.n;
-        float* dst = y + o * row;
-        const float* s0 = x + idx[0] * row;
-#pragma omp simd
-        for (int64_t i = 0; i < row; ++i) dst[i] = s0[i] * wt[0];
-        for (int64_t j = 1; j < t.n; ++j) {
-            const float* s = x + idx[j] * row;
-            const float wj = wt[j];
-#pragma omp simd
-            for (int64_t i = 0; i < row; ++i) dst[i] += s[i] * wj;
-        }
+        std::vector<const float*> src(size_t(t.n));
+        for (int64_t j = 0; j < t.n; ++j) src[size_t(j)] = x + idx[j] * row;
+        weighted_sum(y + o * row, nullptr, src.data(), t.w.data() + o * t.n, int(t.n), row, false);
     }
 }
 
@@ -342,45 +330,57 @@ void upsample2x_tap_sum3x3(const float* t, int64_t h, int64_t w, int64_t c,
                "upsample2x_tap_sum3x3: only none or relu epilogues");
     const int64_t ho = 2 * h, wo = 2 * w, row = 9 * c;
     const std::vector<Lerp> ly = lerp_up2(h), lx = lerp_up2(w);
-    const std::vector<float> zeros(size_t(row), 0.0f);
-    if (!tap_bias) tap_bias = zeros.data();
+    // The x-interpolation of a constant is the constant, so each tap bias counts only for
+    // the taps inside the map: per kernel row (ky, all kx) it is added where that row of
+    // the upsampled map exists, which leaves three cases (the first, inner, last rows).
+    std::vector<float> row_bias[3];  // [3 * c]: sum of the tap biases of the rows inside
+    for (int e = 0; e < 3; ++e) {
+        row_bias[e].assign(size_t(3 * c), 0.0f);
+        if (tap_bias)
+            for (int ky = 0; ky < 3; ++ky)
+                if (!(e == 0 && ky == 0) && !(e == 2 && ky == 2))
+                    for (int64_t i = 0; i < 3 * c; ++i)
+                        row_bias[e][size_t(i)] += tap_bias[ky * 3 * c + i];
+    }
+    const std::vector<float> zeros(size_t(c), 0.0f);
     if (!bias) bias = zeros.data();
+    const auto weighted_sum = detail::active_kernels().weighted_sum;
 #pragma omp parallel
     {
-        // s[j, kx, :] = sum over kernel rows ky inside the map of the y-interpolated
-        // low-res values of tap (ky, kx) plus that tap's bias: the x-interpolation of a
-        // constant is the constant, so each bias still counts only for taps inside.
+        // s[j, kx, :] = the tap biases of the rows inside plus, over those kernel rows ky,
+        // the y-interpolated low-res values of tap (ky, kx) (weights 1 - f, f).
         std::vector<float> sbuf(size_t(w * 3 * c));
 #pragma omp for schedule(static)
         for (int64_t oy = 0; oy < ho; ++oy) {
-            std::fill(sbuf.begin(), sbuf.end(), 0.0f);
-            for (int ky = 0; ky < 3; ++ky) {
-                const int64_t uy = oy + ky - 1;  // row of the upsampled map
-                if (uy < 0 || uy >= ho) continue;
-                const Lerp& a = ly[size_t(uy)];
-                const float* tb = tap_bias + ky * 3 * c;
-                for (int64_t j = 0; j < w; ++j) {
-                    const float* t0 = t + (a.i0 * w + j) * row + ky * 3 * c;
-                    const float* t1 = t + (a.i1 * w + j) * row + ky * 3 * c;
-                    float* sj = sbuf.data() + j * 3 * c;
-                    for (int64_t ch = 0; ch < 3 * c; ++ch)
-                        sj[ch] += tb[ch] + t0[ch] + a.f * (t1[ch] - t0[ch]);
+            const float* base = row_bias[oy == 0 ? 0 : oy == ho - 1 ? 2 : 1].data();
+            const float* src[6];
+            float wt[6];
+            for (int64_t j = 0; j < w; ++j) {
+                int taps = 0;
+                for (int ky = 0; ky < 3; ++ky) {
+                    const int64_t uy = oy + ky - 1;  // row of the upsampled map
+                    if (uy < 0 || uy >= ho) continue;
+                    const Lerp& a = ly[size_t(uy)];
+                    src[taps] = t + (a.i0 * w + j) * row + ky * 3 * c;
+                    wt[taps++] = 1.0f - a.f;
+                    src[taps] = t + (a.i1 * w + j) * row + ky * 3 * c;
+                    wt[taps++] = a.f;
                 }
+                weighted_sum(sbuf.data() + j * 3 * c, base, src, wt, taps, 3 * c, false);
             }
             float* yrow = y + oy * wo * c;
             for (int64_t ox = 0; ox < wo; ++ox) {
-                float* dst = yrow + ox * c;
-                std::memcpy(dst, bias, size_t(c) * sizeof(float));
+                int taps = 0;
                 for (int kx = 0; kx < 3; ++kx) {
                     const int64_t ux = ox + kx - 1;
                     if (ux < 0 || ux >= wo) continue;
                     const Lerp& l = lx[size_t(ux)];
-                    const float* s0 = sbuf.data() + (l.i0 * 3 + kx) * c;
-                    const float* s1 = sbuf.data() + (l.i1 * 3 + kx) * c;
-                    for (int64_t ch = 0; ch < c; ++ch) dst[ch] += s0[ch] + l.f * (s1[ch] - s0[ch]);
+                    src[taps] = sbuf.data() + (l.i0 * 3 + kx) * c;
+                    wt[taps++] = 1.0f - l.f;
+                    src[taps] = sbuf.data() + (l.i1 * 3 + kx) * c;
+                    wt[taps++] = l.f;
                 }
-                if (ep == Epilogue::relu)
-                    for (int64_t ch = 0; ch < c; ++ch) dst[ch] = std::max(dst[ch], 0.0f);
+                weighted_sum(yrow + ox * c, bias, src, wt, taps, c, ep == Epilogue::relu);
             }
         }
     }

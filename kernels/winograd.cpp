@@ -5,6 +5,7 @@
 #include <cstring>
 
 #include "core/error.hpp"
+#include "kernels/microkernels.hpp"
 #include "kernels/packed_io.hpp"
 #include "kernels/scratch.hpp"
 
@@ -12,49 +13,14 @@ namespace nemo::kernels {
 
 namespace {
 
-// Winograd F(m, 3) matrices (Lavin & Gray): B^T [a x a], G [a x 3], A^T [m x a], a = m + 2.
-struct WinogradMatrices {
-    int m, a;
-    const double* bt;
-    const double* g;
-    const double* at;
-};
-constexpr double kBT2[16] = {1, 0, -1, 0, 0, 1, 1, 0, 0, -1, 1, 0, 0, 1, 0, -1};
+// Winograd F(m, 3)'s G [a x 3] (Lavin & Gray), a = m + 2, applied to the weights at pack
+// time in double; B^T and A^T, which the transforms apply, are in microkernels.hpp.
 constexpr double kG2[12] = {1, 0, 0, 0.5, 0.5, 0.5, 0.5, -0.5, 0.5, 0, 0, 1};
-constexpr double kAT2[8] = {1, 1, 1, 0, 0, 1, -1, -1};
-constexpr double kBT4[36] = {4, 0, -5, 0, 1, 0,  0, -4, -4, 1, 1, 0,  0, 4, -4, -1, 1, 0,
-                             0, -2, -1, 2, 1, 0, 0, 2, -1, -2, 1, 0,  0, 4, 0, -5, 0, 1};
 constexpr double kG4[18] = {1.0 / 4,  0,         0,          -1.0 / 6, -1.0 / 6, -1.0 / 6,
                             -1.0 / 6, 1.0 / 6,   -1.0 / 6,   1.0 / 24, 1.0 / 12, 1.0 / 6,
                             1.0 / 24, -1.0 / 12, 1.0 / 6,    0,        0,        1};
-constexpr double kAT4[24] = {1, 1, 1, 1, 1, 0,  0, 1, -1, 2, -2, 0,
-                             0, 1, 1, 4, 4, 0,  0, 1, -1, 8, -8, 1};
 
-WinogradMatrices winograd_matrices(int m) {
-    NEMO_CHECK(m == 2 || m == 4, "Winograd3x3: tile ", m, " (supported: 2, 4)");
-    return m == 2 ? WinogradMatrices{2, 4, kBT2, kG2, kAT2} : WinogradMatrices{4, 6, kBT4, kG4, kAT4};
-}
-
-// out[r] = sum_k mat[r, k] * in[k] over vectors of len floats (rows x cols matrix, zero
-// entries skipped); in[k] at in + k * stride_in, out[r] at out + r * stride_out.
-void combine(const double* mat, int rows, int cols, const float* in, int64_t stride_in,
-             float* out, int64_t stride_out, int64_t len) {
-    for (int r = 0; r < rows; ++r) {
-        float* o = out + r * stride_out;
-        bool first = true;
-        for (int k = 0; k < cols; ++k) {
-            const float c = float(mat[r * cols + k]);
-            if (c == 0.0f) continue;
-            const float* x = in + k * stride_in;
-            if (first)
-                for (int64_t i = 0; i < len; ++i) o[i] = c * x[i];
-            else
-                for (int64_t i = 0; i < len; ++i) o[i] += c * x[i];
-            first = false;
-        }
-        if (first) std::fill(o, o + len, 0.0f);
-    }
-}
+void check_tile(int m) { NEMO_CHECK(m == 2 || m == 4, "Winograd3x3: tile ", m, " (supported: 2, 4)"); }
 
 }  // namespace
 
@@ -62,8 +28,9 @@ Winograd3x3 Winograd3x3::pack(const float* w_oihw, const float* bias, int64_t co
                               int64_t cin, int tile, Precision precision) {
     NEMO_CHECK(cout > 0 && cin > 0, "Winograd3x3::pack: bad shape [", cout, ", ", cin,
                ", 3, 3]");
-    const WinogradMatrices wm = winograd_matrices(tile);
-    const int a = wm.a;
+    check_tile(tile);
+    const int a = tile + 2;
+    const double* g_mat = tile == 2 ? kG2 : kG4;
     Winograd3x3 wg;
     wg.cin_ = cin;
     wg.cout_ = cout;
@@ -76,13 +43,13 @@ Winograd3x3 Winograd3x3::pack(const float* w_oihw, const float* bias, int64_t co
             double gg[6][3];  // G g
             for (int r = 0; r < a; ++r)
                 for (int c = 0; c < 3; ++c)
-                    gg[r][c] = wm.g[r * 3] * g[c] + wm.g[r * 3 + 1] * g[3 + c] +
-                               wm.g[r * 3 + 2] * g[6 + c];
+                    gg[r][c] = g_mat[r * 3] * g[c] + g_mat[r * 3 + 1] * g[3 + c] +
+                               g_mat[r * 3 + 2] * g[6 + c];
             for (int r = 0; r < a; ++r)
                 for (int c = 0; c < a; ++c)
                     u[size_t(r * a + c)][size_t(o * cin + i)] =
-                        float(gg[r][0] * wm.g[c * 3] + gg[r][1] * wm.g[c * 3 + 1] +
-                              gg[r][2] * wm.g[c * 3 + 2]);
+                        float(gg[r][0] * g_mat[c * 3] + gg[r][1] * g_mat[c * 3 + 1] +
+                              gg[r][2] * g_mat[c * 3 + 2]);
         }
     for (int k = 0; k < a * a; ++k)
         wg.weights_.push_back(PackedWeights::pack(u[size_t(k)].data(), cout, cin, precision));
@@ -98,46 +65,32 @@ void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float
                cin_, "]");
     NEMO_CHECK(ep == Epilogue::none || ep == Epilogue::relu,
                "Winograd3x3: only none or relu epilogues");
-    const WinogradMatrices wm = winograd_matrices(m_);
-    const int m = wm.m, a = wm.a, aa = a * a;
+    const int m = m_, a = m + 2, aa = a * a;
     const int64_t cin = cin_, cout = cout_;
     const int64_t th = (h + m - 1) / m, tw = (w + m - 1) / m, tiles = n * th * tw;
-    // Tiles per pass so the transformed tiles fit a bounded scratch.
-    const int64_t chunk = std::clamp<int64_t>((int64_t(1) << 22) / (aa * (cin + cout)), 1, tiles);
+    constexpr int64_t kScratchFloats = int64_t(1) << 22;
+    // Tiles per pass so the transformed tiles fit a bounded scratch, in equal passes.
+    const int64_t most = std::clamp<int64_t>(kScratchFloats / (aa * (cin + cout)), 1, tiles);
+    const int64_t passes = (tiles + most - 1) / most, chunk = (tiles + passes - 1) / passes;
     float* v = scratch(Scratch::winograd, size_t(aa * chunk * (cin + cout)));
     float* mo = v + aa * chunk * cin;
+    const detail::IsaKernels& K = detail::active_kernels();
     for (int64_t t0 = 0; t0 < tiles; t0 += chunk) {
         const int64_t nt = std::min(chunk, tiles - t0);
         // V = B^T d B per tile and channel; v[k, tile, ci] with k = row * a + col.
-#pragma omp parallel
-        {
-            std::vector<float> d(size_t(aa * cin)), t(size_t(aa * cin));
-#pragma omp for schedule(static)
-            for (int64_t q = 0; q < nt; ++q) {
-                const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
-                const int64_t y0 = m * (r / tw) - 1, x0 = m * (r % tw) - 1;
-                const float* img = x + b * h * w * cin;
-                for (int i = 0; i < a; ++i)
-                    for (int j = 0; j < a; ++j) {
-                        float* dst = d.data() + (i * a + j) * cin;
-                        const int64_t iy = y0 + i, ix = x0 + j;
-                        if (iy < 0 || iy >= h || ix < 0 || ix >= w) {
-                            std::fill(dst, dst + cin, 0.0f);
-                        } else {
-                            const float* src = img + (iy * w + ix) * cin;
-                            if (relu_input)
-                                for (int64_t c = 0; c < cin; ++c) dst[c] = std::max(src[c], 0.0f);
-                            else
-                                std::memcpy(dst, src, size_t(cin) * sizeof(float));
-                        }
-                    }
-                for (int j = 0; j < a; ++j)  // t = B^T d, column j
-                    combine(wm.bt, a, a, d.data() + j * cin, a * cin, t.data() + j * cin,
-                            a * cin, cin);
-                for (int i = 0; i < a; ++i)  // V = t B, row i
-                    combine(wm.bt, a, a, t.data() + i * a * cin, cin,
-                            v + (int64_t(i) * a * chunk + q) * cin, chunk * cin, cin);
-            }
+#pragma omp parallel for schedule(static)
+        for (int64_t q = 0; q < nt; ++q) {
+            const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
+            const int64_t y0 = m * (r / tw) - 1, x0 = m * (r % tw) - 1;
+            const float* d[36];  // the tile's pixels, null in the zero padding
+            for (int i = 0; i < a; ++i)
+                for (int j = 0; j < a; ++j) {
+                    const int64_t iy = y0 + i, ix = x0 + j;
+                    d[i * a + j] = iy < 0 || iy >= h || ix < 0 || ix >= w
+                                       ? nullptr
+                                       : x + ((b * h + iy) * w + ix) * cin;
+                }
+            K.winograd_in(m, d, relu_input, cin, v + q * cin, chunk * cin);
         }
         // The a^2 GEMMs split across the threads, one at a time each (linear() inside an
         // active parallel region runs on its calling thread): one fork instead of a^2.
@@ -146,36 +99,21 @@ void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float
             linear(v + k * chunk * cin, nt, cin, weights_[size_t(k)], nullptr,
                    mo + k * chunk * cout, cout);
         // Y = A^T M A, then bias, epilogue, residual.
-#pragma omp parallel
-        {
-            std::vector<float> mt(size_t(aa * cout)), rows(size_t(m * a * cout)),
-                out(size_t(m * m * cout));
-#pragma omp for schedule(static)
-            for (int64_t q = 0; q < nt; ++q) {
-                const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
-                const int64_t oy = m * (r / tw), ox = m * (r % tw);
-                for (int k = 0; k < aa; ++k)
-                    std::memcpy(mt.data() + k * cout, mo + (k * chunk + q) * cout,
-                                size_t(cout) * sizeof(float));
-                for (int j = 0; j < a; ++j)  // rows = A^T M, column j
-                    combine(wm.at, m, a, mt.data() + j * cout, a * cout, rows.data() + j * cout,
-                            a * cout, cout);
-                for (int i = 0; i < m; ++i)  // out = rows A, row i
-                    combine(wm.at, m, a, rows.data() + i * a * cout, cout,
-                            out.data() + i * m * cout, cout, cout);
-                for (int i = 0; i < m && oy + i < h; ++i)
-                    for (int j = 0; j < m && ox + j < w; ++j) {
-                        const int64_t pix = (b * h + oy + i) * w + ox + j;
-                        const float* s = out.data() + (i * m + j) * cout;
-                        float* dst = y + pix * cout;
-                        const float* res = residual ? residual + pix * cout : nullptr;
-                        for (int64_t o = 0; o < cout; ++o) {
-                            float val = s[o] + bias_[size_t(o)];
-                            if (ep == Epilogue::relu) val = std::max(val, 0.0f);
-                            dst[o] = res ? val + res[o] : val;
-                        }
-                    }
-            }
+#pragma omp parallel for schedule(static)
+        for (int64_t q = 0; q < nt; ++q) {
+            const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
+            const int64_t oy = m * (r / tw), ox = m * (r % tw);
+            float* out[16];  // the tile's output pixels, null outside the image
+            const float* res[16];
+            for (int i = 0; i < m; ++i)
+                for (int j = 0; j < m; ++j) {
+                    const int64_t pix = (b * h + oy + i) * w + ox + j;
+                    const bool inside = oy + i < h && ox + j < w;
+                    out[i * m + j] = inside ? y + pix * cout : nullptr;
+                    res[i * m + j] = inside && residual ? residual + pix * cout : nullptr;
+                }
+            K.winograd_out(m, mo + q * cout, chunk * cout, cout, bias_.data(), ep, out,
+                           residual ? res : nullptr);
         }
     }
 }

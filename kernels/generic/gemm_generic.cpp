@@ -5,11 +5,29 @@
 
 #include "core/bf16.hpp"
 #include "kernels/microkernels.hpp"
+#include "kernels/x86/simd_kernels.hpp"
 
 namespace nemo::kernels::detail {
 namespace {
 
 constexpr int kGenericMr = 4;
+
+// The vector operations of the kernels written once in simd_kernels.hpp, on one float:
+// the generic table takes its Winograd transforms from there.
+struct Scalar {
+    using reg = float;
+    static constexpr int W = 1;
+    static reg zero() { return 0.0f; }
+    static reg set1(float x) { return x; }
+    static reg load(const float* p) { return *p; }
+    static reg load_n(const float* p, int) { return *p; }
+    static void store(float* p, reg v) { *p = v; }
+    static void store_n(float* p, reg v, int) { *p = v; }
+    static reg add(reg a, reg b) { return a + b; }
+    static reg sub(reg a, reg b) { return a - b; }
+    static reg fmadd(reg a, reg b, reg c) { return a * b + c; }
+    static reg max(reg a, reg b) { return a > b ? a : b; }
+};
 
 template <size_t N>
 float horner(const float (&c)[N], float x) {
@@ -113,6 +131,29 @@ void generic_softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, fl
     }
 }
 
+// A tap at a time over the n floats, so the loops vectorise at the baseline width.
+void generic_weighted_sum(float* out, const float* base, const float* const* src, const float* w,
+                          int taps, int64_t n, bool relu) {
+    int k = 0;
+    if (base) {
+        std::copy(base, base + n, out);
+    } else {
+        const float* s = src[0];
+        const float w0 = w[0];
+#pragma omp simd
+        for (int64_t i = 0; i < n; ++i) out[i] = s[i] * w0;
+        k = 1;
+    }
+    for (; k < taps; ++k) {
+        const float* s = src[k];
+        const float wk = w[k];
+#pragma omp simd
+        for (int64_t i = 0; i < n; ++i) out[i] += s[i] * wk;
+    }
+    if (relu)
+        for (int64_t i = 0; i < n; ++i) out[i] = std::max(out[i], 0.0f);
+}
+
 // Plain loops the compiler vectorises at the baseline width.
 double generic_fma_peak(int64_t rounds, float* sink) {
     constexpr int kLanes = 64;
@@ -132,7 +173,8 @@ double generic_fma_peak(int64_t rounds, float* sink) {
 
 const IsaKernels& generic_kernels() {
     static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, nullptr, generic_erf,
-                              generic_softmax_cols, generic_softmax_rows, generic_fma_peak,
+                              generic_softmax_cols, generic_softmax_rows, winograd_in<Scalar>,
+                              winograd_out<Scalar>, generic_weighted_sum, generic_fma_peak,
                               nullptr};
     return k;
 }

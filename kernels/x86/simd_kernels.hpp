@@ -197,6 +197,146 @@ void tile(const TileArgs& t) {
     }
 }
 
+// out[r] = sum_k mat[r * cols + k] in[k] with the coefficients known at compile time:
+// zeros skipped, +-1 an add or subtract, the sum started from -0 (x + -0 == x exactly).
+template <class V, const auto& Mat, int Cols, int R, int... K>
+inline typename V::reg mat_row(const typename V::reg* in, std::integer_sequence<int, K...>) {
+    typename V::reg acc = V::set1(-0.0f);
+    ((acc = Mat[R * Cols + K] == 0.0f    ? acc
+            : Mat[R * Cols + K] == 1.0f  ? V::add(acc, in[K])
+            : Mat[R * Cols + K] == -1.0f ? V::sub(acc, in[K])
+                                         : V::fmadd(V::set1(Mat[R * Cols + K]), in[K], acc)),
+     ...);
+    return acc;
+}
+
+template <class V, const auto& Mat, int Cols, int... R>
+inline void mat_apply(const typename V::reg* in, typename V::reg* out,
+                      std::integer_sequence<int, R...>) {
+    ((out[R] = mat_row<V, Mat, Cols, R>(in, std::make_integer_sequence<int, Cols>{})), ...);
+}
+
+// One channel vector (n <= V::W lanes from channel c0) of Winograd's input transform:
+// V = B^T d B, a column and then a row of the tile at a time, in registers.
+template <class V, int M>
+inline void winograd_in_vector(const float* const* d, bool relu, int64_t c0, int n, float* v,
+                               int64_t ldv) {
+    using R = typename V::reg;
+    using W = WinogradMatrices<M>;
+    constexpr int a = W::a;
+    const auto rows = std::make_integer_sequence<int, a>{};
+    R t[a][a];  // t = B^T d, stored transposed: t[col][row]
+    for (int j = 0; j < a; ++j) {
+        R col[a];
+        for (int i = 0; i < a; ++i) {
+            const float* p = d[i * a + j];
+            col[i] = !p ? V::zero() : n == V::W ? V::load(p + c0) : V::load_n(p + c0, n);
+            if (relu) col[i] = V::max(col[i], V::zero());
+        }
+        mat_apply<V, W::bt, a>(col, t[j], rows);
+    }
+    for (int i = 0; i < a; ++i) {
+        R row[a], out[a];
+        for (int j = 0; j < a; ++j) row[j] = t[j][i];
+        mat_apply<V, W::bt, a>(row, out, rows);
+        for (int j = 0; j < a; ++j) {
+            float* dst = v + (i * a + j) * ldv + c0;
+            if (n == V::W) V::store(dst, out[j]);
+            else V::store_n(dst, out[j], n);
+        }
+    }
+}
+
+template <class V, int M>
+void winograd_in_m(const float* const* d, bool relu, int64_t c, float* v, int64_t ldv) {
+    int64_t c0 = 0;
+    for (; c0 + V::W <= c; c0 += V::W) winograd_in_vector<V, M>(d, relu, c0, V::W, v, ldv);
+    if (c0 < c) winograd_in_vector<V, M>(d, relu, c0, int(c - c0), v, ldv);
+}
+
+template <class V>
+void winograd_in(int m, const float* const* d, bool relu_input, int64_t c, float* v,
+                 int64_t ldv) {
+    if (m == 2) winograd_in_m<V, 2>(d, relu_input, c, v, ldv);
+    else winograd_in_m<V, 4>(d, relu_input, c, v, ldv);
+}
+
+// One channel vector of the output transform: Y = A^T M A, then bias, ReLU, residual.
+template <class V, int M>
+inline void winograd_out_vector(const float* mo, int64_t ldm, int64_t c0, int n,
+                                const float* bias, bool relu, float* const* y,
+                                const float* const* residual) {
+    using R = typename V::reg;
+    using W = WinogradMatrices<M>;
+    constexpr int a = W::a;
+    R t[a][M];  // t = A^T M, stored transposed: t[col][row]
+    for (int j = 0; j < a; ++j) {
+        R col[a];
+        for (int i = 0; i < a; ++i) {
+            const float* p = mo + (i * a + j) * ldm + c0;
+            col[i] = n == V::W ? V::load(p) : V::load_n(p, n);
+        }
+        mat_apply<V, W::at, a>(col, t[j], std::make_integer_sequence<int, M>{});
+    }
+    const R b = n == V::W ? V::load(bias + c0) : V::load_n(bias + c0, n);
+    for (int i = 0; i < M; ++i) {
+        R row[a], out[M];
+        for (int j = 0; j < a; ++j) row[j] = t[j][i];
+        mat_apply<V, W::at, a>(row, out, std::make_integer_sequence<int, M>{});
+        for (int j = 0; j < M; ++j) {
+            float* dst = y[i * M + j];
+            if (!dst) continue;
+            R val = V::add(out[j], b);
+            if (relu) val = V::max(val, V::zero());
+            if (residual) {
+                const float* r = residual[i * M + j] + c0;
+                val = V::add(val, n == V::W ? V::load(r) : V::load_n(r, n));
+            }
+            if (n == V::W) V::store(dst + c0, val);
+            else V::store_n(dst + c0, val, n);
+        }
+    }
+}
+
+template <class V, int M>
+void winograd_out_m(const float* mo, int64_t ldm, int64_t c, const float* bias, bool relu,
+                    float* const* y, const float* const* residual) {
+    int64_t c0 = 0;
+    for (; c0 + V::W <= c; c0 += V::W)
+        winograd_out_vector<V, M>(mo, ldm, c0, V::W, bias, relu, y, residual);
+    if (c0 < c) winograd_out_vector<V, M>(mo, ldm, c0, int(c - c0), bias, relu, y, residual);
+}
+
+template <class V>
+void winograd_out(int m, const float* mo, int64_t ldm, int64_t c, const float* bias,
+                  Epilogue ep, float* const* y, const float* const* residual) {
+    const bool relu = ep == Epilogue::relu;
+    if (m == 2) winograd_out_m<V, 2>(mo, ldm, c, bias, relu, y, residual);
+    else winograd_out_m<V, 4>(mo, ldm, c, bias, relu, y, residual);
+}
+
+template <class V>
+inline typename V::reg weighted_sum_vector(const float* base, const float* const* src,
+                                           const float* w, int taps, int64_t i, int n,
+                                           bool relu) {
+    auto ld = [&](const float* p) { return n == V::W ? V::load(p + i) : V::load_n(p + i, n); };
+    typename V::reg acc = base ? ld(base) : V::mul(ld(src[0]), V::set1(w[0]));
+    for (int k = base ? 0 : 1; k < taps; ++k) acc = V::add(acc, V::mul(ld(src[k]), V::set1(w[k])));
+    return relu ? V::max(acc, V::zero()) : acc;
+}
+
+template <class V>
+void weighted_sum(float* out, const float* base, const float* const* src, const float* w,
+                  int taps, int64_t n, bool relu) {
+    int64_t i = 0;
+    for (; i + V::W <= n; i += V::W)
+        V::store(out + i, weighted_sum_vector<V>(base, src, w, taps, i, V::W, relu));
+    if (i < n) {
+        const int rest = int(n - i);
+        V::store_n(out + i, weighted_sum_vector<V>(base, src, w, taps, i, rest, relu), rest);
+    }
+}
+
 template <class V>
 void erf_n(const float* x, float* y, int64_t n) {
     int64_t i = 0;

@@ -109,15 +109,20 @@ const Size kSizes[] = {{1, 1, 1}, {5, 7, 3}, {9, 4, 17}, {13, 11, 2}};
 
 TEST_CASE("upsample_bilinear2x_align_corners matches double precision", "[resample]") {
     uint32_t seed = 1;
+    const Isa active = active_isa();
     for (const Size& s : kSizes) {
         const auto x = randn(size_t(s.h * s.w * s.c), seed++);
-        std::vector<float> y(size_t(4 * s.h * s.w * s.c), NAN);
-        upsample_bilinear2x_align_corners(x.data(), s.h, s.w, s.c, y.data());
         const auto ref = apply2d(x, s.h, s.w, s.c, linear_align_corners(s.h, 2 * s.h),
                                  linear_align_corners(s.w, 2 * s.w));
-        // float source coordinates (as torch) vs exact ones: a few ulps of the coordinate
-        require_close(y, ref, 5e-6, "bilinear");
+        for (Isa isa : available_isas()) {  // the passes' weighted sums are the ISA's
+            set_isa(isa);
+            std::vector<float> y(size_t(4 * s.h * s.w * s.c), NAN);
+            upsample_bilinear2x_align_corners(x.data(), s.h, s.w, s.c, y.data());
+            // float source coordinates (as torch) vs exact ones: a few ulps of the coordinate
+            require_close(y, ref, 5e-6, std::string("bilinear on ") + isa_name(isa));
+        }
     }
+    set_isa(active);
 }
 
 TEST_CASE("upsample2x_tap_sum3x3 equals a 3x3 conv over the bilinear x2 upsample in double",
@@ -276,26 +281,32 @@ TEST_CASE("resampling matches torch 1.13 on stored cases", "[resample]") {
                       ow = c.at("out_w");
         const auto x = c.at("x").get<std::vector<float>>();
         const auto ref = c.at("y").get<std::vector<float>>();
-        std::vector<float> y(size_t(oh * ow * ch), NAN);
-        if (kind == "bilinear2x") {
-            REQUIRE((oh == 2 * h && ow == 2 * w));
-            upsample_bilinear2x_align_corners(x.data(), h, w, ch, y.data());
-        } else if (kind == "bicubic_scale") {
-            resize_bicubic_scale(x.data(), h, w, ch, c.at("scale_h"), c.at("scale_w"), oh, ow,
-                                 y.data());
-        } else if (kind == "bicubic_antialias") {
-            resize_bicubic_antialias(x.data(), h, w, ch, oh, ow, y.data());
-        } else {
-            REQUIRE(kind == "nearest");
-            resize_nearest(x.data(), h, w, ch, oh, ow, y.data());
+        const Isa active = active_isa();
+        for (Isa isa : available_isas()) {
+            set_isa(isa);
+            std::vector<float> y(size_t(oh * ow * ch), NAN);
+            if (kind == "bilinear2x") {
+                REQUIRE((oh == 2 * h && ow == 2 * w));
+                upsample_bilinear2x_align_corners(x.data(), h, w, ch, y.data());
+            } else if (kind == "bicubic_scale") {
+                resize_bicubic_scale(x.data(), h, w, ch, c.at("scale_h"), c.at("scale_w"), oh,
+                                     ow, y.data());
+            } else if (kind == "bicubic_antialias") {
+                resize_bicubic_antialias(x.data(), h, w, ch, oh, ow, y.data());
+            } else {
+                REQUIRE(kind == "nearest");
+                resize_nearest(x.data(), h, w, ch, oh, ow, y.data());
+            }
+            // Same formulas and summation order as torch; what remains is float rounding of
+            // the source coordinates, which the cubic amplifies (torch's own float32 bicubic
+            // result is 4e-6 away from its float64 one on these inputs).
+            const double tol = kind == "nearest" ? 0.0 : kind == "bicubic_scale" ? 1e-5 : 2e-6;
+            require_close(y, ref, tol,
+                          kind + " " + std::to_string(h) + "x" + std::to_string(w) + " -> " +
+                              std::to_string(oh) + "x" + std::to_string(ow) + " on " +
+                              isa_name(isa));
         }
-        // Same formulas and summation order as torch; what remains is float rounding of the
-        // source coordinates, which the cubic amplifies (torch's own float32 bicubic result
-        // is 4e-6 away from its float64 one on these inputs).
-        const double tol = kind == "nearest" ? 0.0 : kind == "bicubic_scale" ? 1e-5 : 2e-6;
-        require_close(y, ref, tol,
-                      kind + " " + std::to_string(h) + "x" + std::to_string(w) + " -> " +
-                          std::to_string(oh) + "x" + std::to_string(ow));
+        set_isa(active);
         ++n;
     }
     REQUIRE(n == 17);
