@@ -6,6 +6,8 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <map>
+#include <mutex>
 #include <new>
 
 #include "core/error.hpp"
@@ -18,7 +20,63 @@ namespace {
 // otherwise costs more than writing them.
 constexpr size_t kHugePage = size_t(2) << 20;
 
+// Freed big blocks kept for the next big allocations, up to kCachedBytes in all: a fresh
+// mapping costs a page fault and the kernel's zeroing per huge page on first touch (about
+// 5 % of a vitb14 decode), and a forward pass frees and takes blocks of the same few sizes
+// over and over. A block serves a request of at least half its size (the smallest such);
+// one that does not fit under the bound is unmapped.
+constexpr size_t kCachedBytes = size_t(64) << 20;
+
+struct BlockCache {
+    std::mutex mu;
+    std::multimap<size_t, void*> blocks;  // mapping size -> start
+    size_t total = 0;
+};
+
+BlockCache& block_cache() {
+    static BlockCache* cache = new BlockCache;  // never destroyed: blocks outlive statics
+    return *cache;
+}
+
+// A cached block of at least `bytes` and at most twice that, or {null, 0}.
+std::pair<void*, size_t> take_cached(size_t bytes) {
+    BlockCache& c = block_cache();
+    std::lock_guard<std::mutex> lock(c.mu);
+    const auto it = c.blocks.lower_bound(bytes);
+    if (it == c.blocks.end() || it->first / 2 > bytes) return {nullptr, 0};
+    const std::pair<void*, size_t> block{it->second, it->first};
+    c.total -= it->first;
+    c.blocks.erase(it);
+    return block;
+}
+
+void give_back(void* p, size_t bytes) {
+    {
+        BlockCache& c = block_cache();
+        std::lock_guard<std::mutex> lock(c.mu);
+        if (c.total + bytes <= kCachedBytes) {
+            c.blocks.emplace(bytes, p);
+            c.total += bytes;
+            return;
+        }
+    }
+    ::munmap(p, bytes);
+}
+
+std::shared_ptr<float[]> big_block(void* p, size_t bytes) {
+    return std::shared_ptr<float[]>(static_cast<float*>(p),
+                                    [bytes](float* q) { give_back(q, bytes); });
+}
+
 }  // namespace
+
+void release_cached_blocks() {
+    BlockCache& c = block_cache();
+    std::lock_guard<std::mutex> lock(c.mu);
+    for (const auto& [bytes, p] : c.blocks) ::munmap(p, bytes);
+    c.blocks.clear();
+    c.total = 0;
+}
 
 std::shared_ptr<float[]> allocate_floats(int64_t n) {
     // Round the byte count up to the alignment; never 0.
@@ -41,6 +99,7 @@ std::shared_ptr<float[]> allocate_floats(int64_t n) {
     // Whole small pages only: the tail past the last 2 MiB boundary takes no huge page.
     constexpr size_t kPage = 4096;
     bytes = (bytes + kPage - 1) / kPage * kPage;
+    if (const auto [p, size] = take_cached(bytes); p) return big_block(p, size);
     void* m = ::mmap(nullptr, bytes + kHugePage, PROT_READ | PROT_WRITE,
                      MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
     if (m == MAP_FAILED) fail("out of memory allocating ", n, " floats (", bytes >> 20, " MiB)");
@@ -52,8 +111,7 @@ std::shared_ptr<float[]> allocate_floats(int64_t n) {
 #ifdef MADV_HUGEPAGE
     ::madvise(reinterpret_cast<void*>(start), bytes, MADV_HUGEPAGE);  // a hint: failure is harmless
 #endif
-    return std::shared_ptr<float[]>(reinterpret_cast<float*>(start),
-                                    [bytes](float* q) { ::munmap(q, bytes); });
+    return big_block(reinterpret_cast<void*>(start), bytes);
 }
 
 int64_t first_non_finite(std::span<const float> v) {

@@ -14,9 +14,12 @@
 namespace nemo {
 
 // 64-byte aligned storage for n floats, uninitialised (blocks of 2 MiB and more: their
-// own huge-page mapping, returned to the system when freed); what every Tensor and
-// packed weight lives in. Throws nemo::Error when out of memory.
+// own huge-page mapping; when freed, kept for reuse up to 64 MiB in all, the rest
+// returned to the system); what every Tensor and packed weight lives in. Throws
+// nemo::Error when out of memory.
 std::shared_ptr<float[]> allocate_floats(int64_t n);
+// Returns the freed blocks allocate_floats keeps to the system.
+void release_cached_blocks();
 
 // Index of the first NaN or Inf in v, or -1. Runs at memory speed (a blockwise exponent
 // test that vectorizes), since it passes over every weight of a model at load.

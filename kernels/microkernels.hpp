@@ -83,11 +83,14 @@ struct IsaKernels {
     // mo + k * ldm; ep is none or relu.
     void (*winograd_out)(int m, const float* mo, int64_t ldm, int64_t c, const float* bias,
                          Epilogue ep, float* const* y, const float* const* residual);
-    // out[i] = base[i] + w[0] src[0][i] + w[1] src[1][i] + ... over n floats, each product
-    // rounded and then added in that order (no fused multiply-add: resampling keeps torch's
-    // arithmetic); without base, out starts from w[0] src[0][i]. relu: max(out, 0) last.
-    void (*weighted_sum)(float* out, const float* base, const float* const* src,
-                         const float* w, int taps, int64_t n, bool relu);
+    // Weighted sums of taps (resampling, kernels/resample.cpp): for r < count, over n floats,
+    // out[r * ldo + i] = base[i] + w[r * taps] src[off[r * taps] + i] + ... (the taps of r in
+    // order), each product rounded and then added (no fused multiply-add: resampling keeps
+    // torch's arithmetic); without base, the sum starts from the first product. relu:
+    // max(sum, 0) last.
+    void (*weighted_sums)(float* out, int64_t ldo, int64_t count, const float* base,
+                          const float* src, const int64_t* off, const float* w, int taps,
+                          int64_t n, bool relu);
     // Peak probe for the benchmarks: `rounds` rounds of independent register-resident
     // FMAs at the ISA's widest vector; returns the flops done (and a sum, so the work
     // cannot be optimised away, through *sink).

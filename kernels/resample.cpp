@@ -184,30 +184,24 @@ void pil_vertical(const uint8_t* x, int64_t row, const PilTaps& t, int64_t out_h
 // y[h, out_w, c] from x[h, w, c] along the width.
 void pass_horizontal(const float* x, int64_t h, int64_t w, int64_t c, const Taps& t,
                      int64_t out_w, float* y) {
-    const auto weighted_sum = detail::active_kernels().weighted_sum;
+    std::vector<int64_t> off(t.idx.size());  // each tap's first float in the row
+    for (size_t k = 0; k < off.size(); ++k) off[k] = t.idx[k] * c;
+    const auto weighted_sums = detail::active_kernels().weighted_sums;
 #pragma omp parallel for schedule(static) if (h * out_w * c > 16384)
-    for (int64_t r = 0; r < h; ++r) {
-        const float* xr = x + r * w * c;
-        std::vector<const float*> src(size_t(t.n));
-        for (int64_t o = 0; o < out_w; ++o) {
-            const int64_t* idx = t.idx.data() + o * t.n;
-            for (int64_t j = 0; j < t.n; ++j) src[size_t(j)] = xr + idx[j] * c;
-            weighted_sum(y + (r * out_w + o) * c, nullptr, src.data(), t.w.data() + o * t.n,
-                         int(t.n), c, false);
-        }
-    }
+    for (int64_t r = 0; r < h; ++r)
+        weighted_sums(y + r * out_w * c, c, out_w, nullptr, x + r * w * c, off.data(),
+                      t.w.data(), int(t.n), c, false);
 }
 
 // y[out_h, row] from x[h, row] along the height (row = w*c contiguous floats).
 void pass_vertical(const float* x, int64_t row, const Taps& t, int64_t out_h, float* y) {
-    const auto weighted_sum = detail::active_kernels().weighted_sum;
+    std::vector<int64_t> off(t.idx.size());
+    for (size_t k = 0; k < off.size(); ++k) off[k] = t.idx[k] * row;
+    const auto weighted_sums = detail::active_kernels().weighted_sums;
 #pragma omp parallel for schedule(static) if (out_h * row > 16384)
-    for (int64_t o = 0; o < out_h; ++o) {
-        const int64_t* idx = t.idx.data() + o * t.n;
-        std::vector<const float*> src(size_t(t.n));
-        for (int64_t j = 0; j < t.n; ++j) src[size_t(j)] = x + idx[j] * row;
-        weighted_sum(y + o * row, nullptr, src.data(), t.w.data() + o * t.n, int(t.n), row, false);
-    }
+    for (int64_t o = 0; o < out_h; ++o)
+        weighted_sums(y + o * row, row, 1, nullptr, x, off.data() + o * t.n,
+                      t.w.data() + o * t.n, int(t.n), row, false);
 }
 
 // Horizontal then vertical (torch's order); a null taps pointer skips that axis.
@@ -320,6 +314,15 @@ std::vector<Lerp> lerp_up2(int64_t in) {
     return t;
 }
 
+// Packs rows of 6 entries, of which the first `taps` are used, to rows of `taps` entries.
+void compact(std::vector<int64_t>& off, std::vector<float>& w, int64_t rows, int taps) {
+    for (int64_t r = 0; r < rows; ++r)
+        for (int k = 0; k < taps; ++k) {
+            off[size_t(r * taps + k)] = off[size_t(r * 6 + k)];
+            w[size_t(r * taps + k)] = w[size_t(r * 6 + k)];
+        }
+}
+
 }  // namespace
 
 void upsample2x_tap_sum3x3(const float* t, int64_t h, int64_t w, int64_t c,
@@ -344,44 +347,50 @@ void upsample2x_tap_sum3x3(const float* t, int64_t h, int64_t w, int64_t c,
     }
     const std::vector<float> zeros(size_t(c), 0.0f);
     if (!bias) bias = zeros.data();
-    const auto weighted_sum = detail::active_kernels().weighted_sum;
+    // The x-interpolation, the same for every output row: output column ox reads, per
+    // kernel column kx inside the map, s[i0, kx] and s[i1, kx] with weights 1 - f, f (a
+    // kernel column outside: weight 0).
+    std::vector<int64_t> xoff(size_t(wo * 6), 0);
+    std::vector<float> xw(size_t(wo * 6), 0.0f);
+    for (int64_t ox = 0; ox < wo; ++ox)
+        for (int kx = 0; kx < 3; ++kx) {
+            const int64_t ux = ox + kx - 1;
+            if (ux < 0 || ux >= wo) continue;
+            const Lerp& l = lx[size_t(ux)];
+            const size_t k = size_t(ox * 6 + 2 * kx);
+            xoff[k] = (l.i0 * 3 + kx) * c;
+            xoff[k + 1] = (l.i1 * 3 + kx) * c;
+            xw[k] = 1.0f - l.f;
+            xw[k + 1] = l.f;
+        }
+    const auto weighted_sums = detail::active_kernels().weighted_sums;
 #pragma omp parallel
     {
         // s[j, kx, :] = the tap biases of the rows inside plus, over those kernel rows ky,
         // the y-interpolated low-res values of tap (ky, kx) (weights 1 - f, f).
-        std::vector<float> sbuf(size_t(w * 3 * c));
+        std::vector<float> sbuf(size_t(w * 3 * c)), yw(size_t(w * 6));
+        std::vector<int64_t> yoff(size_t(w * 6));
 #pragma omp for schedule(static)
         for (int64_t oy = 0; oy < ho; ++oy) {
-            const float* base = row_bias[oy == 0 ? 0 : oy == ho - 1 ? 2 : 1].data();
-            const float* src[6];
-            float wt[6];
-            for (int64_t j = 0; j < w; ++j) {
-                int taps = 0;
-                for (int ky = 0; ky < 3; ++ky) {
-                    const int64_t uy = oy + ky - 1;  // row of the upsampled map
-                    if (uy < 0 || uy >= ho) continue;
-                    const Lerp& a = ly[size_t(uy)];
-                    src[taps] = t + (a.i0 * w + j) * row + ky * 3 * c;
-                    wt[taps++] = 1.0f - a.f;
-                    src[taps] = t + (a.i1 * w + j) * row + ky * 3 * c;
-                    wt[taps++] = a.f;
+            int taps = 0;
+            for (int ky = 0; ky < 3; ++ky) {
+                const int64_t uy = oy + ky - 1;  // row of the upsampled map
+                if (uy < 0 || uy >= ho) continue;
+                const Lerp& a = ly[size_t(uy)];
+                for (int64_t j = 0; j < w; ++j) {
+                    yoff[size_t(j * 6 + taps)] = (a.i0 * w + j) * row + ky * 3 * c;
+                    yoff[size_t(j * 6 + taps + 1)] = (a.i1 * w + j) * row + ky * 3 * c;
+                    yw[size_t(j * 6 + taps)] = 1.0f - a.f;
+                    yw[size_t(j * 6 + taps + 1)] = a.f;
                 }
-                weighted_sum(sbuf.data() + j * 3 * c, base, src, wt, taps, 3 * c, false);
+                taps += 2;
             }
-            float* yrow = y + oy * wo * c;
-            for (int64_t ox = 0; ox < wo; ++ox) {
-                int taps = 0;
-                for (int kx = 0; kx < 3; ++kx) {
-                    const int64_t ux = ox + kx - 1;
-                    if (ux < 0 || ux >= wo) continue;
-                    const Lerp& l = lx[size_t(ux)];
-                    src[taps] = sbuf.data() + (l.i0 * 3 + kx) * c;
-                    wt[taps++] = 1.0f - l.f;
-                    src[taps] = sbuf.data() + (l.i1 * 3 + kx) * c;
-                    wt[taps++] = l.f;
-                }
-                weighted_sum(yrow + ox * c, bias, src, wt, taps, c, ep == Epilogue::relu);
-            }
+            // Rows of 6 entries, the first `taps` of them used: tap r's entries start at 6 r.
+            compact(yoff, yw, w, taps);
+            weighted_sums(sbuf.data(), 3 * c, w, row_bias[oy == 0 ? 0 : oy == ho - 1 ? 2 : 1].data(),
+                          t, yoff.data(), yw.data(), taps, 3 * c, false);
+            weighted_sums(y + oy * wo * c, c, wo, bias, sbuf.data(), xoff.data(), xw.data(), 6, c,
+                          ep == Epilogue::relu);
         }
     }
 }

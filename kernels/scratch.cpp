@@ -2,6 +2,8 @@
 
 #include <memory>
 
+#include "core/tensor.hpp"
+
 namespace nemo::kernels {
 
 namespace {
@@ -33,6 +35,7 @@ void release_scratch() {
     // this runs on the calling thread alone.
 #pragma omp parallel
     for (size_t i = 0; i < size_t(Scratch::count); ++i) thread_scratch()[i] = {};
+    release_cached_blocks();
 }
 
 }  // namespace nemo::kernels

@@ -21,8 +21,9 @@ enum class Scratch {
 float* scratch(Scratch slot, size_t n);
 
 // Frees every slot of the calling thread and of the OpenMP threads it runs parallel
-// regions on. For after one-off large products (such as a load's packs), which would
-// otherwise hold that memory for the threads' lives.
+// regions on, and the freed blocks allocate_floats keeps (release_cached_blocks). For
+// after one-off large products (such as a load's packs), which would otherwise hold that
+// memory for the threads' lives.
 void release_scratch();
 
 }  // namespace nemo::kernels

@@ -29,10 +29,6 @@ Loader::Loader(const SafeTensorsFile& file, kernels::Precision precision,
     : file_(file), precision_(precision), sink_(sink), names_(file.names()) {
     if (!is_prepacked(file)) return;
     NEMO_CHECK(!sink, file.path(), ": is pre-packed already; pack the checkpoint it came from");
-    // The panels are most of the file and all of them are checked at once: one call maps
-    // them all (after the check they leave the RSS until read; they stay mapped, with the
-    // model, until it goes).
-    file.prefetch();
     source_ = std::make_unique<PrepackedSource>(file);
     NEMO_CHECK(source_->precision() == precision, file.path(), ": pre-packed for precision ",
                kernels::precision_name(source_->precision()), ", loaded with ",

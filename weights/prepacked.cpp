@@ -25,40 +25,52 @@ Precision parse_precision(const std::string& s, const std::string& where) {
 // The first value whose exponent is all ones (Inf/NaN) among `panels` (32-bit or bf16
 // storage): {panel index, flat index}, or {-1, -1}. One pass across the threads in equal
 // chunks of all panels together (most panels alone are too small to split evenly), each
-// chunk scanned block-wise so the loop vectorises: this pass over every panel is most of
-// what loading a pre-packed file costs.
+// chunk scanned block-wise so the loop vectorises. Panels in `file`'s mapping are read
+// through the file (SafeTensorsFile::read_into), a chunk at a time into a buffer of the
+// thread's, so that none of their pages enter the process before a product reads them;
+// with `file` null they are read in memory.
 struct PanelBytes {
     const uint8_t* p;
     size_t bytes;
     bool bf16;
 };
 
-std::pair<int64_t, int64_t> first_non_finite_bits(const std::vector<PanelBytes>& panels) {
+std::pair<int64_t, int64_t> first_non_finite_bits(const std::vector<PanelBytes>& panels,
+                                                  const SafeTensorsFile* file) {
     constexpr size_t kChunk = size_t(1) << 16, kBlock = 256;
     std::vector<std::pair<size_t, size_t>> chunks;  // {panel, first element}
     for (size_t i = 0; i < panels.size(); ++i)
         for (size_t b = 0; b < panels[i].bytes / (panels[i].bf16 ? 2 : 4); b += kChunk)
             chunks.emplace_back(i, b);
     std::vector<int64_t> bad(chunks.size(), -1);
-#pragma omp parallel for schedule(static)
-    for (int64_t c = 0; c < int64_t(chunks.size()); ++c) {
-        const PanelBytes& panel = panels[chunks[size_t(c)].first];
-        const size_t n = panel.bytes / (panel.bf16 ? 2 : 4), begin = chunks[size_t(c)].second;
-        const size_t end = std::min(n, begin + kChunk);
-        const auto* h = reinterpret_cast<const uint16_t*>(panel.p);
-        const auto* w = reinterpret_cast<const uint32_t*>(panel.p);
-        for (size_t b = begin; b < end && bad[size_t(c)] < 0; b += kBlock) {
-            const size_t e = std::min(end, b + kBlock);
-            uint32_t any = 0;
-            if (panel.bf16)
-                for (size_t i = b; i < e; ++i) any |= uint32_t((h[i] & 0x7f80u) == 0x7f80u);
-            else
-                for (size_t i = b; i < e; ++i) any |= uint32_t((w[i] & 0x7f800000u) == 0x7f800000u);
-            for (size_t i = b; any && i < e; ++i) {
-                const uint32_t bits = panel.bf16 ? uint32_t(h[i]) << 16 : w[i];
-                if ((bits & 0x7f800000u) == 0x7f800000u) {
-                    bad[size_t(c)] = int64_t(i);
-                    break;
+#pragma omp parallel
+    {
+        std::vector<uint32_t> buf(file ? kChunk : 0);
+#pragma omp for schedule(static)
+        for (int64_t c = 0; c < int64_t(chunks.size()); ++c) {
+            const PanelBytes& panel = panels[chunks[size_t(c)].first];
+            const size_t width = panel.bf16 ? 2 : 4, n = panel.bytes / width;
+            const size_t begin = chunks[size_t(c)].second, len = std::min(n, begin + kChunk) - begin;
+            const uint8_t* src = panel.p + begin * width;
+            if (file) {
+                file->read_into({src, len * width}, reinterpret_cast<uint8_t*>(buf.data()));
+                src = reinterpret_cast<const uint8_t*>(buf.data());
+            }
+            const auto* h = reinterpret_cast<const uint16_t*>(src);
+            const auto* w = reinterpret_cast<const uint32_t*>(src);
+            for (size_t b = 0; b < len && bad[size_t(c)] < 0; b += kBlock) {
+                const size_t e = std::min(len, b + kBlock);
+                uint32_t any = 0;
+                if (panel.bf16)
+                    for (size_t i = b; i < e; ++i) any |= uint32_t((h[i] & 0x7f80u) == 0x7f80u);
+                else
+                    for (size_t i = b; i < e; ++i) any |= uint32_t((w[i] & 0x7f800000u) == 0x7f800000u);
+                for (size_t i = b; any && i < e; ++i) {
+                    const uint32_t bits = panel.bf16 ? uint32_t(h[i]) << 16 : w[i];
+                    if ((bits & 0x7f800000u) == 0x7f800000u) {
+                        bad[size_t(c)] = int64_t(begin + i);
+                        break;
+                    }
                 }
             }
         }
@@ -146,22 +158,22 @@ std::pair<const uint8_t*, bool> PrepackedSource::panel(const std::string& name) 
 }
 
 void PrepackedSource::check_panels(const std::vector<std::string>& names,
-                                   const std::vector<const uint8_t*>& data) const {
+                                   const std::vector<const uint8_t*>& data, bool mapped) const {
     std::vector<PanelBytes> panels;
     for (size_t i = 0; i < names.size(); ++i) {
         const Weights& w = weights_.at(names[i]);
         const bool bf16 = file_.info(names[i]).dtype == DType::BF16;
         panels.push_back({data[i], PackedWeights::storage_bytes(w.n, w.k, bf16), bf16});
     }
-    const auto [which, at] = first_non_finite_bits(panels);
+    const auto [which, at] = first_non_finite_bits(panels, mapped ? &file_ : nullptr);
     NEMO_CHECK(which < 0, file_.path(), ": packed weights ", names[size_t(which)],
                " hold a non-finite value at flat index ", at);
 }
 
 // Every panel `nemo pack` wrote (64-byte aligned in the mapping) is checked here, in one
-// pass; then the panels leave this process's RSS until a product reads them, so a decode
-// holds the decoder's weights, not the encoder's too (and an encode the reverse). They are
-// released in runs of neighbouring panels: a release ending inside a huge page splits it.
+// pass, read through the file: none of them enters this process's RSS until a product
+// reads it, so a decode holds the decoder's weights, not the encoder's too (and an encode
+// the reverse).
 void PrepackedSource::check_mapped_panels() {
     std::vector<std::pair<const uint8_t*, std::string>> mapped;  // in file order
     for (const auto& [name, w] : weights_) {
@@ -172,14 +184,7 @@ void PrepackedSource::check_mapped_panels() {
     std::vector<std::string> names;
     std::vector<const uint8_t*> data;
     for (const auto& [p, name] : mapped) names.push_back(name), data.push_back(p);
-    check_panels(names, data);
-    for (size_t i = 0; i < mapped.size();) {
-        const uint8_t* begin = mapped[i].first;
-        const uint8_t* end = begin;
-        for (; i < mapped.size() && mapped[i].first == end; ++i)
-            end += file_.info(mapped[i].second).end - file_.info(mapped[i].second).begin;
-        file_.release(std::span<const uint8_t>(begin, size_t(end - begin)));
-    }
+    check_panels(names, data, true);
     checked_.insert(names.begin(), names.end());
 }
 
@@ -213,7 +218,7 @@ PackedWeights PrepackedSource::weights(const std::string& name) const {
         std::shared_ptr<float[]> copy = allocate_floats(int64_t(bytes / 4));
         std::memcpy(copy.get(), data.get(), bytes);
         data = std::shared_ptr<const uint8_t>(copy, reinterpret_cast<const uint8_t*>(copy.get()));
-        check_panels({name}, {data.get()});
+        check_panels({name}, {data.get()}, false);
     }
     read_.insert(name);
     // The mapping is private and the kernels only read panels: the const goes for the type.

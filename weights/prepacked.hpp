@@ -53,9 +53,10 @@ private:
     // A recorded panel's bytes in the file and whether they are bf16; throws when the
     // file lacks it or holds it in another dtype or size.
     std::pair<const uint8_t*, bool> panel(const std::string& name) const;
-    // Throws naming the first panel (in the order given) that holds Inf or NaN.
+    // Throws naming the first panel (in the order given) that holds Inf or NaN; `mapped`:
+    // the data are in the file's mapping, and are read through the file.
     void check_panels(const std::vector<std::string>& names,
-                      const std::vector<const uint8_t*>& data) const;
+                      const std::vector<const uint8_t*>& data, bool mapped) const;
     void check_mapped_panels();
 
     const SafeTensorsFile& file_;

@@ -163,6 +163,7 @@ struct SafeTensorsFile::Impl {
     std::string path;
     std::vector<uint8_t> owned;  // from_bytes
     void* map = nullptr;         // open: the whole file, mmap'ed read-only
+    int fd = -1;                 // open: the file, kept open for read_into
     size_t map_len = 0;
     const uint8_t* bytes = nullptr;
     uint64_t size = 0;
@@ -178,6 +179,7 @@ struct SafeTensorsFile::Impl {
     Impl& operator=(const Impl&) = delete;
     ~Impl() {
         if (map) ::munmap(map, map_len);
+        if (fd >= 0) ::close(fd);
     }
 
     const uint8_t* data() const { return bytes + 8 + header_len; }
@@ -354,9 +356,10 @@ SafeTensorsFile SafeTensorsFile::open(const std::string& path) {
         // Writable but private: a tensor aliasing the mapping (view()) can never write the file.
         void* m = ::mmap(nullptr, size_t(impl->size), PROT_READ | PROT_WRITE, MAP_PRIVATE, fd, 0);
         const int err = errno;
-        ::close(fd);
+        if (m == MAP_FAILED) ::close(fd);
         NEMO_CHECK(m != MAP_FAILED, "safetensors file ", path, ": mmap failed (",
                    std::strerror(err), ")");
+        impl->fd = fd;  // for read_into
 #ifdef MADV_HUGEPAGE
         // A hint: pages read from disk through this mapping come in 2 MiB folios, which
         // later mappings of the file map as huge pages. Each first touch of a page costs a
@@ -492,23 +495,22 @@ std::shared_ptr<const uint8_t> SafeTensorsFile::bytes(const std::string& name) c
     return {impl_, impl_->data() + info(name).begin};
 }
 
-void SafeTensorsFile::release(const std::string& name) const {
-    const TensorInfo& t = info(name);
-    release(std::span<const uint8_t>(impl_->data() + t.begin, t.end - t.begin));
-}
-
-void SafeTensorsFile::release(std::span<const uint8_t> bytes) const {
-    if (!impl_->map) return;
+void SafeTensorsFile::read_into(std::span<const uint8_t> bytes, uint8_t* dst) const {
     const std::span<const uint8_t> area = data_area();
     NEMO_CHECK(bytes.data() >= area.data() && bytes.data() + bytes.size() <= area.data() + area.size(),
-               "safetensors file ", impl_->path, ": release of bytes outside its data area");
-    release_pages(bytes.data(), bytes.size());
-}
-
-void SafeTensorsFile::prefetch() const {
-#ifdef MADV_POPULATE_READ
-    if (impl_->map) ::madvise(impl_->map, size_t(impl_->size), MADV_POPULATE_READ);
-#endif
+               "safetensors file ", impl_->path, ": read of bytes outside its data area");
+    if (impl_->fd < 0) {
+        std::memcpy(dst, bytes.data(), bytes.size());
+        return;
+    }
+    uint64_t at = uint64_t(bytes.data() - impl_->bytes);
+    for (size_t left = bytes.size(); left > 0;) {
+        const ssize_t n = ::pread(impl_->fd, dst, left, off_t(at));
+        if (n < 0 && errno == EINTR) continue;
+        NEMO_CHECK(n > 0, "safetensors file ", impl_->path, ": read failed at byte ", at, " (",
+                   n < 0 ? std::strerror(errno) : "file shorter than its mapping", ")");
+        dst += n, at += uint64_t(n), left -= size_t(n);
+    }
 }
 
 const std::map<std::string, std::string>& SafeTensorsFile::metadata() const {

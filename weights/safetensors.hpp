@@ -55,16 +55,10 @@ public:
     // The tensor's bytes as stored, without a copy (a pre-packed file's panels); the file
     // stays mapped while the pointer or a copy of it lives.
     std::shared_ptr<const uint8_t> bytes(const std::string& name) const;
-    // Maps every page of the file into this process in one call (MADV_POPULATE_READ), for a
-    // file that is read whole, such as a pre-packed one; a hint, without effect on failure.
-    void prefetch() const;
-    // Drops the pages wholly inside the tensor's bytes from this process (a mapped file;
-    // no-op otherwise). They stay in the page cache, and the next read maps them again, so
-    // the process's RSS holds only what it has read since.
-    void release(const std::string& name) const;
-    // The same for bytes inside the data area, such as a run of neighbouring tensors (one
-    // call, and no huge page split at the tensors' borders inside the run).
-    void release(std::span<const uint8_t> bytes) const;
+    // Copies `bytes` (a span of the data area, as bytes() points into) to dst: for a mapped
+    // file through the file itself (pread), so that no page of the mapping enters this
+    // process (a pass over data that should stay out of the RSS until it is used).
+    void read_into(std::span<const uint8_t> bytes, uint8_t* dst) const;
     const std::map<std::string, std::string>& metadata() const;
     std::optional<std::string> metadata(const std::string& key) const;
     // Raw bytes of the data area (for fingerprints).

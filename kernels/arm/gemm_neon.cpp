@@ -77,7 +77,7 @@ constexpr int kMr = 5;
 const IsaKernels& neon_kernels() {
     static const IsaKernels k{Isa::neon, kMr, tile<Neon, kMr, 4>, nullptr, nullptr, erf_n<Neon>,
                               softmax_cols<Neon>, softmax_rows<Neon>, winograd_in<Neon>,
-                              winograd_out<Neon>, weighted_sum<Neon>, fma_peak<Neon>, nullptr};
+                              winograd_out<Neon>, weighted_sums<Neon>, fma_peak<Neon>, nullptr};
     return k;
 }
 

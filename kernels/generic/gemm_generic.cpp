@@ -132,26 +132,29 @@ void generic_softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, fl
 }
 
 // A tap at a time over the n floats, so the loops vectorise at the baseline width.
-void generic_weighted_sum(float* out, const float* base, const float* const* src, const float* w,
-                          int taps, int64_t n, bool relu) {
-    int k = 0;
-    if (base) {
-        std::copy(base, base + n, out);
-    } else {
-        const float* s = src[0];
-        const float w0 = w[0];
+void generic_weighted_sums(float* out, int64_t ldo, int64_t count, const float* base,
+                           const float* src, const int64_t* off, const float* w, int taps,
+                           int64_t n, bool relu) {
+    for (int64_t r = 0; r < count; ++r, out += ldo, off += taps, w += taps) {
+        int k = 0;
+        if (base) {
+            std::copy(base, base + n, out);
+        } else {
+            const float* s = src + off[0];
+            const float w0 = w[0];
 #pragma omp simd
-        for (int64_t i = 0; i < n; ++i) out[i] = s[i] * w0;
-        k = 1;
-    }
-    for (; k < taps; ++k) {
-        const float* s = src[k];
-        const float wk = w[k];
+            for (int64_t i = 0; i < n; ++i) out[i] = s[i] * w0;
+            k = 1;
+        }
+        for (; k < taps; ++k) {
+            const float* s = src + off[k];
+            const float wk = w[k];
 #pragma omp simd
-        for (int64_t i = 0; i < n; ++i) out[i] += s[i] * wk;
+            for (int64_t i = 0; i < n; ++i) out[i] += s[i] * wk;
+        }
+        if (relu)
+            for (int64_t i = 0; i < n; ++i) out[i] = std::max(out[i], 0.0f);
     }
-    if (relu)
-        for (int64_t i = 0; i < n; ++i) out[i] = std::max(out[i], 0.0f);
 }
 
 // Plain loops the compiler vectorises at the baseline width.
@@ -174,7 +177,7 @@ double generic_fma_peak(int64_t rounds, float* sink) {
 const IsaKernels& generic_kernels() {
     static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, nullptr, generic_erf,
                               generic_softmax_cols, generic_softmax_rows, winograd_in<Scalar>,
-                              winograd_out<Scalar>, generic_weighted_sum, generic_fma_peak,
+                              winograd_out<Scalar>, generic_weighted_sums, generic_fma_peak,
                               nullptr};
     return k;
 }

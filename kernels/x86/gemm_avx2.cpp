@@ -69,7 +69,7 @@ constexpr int kMr = 6;
 const IsaKernels& avx2_kernels() {
     static const IsaKernels k{Isa::avx2, kMr, tile<Avx2, kMr, 2>, nullptr, nullptr, erf_n<Avx2>,
                               softmax_cols<Avx2>, softmax_rows<Avx2>, winograd_in<Avx2>,
-                              winograd_out<Avx2>, weighted_sum<Avx2>, fma_peak<Avx2>, nullptr};
+                              winograd_out<Avx2>, weighted_sums<Avx2>, fma_peak<Avx2>, nullptr};
     return k;
 }
 

@@ -9,7 +9,7 @@ const IsaKernels& avx512_kernels() {
     static const IsaKernels k{Isa::avx512, kAvx512Mr, tile<Avx512, kAvx512Mr, 2>, nullptr, nullptr,
                               erf_n<Avx512>, softmax_cols<Avx512>,
                               softmax_rows<Avx512>, winograd_in<Avx512>,
-                              winograd_out<Avx512>, weighted_sum<Avx512>, fma_peak<Avx512>, nullptr};
+                              winograd_out<Avx512>, weighted_sums<Avx512>, fma_peak<Avx512>, nullptr};
     return k;
 }
 

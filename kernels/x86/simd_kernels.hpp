@@ -316,24 +316,28 @@ void winograd_out(int m, const float* mo, int64_t ldm, int64_t c, const float* b
 }
 
 template <class V>
-inline typename V::reg weighted_sum_vector(const float* base, const float* const* src,
-                                           const float* w, int taps, int64_t i, int n,
-                                           bool relu) {
+inline typename V::reg weighted_sum_vector(const float* base, const float* src,
+                                           const int64_t* off, const float* w, int taps,
+                                           int64_t i, int n, bool relu) {
     auto ld = [&](const float* p) { return n == V::W ? V::load(p + i) : V::load_n(p + i, n); };
-    typename V::reg acc = base ? ld(base) : V::mul(ld(src[0]), V::set1(w[0]));
-    for (int k = base ? 0 : 1; k < taps; ++k) acc = V::add(acc, V::mul(ld(src[k]), V::set1(w[k])));
+    typename V::reg acc = base ? ld(base) : V::mul(ld(src + off[0]), V::set1(w[0]));
+    for (int k = base ? 0 : 1; k < taps; ++k)
+        acc = V::add(acc, V::mul(ld(src + off[k]), V::set1(w[k])));
     return relu ? V::max(acc, V::zero()) : acc;
 }
 
 template <class V>
-void weighted_sum(float* out, const float* base, const float* const* src, const float* w,
-                  int taps, int64_t n, bool relu) {
-    int64_t i = 0;
-    for (; i + V::W <= n; i += V::W)
-        V::store(out + i, weighted_sum_vector<V>(base, src, w, taps, i, V::W, relu));
-    if (i < n) {
-        const int rest = int(n - i);
-        V::store_n(out + i, weighted_sum_vector<V>(base, src, w, taps, i, rest, relu), rest);
+void weighted_sums(float* out, int64_t ldo, int64_t count, const float* base, const float* src,
+                   const int64_t* off, const float* w, int taps, int64_t n, bool relu) {
+    for (int64_t r = 0; r < count; ++r, out += ldo, off += taps, w += taps) {
+        int64_t i = 0;
+        for (; i + V::W <= n; i += V::W)
+            V::store(out + i, weighted_sum_vector<V>(base, src, off, w, taps, i, V::W, relu));
+        if (i < n) {
+            const int rest = int(n - i);
+            V::store_n(out + i, weighted_sum_vector<V>(base, src, off, w, taps, i, rest, relu),
+                       rest);
+        }
     }
 }
 

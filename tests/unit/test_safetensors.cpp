@@ -351,7 +351,11 @@ TEST_CASE("safetensors: raw entries, aligned data area, bytes views", "[weights]
         CHECK(h.data()[2] == 0.5f);
         CHECK(std::memcmp(r.bytes("h").get(), codes, 6) == 0);
         CHECK(r.load("f").data()[1] == 5.0f);
-        r.prefetch();  // a hint: nothing to see but no failure
+        std::vector<uint8_t> copy(6);  // read through the file, not the mapping
+        r.read_into({r.bytes("h").get(), 6}, copy.data());
+        CHECK(std::memcmp(copy.data(), codes, 6) == 0);
+        REQUIRE_THROWS_WITH(r.read_into({r.data_area().data() + r.data_area().size() - 2, 4}, copy.data()),
+                            Catch::Contains("outside its data area"));
     }
     SafeTensorsWriter w;
     REQUIRE_THROWS_WITH(w.align_data(12), Catch::Contains("not a multiple of 8"));
