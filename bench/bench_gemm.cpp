@@ -43,6 +43,11 @@ void gemm_shapes(benchmark::internal::Benchmark* b) {
         ->Args({1500, 768, 3072})
         ->Args({1500, 512, 512})
         ->Args({1500, 512, 2048})
+        // The vitb14 DPT head's fused products at 224 px: act_1's conv + ConvTranspose +
+        // 3x3 (FusedUpConv3x3), head.0 and head.2 with their upsample (UpsampleConv3x3).
+        ->Args({256, 768, 9216})
+        ->Args({4096, 256, 1152})
+        ->Args({16384, 128, 288})
         ->UseRealTime()
         ->Unit(benchmark::kMillisecond);
 }

@@ -8,8 +8,11 @@ namespace nemo::kernels {
 
 namespace {
 
+// From the one allocator: a big buffer is then its own huge-page mapping, where products
+// write rows a page or more apart (a 4096 x 1152 float map: 19 MB over 4 KiB pages cost a
+// third of the product's time in TLB misses).
 struct ScratchBuf {
-    std::unique_ptr<float[]> p;
+    std::shared_ptr<float[]> p;
     size_t n = 0;
 };
 
@@ -24,7 +27,7 @@ float* scratch(Scratch slot, size_t n) {
     ScratchBuf& b = thread_scratch()[size_t(slot)];
     if (b.n < n) {
         b.p.reset();
-        b.p.reset(new float[n]);
+        b.p = allocate_floats(int64_t(n));
         b.n = n;
     }
     return b.p.get();

@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <vector>
 
 #include "core/error.hpp"
 #include "kernels/microkernels.hpp"
@@ -72,13 +73,22 @@ void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float
     // Tiles per pass so the transformed tiles fit a bounded scratch, in equal passes.
     const int64_t most = std::clamp<int64_t>(kScratchFloats / (aa * (cin + cout)), 1, tiles);
     const int64_t passes = (tiles + most - 1) / most, chunk = (tiles + passes - 1) / passes;
-    float* v = scratch(Scratch::winograd, size_t(aa * chunk * (cin + cout)));
-    float* mo = v + aa * chunk * cin;
     const detail::IsaKernels& K = detail::active_kernels();
+    // With bf16 products, V is kept as the bf16 rows linear_bf16 reads (kp values, the
+    // last a zero when cin is odd): each tile is transformed into a buffer of the thread's
+    // and rounded there, not in a pass of its own over V (what linear() would do).
+    const bool v16 = bf16_dot_available() && weights_[0].precision() == Precision::bf16 &&
+                     weights_[0].bf16_storage();
+    const int64_t kp = detail::bf16_panel_k(cin), ldv = v16 ? kp / 2 : cin;  // V row, floats
+    float* v = scratch(Scratch::winograd, size_t(aa * chunk * (ldv + cout)));
+    float* mo = v + aa * chunk * ldv;
     for (int64_t t0 = 0; t0 < tiles; t0 += chunk) {
         const int64_t nt = std::min(chunk, tiles - t0);
         // V = B^T d B per tile and channel; v[k, tile, ci] with k = row * a + col.
-#pragma omp parallel for schedule(static)
+#pragma omp parallel
+        {
+        std::vector<float> tile_v(v16 ? size_t(aa * cin) : 0);
+#pragma omp for schedule(static)
         for (int64_t q = 0; q < nt; ++q) {
             const int64_t tile = t0 + q, b = tile / (th * tw), r = tile % (th * tw);
             const int64_t y0 = m * (r / tw) - 1, x0 = m * (r % tw) - 1;
@@ -90,14 +100,30 @@ void Winograd3x3::forward(const float* x, int64_t n, int64_t h, int64_t w, float
                                        ? nullptr
                                        : x + ((b * h + iy) * w + ix) * cin;
                 }
-            K.winograd_in(m, d, relu_input, cin, v + q * cin, chunk * cin);
+            if (!v16) {
+                K.winograd_in(m, d, relu_input, cin, v + q * cin, chunk * cin);
+                continue;
+            }
+            K.winograd_in(m, d, relu_input, cin, tile_v.data(), cin);
+            for (int k = 0; k < aa; ++k) {
+                auto* row = reinterpret_cast<uint16_t*>(v + (k * chunk + q) * ldv);
+                K.round_bf16(tile_v.data() + k * cin, row, cin);
+                if (kp > cin) row[cin] = 0;
+            }
+        }
         }
         // The a^2 GEMMs split across the threads, one at a time each (linear() inside an
         // active parallel region runs on its calling thread): one fork instead of a^2.
 #pragma omp parallel for schedule(dynamic, 1)
-        for (int k = 0; k < aa; ++k)
-            linear(v + k * chunk * cin, nt, cin, weights_[size_t(k)], nullptr,
-                   mo + k * chunk * cout, cout);
+        for (int k = 0; k < aa; ++k) {
+            const float* vk = v + k * chunk * ldv;
+            float* mk = mo + k * chunk * cout;
+            if (v16)
+                linear_bf16(reinterpret_cast<const uint16_t*>(vk), nt, kp, weights_[size_t(k)],
+                            nullptr, mk, cout);
+            else
+                linear(vk, nt, cin, weights_[size_t(k)], nullptr, mk, cout);
+        }
         // Y = A^T M A, then bias, epilogue, residual.
 #pragma omp parallel for schedule(static)
         for (int64_t q = 0; q < nt; ++q) {
