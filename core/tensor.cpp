@@ -25,7 +25,7 @@ constexpr size_t kHugePage = size_t(2) << 20;
 // 5 % of a vitb14 decode), and a forward pass frees and takes blocks of the same few sizes
 // over and over. A block serves a request of at least half its size (the smallest such);
 // one that does not fit under the bound is unmapped.
-constexpr size_t kCachedBytes = size_t(64) << 20;
+constexpr size_t kCachedBytes = size_t(256) << 20;
 
 struct BlockCache {
     std::mutex mu;

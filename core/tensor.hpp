@@ -14,7 +14,7 @@
 namespace nemo {
 
 // 64-byte aligned storage for n floats, uninitialised (blocks of 2 MiB and more: their
-// own huge-page mapping; when freed, kept for reuse up to 64 MiB in all, the rest
+// own huge-page mapping; when freed, kept for reuse up to 256 MiB in all, the rest
 // returned to the system); what every Tensor and packed weight lives in. Throws
 // nemo::Error when out of memory.
 std::shared_ptr<float[]> allocate_floats(int64_t n);
