@@ -51,3 +51,37 @@ TEST_CASE("tensor: cat0 concatenates rows and checks shapes", "[core]") {
     Tensor d({1, 3});
     REQUIRE_THROWS_AS(nemo::cat0(std::vector<Tensor>{a, d}), nemo::Error);
 }
+
+TEST_CASE("allocate_floats: a freed big block serves the next request of its size", "[core]") {
+#ifdef __SANITIZE_ADDRESS__
+    SUCCEED("under ASan every block comes from the heap, so that its bounds are checked");
+#else
+    const int64_t big = int64_t(3) << 20;  // 12 MiB of floats: a block of its own
+    nemo::release_cached_blocks();
+    const float* first = nullptr;
+    {
+        const auto a = nemo::allocate_floats(big);
+        first = a.get();
+        a[big - 1] = 1.0f;  // the whole block is usable
+        CHECK(reinterpret_cast<uintptr_t>(first) % (size_t(2) << 20) == 0);
+    }
+    {
+        // The smallest cached block of at least the size and at most twice it.
+        const auto b = nemo::allocate_floats(big - 1000);
+        CHECK(b.get() == first);
+        const auto c = nemo::allocate_floats(big);  // the cached one is taken: a fresh block
+        CHECK(c.get() != first);
+        c[big - 1] = 2.0f;
+    }
+    {
+        // Too small for the cached blocks (less than half their size): a block of its own.
+        const auto d = nemo::allocate_floats(big / 4);
+        CHECK(d.get() != first);
+        d[big / 4 - 1] = 3.0f;
+    }
+    nemo::release_cached_blocks();  // gives them back; later allocations map new ones
+    const auto e = nemo::allocate_floats(big);
+    e[0] = e[big - 1] = 4.0f;
+    CHECK(e[big - 1] == 4.0f);
+#endif
+}
