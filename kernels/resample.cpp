@@ -348,22 +348,33 @@ void upsample2x_tap_sum3x3(const float* t, int64_t h, int64_t w, int64_t c,
     const std::vector<float> zeros(size_t(c), 0.0f);
     if (!bias) bias = zeros.data();
     // The x-interpolation, the same for every output row: output column ox reads, per
-    // kernel column kx inside the map, s[i0, kx] and s[i1, kx] with weights 1 - f, f (a
-    // kernel column outside: weight 0).
+    // kernel column kx inside the map, s[i0, kx] and s[i1, kx] with weights 1 - f, f; the
+    // first and last columns have 4 such taps (one kernel column outside), the others 6.
+    // Row ox of the table starts at 6 ox, its taps first.
     std::vector<int64_t> xoff(size_t(wo * 6), 0);
     std::vector<float> xw(size_t(wo * 6), 0.0f);
-    for (int64_t ox = 0; ox < wo; ++ox)
+    for (int64_t ox = 0; ox < wo; ++ox) {
+        size_t k = size_t(ox * 6);
         for (int kx = 0; kx < 3; ++kx) {
             const int64_t ux = ox + kx - 1;
             if (ux < 0 || ux >= wo) continue;
             const Lerp& l = lx[size_t(ux)];
-            const size_t k = size_t(ox * 6 + 2 * kx);
             xoff[k] = (l.i0 * 3 + kx) * c;
             xoff[k + 1] = (l.i1 * 3 + kx) * c;
             xw[k] = 1.0f - l.f;
             xw[k + 1] = l.f;
+            k += 2;
         }
+    }
     const auto weighted_sums = detail::active_kernels().weighted_sums;
+    auto x_pass = [&](const float* s, float* yrow) {  // the first, inner and last columns
+        const bool relu = ep == Epilogue::relu;
+        weighted_sums(yrow, c, 1, bias, s, xoff.data(), xw.data(), 4, c, relu);
+        if (wo > 2)
+            weighted_sums(yrow + c, c, wo - 2, bias, s, xoff.data() + 6, xw.data() + 6, 6, c, relu);
+        weighted_sums(yrow + (wo - 1) * c, c, 1, bias, s, xoff.data() + (wo - 1) * 6,
+                      xw.data() + (wo - 1) * 6, 4, c, relu);
+    };
 #pragma omp parallel
     {
         // s[j, kx, :] = the tap biases of the rows inside plus, over those kernel rows ky,
@@ -389,8 +400,7 @@ void upsample2x_tap_sum3x3(const float* t, int64_t h, int64_t w, int64_t c,
             compact(yoff, yw, w, taps);
             weighted_sums(sbuf.data(), 3 * c, w, row_bias[oy == 0 ? 0 : oy == ho - 1 ? 2 : 1].data(),
                           t, yoff.data(), yw.data(), taps, 3 * c, false);
-            weighted_sums(y + oy * wo * c, c, wo, bias, sbuf.data(), xoff.data(), xw.data(), 6, c,
-                          ep == Epilogue::relu);
+            x_pass(sbuf.data(), y + oy * wo * c);
         }
     }
 }
