@@ -35,6 +35,7 @@ Loader::Loader(const SafeTensorsFile& file, kernels::Precision precision,
                kernels::precision_name(precision), ": load it with --precision ",
                kernels::precision_name(source_->precision()),
                ", or pack the checkpoint again with that precision");
+    source_->check_mapped_panels();
     for (const auto& [name, shape] : source_->folded()) names_.push_back(name);
 }
 

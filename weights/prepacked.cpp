@@ -139,7 +139,6 @@ PrepackedSource::PrepackedSource(const SafeTensorsFile& file) : file_(file) {
     for (const auto& [name, shape] : folded_)
         NEMO_CHECK(!file.contains(name), where, ": tensor ", printable(name),
                    " is listed as folded but is in the file");
-    check_mapped_panels();
 }
 
 std::pair<const uint8_t*, bool> PrepackedSource::panel(const std::string& name) const {
@@ -170,10 +169,8 @@ void PrepackedSource::check_panels(const std::vector<std::string>& names,
                " hold a non-finite value at flat index ", at);
 }
 
-// Every panel `nemo pack` wrote (64-byte aligned in the mapping) is checked here, in one
-// pass, read through the file: none of them enters this process's RSS until a product
-// reads it, so a decode holds the decoder's weights, not the encoder's too (and an encode
-// the reverse).
+// Read through the file: a decode then holds the decoder's panels in its RSS, not the
+// encoder's too (and an encode the reverse).
 void PrepackedSource::check_mapped_panels() {
     std::vector<std::pair<const uint8_t*, std::string>> mapped;  // in file order
     for (const auto& [name, w] : weights_) {

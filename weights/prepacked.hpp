@@ -26,10 +26,10 @@ inline constexpr int kPackedVersion = 2;
 
 bool is_prepacked(const SafeTensorsFile& file);
 
-// Reads the parts of a pre-packed file. The record is parsed and checked when made, and
-// every panel in it (present, dtype and size, finite: one pass over them all); the other
-// parts are checked when handed out, and panels come as views of the file's mapping, not
-// copies.
+// Reads the parts of a pre-packed file. The record is parsed and checked when made
+// (cheap: `nemo info` and the precision of a file need no more); check_mapped_panels()
+// checks every panel at once, and every part is checked when handed out. Panels come as
+// views of the file's mapping, not copies.
 class PrepackedSource final : public kernels::PackSource {
 public:
     explicit PrepackedSource(const SafeTensorsFile& file);
@@ -40,6 +40,13 @@ public:
     const std::map<std::string, std::vector<int64_t>>& folded() const { return folded_; }
     // Tensors handed out so far (for the loader's check that every tensor is used).
     const std::set<std::string>& read() const { return read_; }
+
+    // Checks every panel of the record that lies 64-byte aligned in the mapping (what
+    // `nemo pack` writes): present, dtype and size, every value finite, in one pass across
+    // the threads that reads the file, not the mapping, so that no panel enters the RSS
+    // before a product reads it. weights() then hands them out without a second look; any
+    // other panel it checks as it copies it.
+    void check_mapped_panels();
 
     std::vector<int64_t> ints(const std::string& name, size_t count) const override;
     std::vector<float> floats(const std::string& name, int64_t count) const override;
@@ -57,7 +64,6 @@ private:
     // the data are in the file's mapping, and are read through the file.
     void check_panels(const std::vector<std::string>& names,
                       const std::vector<const uint8_t*>& data, bool mapped) const;
-    void check_mapped_panels();
 
     const SafeTensorsFile& file_;
     kernels::Precision precision_ = kernels::Precision::f32;
@@ -65,7 +71,7 @@ private:
     std::map<std::string, std::vector<int64_t>> ints_, folded_;
     std::map<std::string, Weights> weights_;
     mutable std::set<std::string> read_;
-    std::set<std::string> checked_;  // the mapped panels, checked when made
+    std::set<std::string> checked_;  // by check_mapped_panels()
 };
 
 // Collects the parts while a checkpoint loads (Loader with a sink), then writes the file.

@@ -16,7 +16,11 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     try {
         const auto file = weights::SafeTensorsFile::from_bytes({data, data + size}, "fuzz-input");
         if (!weights::is_prepacked(file)) return 0;
-        const weights::PrepackedSource src(file);
+        weights::PrepackedSource src(file);
+        try {
+            src.check_mapped_panels();  // the loader's one pass over the aligned panels
+        } catch (const Error&) {
+        }
         for (const std::string& name : file.names()) {
             try {
                 const kernels::PackedWeights w = src.weights(name);
