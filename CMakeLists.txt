@@ -141,11 +141,17 @@ if(NEMO_BUILD_CLI AND NOT NEMO_WITH_OPENCV)
   message(STATUS "nemo command line tool skipped: it needs NEMO_WITH_OPENCV (pose, detect)")
 elseif(NEMO_BUILD_CLI)
   file(GLOB NEMO_CLI_SOURCES CONFIGURE_DEPENDS cli/*.cpp)
+  list(REMOVE_ITEM NEMO_CLI_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cli/main.cpp)
   if(NEMO_CLI_SOURCES)
-    add_executable(nemo_cli ${NEMO_CLI_SOURCES})
+    # The commands in a library of their own: the nemo binary is main.cpp over it, and the
+    # Python module runs nemo encode and nemo bop's pieces in process with it (Dask workers,
+    # api/python/cli_jobs.cpp).
+    add_library(nemo_cli_commands STATIC ${NEMO_CLI_SOURCES})
+    target_include_directories(nemo_cli_commands PRIVATE ${STB_INCLUDE_DIR})
+    target_link_libraries(nemo_cli_commands PUBLIC nemo_engine nlohmann_json::nlohmann_json)
+    add_executable(nemo_cli cli/main.cpp)
     set_target_properties(nemo_cli PROPERTIES OUTPUT_NAME nemo)
-    target_include_directories(nemo_cli PRIVATE ${STB_INCLUDE_DIR})
-    target_link_libraries(nemo_cli PRIVATE nemo_engine nlohmann_json::nlohmann_json)
+    target_link_libraries(nemo_cli PRIVATE nemo_cli_commands)
     # nemo track's video files, cameras and --out-video: OpenCV's videoio (not in the aarch64
     # sysroot) in a module that nemo dlopen()s only then, since its ~240 libraries would slow
     # every command's start. No nemo symbols in it (cli/video_backend.hpp).
@@ -162,11 +168,11 @@ elseif(NEMO_BUILD_CLI)
       file(RELATIVE_PATH NEMO_VIDEOIO_DIR ${CMAKE_INSTALL_FULL_BINDIR}
            ${CMAKE_INSTALL_FULL_LIBDIR}/nemo)
       add_dependencies(nemo_cli nemo_videoio)
-      target_compile_definitions(nemo_cli PRIVATE NEMO_HAVE_VIDEOIO=1
+      target_compile_definitions(nemo_cli_commands PRIVATE NEMO_HAVE_VIDEOIO=1
                                  NEMO_VIDEOIO_DIR="${NEMO_VIDEOIO_DIR}")
     endif()
-    target_link_libraries(nemo_cli PRIVATE ${CMAKE_DL_LIBS})
-    target_compile_definitions(nemo_cli PRIVATE NEMO_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+    target_link_libraries(nemo_cli_commands PUBLIC ${CMAKE_DL_LIBS})
+    target_compile_definitions(nemo_cli_commands PRIVATE NEMO_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
     # Installed as nemo-cpp: Debian's package nemo (Cinnamon's file manager) owns
     # /usr/bin/nemo. The build tree keeps build/nemo.
     install(PROGRAMS $<TARGET_FILE:nemo_cli> DESTINATION ${CMAKE_INSTALL_BINDIR} RENAME nemo-cpp)

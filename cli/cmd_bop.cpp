@@ -1,5 +1,5 @@
 // nemo bop: a client of the public API (nemo/nemo.hpp) and the CLI's helpers (BOP files,
-// options, images).
+// options, images), in the pieces of cli/bop_job.hpp.
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
@@ -9,7 +9,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 
-#include "cli/bop_io.hpp"
+#include "cli/bop_job.hpp"
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
 #include "cli/pose_options.hpp"
@@ -104,8 +104,8 @@ void bop_target(const BopTarget& t, const RgbImage& rgb, const Tensor& image,
 
 }  // namespace
 
-int cmd_bop(int argc, char** argv) {
-    const auto specs = with_common(concat(
+std::vector<OptionSpec> BopJob::specs() {
+    return with_common(concat(
         {
             {"weights", "W", "model weights (default: the bundled model)"},
             {"dataset", "DIR", "BOP dataset folder (SPLIT/SCENE/scene_camera.json, rgb/, depth/, models/)"},
@@ -118,6 +118,110 @@ int cmd_bop(int argc, char** argv) {
             {"force", "", "use NeMOs encoded with other weights"},
         },
         concat(detect_options(), pose_options())));
+}
+
+BopJob::BopJob(const Args& a, const Reporter& r)
+    : r_(r), root_(a.require("dataset")), split_(a.require("split")), out_(a.require("out")),
+      detections_(a.get("detections").value_or("")), icp_(a.flag("icp")), force_(a.flag("force")) {
+    NEMO_CHECK(out_.size() > 4 && out_.substr(out_.size() - 4) == ".csv", "--out must end in .csv, got '", out_, "'");
+    failures_path_ = out_.substr(0, out_.size() - 4) + ".failures.json";
+    check_writable_parent(out_);
+    if (!detections_.empty()) check_writable_parent(detections_);
+    NEMO_CHECK(!a.get("nemo-scale"), "nemo bop takes the scale from each NeMO's mesh_to_nemo: no --nemo-scale");
+    dp_ = api_detect_params(a);
+    const std::vector<BopTarget> targets = read_targets(a.require("targets"));
+    const nlohmann::json info = read_json_file(root_ + "/models/models_info.json", "BOP models info");
+    for (const BopTarget& t : targets) {
+        NEMO_CHECK(info.contains(std::to_string(t.obj)), "targets name object ", t.obj, ", which ", root_,
+                   "/models/models_info.json does not list");
+        if (nemos_.count(t.obj)) continue;
+        const std::string p = a.require("nemos") + "/obj_" + six(t.obj) + ".nemo";
+        NEMO_CHECK(std::filesystem::exists(p), "no NeMO for object ", t.obj, ": ", p, " does not exist");
+        api::Nemo o = api::Nemo::load(p);
+        NEMO_CHECK(o.info().has_mesh_to_nemo, p, " has no mesh_to_nemo: encode it with --mesh and --anchor-pose "
+                                      "so that poses are in the model's frame");
+        nemos_.emplace(t.obj, std::move(o));
+    }
+    model_ = &open_model(a, r);
+    base_ = pose_params(a, model_->pose_params());
+    // Images in the targets' order, each with its targets.
+    for (const BopTarget& t : targets) {
+        auto it = std::find_if(images_.begin(), images_.end(),
+                               [&](const auto& e) { return e.first == std::make_pair(t.scene, t.image); });
+        if (it == images_.end()) images_.push_back({{t.scene, t.image}, {t}});
+        else it->second.push_back(t);
+    }
+}
+
+const nlohmann::json& BopJob::cameras(int scene, const std::string& scene_dir) const {
+    std::lock_guard<std::mutex> lock(cameras_mutex_);
+    auto it = cameras_.find(scene);
+    if (it == cameras_.end())
+        it = cameras_.emplace(scene, read_json_file(scene_dir + "/scene_camera.json", "BOP scene camera")).first;
+    return it->second;  // std::map entries stay where they are
+}
+
+BopImageResult BopJob::run(size_t ii) const {
+    const auto [scene, im] = images_.at(ii).first;
+    Stopwatch w;
+    const std::string scene_dir = root_ + "/" + split_ + "/" + six(scene);
+    const nlohmann::json& cams = cameras(scene, scene_dir);
+    const api::Intrinsics K = api_intrinsics(bop_intrinsics(cams, im, scene_dir));
+    const RgbImage rgb = load_rgb({bop_image(scene_dir, im)})[0];
+    const Tensor image = image_to_tensor(rgb);
+    std::optional<api::DepthImage> depth;
+    const std::string depth_path = scene_dir + "/depth/" + six(im) + ".png";
+    if (icp_ && !std::filesystem::exists(depth_path))
+        r_.progress("  no " + depth_path + ": this image's poses are not refined");
+    else if (icp_) {
+        // BOP: depth in mm = raw * depth_scale; the CAD models are in mm too.
+        depth = api::load_depth(depth_path, bop_depth_scale(cams, im, scene_dir));
+        NEMO_CHECK(depth->height == image.size(0) && depth->width == image.size(1), depth_path,
+                   ": depth and colour image differ in size");
+    }
+    r_.progress("scene " + std::to_string(scene) + " image " + std::to_string(im) + " (" + std::to_string(ii + 1) +
+                "/" + std::to_string(images_.size()) + ")");
+    std::vector<std::string> rows;
+    std::vector<nlohmann::json> dets;
+    BopImageResult out;
+    for (const BopTarget& t : images_[ii].second)
+        bop_target(t, rgb, image, depth, K, *model_, nemos_.at(t.obj), base_, dp_, force_, rows, dets, out.fails);
+    // BOP19: every estimate of an image carries the same time, the image's whole run.
+    const double seconds = w.seconds();
+    char tbuf[32];
+    std::snprintf(tbuf, sizeof tbuf, "%.6f\n", seconds);
+    for (const std::string& row : rows) out.csv += row + tbuf;
+    for (auto& d : dets) {
+        d["time"] = seconds;
+        out.dets.push_back(std::move(d));
+    }
+    return out;
+}
+
+std::string BopJob::write(const std::vector<BopImageResult>& results) const {
+    NEMO_CHECK(results.size() == images_.size(), "BOP results: ", results.size(), " images' results for ",
+               images_.size(), " images");
+    std::string csv = "scene_id,im_id,obj_id,score,R,t,time\n";
+    nlohmann::json fails = nlohmann::json::array(), dets = nlohmann::json::array();
+    for (const BopImageResult& res : results) {
+        csv += res.csv;
+        fails.insert(fails.end(), res.fails.begin(), res.fails.end());
+        dets.insert(dets.end(), res.dets.begin(), res.dets.end());
+    }
+    // Each output atomically, after every image: an error before leaves none of them.
+    {
+        AtomicFile f(out_);
+        f.write(csv.data(), csv.size());
+        f.commit();
+    }
+    write_json(failures_path_, fails);
+    if (!detections_.empty()) write_json(detections_, dets);
+    const auto poses = std::count(csv.begin(), csv.end(), '\n') - 1;
+    return std::to_string(poses) + " poses, " + std::to_string(fails.size()) + " failures -> " + out_;
+}
+
+int cmd_bop(int argc, char** argv) {
+    const auto specs = BopJob::specs();
     Args a("bop", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo bop --dataset DIR --split SPLIT --targets FILE --nemos DIR --out X.csv "
                      "[--detections D.json] [--icp]\n\nDetection and pose for every target of a BOP "
@@ -128,89 +232,10 @@ int cmd_bop(int argc, char** argv) {
                      "category_id, score, bbox [x,y,w,h], time).", specs))
         return 0;
     const Reporter r = start(a);
-    const std::string root = a.require("dataset"), split = a.require("split"), out = a.require("out");
-    NEMO_CHECK(out.size() > 4 && out.substr(out.size() - 4) == ".csv", "--out must end in .csv, got '", out, "'");
-    const std::string failures_path = out.substr(0, out.size() - 4) + ".failures.json";
-    check_writable_parent(out);
-    if (auto d = a.get("detections")) check_writable_parent(*d);
-    NEMO_CHECK(!a.get("nemo-scale"), "nemo bop takes the scale from each NeMO's mesh_to_nemo: no --nemo-scale");
-    const api::DetectParams dp = api_detect_params(a);
-    const std::vector<BopTarget> targets = read_targets(a.require("targets"));
-    const nlohmann::json info = read_json_file(root + "/models/models_info.json", "BOP models info");
-    std::map<int, api::Nemo> nemos;
-    for (const BopTarget& t : targets) {
-        NEMO_CHECK(info.contains(std::to_string(t.obj)), "targets name object ", t.obj, ", which ", root,
-                   "/models/models_info.json does not list");
-        if (nemos.count(t.obj)) continue;
-        const std::string p = a.require("nemos") + "/obj_" + six(t.obj) + ".nemo";
-        NEMO_CHECK(std::filesystem::exists(p), "no NeMO for object ", t.obj, ": ", p, " does not exist");
-        api::Nemo o = api::Nemo::load(p);
-        NEMO_CHECK(o.info().has_mesh_to_nemo, p, " has no mesh_to_nemo: encode it with --mesh and --anchor-pose "
-                                      "so that poses are in the model's frame");
-        nemos.emplace(t.obj, std::move(o));
-    }
-    const api::Model m = open_model(a, r);
-    const api::PoseParams base = pose_params(a, m.pose_params());
-
-    // Images in the targets' order, each with its targets.
-    std::vector<std::pair<std::pair<int, int>, std::vector<BopTarget>>> images;
-    for (const BopTarget& t : targets) {
-        auto it = std::find_if(images.begin(), images.end(),
-                               [&](const auto& e) { return e.first == std::make_pair(t.scene, t.image); });
-        if (it == images.end()) images.push_back({{t.scene, t.image}, {t}});
-        else it->second.push_back(t);
-    }
-    std::map<int, nlohmann::json> cameras;
-    std::string csv = "scene_id,im_id,obj_id,score,R,t,time\n";
-    nlohmann::json fails = nlohmann::json::array(), dets = nlohmann::json::array();
-    int poses_written = 0;
-    for (size_t ii = 0; ii < images.size(); ++ii) {
-        const auto [scene, im] = images[ii].first;
-        Stopwatch w;
-        const std::string scene_dir = root + "/" + split + "/" + six(scene);
-        if (!cameras.count(scene)) cameras[scene] = read_json_file(scene_dir + "/scene_camera.json", "BOP scene camera");
-        const nlohmann::json& cams = cameras[scene];
-        const api::Intrinsics K = api_intrinsics(bop_intrinsics(cams, im, scene_dir));
-        const RgbImage rgb = load_rgb({bop_image(scene_dir, im)})[0];
-        const Tensor image = image_to_tensor(rgb);
-        std::optional<api::DepthImage> depth;
-        const std::string depth_path = scene_dir + "/depth/" + six(im) + ".png";
-        if (a.flag("icp") && !std::filesystem::exists(depth_path))
-            r.progress("  no " + depth_path + ": this image's poses are not refined");
-        else if (a.flag("icp")) {
-            // BOP: depth in mm = raw * depth_scale; the CAD models are in mm too.
-            depth = api::load_depth(depth_path, bop_depth_scale(cams, im, scene_dir));
-            NEMO_CHECK(depth->height == image.size(0) && depth->width == image.size(1), depth_path,
-                       ": depth and colour image differ in size");
-        }
-        r.progress("scene " + std::to_string(scene) + " image " + std::to_string(im) + " (" +
-                   std::to_string(ii + 1) + "/" + std::to_string(images.size()) + ")");
-        std::vector<std::string> rows;
-        std::vector<nlohmann::json> image_dets;
-        for (const BopTarget& t : images[ii].second)
-            bop_target(t, rgb, image, depth, K, m, nemos.at(t.obj), base, dp, a.flag("force"), rows, image_dets,
-                       fails);
-        // BOP19: every estimate of an image carries the same time, the image's whole run.
-        const double seconds = w.seconds();
-        char tbuf[32];
-        std::snprintf(tbuf, sizeof tbuf, "%.6f\n", seconds);
-        for (const std::string& row : rows) csv += row + tbuf;
-        poses_written += int(rows.size());
-        for (auto& d : image_dets) {
-            d["time"] = seconds;
-            dets.push_back(d);
-        }
-    }
-    // All outputs at the end, each atomically: an error above leaves none of them.
-    {
-        AtomicFile f(out);
-        f.write(csv.data(), csv.size());
-        f.commit();
-    }
-    write_json(failures_path, fails);
-    if (auto d = a.get("detections")) write_json(*d, dets);
-    r.summary("bop", std::to_string(poses_written) + " poses, " + std::to_string(fails.size()) +
-                         " failures -> " + out);
+    const BopJob job(a, r);
+    std::vector<BopImageResult> results;
+    for (size_t i = 0; i < job.size(); ++i) results.push_back(job.run(i));
+    r.summary("bop", job.write(results));
     return 0;
 }
 

@@ -136,7 +136,7 @@ int cmd_pose(int argc, char** argv) {
                        " pixels, the image ", image.size(1), " x ", image.size(0),
                        ": the depth must be registered to the colour image");
         obj = api::Nemo::load(a.require("nemo"));
-        const api::Model m = open_model(a, r);
+        const api::Model& m = open_model(a, r);
         params = pose_params(a, m.pose_params());
         const bool force = a.flag("force");
         if (box) {
@@ -224,7 +224,7 @@ int cmd_detect(int argc, char** argv) {
     api::DetectParams dp = api_detect_params(a);
     std::optional<api::Intrinsics> K;
     if (a.get("intrinsics")) K = api_intrinsics(parse_intrinsics(a));
-    const api::Model m = open_model(a, r);
+    const api::Model& m = open_model(a, r);
     make_dir(dir);
     const size_t windows = api::detect_window_count(image.size(0), image.size(1), dp);
     r.progress("decoding " + std::to_string(windows) + " windows");
@@ -297,7 +297,7 @@ int cmd_reconstruct(int argc, char** argv) {
     const bool official = official_resize(a);
     const std::vector<RgbImage> files = load_rgb(a.positionals());
     const api::Nemo obj = api::Nemo::load(a.require("nemo"));
-    const api::Model m = open_model(a, r);
+    const api::Model& m = open_model(a, r);
     const api::PoseParams params = pose_params(a, m.pose_params());
     // A view needs an undistorted square crop: the centre square, as the official loaders
     // cut a camera frame, or (--resize model) the model's own resize and crop.

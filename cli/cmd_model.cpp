@@ -150,7 +150,7 @@ int cmd_encode(int argc, char** argv) {
     }
     const bool official = official_resize(a);
     const std::vector<RgbImage> files = load_rgb(a.positionals());
-    const api::Model m = open_model(a, r);
+    const api::Model& m = open_model(a, r);
     const std::vector<Tensor> images = file_inputs(files, official, m.info().image_size);
     r.progress("encoding " + std::to_string(images.size()) + " template(s)");
     api::Nemo obj = m.encode(api_images(images),
@@ -197,7 +197,7 @@ int cmd_decode(int argc, char** argv) {
     const bool official = official_resize(a);
     const std::vector<RgbImage> files = load_rgb(a.positionals());
     const api::Nemo obj = api::Nemo::load(nemo_path);
-    const api::Model m = open_model(a, r);
+    const api::Model& m = open_model(a, r);
     const std::vector<Tensor> images = file_inputs(files, official, m.info().image_size);
     make_dir(dir);
     r.progress("decoding " + std::to_string(images.size()) + " query image(s)");
@@ -282,7 +282,7 @@ int cmd_merge(int argc, char** argv) {
     for (const auto& p : a.positionals()) objs.push_back(api::Nemo::load(p));
     std::vector<const api::Nemo*> list;
     for (const api::Nemo& o : objs) list.push_back(&o);
-    const api::Model m = open_model(a, r);
+    const api::Model& m = open_model(a, r);
     const api::Nemo merged = m.concat(list, a.flag("force"));
     merged.save(out);
     r.summary("merge", std::to_string(merged.num_points()) + " points -> " + out);
@@ -326,7 +326,7 @@ int cmd_transform(int argc, char** argv) {
     T.scale = float(a.get_double("scale", 1.0));
     NEMO_CHECK(T.scale > 0, "--scale must be positive, got ", T.scale);
     const api::Nemo obj = api::Nemo::load(in);
-    const api::Model m = open_model(a, r);
+    const api::Model& m = open_model(a, r);
     m.transform(obj, T, a.flag("force")).save(out);
     r.summary("transform", in + " -> " + out);
     return 0;

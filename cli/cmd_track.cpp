@@ -159,7 +159,7 @@ int cmd_track(int argc, char** argv) {
     if (auto v = a.get("out-video")) video.emplace(*v, source->fps());
     std::vector<api::Nemo> nemos;
     for (const auto& p : nemo_paths) nemos.push_back(api::Nemo::load(p));
-    const api::Model model = open_model(a, r);
+    const api::Model& model = open_model(a, r);
     const api::ModelInfo info = model.info();
     const api::PoseParams params = pose_params(a, model.pose_params());
     std::vector<Tracked> objects;

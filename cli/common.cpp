@@ -5,6 +5,9 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <map>
+#include <memory>
+#include <mutex>
 #include <unistd.h>
 
 #include "cli/option_values.hpp"
@@ -87,20 +90,33 @@ nemo_precision precision_option(const Args& args) {
     return *p == "bf16" ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32;
 }
 
-api::Model open_model(const Args& args, const Reporter& r) {
+const api::Model& open_model(const Args& args, const Reporter& r) {
     const std::string path = weights_path(args);
     NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
                args.get("weights") ? "" : " (the bundled default; pass --weights)");
+    const nemo_precision precision = precision_option(args);
+    const int threads = args.get_int("threads", 0);
+    // A file replaced since (another size or time) is another model.
+    std::error_code ec;
+    const auto size = std::filesystem::file_size(path, ec);
+    const auto time = std::filesystem::last_write_time(path, ec).time_since_epoch().count();
+    const std::string key = path + '\n' + std::to_string(size) + '\n' + std::to_string(time) + '\n' +
+                            std::to_string(int(precision)) + '\n' + std::to_string(threads);
+    // Never freed: the models live until the process exits.
+    static std::mutex mutex;
+    static auto& models = *new std::map<std::string, std::unique_ptr<api::Model>>;
+    std::lock_guard<std::mutex> lock(mutex);
+    if (auto it = models.find(key); it != models.end()) return *it->second;
     Stopwatch w;
     // Without --precision the API loads f32, or a pre-packed file in its packed precision.
-    api::Model m = api::Model::load(path, api::LoadOptions(precision_option(args), args.get_int("threads", 0)));
-    const api::ModelInfo i = m.info();
+    auto m = std::make_unique<api::Model>(api::Model::load(path, api::LoadOptions(precision, threads)));
+    const api::ModelInfo i = m->info();
     char line[256];
     std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld, %s) in %.2f s", path.c_str(),
                   (long long)i.image_size, (long long)i.width,
                   i.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32", w.seconds());
     r.progress(line);
-    return m;
+    return *models.emplace(key, std::move(m)).first->second;
 }
 
 std::vector<api::Image> api_images(const std::vector<Tensor>& images) {

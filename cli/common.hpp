@@ -40,8 +40,10 @@ std::filesystem::path executable_dir();
 std::string weights_path(const Args& args);
 // --precision f32|bf16; NEMO_PRECISION_DEFAULT when absent.
 nemo_precision precision_option(const Args& args);
-// The same model through the public API (nemo/nemo.hpp), --threads its thread count.
-api::Model open_model(const Args& args, const Reporter& r);
+// The same model through the public API (nemo/nemo.hpp), --threads its thread count. Kept
+// for the process's life: a process that runs several commands (the Python module's Dask
+// workers, nemo_cpp.distributed) loads each weights file once per precision and threads.
+const api::Model& open_model(const Args& args, const Reporter& r);
 // Views of images for the API (valid while the tensors live).
 std::vector<api::Image> api_images(const std::vector<Tensor>& images);
 // An array the API owns as a tensor, without a copy: valid while its handle lives.

@@ -4,11 +4,19 @@
 # Debian's python3 looks (NEMO_PYTHON_INSTALL_DIR, README "Python").
 pybind11_add_module(nemo_cpp_core MODULE module.cpp)
 target_link_libraries(nemo_cpp_core PRIVATE nemo)
+# nemo encode and nemo bop's pieces run in process (cli_jobs.cpp, for nemo_cpp.distributed).
+if(TARGET nemo_cli_commands)
+  target_sources(nemo_cpp_core PRIVATE cli_jobs.cpp)
+  target_link_libraries(nemo_cpp_core PRIVATE nemo_cli_commands)
+  target_compile_definitions(nemo_cpp_core PRIVATE NEMO_PYTHON_CLI_JOBS=1)
+endif()
 set(NEMO_PYTHON_PACKAGE_DIR ${CMAKE_BINARY_DIR}/python/nemo_cpp)
 set_target_properties(nemo_cpp_core PROPERTIES OUTPUT_NAME _core
                       LIBRARY_OUTPUT_DIRECTORY ${NEMO_PYTHON_PACKAGE_DIR})
-# __init__.py, and model.py / utils.py: nemolib.model's and nemolib.utils' names.
-set(NEMO_PYTHON_SOURCES nemo_cpp/__init__.py nemo_cpp/model.py nemo_cpp/utils.py)
+# __init__.py, and model.py / utils.py: nemolib.model's and nemolib.utils' names;
+# distributed.py: the Dask helpers.
+set(NEMO_PYTHON_SOURCES nemo_cpp/__init__.py nemo_cpp/model.py nemo_cpp/utils.py
+                        nemo_cpp/distributed.py)
 foreach(f ${NEMO_PYTHON_SOURCES})
   configure_file(${f} ${CMAKE_BINARY_DIR}/python/${f} COPYONLY)
 endforeach()

@@ -758,6 +758,8 @@ void bind_refine(py::module_& m) {
 
 }  // namespace
 
+void bind_cli_jobs(py::module_& m);  // cli_jobs.cpp
+
 PYBIND11_MODULE(_core, m) {
     m.doc() = "nemo.cpp: the NeMO engine as a Python module (see nemo_cpp's docstring)";
     py::register_exception<FileError>(m, "FileError", PyExc_OSError);
@@ -772,6 +774,10 @@ PYBIND11_MODULE(_core, m) {
             PyErr_SetString(type, e.what());
         }
     });
+
+#ifdef NEMO_PYTHON_CLI_JOBS
+    bind_cli_jobs(m);
+#endif
 
     py::class_<api::Pose>(m, "PoseResult",
                           "One crop's PnP: ok, T (4x4 or None), inlier_ratio, valid_points, "
