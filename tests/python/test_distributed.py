@@ -23,6 +23,8 @@ try:
     import distributed
 except ImportError:
     distributed = None
+# Debian's distributed 2022.12 on its tornado: the LocalCluster's loop start warns.
+pytestmark = pytest.mark.filterwarnings("ignore:make_current is deprecated:DeprecationWarning")
 needs_dask = pytest.mark.skipif(distributed is None,
                                 reason="Dask's distributed is not installed (python3-distributed)")
 
@@ -248,7 +250,7 @@ def bop(tmp_path_factory):
     (ds / "test" / "000001" / "depth").mkdir()  # the scene's, 160 x 160; the others have none
     write_png16(ds / "test" / "000001" / "depth" / "000000.png", [36000] * (160 * 160), 160, 160)
     # Images interleaved across the targets: nemo bop runs them in order of first target.
-    targets = [(1, 0, 1, 1), (2, 1, 1, 1), (1, 1, 1, 1), (1, 0, 2, 2), (2, 0, 1, 1)]
+    targets = [(1, 0, 1, 1), (2, 1, 1, 1), (1, 1, 1, 3), (1, 0, 2, 2), (2, 0, 1, 1)]
     (ds / "targets.json").write_text(json.dumps([
         {"scene_id": s, "im_id": i, "obj_id": o, "inst_count": n} for s, i, o, n in targets]))
     pose = ",".join(str(templates[0]["T_object_to_camera"][r][c])
@@ -284,6 +286,7 @@ def check_bop(d, name):
     want, got = (d / "cli.csv").read_text(), (d / f"{name}.csv").read_text()
     assert without_time(got) == without_time(want)
     assert len(want.splitlines()) > 1, "nemo bop found no pose: the comparison would be empty"
+    assert json.loads((d / "cli.failures.json").read_text()), "no failure: the comparison would be empty"
     assert (d / f"{name}.failures.json").read_bytes() == (d / "cli.failures.json").read_bytes()
     assert detections_without_time(d / f"{name}_det.json") == detections_without_time(d / "cli_det.json")
     assert not [f for f in os.listdir(d) if ".tmp." in f]
@@ -312,3 +315,27 @@ def test_bop_equals_nemo_bop_with_a_worker_killed(client, bop):
     assert thread.is_alive(), "the run ended before a worker was killed"
     join()
     check_bop(d, "killed")
+
+
+@needs_dask
+def test_examples_on_the_cluster(nemo_cpp, client, catalogue, bop):
+    """examples/python/dask_catalogue.py and dask_bop.py, given this cluster's scheduler."""
+    package_dir = os.path.dirname(os.path.dirname(nemo_cpp.__file__))
+
+    def example(name, *args):
+        done = subprocess.run([sys.executable, os.path.join(ROOT, "examples", "python", name),
+                               "--scheduler", client.scheduler.address, "--no-progress", *args],
+                              capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=package_dir))
+        assert done.returncode == 0, done.stderr
+        return done.stdout
+
+    objects, want, root = catalogue
+    out = root / "example"
+    assert "6 encoded, 0 skipped (current), 2 failed" in example(
+        "dask_catalogue.py", "--objects", str(objects), "--out", str(out), *ENCODE)
+    check_catalogue(out, want)
+    d, inputs = bop
+    example("dask_bop.py", "--dataset", str(inputs["dataset"]), "--split", "test", "--targets",
+            str(inputs["targets"]), "--nemos", str(inputs["nemos"]), "--icp", "--out", str(d / "example.csv"),
+            "--detections", str(d / "example_det.json"), "--", *inputs["options"])
+    check_bop(d, "example")

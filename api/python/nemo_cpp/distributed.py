@@ -96,9 +96,10 @@ def _list_objects(objects_dir, out_dir):
 
 
 def _remove_leftovers(out_dir):
-    """AtomicFile's NAME.tmp.PID files of an encode killed before its rename."""
+    """The NAME.nemo.tmp.PID (and failures file's) temporary files of a task killed before
+    its rename."""
     for f in os.listdir(out_dir):
-        if ".nemo.tmp." in f:
+        if ".nemo.tmp." in f or f.startswith(FAILURES + ".tmp."):
             os.remove(os.path.join(out_dir, f))
 
 
