@@ -19,9 +19,11 @@ its own thread count, `dask worker --nthreads`).
 
 nemo_cpp imports without Dask; these helpers then raise ImportError saying what to install.
 """
+import ctypes
 import dataclasses
 import json
 import os
+import sys
 import threading
 import uuid
 
@@ -50,6 +52,24 @@ def _require(client):
 
 # ---- on the workers ---------------------------------------------------------------------
 
+def _malloc_for_the_engine():
+    """Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's
+    mmap threshold at 128 KiB: every engine buffer above it is then mapped and faulted in
+    anew, and an encode took twice as long (docs/performance.md, "Dask"). A threshold of
+    32 MiB (glibc's own dynamic maximum) gives the plain process's speed; the trim setting
+    stays. Once per process, unless MALLOC_MMAP_THRESHOLD_ is set."""
+    global _malloc_done
+    if _malloc_done or "MALLOC_MMAP_THRESHOLD_" in os.environ or not sys.platform.startswith("linux"):
+        return
+    _malloc_done = True
+    try:
+        ctypes.CDLL(None).mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD (malloc.h)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
+_malloc_done = False
+
 # One engine call at a time per worker process: Dask runs up to --nthreads tasks at once,
 # and each already uses `threads` engine threads.
 _engine = threading.Lock()
@@ -65,6 +85,7 @@ class _Engine:
     def args(self):
         """--quiet, the weights and the engine threads (the worker's thread count unless
         given)."""
+        _malloc_for_the_engine()
         threads = self.threads
         if threads is None:
             worker = _dd.get_worker()
