@@ -11,7 +11,7 @@ import statistics
 import tempfile
 import time
 
-from dask.distributed import Client, LocalCluster
+from dask.distributed import Client
 
 import nemo_cpp
 from nemo_cpp import distributed as nd
@@ -61,8 +61,7 @@ def main(args):
     work = tempfile.mkdtemp(prefix="dask_catalogue.")
     objects = os.path.join(work, "objects")
     make_objects(objects, args.objects)
-    clusters = {w: LocalCluster(n_workers=w, threads_per_worker=1, host="127.0.0.1",
-                                dashboard_address=None, silence_logs=40) for w in (1, 2)}
+    clusters = {w: nd.local_cluster(w, silence_logs=40) for w in (1, 2)}
     clients = {w: Client(c) for w, c in clusters.items()}
     for w, c in clients.items():  # each worker loads the model before the timed runs
         on_cluster(c, objects, os.path.join(work, f"warm{w}"))

@@ -12,7 +12,7 @@ starts a cluster of --workers processes on this machine (127.0.0.1).
 import argparse
 import os
 
-from dask.distributed import Client, LocalCluster
+from dask.distributed import Client
 
 from nemo_cpp import distributed as nd
 
@@ -21,8 +21,7 @@ BUNDLED = os.path.join(HERE, "..", "..", "weights", "default", "model.safetensor
 
 
 def main(args):
-    cluster = None if args.scheduler else LocalCluster(
-        n_workers=args.workers, threads_per_worker=1, host="127.0.0.1", dashboard_address=None)
+    cluster = None if args.scheduler else nd.local_cluster(args.workers)
     with Client(args.scheduler or cluster) as client:
         line = nd.evaluate_bop(client, dataset=args.dataset, split=args.split, targets=args.targets,
                                nemos=args.nemos, out=args.out, detections=args.detections,

@@ -11,7 +11,7 @@ Without --scheduler it starts a cluster of --workers processes on this machine (
 import argparse
 import os
 
-from dask.distributed import Client, LocalCluster
+from dask.distributed import Client
 
 from nemo_cpp import distributed as nd
 
@@ -20,8 +20,7 @@ BUNDLED = os.path.join(HERE, "..", "..", "weights", "default", "model.safetensor
 
 
 def main(args):
-    cluster = None if args.scheduler else LocalCluster(
-        n_workers=args.workers, threads_per_worker=1, host="127.0.0.1", dashboard_address=None)
+    cluster = None if args.scheduler else nd.local_cluster(args.workers)
     with Client(args.scheduler or cluster) as client:
         summary = nd.encode_catalogue(
             client, args.objects, args.out, weights=os.path.abspath(args.checkpoint),

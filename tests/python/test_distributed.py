@@ -52,9 +52,9 @@ def deadline():
 def client():
     old = signal.signal(signal.SIGALRM, expired)  # the cluster starts before deadline() runs
     signal.alarm(DEADLINE_S)
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", scheduler_port=0,
-                                       dashboard_address=None, silence_logs=40)
+    from nemo_cpp import distributed as nd
+
+    cluster = nd.local_cluster(2, silence_logs=40)
     c = distributed.Client(cluster)
     signal.alarm(0)
     signal.signal(signal.SIGALRM, old)
@@ -131,6 +131,18 @@ def test_imports_without_dask(nemo_cpp):
                           env=dict(os.environ, PYTHONPATH=package_dir))
     assert done.returncode == 0, done.stderr
     assert "python3-distributed" in done.stdout
+
+
+@needs_dask
+def test_cluster_listens_on_loopback_only(client):
+    """nd.local_cluster: the scheduler, the workers and their HTTP servers on 127.0.0.1."""
+    import psutil
+
+    me = psutil.Process()
+    listening = [c.laddr for p in [me] + me.children(recursive=True)
+                 for c in p.connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+    assert len(listening) >= 5, listening  # scheduler (TCP, HTTP), 2 x worker (TCP, HTTP), ...
+    assert {a.ip for a in listening} == {"127.0.0.1"}, listening
 
 
 # ---- the catalogue ------------------------------------------------------------------------

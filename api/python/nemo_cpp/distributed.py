@@ -44,7 +44,7 @@ def _require(client):
     if _dd is None:
         raise ImportError("nemo_cpp.distributed needs Dask's distributed package (Debian: apt-get "
                           f"install python3-distributed; pip: pip install distributed): {_DASK_MISSING}")
-    if not isinstance(client, _dd.Client):
+    if client is not None and not isinstance(client, _dd.Client):
         raise TypeError(f"client must be a dask.distributed.Client, got {type(client).__name__}")
     if not hasattr(_core, "cli_encode"):
         raise ImportError("this nemo_cpp was built without nemo's commands (NEMO_BUILD_CLI=OFF)")
@@ -197,6 +197,17 @@ def _bop_write(args, results):
 
 
 # ---- on the client ----------------------------------------------------------------------
+
+def local_cluster(n_workers=2, threads_per_worker=1, **kwargs):
+    """A dask.distributed.LocalCluster of worker processes on this machine, every socket on
+    127.0.0.1 (the scheduler's and workers' HTTP servers too: Dask binds those to every
+    interface unless told, even with the dashboard off). kwargs go to LocalCluster."""
+    _require(None)
+    loopback = dict(host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                    worker_dashboard_address="127.0.0.1:0", processes=True)
+    return _dd.LocalCluster(n_workers=n_workers, threads_per_worker=threads_per_worker,
+                            **dict(loopback, **kwargs))
+
 
 @dataclasses.dataclass
 class CatalogueSummary:
