@@ -15,7 +15,7 @@ def test_install_component(tmp_path):
     site = str(tmp_path) + sysconfig.get_path("platlib")
     files = sorted(os.listdir(os.path.join(site, "nemo_cpp")))
     assert files[:2] == ["__init__.py", "_core" + sysconfig.get_config_var("EXT_SUFFIX")]
-    assert files[2:] == ["_safe_pickle.py", "model.py", "utils.py"]
+    assert files[2:] == ["_safe_pickle.py", "distributed.py", "model.py", "utils.py"]
     code = "import nemo_cpp; print(nemo_cpp.__file__); print(nemo_cpp.Model.from_checkpoint)"
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
                          cwd=str(tmp_path), env=dict(os.environ, PYTHONPATH=site)).stdout
