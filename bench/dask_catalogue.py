@@ -76,9 +76,12 @@ def main(args):
     n = args.objects
     print(f"{n} objects of {len(TEMPLATES)} templates, {OPTIONS}, bundled model, {args.rounds} rounds "
           f"(medians); load average {os.getloadavg()[0]:.1f}")
-    print(f"plain loop (1 thread):      {med['loop']:.2f} s ({med['loop'] / n * 1e3:.1f} ms per object)")
-    print(f"1 worker x 1 thread:        {med[1]:.2f} s")
-    print(f"2 workers x 1 thread:       {med[2]:.2f} s  (1 worker / 2 workers = {med[1] / med[2]:.2f})")
+    spread = {k: f"({min(v):.2f}-{max(v):.2f})" for k, v in times.items()}
+    print(f"plain loop (1 thread):      {med['loop']:.2f} s {spread['loop']}, "
+          f"{med['loop'] / n * 1e3:.1f} ms per object")
+    print(f"1 worker x 1 thread:        {med[1]:.2f} s {spread[1]}")
+    print(f"2 workers x 1 thread:       {med[2]:.2f} s {spread[2]}, 1 worker / 2 workers = "
+          f"{med[1] / med[2]:.2f}")
     print(f"Dask per object vs loop:    {(med[1] - med['loop']) / n * 1e3:.1f} ms")
     print(f"Dask per no-op task:        {noop * 1e3:.2f} ms")
     for c in list(clients.values()) + list(clusters.values()):

@@ -316,6 +316,20 @@ def test_bop_equals_nemo_bop(client, bop):
 
 
 @needs_dask
+def test_bop_errors_are_nemo_bops(nemo_cpp, client, bop, tmp_path):
+    """A bad input fails the first task with nemo bop's message, before any image runs;
+    no output is written."""
+    from nemo_cpp import distributed as nd
+
+    d, inputs = bop
+    with pytest.raises(nemo_cpp._core.CommandError, match="obj_000001.nemo does not exist"):
+        nd.evaluate_bop(client, out=tmp_path / "bad.csv", progress=False, **dict(inputs, nemos=tmp_path))
+    with pytest.raises(nemo_cpp._core.CommandError, match="--out must end in .csv"):
+        nd.evaluate_bop(client, out=tmp_path / "bad.txt", progress=False, **inputs)
+    assert os.listdir(tmp_path) == []
+
+
+@needs_dask
 def test_bop_equals_nemo_bop_with_a_worker_killed(client, bop):
     from nemo_cpp import distributed as nd
 
