@@ -2,8 +2,8 @@
 thread each) over loopback TCP, started once for this file and stopped at its end; every
 test runs under a SIGALRM deadline. The catalogue's NeMOs must be `nemo encode`'s byte for
 byte and the BOP files `nemo bop`'s (the time column aside), also when a worker process is
-killed during the run; a rerun skips what was done. About 25 s on 2 cores, most of it the
-cluster's start and the reference runs of the nemo command."""
+killed during the run; a rerun skips what was done. About 30 s on 2 cores under a load
+average of 12, most of it the cluster's start and the reference runs of the nemo command."""
 import json
 import os
 import shutil
@@ -17,7 +17,7 @@ import zlib
 
 import pytest
 
-from conftest import BUNDLED, DEMO, ROOT
+from conftest import DEMO, ROOT
 
 try:
     import distributed
@@ -33,6 +33,15 @@ OTHER_WEIGHTS = os.path.join(ROOT, "tests", "golden", "postnorm_posenc", "model.
 ENCODE = ["--num-points", "200", "--seed", "4"]
 TEMPLATES = [os.path.join(DEMO, "templates", f"template_{i}.png") for i in range(5)]
 DEADLINE_S = 90  # per test; a hung cluster fails the test instead of CI
+# A cube of half side 0.3 (the demo object's units) as CAD model, and template 0's
+# object-to-camera pose as nemo encode --anchor-pose takes it (R row-major, t).
+CUBE_PLY = ("ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\n"
+            "property float z\nelement face 6\nproperty list uchar int vertex_indices\nend_header\n"
+            + "".join(" ".join("0.3" if i >> k & 1 else "-0.3" for k in range(3)) + "\n" for i in range(8))
+            + "4 0 2 3 1\n4 4 5 7 6\n4 0 1 5 4\n4 2 6 7 3\n4 0 4 6 2\n4 1 3 7 5\n")
+_T0 = json.loads(open(os.path.join(DEMO, "templates.json")).read())[0]["T_object_to_camera"]
+ANCHOR_POSE = ",".join(str(v) for v in [_T0[r][c] for r in range(3) for c in range(3)]
+                       + [_T0[r][3] for r in range(3)])
 
 
 def expired(signum, frame):
@@ -149,8 +158,8 @@ def test_cluster_listens_on_loopback_only(client):
 
 @pytest.fixture(scope="module")
 def catalogue(tmp_path_factory):
-    """6 objects of 2 to 4 demo templates, one with an unreadable image, one without images;
-    and each good one's NeMO from the nemo command."""
+    """6 objects of 2 to 4 demo templates, one of 3 with a CAD model, one with an unreadable
+    image, one without images; and each good one's NeMO from the nemo command."""
     root = tmp_path_factory.mktemp("catalogue")
     objects, want = root / "objects", {}
     for k in range(6):
@@ -162,6 +171,16 @@ def catalogue(tmp_path_factory):
         ref = root / f"ref_{k}.nemo"
         nemo("encode", "--quiet", *ENCODE, "--out", str(ref), *sorted(map(str, folder.iterdir())))
         want[f"obj{k}"] = ref.read_bytes()
+    cube = objects / "cube"  # a CAD model with its views
+    cube.mkdir()
+    for i in range(3):
+        shutil.copy(TEMPLATES[i], cube / f"view_{i}.png")
+    (cube / "mesh.ply").write_text(CUBE_PLY)
+    (cube / "anchor_pose.txt").write_text(ANCHOR_POSE + "\n")
+    ref = root / "ref_cube.nemo"
+    nemo("encode", "--quiet", *ENCODE, "--mesh", str(cube / "mesh.ply"), "--anchor-pose", ANCHOR_POSE,
+         "--out", str(ref), *[str(cube / f"view_{i}.png") for i in range(3)])
+    want["cube"] = ref.read_bytes()
     (objects / "broken").mkdir()
     shutil.copy(TEMPLATES[0], objects / "broken" / "a.png")
     (objects / "broken" / "b.png").write_bytes(b"not a png")
@@ -212,7 +231,7 @@ def test_catalogue_rerun_skips_what_was_done(client, catalogue):
     (out / "obj3.nemo.tmp.12345").write_bytes(b"half")
     again = nd.encode_catalogue(client, objects, out, options=ENCODE, progress=False)
     assert sorted(again.done) == ["obj1", "obj2", "obj4"]
-    assert sorted(again.skipped) == ["obj0", "obj3", "obj5"]
+    assert sorted(again.skipped) == ["cube", "obj0", "obj3", "obj5"]
     check_catalogue(out, want)
 
 
@@ -238,11 +257,7 @@ def bop(tmp_path_factory):
     d = tmp_path_factory.mktemp("bop")
     ds = d / "ds"
     (ds / "models").mkdir(parents=True)
-    corners = [" ".join("0.3" if i >> k & 1 else "-0.3" for k in range(3)) for i in range(8)]
-    (ds / "models" / "obj_000001.ply").write_text(
-        "ply\nformat ascii 1.0\nelement vertex 8\nproperty float x\nproperty float y\n"
-        "property float z\nelement face 6\nproperty list uchar int vertex_indices\nend_header\n"
-        + "\n".join(corners) + "\n4 0 2 3 1\n4 4 5 7 6\n4 0 1 5 4\n4 2 6 7 3\n4 0 4 6 2\n4 1 3 7 5\n")
+    (ds / "models" / "obj_000001.ply").write_text(CUBE_PLY)
     (ds / "models" / "models_info.json").write_text('{"1": {"diameter": 1.04}, "2": {"diameter": 1.04}}')
     scene_k = json.loads(open(os.path.join(DEMO, "scene.json")).read())["intrinsics"]
     templates = json.loads(open(os.path.join(DEMO, "templates.json")).read())
@@ -265,11 +280,9 @@ def bop(tmp_path_factory):
     targets = [(1, 0, 1, 1), (2, 1, 1, 1), (1, 1, 1, 3), (1, 0, 2, 2), (2, 0, 1, 1)]
     (ds / "targets.json").write_text(json.dumps([
         {"scene_id": s, "im_id": i, "obj_id": o, "inst_count": n} for s, i, o, n in targets]))
-    pose = ",".join(str(templates[0]["T_object_to_camera"][r][c])
-                    for r, c in [(r, c) for r in range(3) for c in range(3)] + [(r, 3) for r in range(3)])
     (d / "nemos").mkdir()
     nemo("encode", "--quiet", "--num-points", "256", "--mesh", str(ds / "models" / "obj_000001.ply"),
-         "--anchor-pose", pose, "--out", str(d / "nemos" / "obj_000001.nemo"),
+         "--anchor-pose", ANCHOR_POSE, "--out", str(d / "nemos" / "obj_000001.nemo"),
          *[os.path.join(DEMO, "templates", f"template_{i}.png") for i in range(3)])
     shutil.copy(d / "nemos" / "obj_000001.nemo", d / "nemos" / "obj_000002.nemo")
     # Lenient pose settings, so that the weak bundled model gives some poses to write.
@@ -357,7 +370,7 @@ def test_examples_on_the_cluster(nemo_cpp, client, catalogue, bop):
 
     objects, want, root = catalogue
     out = root / "example"
-    assert "6 encoded, 0 skipped (current), 2 failed" in example(
+    assert "7 encoded, 0 skipped (current), 2 failed" in example(
         "dask_catalogue.py", "--objects", str(objects), "--out", str(out), *ENCODE)
     check_catalogue(out, want)
     d, inputs = bop
