@@ -15,7 +15,8 @@ own writer), the per-image time column aside. Every path is read and written by 
 workers, so the objects, dataset, weights and outputs must be visible to every worker
 under the same path; the client needs none of them. A worker loads each weights file once
 per process and runs one engine call at a time with `threads` engine threads (default:
-its own thread count, `dask worker --nthreads`).
+its own thread count, `dask worker --nthreads`). local_cluster() starts a cluster on this
+machine with every socket on 127.0.0.1.
 
 nemo_cpp imports without Dask; these helpers then raise ImportError saying what to install.
 """
