@@ -1,5 +1,6 @@
 // The C API's file inspection (api/nemo/nemo.h, "files"): a safetensors file's header, and
 // what a weights file says of its model without building it (`nemo-cpp info`).
+#include <cstdio>
 #include <map>
 #include <memory>
 #include <optional>
@@ -14,9 +15,8 @@ struct nemo_file {
     uint32_t tag = kFileTag;
     nemo::weights::SafeTensorsFile file;
     std::vector<std::string> names;
-    // What nemo_file_weights_info returns strings of, made on its first call.
-    std::string identity;
-    nemo::weights::ModelConfig config;
+    // nemo_file_model_value's answers by key, made on its first call.
+    std::map<std::string, std::string> model_values;
 };
 
 using namespace nemo;
@@ -26,6 +26,51 @@ namespace {
 
 const nemo_file& file_of(const nemo_file* f) { return handle(f, kFileTag, "file"); }
 
+// What a weights file says of its model (nemo_file_model_value's keys), from the header.
+std::map<std::string, std::string> model_values(const weights::SafeTensorsFile& st,
+                                                const std::vector<std::string>& names) {
+    const std::string& path = st.path();
+    const std::string format = st.metadata("format").value_or("(none)");
+    NEMO_CHECK(format == "nemo-model", path, ": not a weights file (format is '", printable(format), "')");
+    const std::optional<weights::PrepackedSource> packed =
+        weights::is_prepacked(st) ? std::optional<weights::PrepackedSource>(st) : std::nullopt;
+    // A malformed checkpoint_id is refused, as decoding would.
+    const auto id = weights::checkpoint_id(st, path);
+    const auto config = st.metadata("config");
+    NEMO_CHECK(config.has_value(), path, ": metadata has no \"config\"");
+    // The checkpoint's tensors: a pre-packed file's kept ones and those it folded into
+    // packed operators (its packed parts, named with '@', are not parameters).
+    std::map<std::string, std::vector<int64_t>> shapes;
+    for (const auto& n : names)
+        if (!packed || n.find('@') == std::string::npos) shapes[n] = st.info(n).shape;
+    if (packed) shapes.insert(packed->folded().begin(), packed->folded().end());
+    double params = 0;
+    for (const auto& [n, shape] : shapes) {
+        double k = 1;
+        for (int64_t d : shape) k *= double(d);
+        params += k;
+    }
+    // Widths from shapes, as Model::load reads them.
+    const auto dim = [&](const char* name, size_t axis) -> int64_t {
+        const auto it = shapes.find(name);
+        if (it == shapes.end()) return 0;
+        return axis < it->second.size() ? it->second[axis] : 0;
+    };
+    char parameters[32];
+    std::snprintf(parameters, sizeof parameters, "%.0f", params);
+    return {
+        {"identity", packed ? weights::describe_identity(packed->identity())
+                     : id   ? weights::kCheckpointIdentityPrefix + *id
+                            : "the file fingerprint (no checkpoint_id in the metadata)"},
+        {"parameters", parameters},
+        {"prepacked", packed ? "1" : "0"},
+        {"packed_precision", packed && packed->precision() == kernels::Precision::bf16 ? "bf16" : "f32"},
+        {"packed_version", std::to_string(weights::kPackedVersion)},
+        {"width", std::to_string(dim("point_encoder.skip_mlp.output_layer.weight", 0))},
+        {"patch", std::to_string(dim("backbone.patch_embed.proj.weight", 2))},
+        {"config", weights::ModelConfig::from_json(*config, path).to_json()}};
+}
+
 }  // namespace
 
 extern "C" {
@@ -34,7 +79,7 @@ nemo_status nemo_file_open(const char* path, nemo_file** file) {
     return guard("nemo_file_open", [&] {
         need(path, "path");
         need(file, "file");
-        auto f = std::make_unique<nemo_file>(nemo_file{kFileTag, weights::SafeTensorsFile::open(path), {}, {}, {}});
+        auto f = std::make_unique<nemo_file>(nemo_file{kFileTag, weights::SafeTensorsFile::open(path), {}, {}});
         f->names = f->file.names();
         *file = f.release();
     });
@@ -72,73 +117,21 @@ nemo_status nemo_file_tensor(const nemo_file* f, size_t i, nemo_tensor_info* inf
     });
 }
 
-void nemo_weights_info_init(nemo_weights_info* i) { init_struct(i); }
-
-nemo_status nemo_file_weights_info(const nemo_file* f, nemo_weights_info* info) {
-    return guard("nemo_file_weights_info", [&] {
+nemo_status nemo_file_model_value(const nemo_file* f, const char* key, const char** value) {
+    return guard("nemo_file_model_value", [&] {
         file_of(f);
-        need(info, "info");
-        check_size(info->struct_size, sizeof *info, "info");
+        need(key, "key");
+        need(value, "value");
         // The handle keeps the strings the result points to.
         nemo_file& file = const_cast<nemo_file&>(*f);
-        const weights::SafeTensorsFile& st = file.file;
-        const std::string& path = st.path();
-        const std::string format = st.metadata("format").value_or("(none)");
-        NEMO_CHECK(format == "nemo-model", path, ": not a weights file (format is '", printable(format), "')");
-        const std::optional<weights::PrepackedSource> packed =
-            weights::is_prepacked(st) ? std::optional<weights::PrepackedSource>(st) : std::nullopt;
-        // A malformed checkpoint_id is refused, as decoding would.
-        const auto id = weights::checkpoint_id(st, path);
-        file.identity = packed ? weights::describe_identity(packed->identity())
-                        : id   ? weights::kCheckpointIdentityPrefix + *id
-                               : "the file fingerprint (no checkpoint_id in the metadata)";
-        const auto config = st.metadata("config");
-        NEMO_CHECK(config.has_value(), path, ": metadata has no \"config\"");
-        file.config = weights::ModelConfig::from_json(*config, path);
-        // The checkpoint's tensors: a pre-packed file's kept ones and those it folded into
-        // packed operators (its packed parts, named with '@', are not parameters).
-        std::map<std::string, std::vector<int64_t>> shapes;
-        for (const auto& n : file.names)
-            if (!packed || n.find('@') == std::string::npos) shapes[n] = st.info(n).shape;
-        if (packed) shapes.insert(packed->folded().begin(), packed->folded().end());
-        double params = 0;
-        for (const auto& [n, shape] : shapes) {
-            double k = 1;
-            for (int64_t d : shape) k *= double(d);
-            params += k;
+        if (file.model_values.empty()) file.model_values = model_values(file.file, file.names);
+        const auto it = file.model_values.find(key);
+        if (it == file.model_values.end()) {
+            std::string keys;
+            for (const auto& [k, v] : file.model_values) keys += (keys.empty() ? "" : ", ") + k;
+            bad_argument("key '", printable(key), "' is not one of ", keys);
         }
-        // Widths from shapes, as Model::load reads them.
-        const auto dim = [&](const char* name, size_t axis) -> int64_t {
-            const auto it = shapes.find(name);
-            if (it == shapes.end()) return 0;
-            return axis < it->second.size() ? it->second[axis] : 0;
-        };
-        const weights::ModelConfig& c = file.config;
-        nemo_weights_info o;
-        nemo_weights_info_init(&o);
-        o.identity = file.identity.c_str();
-        o.parameters = params;
-        o.prepacked = packed.has_value();
-        o.packed_precision = packed && packed->precision() == kernels::Precision::bf16 ? NEMO_PRECISION_BF16
-                                                                                       : NEMO_PRECISION_F32;
-        o.packed_version = weights::kPackedVersion;
-        o.width = dim("point_encoder.skip_mlp.output_layer.weight", 0);
-        o.patch = dim("backbone.patch_embed.proj.weight", 2);
-        o.backbone_name = c.backbone_name.c_str();
-        o.backbone_type = c.backbone_type.c_str();
-        o.head_type = c.head_type.c_str();
-        o.img_size = c.img_size;
-        o.pos_enc_length = c.pos_enc_length;
-        o.encoder_layers = c.encoder_layers;
-        o.lifting_decoder_layers = c.lifting_decoder_layers;
-        o.lifting_cross_attention_layers = c.lifting_cross_attention_layers;
-        o.lifting_self_attention_layers = c.lifting_self_attention_layers;
-        o.decoder_layers = c.decoder_layers;
-        o.cross_attention_layers = c.cross_attention_layers;
-        o.self_attention_layers = c.self_attention_layers;
-        o.dpt_output_channel = c.dpt_output_channel;
-        o.norm_first = c.norm_first;
-        write_struct(o, info, "info");
+        *value = it->second.c_str();
     });
 }
 

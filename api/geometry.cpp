@@ -84,7 +84,7 @@ void check_pose_out(nemo_pose* pose) {
 
 geometry::DecodeFn decoder_for(const Model& m, const NemoObject& obj, bool force) {
     return [&m, &obj, force](const std::vector<Tensor>& crops) {
-        const DecodedMaps maps = m.decode(obj, crops, force);
+        const DecodedMaps maps = m.decode(obj, crops, {.force = force});
         std::vector<geometry::DecodedMaps> out;
         for (int64_t i = 0; i < int64_t(crops.size()); ++i)
             out.push_back({maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]});

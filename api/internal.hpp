@@ -4,8 +4,10 @@
 // checks that fail with NEMO_ERROR_ARGUMENT.
 #include <nemo/nemo.h>
 
+#include <atomic>
 #include <cstdint>
 #include <cstring>
+#include <memory>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -31,7 +33,9 @@ enum : uint32_t {
 struct nemo_model {
     uint32_t tag = kModelTag;
     nemo::Model model;
-    int threads = 0;
+    // nemo_model_set_threads' count, shared with the model's streams, which read it at
+    // each decode (and keep it when the model is freed).
+    std::shared_ptr<std::atomic<int>> threads = std::make_shared<std::atomic<int>>(0);
     std::string config_json;
 };
 
@@ -50,7 +54,7 @@ struct nemo_outputs {
 
 struct nemo_stream {
     uint32_t tag = kStreamTag;
-    int threads;  // the model's when the stream was made
+    std::shared_ptr<std::atomic<int>> threads;  // its model's
     nemo::Stream stream;
 };
 
@@ -162,7 +166,8 @@ std::vector<NemoObject> nemos(const nemo_object* const* nemos, size_t count);
 class ModelThreads {
 public:
     explicit ModelThreads(int threads);
-    explicit ModelThreads(const nemo_model& m) : ModelThreads(m.threads) {}
+    explicit ModelThreads(const nemo_model& m) : ModelThreads(m.threads->load()) {}
+    explicit ModelThreads(const nemo_stream& s) : ModelThreads(s.threads->load()) {}
     ~ModelThreads();
     ModelThreads(const ModelThreads&) = delete;
     ModelThreads& operator=(const ModelThreads&) = delete;

@@ -10,6 +10,7 @@
 
 #include "api/internal.hpp"
 #include "core/image.hpp"
+#include "core/log.hpp"
 #include "core/threads.hpp"
 #include "nets/preprocess.hpp"
 #include "weights/prepacked.hpp"
@@ -239,6 +240,13 @@ const char* nemo_status_name(nemo_status s) {
 
 void nemo_free(void* p) { std::free(p); }
 
+void nemo_log_set(nemo_log_callback callback, void* user) {
+    // The callback's level is the enum's integer (core/log.hpp's LogLevel, the same values).
+    static_assert(int(LogLevel::info) == NEMO_LOG_INFO && int(LogLevel::warning) == NEMO_LOG_WARNING &&
+                  int(LogLevel::error) == NEMO_LOG_ERROR);
+    set_log_sink(reinterpret_cast<LogSink>(callback), user);
+}
+
 nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int64_t* width) {
     return guard("nemo_image_load", [&] {
         check_path(path);
@@ -334,7 +342,7 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
         need(model, "model");
         const nemo_load_options o = read_struct(options, nemo_load_options_init, "options");
         auto m = std::make_unique<nemo_model>();
-        m->threads = o.threads;
+        m->threads->store(o.threads);
         const LoadOptions lo = engine_load_options(path, o, &m->config_json);
         const ModelThreads threads(*m);
         m->model = Model::load(path, lo);
@@ -361,7 +369,7 @@ nemo_status nemo_model_set_threads(nemo_model* m, int threads) {
     return guard("nemo_model_set_threads", [&] {
         model_of(m);
         if (threads < 0) bad_argument("threads is ", threads, " (0 = all cores)");
-        m->threads = threads;
+        m->threads->store(threads);
     });
 }
 
@@ -377,7 +385,7 @@ nemo_status nemo_model_get_info(const nemo_model* m, nemo_model_info* info) {
         i.width = model.width();
         i.precision = model.precision() == kernels::Precision::bf16 ? NEMO_PRECISION_BF16
                                                                     : NEMO_PRECISION_F32;
-        i.threads = m->threads;
+        i.threads = m->threads->load();
         i.path = model.path().c_str();
         i.identity = model.identity().c_str();
         i.config_json = m->config_json.c_str();
@@ -588,16 +596,50 @@ const char* nemo_map_name(nemo_map which) {
     return which >= 0 && which < NEMO_MAP_COUNT ? kMapNames[which] : nullptr;
 }
 
-nemo_status nemo_model_decode(const nemo_model* m, const nemo_object* const* list,
-                              size_t num_nemos, const nemo_image* queries, size_t num_queries,
-                              int force, nemo_outputs** outputs) {
-    return guard("nemo_model_decode", [&] {
-        const nemo_model& model = model_of(m);
-        const std::vector<NemoObject> objs = nemos(list, num_nemos);
+void nemo_decode_timings_init(nemo_decode_timings* t) { init_struct(t); }
+void nemo_decode_options_init(nemo_decode_options* o) { init_struct(o); }
+
+nemo_status nemo_decode(const nemo_model* m, const nemo_object* const* list, size_t num_nemos,
+                        const nemo_image* queries, size_t num_queries,
+                        const nemo_decode_options* options, nemo_outputs** outputs) {
+    return guard("nemo_decode", [&] {
+        const nemo_decode_options o = read_struct(options, nemo_decode_options_init, "options");
+        if (o.force != 0 && o.force != 1) bad_argument("options.force is ", o.force, " (0 or 1)");
+        if (o.timings) check_size(o.timings->struct_size, sizeof *o.timings, "options.timings");
+        const nemo_stream* st = o.stream ? &handle(o.stream, kStreamTag, "options.stream") : nullptr;
+        if (st) {
+            if (list || num_nemos) bad_argument("options.stream is given: nemos must be NULL, num_nemos 0");
+            if (o.force) bad_argument("options.force with a stream: force is nemo_stream_create's");
+            if (m && &model_of(m).model.identity() != &st->stream.model().identity())
+                bad_argument("options.stream was made with another model");
+        } else {
+            model_of(m);
+        }
+        const std::vector<NemoObject> objs = st ? std::vector<NemoObject>() : nemos(list, num_nemos);
         const std::vector<Tensor> q = images(queries, num_queries, "queries");
         need(outputs, "outputs");
-        const ModelThreads threads(model);
-        *outputs = outputs_for(model.model, model.model.decode(objs, q, force != 0));
+        const int64_t count = st ? st->stream.size() : int64_t(objs.size());
+        if (o.nemo_of)
+            for (size_t i = 0; i < num_queries; ++i)
+                if (o.nemo_of[i] < 0 || o.nemo_of[i] >= count)
+                    bad_argument("options.nemo_of[", i, "] is ", o.nemo_of[i], ", there are ",
+                                 count, " NeMOs");
+        Model::DecodeTimes times;
+        const Model::DecodeOptions engine{
+            o.force == 1, o.nemo_of ? std::span(o.nemo_of, num_queries) : std::span<const int64_t>(),
+            o.timings ? &times : nullptr};
+        const ModelThreads threads = st ? ModelThreads(*st) : ModelThreads(*m);
+        const Model& model = st ? st->stream.model() : m->model;
+        *outputs = outputs_for(model, st ? st->stream.decode(q, engine) : model.decode(objs, q, engine));
+        if (!o.timings) return;
+        nemo_decode_timings ms;
+        init_struct(&ms);
+        ms.preprocess_ms = times.preprocess * 1e3;
+        ms.backbone_ms = times.backbone * 1e3;
+        ms.tokens_ms = times.tokens * 1e3;
+        ms.head_ms = times.head * 1e3;
+        ms.threads = num_threads();
+        write_struct(ms, o.timings, "options.timings");
     });
 }
 
@@ -687,68 +729,5 @@ nemo_status nemo_stream_create(const nemo_model* m, const nemo_object* const* li
 }
 
 void nemo_stream_free(nemo_stream* s) { free_handle(s, kStreamTag); }
-
-namespace {
-
-// nemo_stream_decode's work; `times`, if given, receives the stages' seconds.
-void stream_decode(const nemo_stream* s, const nemo_image* crops, size_t count, const int64_t* nemo_of,
-                   Model::DecodeTimes* times, nemo_outputs** outputs) {
-    const nemo_stream& st = handle(s, kStreamTag, "stream");
-    const std::vector<Tensor> c = images(crops, count, "crops");
-    need(outputs, "outputs");
-    if (nemo_of)
-        for (size_t i = 0; i < count; ++i)
-            if (nemo_of[i] < 0 || nemo_of[i] >= st.stream.size())
-                bad_argument("nemo_of[", i, "] is ", nemo_of[i], ", the stream has ",
-                             st.stream.size(), " NeMOs");
-    if (!nemo_of && count != 1 && int64_t(count) != st.stream.size())
-        bad_argument(count, " crops for ", st.stream.size(),
-                     " NeMOs: give one crop, one per NeMO, or nemo_of");
-    const ModelThreads threads(st.threads);
-    *outputs = outputs_for(st.stream.model(),
-                           st.stream.decode_timed(c, nemo_of ? std::span(nemo_of, count) : std::span<const int64_t>(), times));
-}
-
-}  // namespace
-
-nemo_status nemo_stream_decode(const nemo_stream* s, const nemo_image* crops, size_t count,
-                               const int64_t* nemo_of, nemo_outputs** outputs) {
-    return guard("nemo_stream_decode", [&] { stream_decode(s, crops, count, nemo_of, nullptr, outputs); });
-}
-
-nemo_status nemo_stream_decode_with(const nemo_stream* s, int64_t k, const nemo_image* crops,
-                                    size_t count, nemo_outputs** outputs) {
-    return guard("nemo_stream_decode_with", [&] {
-        const nemo_stream& st = handle(s, kStreamTag, "stream");
-        if (k < 0 || k >= st.stream.size())
-            bad_argument("k is ", k, ", the stream has ", st.stream.size(), " NeMOs");
-        const std::vector<Tensor> c = images(crops, count, "crops");
-        need(outputs, "outputs");
-        const ModelThreads threads(st.threads);
-        *outputs = outputs_for(st.stream.model(), st.stream.decode_with(k, c));
-    });
-}
-
-// ---- stream timings --------------------------------------------------------------------------
-
-void nemo_stream_timings_init(nemo_stream_timings* t) { init_struct(t); }
-
-nemo_status nemo_stream_decode_timed(const nemo_stream* s, const nemo_image* crops, size_t count,
-                                     const int64_t* nemo_of, nemo_stream_timings* timings,
-                                     nemo_outputs** outputs) {
-    return guard("nemo_stream_decode_timed", [&] {
-        if (timings) check_size(timings->struct_size, sizeof *timings, "timings");
-        Model::DecodeTimes t;
-        stream_decode(s, crops, count, nemo_of, timings ? &t : nullptr, outputs);
-        if (!timings) return;
-        nemo_stream_timings ms;
-        init_struct(&ms);
-        ms.preprocess_ms = t.preprocess * 1e3;
-        ms.backbone_ms = t.backbone * 1e3;
-        ms.tokens_ms = t.tokens * 1e3;
-        ms.head_ms = t.head * 1e3;
-        write_struct(ms, timings, "timings");
-    });
-}
 
 }  // extern "C"

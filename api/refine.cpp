@@ -98,16 +98,15 @@ void write_icp(const geometry::IcpResult& r, nemo_icp_result* result) {
 }
 
 // What both refine functions share once their maps and source points are tensors.
-void refine(const geometry::DecodedMaps& maps, const nemo_box* box, const nemo_intrinsics* K,
-            const nemo_pose* pnp, const nemo_depth* depth, const Tensor* points,
-            const nemo_pose_params* params, const nemo_icp_params* icp, nemo_icp_result* result) {
-    const geometry::Box b = box_of(box);
-    const geometry::Intrinsics k = intrinsics_of(K);
-    const geometry::PoseResult p = pnp_of(pnp);
-    const Tensor d = depth_of(depth);
-    const geometry::PoseParams pp = params_of(params);
+void refine(const geometry::DecodedMaps& maps, const nemo_refine_input& in, const Tensor* points,
+            nemo_icp_result* result) {
+    const geometry::Box b = box_of(&in.box);
+    const geometry::Intrinsics k = intrinsics_of(&in.K);
+    const geometry::PoseResult p = pnp_of(in.pnp);
+    const Tensor d = depth_of(&in.depth);
+    const geometry::PoseParams pp = params_of(in.params);
     geometry::IcpSource source;
-    const geometry::IcpParams ip = icp_params_of(icp, &source);
+    const geometry::IcpParams ip = icp_params_of(in.icp, &source);
     if (source == geometry::IcpSource::nemo && !points)
         bad_argument("icp.source is NEMO_ICP_SOURCE_NEMO: give the NeMO's points (or use "
                      "NEMO_ICP_SOURCE_POINTMAP)");
@@ -150,7 +149,7 @@ nemo_status nemo_model_reconstruct(const nemo_model* m, const nemo_object* nemo,
             }
         }
         const ModelThreads threads(model);
-        const DecodedMaps maps = model.model.decode(obj, imgs, force != 0);
+        const DecodedMaps maps = model.model.decode(obj, imgs, {.force = force != 0});
         std::vector<geometry::ReconstructView> rv;
         for (size_t i = 0; i < count; ++i) {
             const int64_t r = int64_t(i);
@@ -229,47 +228,47 @@ void nemo_icp_result_init(nemo_icp_result* r) {
     for (int i = 0; i < 4; ++i) r->T[i * 5] = 1;
 }
 
-nemo_status nemo_outputs_refine_pose(const nemo_outputs* o, int64_t row, const nemo_box* box,
-                                     const nemo_intrinsics* K, const nemo_pose* pnp,
-                                     const nemo_depth* depth, const nemo_object* nemo,
-                                     const nemo_pose_params* params, const nemo_icp_params* icp,
-                                     nemo_icp_result* result) {
+void nemo_refine_input_init(nemo_refine_input* in) { init_struct(in); }
+
+nemo_status nemo_outputs_refine_pose(const nemo_outputs* o, int64_t row,
+                                     const nemo_refine_input* input, nemo_icp_result* result) {
     return geometry_guard("nemo_outputs_refine_pose", [&] {
 #if NEMO_WITH_OPENCV
         const DecodedMaps& maps = outputs_of(o).maps;
+        need(input, "input");
+        const nemo_refine_input in = read_struct(input, nemo_refine_input_init, "input");
         const int64_t rows = maps.pts3d.size(0);
         if (row < 0 || row >= rows) bad_argument("row ", row, " out of range: ", rows, " rows");
         if (!maps.mask.defined()) bad_argument("outputs have no mask, which ICP needs");
-        const Tensor* points = nemo ? &object_of(nemo).obj.surface_points : nullptr;
-        refine({maps.pts3d[row], maps.conf[row], maps.mask[row], Tensor()}, box, K, pnp, depth,
-               points, params, icp, result);
+        const Tensor* points = in.nemo ? &object_of(in.nemo).obj.surface_points : nullptr;
+        refine({maps.pts3d[row], maps.conf[row], maps.mask[row], Tensor()}, in, points, result);
 #endif
     });
 }
 
 nemo_status nemo_pose_refine(const float* pts3d, const float* conf, const float* mask,
-                             int64_t side, const nemo_box* box, const nemo_intrinsics* K,
-                             const nemo_pose* pnp, const nemo_depth* depth, const float* points,
-                             int64_t num_points, const nemo_pose_params* params,
-                             const nemo_icp_params* icp, nemo_icp_result* result) {
+                             int64_t side, const nemo_refine_input* input,
+                             nemo_icp_result* result) {
     return geometry_guard("nemo_pose_refine", [&] {
 #if NEMO_WITH_OPENCV
         if (side < 1 || side > 4096) bad_argument("side is ", side, " (1 to 4096)");
         need(pts3d, "pts3d");
         need(conf, "conf");
         need(mask, "mask");
+        need(input, "input");
+        const nemo_refine_input in = read_struct(input, nemo_refine_input_init, "input");
         const size_t n = size_t(side * side);
         // Non-finite map values are a data outcome, as for PnP.
         const geometry::DecodedMaps maps{Tensor::from({side, side, 3}, std::span(pts3d, 3 * n)),
                                          Tensor::from({side, side}, std::span(conf, n)),
                                          Tensor::from({side, side}, std::span(mask, n)), Tensor()};
         Tensor src;
-        if (points) {
-            if (num_points < 1 || num_points > (int64_t(1) << 24))
-                bad_argument("num_points is ", num_points, " (1 to 2^24)");
-            src = array(points, {num_points, 3}, "points");
+        if (in.points) {
+            if (in.num_points < 1 || in.num_points > (int64_t(1) << 24))
+                bad_argument("input.num_points is ", in.num_points, " (1 to 2^24)");
+            src = array(in.points, {in.num_points, 3}, "input.points");
         }
-        refine(maps, box, K, pnp, depth, points ? &src : nullptr, params, icp, result);
+        refine(maps, in, in.points ? &src : nullptr, result);
 #endif
     });
 }

@@ -34,28 +34,34 @@ int cmd_info(int argc, char** argv) {
         (void)api::Model::load(path, api::LoadOptions());
     // What NeMOs encoded with this file record and decode compares; a malformed
     // checkpoint_id or config is refused before anything is printed.
-    std::optional<nemo_weights_info> w;
-    if (weights) w = f.weights_info();
+    std::optional<nlohmann::json> config;
+    if (weights) config = nlohmann::json::parse(f.model_value("config"));
     std::printf("file:        %s\nformat:      %s\nfingerprint: %s\ntensors:     %zu\n",
                 path.c_str(), format.c_str(),
                 weights && !a.flag("fingerprint") ? "(not computed: --fingerprint)"
                                                   : api::file_fingerprint(path).c_str(),
                 f.tensors());
-    if (w) {
-        std::printf("identity:    %s\n", w->identity);
+    if (config) {
+        const auto& c = (*config)["model"];
+        const auto num = [&](const char* key) { return std::stoll(f.model_value(key)); };
+        const int img = (*config)["dataset"]["img_size"];
+        std::printf("identity:    %s\n", f.model_value("identity").c_str());
         std::printf("parameters:  %.2f M\nbackbone:    %s %s, image %d px, grid %lld\n"
                     "width d:     %lld\nencoder:     %d cross-view layers, lifting %d decoder + "
                     "%d cross + %d self, posenc %d\ndecoder:     %d decoder layers + %d cross/%d "
                     "self, head %s (%d channels), %s\n",
-                    w->parameters / 1e6, w->backbone_name, w->backbone_type, w->img_size,
-                    w->patch > 0 ? (long long)(w->img_size / w->patch) : 0LL, (long long)w->width,
-                    w->encoder_layers, w->lifting_decoder_layers, w->lifting_cross_attention_layers,
-                    w->lifting_self_attention_layers, w->pos_enc_length, w->decoder_layers,
-                    w->cross_attention_layers, w->self_attention_layers, w->head_type,
-                    w->dpt_output_channel, w->norm_first ? "pre-norm" : "post-norm");
-        if (w->prepacked)
-            std::printf("pre-packed:  %s panels (nemo pack format %d)\n",
-                        w->packed_precision == NEMO_PRECISION_BF16 ? "bf16" : "f32", w->packed_version);
+                    double(num("parameters")) / 1e6, c["backbone_name"].get<std::string>().c_str(),
+                    c["backbone_type"].get<std::string>().c_str(), img,
+                    num("patch") > 0 ? img / num("patch") : 0LL, num("width"),
+                    c["encoder_layers"].get<int>(), c["lifting_decoder_layers"].get<int>(),
+                    c["lifting_cross_attention_layers"].get<int>(),
+                    c["lifting_self_attention_layers"].get<int>(), c["pos_enc_length"].get<int>(),
+                    c["decoder_layers"].get<int>(), c["cross_attention_layers"].get<int>(),
+                    c["self_attention_layers"].get<int>(), c["head_type"].get<std::string>().c_str(),
+                    c["dpt_output_channel"].get<int>(), c["norm_first"].get<bool>() ? "pre-norm" : "post-norm");
+        if (num("prepacked"))
+            std::printf("pre-packed:  %s panels (nemo pack format %lld)\n",
+                        f.model_value("packed_precision").c_str(), num("packed_version"));
     } else if (format == "nemo-object") {
         const api::Nemo o = api::Nemo::load(path);
         const api::NemoInfo i = o.info();

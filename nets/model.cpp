@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "core/error.hpp"
+#include "core/log.hpp"
 #include "core/timer.hpp"
 #include "kernels/gemm.hpp"
 #include "kernels/scratch.hpp"
@@ -137,10 +138,10 @@ Model Model::build(const std::string& weights_path, const LoadOptions& options,
             std::filesystem::create_directories(std::filesystem::path(mode.out_path).parent_path());
             mode.recorder->write(file, loader.kept(), options.precision, impl->identity,
                                  mode.out_path);
-            weights::cache_note("packed " + weights_path + " for fast loading, once: " +
+            log(LogLevel::info, "packed " + weights_path + " for fast loading, once: " +
                                 mode.out_path + " (" + weights::kCacheDirEnv + "=off: no cache)");
         } catch (const std::exception& e) {  // Error or std::filesystem::filesystem_error
-            weights::cache_note("cannot cache the packed weights of " + weights_path + " (" +
+            log(LogLevel::warning, "cannot cache the packed weights of " + weights_path + " (" +
                                 first_line(e.what()) + "); loaded without the cache");
         }
     } else if (mode.recorder) {
@@ -180,7 +181,7 @@ Model Model::load(const std::string& weights_path, const LoadOptions& options) {
                        weights::describe_identity(m.identity()), ")");
             return m;
         } catch (const Error& e) {  // damaged, truncated, of another packing version
-            weights::cache_note("cannot use the cached packing of " + weights_path + " (" +
+            log(LogLevel::warning, "cannot use the cached packing of " + weights_path + " (" +
                                 first_line(e.what()) + "); packing it again");
         }
     }
@@ -252,6 +253,37 @@ Model::Memory Model::project(const NemoObject& nemo, bool force) const {
     return impl_->decoder.project_memory(nemo.features_3d_updated);
 }
 
+namespace {
+
+// The blocks of a batch: block b decodes query query_of[b] against memories[b]. nemo_of
+// empty: NeMO-major, block k * Q + q = query q against NeMO k; else block i = query i
+// against NeMO nemo_of[i].
+void pair_blocks(std::span<const Model::Memory> memories, int64_t Q,
+                 std::span<const int64_t> nemo_of, std::vector<const Model::Memory*>& per_block,
+                 std::vector<int64_t>& query_of) {
+    NEMO_CHECK(!memories.empty(), "decode: no NeMO given");
+    const int64_t K = int64_t(memories.size());
+    if (nemo_of.empty()) {
+        for (const Model::Memory& m : memories)
+            for (int64_t q = 0; q < Q; ++q) {
+                per_block.push_back(&m);
+                query_of.push_back(q);
+            }
+        return;
+    }
+    NEMO_CHECK(int64_t(nemo_of.size()) == Q, "decode: ", Q, " queries for ", nemo_of.size(),
+               " NeMO indices");
+    for (int64_t i = 0; i < Q; ++i) {
+        const int64_t k = nemo_of[size_t(i)];
+        NEMO_CHECK(k >= 0 && k < K, "decode: NeMO index ", k, " of query ", i,
+                   " out of range (", K, " NeMOs)");
+        per_block.push_back(&memories[size_t(k)]);
+        query_of.push_back(i);
+    }
+}
+
+}  // namespace
+
 void Model::check_queries(const Tensor& queries) const {
     const int64_t S = image_size();
     NEMO_CHECK(queries.dim() == 4 && queries.size(0) > 0 && queries.size(1) == S &&
@@ -302,27 +334,43 @@ DecodedMaps Model::decode_preprocessed(std::span<const NemoObject> nemos, const 
     std::vector<Memory> memories;
     memories.reserve(nemos.size());
     for (const NemoObject& n : nemos) memories.push_back(project(n, force));
-    // NeMO-major batch: block k * Q + q = query q against NeMO k.
     std::vector<const Memory*> per_block;
     std::vector<int64_t> query_of;
-    for (const Memory& m : memories)
-        for (int64_t q = 0; q < queries.size(0); ++q) {
-            per_block.push_back(&m);
-            query_of.push_back(q);
-        }
+    pair_blocks(memories, queries.size(0), {}, per_block, query_of);
     return decode_preprocessed(queries, per_block, query_of);
 }
 
 DecodedMaps Model::decode(std::span<const NemoObject> nemos, std::span<const Tensor> queries,
-                          bool force) const {
+                          const DecodeOptions& options) const {
     NEMO_CHECK(!queries.empty(), "decode: no query images");
     check_images_finite(queries, "decode: query image");
-    return decode_preprocessed(nemos, preprocess_images(queries, image_size()), force);
+    NEMO_CHECK(!nemos.empty(), "decode: no NeMO given");
+    Stopwatch clock;
+    std::vector<Memory> memories;
+    memories.reserve(nemos.size());
+    for (const NemoObject& n : nemos) memories.push_back(project(n, options.force));
+    const double projecting = clock.seconds();
+    DecodedMaps maps = decode(memories, queries, options);
+    if (options.times) options.times->tokens += projecting;
+    return maps;
+}
+
+DecodedMaps Model::decode(std::span<const Memory> memories, std::span<const Tensor> queries,
+                          const DecodeOptions& options) const {
+    NEMO_CHECK(!queries.empty(), "decode: no query images");
+    check_images_finite(queries, "decode: query image");
+    std::vector<const Memory*> per_block;
+    std::vector<int64_t> query_of;
+    pair_blocks(memories, int64_t(queries.size()), options.nemo_of, per_block, query_of);
+    Stopwatch clock;
+    const Tensor pre = preprocess_images(queries, image_size());
+    if (options.times) options.times->preprocess = clock.seconds();
+    return decode_preprocessed(pre, per_block, query_of, options.times);
 }
 
 DecodedMaps Model::decode(const NemoObject& nemo, std::span<const Tensor> queries,
-                          bool force) const {
-    return decode(std::span<const NemoObject>(&nemo, 1), queries, force);
+                          const DecodeOptions& options) const {
+    return decode(std::span<const NemoObject>(&nemo, 1), queries, options);
 }
 
 NemoObject Model::transform(const NemoObject& nemo, const Similarity& T, bool force) const {

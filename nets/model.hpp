@@ -41,10 +41,26 @@ struct LoadOptions {
     // same numbers, loaded several times faster). `cache_dir` empty: $NEMO_CACHE_DIR, else
     // $XDG_CACHE_HOME/nemo-cpp, else ~/.cache/nemo-cpp ("off" in either: no cache).
     // cache = false loads the file as it is. A copy that cannot be read or written is
-    // said in one line on stderr and the file is loaded as it is.
+    // a warning (core/log.hpp: on stderr unless an embedder routes it) and the file is
+    // loaded as it is.
     bool cache = true;
     std::string cache_dir{};
 };
+
+// Seconds of one decode by stage.
+struct DecodeTimes {
+    double preprocess = 0, backbone = 0, tokens = 0, head = 0;
+};
+// How a decode pairs queries with NeMOs, and what it reports.
+struct DecodeOptions {
+    // Accept NeMOs encoded with other weights (model_fingerprint is not identity()).
+    bool force = false;
+    // Empty: every query against every NeMO, result row k * Q + q for NeMO k and query q
+    // (Q = queries.size()). Else Q indices: query i against NeMO nemo_of[i], row i.
+    std::span<const int64_t> nemo_of{};
+    DecodeTimes* times = nullptr;  // if given, receives the stages' times
+};
+
 
 class Model {
 public:
@@ -80,15 +96,14 @@ public:
     NemoObject encode(std::span<const Tensor> templates, int64_t num_points,
                       uint64_t seed) const;
 
-    // Every query image against every NeMO, in one batch: result row k * Q + q for NeMO k
-    // and query q (Q = queries.size()). Queries: RGB [H, W, 3] in [0, 1], any size. Each
-    // NeMO's K/V are projected once and shared by its Q queries; the backbone runs once per
-    // query. A NeMO encoded with other weights (model_fingerprint is not identity()) is an error
-    // unless `force`.
+    using DecodeTimes = nemo::DecodeTimes;
+    using DecodeOptions = nemo::DecodeOptions;
+    // Queries (RGB [H, W, 3] in [0, 1], any size) against NeMOs, in one batch. Each NeMO's
+    // K/V are projected once and shared by its queries; the backbone runs once per query.
     DecodedMaps decode(std::span<const NemoObject> nemos, std::span<const Tensor> queries,
-                       bool force = false) const;
+                       const DecodeOptions& options = {}) const;
     DecodedMaps decode(const NemoObject& nemo, std::span<const Tensor> queries,
-                       bool force = false) const;
+                       const DecodeOptions& options = {}) const;
 
     // The same on images already preprocessed: templates / queries [t, S, S, 3] normalized.
     NemoObject encode_preprocessed(const Tensor& templates, const Tensor& sample_points) const;
@@ -99,10 +114,9 @@ public:
     // layer that attends to it, projected once (the NeMO is checked as in decode()).
     using Memory = nets::TokenDecoder::Memory;
     Memory project(const NemoObject& nemo, bool force = false) const;
-    // Seconds of one stream decode by stage (nets/stream.hpp fills preprocess; the rest here).
-    struct DecodeTimes {
-        double preprocess = 0, backbone = 0, tokens = 0, head = 0;
-    };
+    // decode() against NeMOs already projected (a stream's); options.force is not read.
+    DecodedMaps decode(std::span<const Memory> memories, std::span<const Tensor> queries,
+                       const DecodeOptions& options) const;
     // Preprocessed queries [Q, S, S, 3]; result row b decodes query query_of[b] against
     // *memories[b] (memories.size() == query_of.size(), every index < Q). `times`, if
     // given, receives the backbone, token decoder and head times.
@@ -136,8 +150,8 @@ private:
     struct Impl;
     std::shared_ptr<const Impl> impl_;
     // How build() goes: with a recorder, the packed operators are recorded and, once the
-    // model is built, written to out_path (for the cache: a failed write is a note on
-    // stderr, not an error). source: the path the model reports, when the file built is
+    // model is built, written to out_path (for the cache: a failed write is a warning
+    // through core/log.hpp, not an error). source: the path the model reports, when the file built is
     // the cache's copy of it.
     struct BuildMode {
         weights::PackRecorder* recorder = nullptr;

@@ -20,25 +20,13 @@ public:
     const Model& model() const { return model_; }
     const NemoObject& nemo(int64_t k) const { return nemos_.at(size_t(k)); }
 
-    // One frame, as RGB crops [h, w, 3] in [0, 1] of any size (preprocessed here). One
-    // crop: decoded against every NeMO, row k = NeMO k. size() crops: crop k against NeMO k
-    // only, row k (each object cropped around its own box).
-    DecodedMaps decode(std::span<const Tensor> crops) const;
-    // Crop i against NeMO nemo_of[i], row i (objects that have a box this frame).
-    DecodedMaps decode(std::span<const Tensor> crops, std::span<const int64_t> nemo_of) const;
-    // Either of the above (nemo_of empty: the first); its time by stage into *times if given.
-    DecodedMaps decode_timed(std::span<const Tensor> crops, std::span<const int64_t> nemo_of,
-                             Model::DecodeTimes* times) const;
-    // Crops against NeMO k alone, row i = crop i (detection windows of one object).
-    DecodedMaps decode_with(int64_t k, std::span<const Tensor> crops) const;
+    // One frame, as RGB crops [h, w, 3] in [0, 1] of any size, against the NeMOs as
+    // Model::decode pairs them (options.nemo_of: crop i against NeMO nemo_of[i]; empty:
+    // every crop against every NeMO). options.force must be false: the NeMOs were checked
+    // when the stream was made.
+    DecodedMaps decode(std::span<const Tensor> crops, const Model::DecodeOptions& options = {}) const;
 
 private:
-    DecodedMaps run(std::span<const Tensor> crops, std::span<const int64_t> nemo_of,
-                    std::span<const int64_t> query_of, Model::DecodeTimes* times = nullptr) const;
-    // Block b decodes crop query_of[b] against NeMO blocks[b], as decode_timed says.
-    void blocks(size_t crops, std::span<const int64_t> nemo_of, std::vector<int64_t>& blocks,
-                std::vector<int64_t>& query_of) const;
-
     Model model_;
     std::vector<NemoObject> nemos_;
     std::vector<Model::Memory> memories_;

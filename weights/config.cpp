@@ -147,4 +147,35 @@ ModelConfig ModelConfig::from_json(const std::string& text, const std::string& s
     return c;
 }
 
+namespace {
+json bound_json(double v) {
+    if (std::isnan(v)) return "nan";
+    if (std::isinf(v)) return v > 0 ? "inf" : "-inf";
+    return v;
+}
+json mode_json(const OutputMode& m) { return json::array({m.name, bound_json(m.vmin), bound_json(m.vmax)}); }
+}  // namespace
+
+std::string ModelConfig::to_json() const {
+    const json model = {{"backbone_name", backbone_name},
+                        {"backbone_type", backbone_type},
+                        {"backbone_out_dim", backbone_out_dim},
+                        {"pos_enc_length", pos_enc_length},
+                        {"encoder_layers", encoder_layers},
+                        {"lifting_decoder_layers", lifting_decoder_layers},
+                        {"lifting_cross_attention_layers", lifting_cross_attention_layers},
+                        {"lifting_self_attention_layers", lifting_self_attention_layers},
+                        {"norm_first", norm_first},
+                        {"use_flash_attn", use_flash_attn},
+                        {"decoder_layers", decoder_layers},
+                        {"cross_attention_layers", cross_attention_layers},
+                        {"self_attention_layers", self_attention_layers},
+                        {"head_type", head_type},
+                        {"dpt_output_channel", dpt_output_channel},
+                        {"dpt_depth_mode", mode_json(dpt_depth_mode)},
+                        {"dpt_conf_mode", mode_json(dpt_conf_mode)},
+                        {"patch_size", patch_size}};
+    return json{{"dataset", {{"img_size", img_size}}}, {"model", model}}.dump();
+}
+
 }  // namespace nemo::weights

@@ -34,6 +34,9 @@ struct ModelConfig {
 
     // Parses and checks the JSON; errors name `source` (usually the weights file).
     static ModelConfig from_json(const std::string& json, const std::string& source);
+    // The fields above as the checkpoint names them ({"dataset": {...}, "model": {...}}),
+    // what from_json reads back.
+    std::string to_json() const;
 };
 
 }  // namespace nemo::weights

@@ -39,6 +39,4 @@ std::string cache_file(const std::string& dir, const SafeTensorsFile& source,
         .string();
 }
 
-void cache_note(const std::string& text) { std::fprintf(stderr, "nemo-cpp: %s\n", text.c_str()); }
-
 }  // namespace nemo::weights

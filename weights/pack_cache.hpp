@@ -26,8 +26,4 @@ std::string cache_directory(const std::string& dir);
 std::string cache_file(const std::string& dir, const SafeTensorsFile& source,
                        const std::string& identity, kernels::Precision precision);
 
-// One line on stderr, "nemo-cpp: <text>": what the cache did, which a user should know
-// (a first load that packs and writes ~1 GB; a copy that could not be used or written).
-void cache_note(const std::string& text);
-
 }  // namespace nemo::weights

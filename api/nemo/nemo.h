@@ -7,7 +7,7 @@
  *   nemo_encode_options eo;  nemo_encode_options_init(&eo);  eo.num_points = 1500;
  *   nemo_model_encode(m, templates, 3, &eo, &obj);         // nemo_image: RGB floats in [0,1]
  *   const nemo_object* objs[1] = {obj};
- *   nemo_model_decode(m, objs, 1, &query, 1, 0, &out);     // maps [rows, S, S(, 3)]
+ *   nemo_decode(m, objs, 1, &query, 1, NULL, &out);        // maps [rows, S, S(, 3)]
  *   nemo_pose_params pp;  nemo_model_pose_params(m, &pp);  nemo_pose_init(&pose);
  *   nemo_outputs_pose(out, 0, &box, &K, &pp, &pose);       // pose.ok, pose.T (4x4)
  *   nemo_outputs_free(out);  nemo_object_free(obj);  nemo_model_free(m);
@@ -58,6 +58,21 @@ const char* nemo_last_error(void);
 const char* nemo_status_name(nemo_status status);
 /* Releases what the library allocated for the caller (nemo_image_load's pixels). */
 void nemo_free(void* p);
+
+/* ---- messages ------------------------------------------------------------------------ */
+
+typedef enum nemo_log_level {
+    NEMO_LOG_INFO = 0,    /* what a user should know: a first load packed and cached the weights */
+    NEMO_LOG_WARNING = 1, /* something was skipped: a cached copy could not be used or written */
+    NEMO_LOG_ERROR = 2
+} nemo_log_level;
+/* Receives one message: text without prefix or newline, valid during the call. */
+typedef void (*nemo_log_callback)(nemo_log_level level, const char* text, void* user);
+/* Routes every message the library would print to callback, with `user` (process-wide;
+ * called on the thread that logs, one message at a time; it must not call nemo_log_set).
+ * NULL restores the default: one line "nemo-cpp: <text>" on stderr. Errors are never
+ * logged: they are the failing call's status and nemo_last_error(). */
+void nemo_log_set(nemo_log_callback callback, void* user);
 
 /* ---- handles and small structs ------------------------------------------------------ */
 
@@ -155,8 +170,8 @@ typedef struct nemo_load_options {
     int threads;              /* threads of this model's calls; 0 (default) = all cores */
     /* The packing cache: a plain weights file is packed once, on its first load, into a
      * pre-packed copy there, which later loads map (same numbers, faster load). 1
-     * (default) on, 0 off. A copy that cannot be used or written is one line on stderr
-     * and a load without it. */
+     * (default) on, 0 off. A copy that cannot be used or written is a warning (see
+     * nemo_log_set) and a load without it. */
     int cache;
     /* Its directory; NULL (default): $NEMO_CACHE_DIR, else $XDG_CACHE_HOME/nemo-cpp, else
      * ~/.cache/nemo-cpp ("off" in either: no cache). */
@@ -175,7 +190,8 @@ nemo_status nemo_model_load(const char* path, const nemo_load_options* options,
 nemo_status nemo_model_pack(const char* path, const nemo_load_options* options,
                             const char* out_path);
 void nemo_model_free(nemo_model* model);
-/* The thread count of this model's later calls (0 = all cores); each call applies it on
+/* The thread count of this model's later calls (0 = all cores), and of its streams' (a
+ * stream reads it at each decode, also after the model is freed); each call applies it on
  * its calling thread only, so two models may run with different counts at once. */
 nemo_status nemo_model_set_threads(nemo_model* model, int threads);
 
@@ -218,29 +234,20 @@ void nemo_tensor_info_init(nemo_tensor_info* info);
 /* Tensor i in the order of the file's data area. */
 nemo_status nemo_file_tensor(const nemo_file* file, size_t i, nemo_tensor_info* info);
 
-/* What a weights file (format "nemo-model") says of its model, from the header alone. */
-typedef struct nemo_weights_info {
-    size_t struct_size;
-    const char* identity;      /* what NeMOs encoded with it record, described: "checkpoint:<id>",
-                                  the file fingerprint, or a pre-packed file's source's */
-    double parameters;         /* the checkpoint's parameter count (a pre-packed file's folded
-                                  tensors included, its packed parts not) */
-    int prepacked;             /* 1 for a file of `nemo-cpp pack` */
-    nemo_precision packed_precision; /* its panels' precision */
-    int packed_version;        /* the pack format this library writes */
-    int64_t width;             /* d, from the point encoder's output */
-    int64_t patch;             /* the ViT patch, from the patch embedding */
-    /* the checkpoint config (hyper_parameters.config) */
-    const char* backbone_name;
-    const char* backbone_type;
-    const char* head_type;
-    int img_size, pos_enc_length, encoder_layers, lifting_decoder_layers,
-        lifting_cross_attention_layers, lifting_self_attention_layers, decoder_layers,
-        cross_attention_layers, self_attention_layers, dpt_output_channel, norm_first;
-} nemo_weights_info;
-void nemo_weights_info_init(nemo_weights_info* info);
-/* Fails for a file of another format, a malformed config or checkpoint_id. */
-nemo_status nemo_file_weights_info(const nemo_file* file, nemo_weights_info* info);
+/* What a weights file (format "nemo-model") says of its model, from the header alone, by
+ * key, as text (*value lives as long as the handle):
+ *   "identity"          what NeMOs encoded with it record, described: "checkpoint:<id>",
+ *                       the file fingerprint, or a pre-packed file's source's
+ *   "parameters"        the checkpoint's parameter count (a pre-packed file's folded tensors
+ *                       included, its packed parts not)
+ *   "prepacked"         "1" for a file of `nemo-cpp pack`, else "0"
+ *   "packed_precision"  its panels' precision, "f32" or "bf16"
+ *   "packed_version"    the pack format this library writes
+ *   "width", "patch"    d (the point encoder's output) and the ViT patch, from tensor shapes
+ *   "config"            the checkpoint config as the engine reads it: a JSON object of every
+ *                       field it uses, named as in hyper_parameters.config
+ * Fails for a file of another format, a malformed config or checkpoint_id, an unknown key. */
+nemo_status nemo_file_model_value(const nemo_file* file, const char* key, const char** value);
 
 /* ---- NeMO objects ---------------------------------------------------------------------- */
 
@@ -330,12 +337,41 @@ typedef enum nemo_map {
 /* The map's name in an outputs file ("pts3d", "conf", ...); NULL when out of range. */
 const char* nemo_map_name(nemo_map which);
 
-/* Every query against every NeMO in one batch: row k * num_queries + q for NeMO k and
- * query q. Queries of any size (preprocessed by the model). */
-nemo_status nemo_model_decode(const nemo_model* model, const nemo_object* const* nemos,
-                              size_t num_nemos, const nemo_image* queries, size_t num_queries,
-                              int force, nemo_outputs** outputs);
+/* Milliseconds one decode spent in each stage. */
+typedef struct nemo_decode_timings {
+    size_t struct_size;
+    double preprocess_ms; /* queries -> the model's normalized S x S inputs */
+    double backbone_ms;   /* the ViT and backbone_out, once per query */
+    double tokens_ms;     /* the token decoder against the NeMOs (their K/V projections too,
+                             unless a stream holds them) */
+    double head_ms;       /* the DPT (or linear) head and its postprocess */
+    int threads;          /* the threads it ran on: the model's count at the call (0: all cores) */
+} nemo_decode_timings;
+void nemo_decode_timings_init(nemo_decode_timings* timings);
 
+typedef struct nemo_decode_options {
+    size_t struct_size;
+    /* 1: accept NeMOs encoded with other weights (0: an error). A stream's NeMOs were
+     * checked when it was made (nemo_stream_create's force), so 0 with a stream. */
+    int force;
+    /* NULL (default): every query against every NeMO, row k * num_queries + q for NeMO k
+     * and query q. Else num_queries indices: query i against NeMO nemo_of[i] alone, row i
+     * (objects cropped each around its own box). */
+    const int64_t* nemo_of;
+    /* NULL (default), or a stream: decode against its NeMOs, projected once when it was
+     * made (then nemos is NULL and num_nemos 0, and model is NULL or the stream's). */
+    const nemo_stream* stream;
+    /* NULL (default), or filled with this call's time by stage (init it first). */
+    nemo_decode_timings* timings;
+} nemo_decode_options;
+void nemo_decode_options_init(nemo_decode_options* options);
+
+/* The decode call: queries (any size, preprocessed by the model) against NeMOs, in one
+ * batch; each NeMO's K/V are projected once and the backbone runs once per query. options
+ * may be NULL (the defaults). Runs on the model's thread count at the time of the call. */
+nemo_status nemo_decode(const nemo_model* model, const nemo_object* const* nemos,
+                        size_t num_nemos, const nemo_image* queries, size_t num_queries,
+                        const nemo_decode_options* options, nemo_outputs** outputs);
 nemo_status nemo_outputs_get(const nemo_outputs* outputs, nemo_map which, nemo_array* out);
 /* rows and S. */
 nemo_status nemo_outputs_size(const nemo_outputs* outputs, int64_t* rows, int64_t* side);
@@ -512,23 +548,32 @@ typedef struct nemo_icp_result {
 } nemo_icp_result;
 void nemo_icp_result_init(nemo_icp_result* result);
 
-/* Refines a PnP pose of row `row` (decoded along the square `box`) with depth by robust
- * point-to-plane ICP against the depth pixels inside the row's modal mask (`nemo-cpp pose
- * --depth`). nemo: the NeMO the row was decoded with, for NEMO_ICP_SOURCE_NEMO (NULL with
- * the pointmap source). params: the PnP parameters (conf threshold, nemo_scale) of `pnp`.
- * A PnP pose that is not ok, or depth that does not fit, is NEMO_OK with result->ok = 0. */
-nemo_status nemo_outputs_refine_pose(const nemo_outputs* outputs, int64_t row, const nemo_box* box,
-                                     const nemo_intrinsics* K, const nemo_pose* pnp,
-                                     const nemo_depth* depth, const nemo_object* nemo,
-                                     const nemo_pose_params* params,
-                                     const nemo_icp_params* icp, nemo_icp_result* result);
-/* The same on maps given as arrays: pts3d [S, S, 3], conf and mask [S, S]; source points
- * [num_points, 3] for NEMO_ICP_SOURCE_NEMO (NULL, 0 with the pointmap source). */
+/* What an ICP refinement reads besides the maps (nemo_refine_input_init: zeros, NULLs). */
+typedef struct nemo_refine_input {
+    size_t struct_size;
+    nemo_box box;                   /* the square box the row was decoded along */
+    nemo_intrinsics K;              /* the camera's */
+    const nemo_pose* pnp;           /* the PnP pose to refine */
+    nemo_depth depth;               /* registered to the camera image */
+    /* The source points of NEMO_ICP_SOURCE_NEMO (unused with the pointmap source): with
+     * nemo_outputs_refine_pose the NeMO the row was decoded with, with nemo_pose_refine
+     * points [num_points, 3]. */
+    const nemo_object* nemo;
+    const float* points;
+    int64_t num_points;
+    const nemo_pose_params* params; /* the PnP parameters of pnp (conf threshold, nemo_scale) */
+    const nemo_icp_params* icp;     /* NULL: nemo_icp_params_init's */
+} nemo_refine_input;
+void nemo_refine_input_init(nemo_refine_input* input);
+
+/* Refines a PnP pose of row `row` with depth by robust point-to-plane ICP against the depth
+ * pixels inside the row's modal mask (`nemo-cpp pose --depth`). A PnP pose that is not ok,
+ * or depth that does not fit, is NEMO_OK with result->ok = 0. */
+nemo_status nemo_outputs_refine_pose(const nemo_outputs* outputs, int64_t row,
+                                     const nemo_refine_input* input, nemo_icp_result* result);
+/* The same on maps given as arrays: pts3d [S, S, 3], conf and mask [S, S]. */
 nemo_status nemo_pose_refine(const float* pts3d, const float* conf, const float* mask,
-                             int64_t side, const nemo_box* box, const nemo_intrinsics* K,
-                             const nemo_pose* pnp, const nemo_depth* depth,
-                             const float* points, int64_t num_points,
-                             const nemo_pose_params* params, const nemo_icp_params* icp,
+                             int64_t side, const nemo_refine_input* input,
                              nemo_icp_result* result);
 
 /* Alignment of the NeMO frame with a ground-truth object frame (the paper's supplementary
@@ -577,32 +622,7 @@ nemo_status nemo_axis_angle_to_rotation(const double r[3], double R[9]);
 nemo_status nemo_stream_create(const nemo_model* model, const nemo_object* const* nemos,
                                size_t count, int force, nemo_stream** stream);
 void nemo_stream_free(nemo_stream* stream);
-/* One frame's crops (any size). nemo_of NULL: one crop against every NeMO (row k = NeMO k),
- * or one crop per NeMO (count == number of NeMOs, row k = crop k against NeMO k).
- * nemo_of given: crop i against NeMO nemo_of[i], row i. */
-nemo_status nemo_stream_decode(const nemo_stream* stream, const nemo_image* crops, size_t count,
-                               const int64_t* nemo_of, nemo_outputs** outputs);
-/* Crops against NeMO k alone, row i = crop i (detection windows of one object). */
-nemo_status nemo_stream_decode_with(const nemo_stream* stream, int64_t k,
-                                    const nemo_image* crops, size_t count,
-                                    nemo_outputs** outputs);
-
-/* ---- stream timings (a frame's decode by stage) ------------------------------------ */
-
-/* Milliseconds one nemo_stream_decode_timed call spent in each stage. */
-typedef struct nemo_stream_timings {
-    size_t struct_size;
-    double preprocess_ms; /* crops -> the model's normalized S x S inputs */
-    double backbone_ms;   /* the ViT and backbone_out, once per crop */
-    double tokens_ms;     /* the token decoder against the NeMOs */
-    double head_ms;       /* the DPT (or linear) head and its postprocess */
-} nemo_stream_timings;
-void nemo_stream_timings_init(nemo_stream_timings* timings);
-/* nemo_stream_decode that also fills *timings (fill it with nemo_stream_timings_init;
- * NULL: not measured). */
-nemo_status nemo_stream_decode_timed(const nemo_stream* stream, const nemo_image* crops,
-                                     size_t count, const int64_t* nemo_of,
-                                     nemo_stream_timings* timings, nemo_outputs** outputs);
+/* Frames decode through nemo_decode with options.stream. */
 
 #ifdef __cplusplus
 }

@@ -8,6 +8,7 @@
 //   Model model = Model::load("model.safetensors");
 //   Nemo obj = model.encode(templates, EncodeOptions::random(1500, /*seed=*/0));
 //   Outputs out = model.decode(obj, queries);            // out.map(NEMO_MAP_PTS3D), ...
+//   Stream stream(model, nemos);  Outputs frame = stream.decode(crops);  // K/V projected once
 //   Pose pose = out.pose(0, box, K, model.pose_params()); // pose.ok, pose.T
 //
 // Images (Image = nemo_image) are RGB float [H, W, 3] in [0, 1], borrowed for the call;
@@ -47,6 +48,9 @@ inline void check(nemo_status s) {
 }
 
 inline std::string version() { return nemo_version(); }
+
+// Where the library's messages go (nemo_log_set); nullptr: stderr.
+inline void set_log(nemo_log_callback callback, void* user = nullptr) { nemo_log_set(callback, user); }
 
 // Number of floats of an Array.
 inline int64_t numel(const Array& a) {
@@ -122,12 +126,11 @@ public:
         check(nemo_file_tensor(h_, i, &t));
         return t;
     }
-    // A weights file's model (strings valid while this File lives).
-    nemo_weights_info weights_info() const {
-        nemo_weights_info w;
-        nemo_weights_info_init(&w);
-        check(nemo_file_weights_info(h_, &w));
-        return w;
+    // What a weights file says of its model, by key (nemo_file_model_value).
+    std::string model_value(const std::string& key) const {
+        const char* v = nullptr;
+        check(nemo_file_model_value(h_, key.c_str(), &v));
+        return v;
     }
 
 private:
@@ -157,6 +160,27 @@ struct EncodeOptions : nemo_encode_options {
         o.sample_points = xyz.data();
         o.num_sample_points = int64_t(xyz.size() / 3);
         return o;
+    }
+};
+struct DecodeTimings : nemo_decode_timings {
+    DecodeTimings() { nemo_decode_timings_init(this); }
+};
+// nemo_decode_options; what it points to is borrowed until the decode returns.
+struct DecodeOptions : nemo_decode_options {
+    DecodeOptions() { nemo_decode_options_init(this); }
+    static DecodeOptions forced(bool force_ = true) {
+        DecodeOptions o;
+        o.force = force_;
+        return o;
+    }
+    // Query i against NeMO nemo_of_[i] alone (one index per query); empty: every NeMO.
+    DecodeOptions& pair(std::span<const int64_t> nemo_of_) {
+        nemo_of = nemo_of_.empty() ? nullptr : nemo_of_.data();
+        return *this;
+    }
+    DecodeOptions& time(DecodeTimings& t) {
+        timings = &t;
+        return *this;
     }
 };
 struct PoseParams : nemo_pose_params {
@@ -281,6 +305,23 @@ inline LoadedImage official_image(const uint8_t* pixels, int64_t height, int64_t
     return {rgb, side, side};
 }
 
+namespace detail {
+// What both refine_pose forms pass besides the maps and source points (borrowed).
+inline nemo_refine_input refine_input(const Box& box, const Intrinsics& K, const nemo_pose& pnp,
+                                      const nemo_depth& depth, const nemo_pose_params& params,
+                                      const nemo_icp_params& icp) {
+    nemo_refine_input in;
+    nemo_refine_input_init(&in);
+    in.box = box;
+    in.K = K;
+    in.pnp = &pnp;
+    in.depth = depth;
+    in.params = &params;
+    in.icp = &icp;
+    return in;
+}
+}  // namespace detail
+
 // Decoded maps: row k * Q + q for NeMO k and query q; maps [rows, S, S(, 3)].
 class Outputs : public Handle<nemo_outputs, nemo_outputs_free> {
 public:
@@ -316,8 +357,10 @@ public:
     IcpResult refine_pose(int64_t row, const Box& box, const Intrinsics& K, const Pose& pnp,
                           const nemo_depth& depth, const nemo_object* nemo,
                           const PoseParams& params, const IcpParams& icp = {}) const {
+        nemo_refine_input in = detail::refine_input(box, K, pnp, depth, params, icp);
+        in.nemo = nemo;
         IcpResult r;
-        check(nemo_outputs_refine_pose(h_, row, &box, &K, &pnp, &depth, nemo, &params, &icp, &r));
+        check(nemo_outputs_refine_pose(h_, row, &in, &r));
         return r;
     }
 
@@ -456,18 +499,26 @@ public:
         check(nemo_model_encode(h_, templates.data(), templates.size(), &options, &o));
         return Nemo(o);
     }
-    // Every query against every NeMO: row k * queries.size() + q.
+    // Queries against NeMOs (nemo_decode): every query against every NeMO, row
+    // k * queries.size() + q, unless options pair them.
     Outputs decode(std::span<const Nemo* const> nemos, std::span<const Image> queries,
-                   bool force = false) const {
+                   const DecodeOptions& options = {}) const {
         const auto hs = detail::handles(nemos);
         nemo_outputs* o = nullptr;
-        check(nemo_model_decode(h_, hs.data(), hs.size(), queries.data(), queries.size(), force,
-                                &o));
+        check(nemo_decode(h_, hs.data(), hs.size(), queries.data(), queries.size(), &options, &o));
         return Outputs(o);
     }
-    Outputs decode(const Nemo& nemo, std::span<const Image> queries, bool force = false) const {
+    Outputs decode(const Nemo& nemo, std::span<const Image> queries,
+                   const DecodeOptions& options = {}) const {
         const Nemo* one = &nemo;
-        return decode(std::span<const Nemo* const>(&one, 1), queries, force);
+        return decode(std::span<const Nemo* const>(&one, 1), queries, options);
+    }
+    // Deprecated: decode(..., DecodeOptions::forced(force)).
+    Outputs decode(std::span<const Nemo* const> nemos, std::span<const Image> queries, bool force) const {
+        return decode(nemos, queries, DecodeOptions::forced(force));
+    }
+    Outputs decode(const Nemo& nemo, std::span<const Image> queries, bool force) const {
+        return decode(nemo, queries, DecodeOptions::forced(force));
     }
 
     // point_encoder(points [n, 3]) -> [n, d].
@@ -555,10 +606,11 @@ inline IcpResult refine_pose(const float* pts3d, const float* conf, const float*
                              int64_t side, const Box& box, const Intrinsics& K, const Pose& pnp,
                              const nemo_depth& depth, std::span<const float> points,
                              const PoseParams& params, const IcpParams& icp = {}) {
+    nemo_refine_input in = detail::refine_input(box, K, pnp, depth, params, icp);
+    in.points = points.empty() ? nullptr : points.data();
+    in.num_points = int64_t(points.size() / 3);
     IcpResult r;
-    check(nemo_pose_refine(pts3d, conf, mask, side, &box, &K, &pnp, &depth,
-                           points.empty() ? nullptr : points.data(), int64_t(points.size() / 3),
-                           &params, &icp, &r));
+    check(nemo_pose_refine(pts3d, conf, mask, side, &in, &r));
     return r;
 }
 
@@ -593,32 +645,37 @@ public:
         const auto hs = detail::handles(nemos);
         check(nemo_stream_create(model.get(), hs.data(), hs.size(), force, &h_));
     }
-    // See nemo_stream_decode; nemo_of empty = NULL.
-    Outputs decode(std::span<const Image> crops, std::span<const int64_t> nemo_of = {}) const {
-        nemo_outputs* o = nullptr;
-        check(nemo_stream_decode(h_, crops.data(), crops.size(),
-                                 nemo_of.empty() ? nullptr : nemo_of.data(), &o));
-        return Outputs(o);
+    // A frame's crops against the stream's NeMOs (nemo_decode with options.stream): every
+    // crop against every NeMO, row k * crops.size() + i, unless options pair them.
+    Outputs decode(std::span<const Image> crops, const DecodeOptions& options = {}) const {
+        DecodeOptions o = options;
+        o.stream = h_;
+        nemo_outputs* out = nullptr;
+        check(nemo_decode(nullptr, nullptr, 0, crops.data(), crops.size(), &o, &out));
+        return Outputs(out);
+    }
+    // Deprecated, removed with issue 39: decode(crops, DecodeOptions().pair(nemo_of)).
+    // nemo_of empty with one crop per NeMO: crop k against NeMO k.
+    Outputs decode(std::span<const Image> crops, std::span<const int64_t> nemo_of) const {
+        DecodeTimings unused;
+        return legacy(crops, nemo_of, unused);
     }
     Outputs decode_with(int64_t k, std::span<const Image> crops) const {
-        nemo_outputs* o = nullptr;
-        check(nemo_stream_decode_with(h_, k, crops.data(), crops.size(), &o));
-        return Outputs(o);
+        const std::vector<int64_t> all(crops.size(), k);
+        return decode(crops, DecodeOptions().pair(all));
+    }
+    Outputs legacy(std::span<const Image> crops, std::span<const int64_t> nemo_of, DecodeTimings& t) const {
+        std::vector<int64_t> each;
+        if (nemo_of.empty() && crops.size() > 1)
+            for (size_t k = 0; k < crops.size(); ++k) each.push_back(int64_t(k));
+        return decode(crops, DecodeOptions().pair(nemo_of.empty() ? std::span<const int64_t>(each) : nemo_of).time(t));
     }
 };
 
-// ---- stream timings (a frame's decode by stage) ----
-
-struct StreamTimings : nemo_stream_timings {
-    StreamTimings() { nemo_stream_timings_init(this); }
-};
-// Stream::decode that also fills `timings` (milliseconds by stage).
+using StreamTimings = DecodeTimings;
 inline Outputs decode_timed(const Stream& stream, std::span<const Image> crops,
                             std::span<const int64_t> nemo_of, StreamTimings& timings) {
-    nemo_outputs* o = nullptr;
-    check(nemo_stream_decode_timed(stream.get(), crops.data(), crops.size(),
-                                   nemo_of.empty() ? nullptr : nemo_of.data(), &timings, &o));
-    return Outputs(o);
+    return stream.legacy(crops, nemo_of, timings);
 }
 
 }  // namespace nemo::api

@@ -139,7 +139,7 @@ TEST_CASE("golden model: a NeMO of other weights needs force", "[golden][model]"
         CHECK(msg.find("0123456789abcdef") != std::string::npos);
         CHECK(msg.find(model.identity()) != std::string::npos);
     }
-    check_maps(name, "decode (forced)", model.decode(obj, queries, /*force=*/true), dec, kBound);
+    check_maps(name, "decode (forced)", model.decode(obj, queries, {.force = true}), dec, kBound);
 }
 
 TEST_CASE("golden model: one model decodes from several threads at once", "[golden][model]") {

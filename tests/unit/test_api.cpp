@@ -132,13 +132,14 @@ TEST_CASE("api: null handles, wrong kinds and null pointers are errors", "[api]"
     CHECK(nemo_model_encode(m, &p.image, 1, &eo, nullptr) == NEMO_ERROR_ARGUMENT);
     CHECK(out == reinterpret_cast<nemo_object*>(&eo));
     nemo_outputs* maps = nullptr;
-    CHECK(nemo_model_decode(m, nullptr, 1, &p.image, 1, 0, &maps) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_decode(m, nullptr, 1, &p.image, 1, nullptr, &maps) == NEMO_ERROR_ARGUMENT);
     const nemo_object* none[1] = {nullptr};
-    CHECK(nemo_model_decode(m, none, 1, &p.image, 1, 0, &maps) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_decode(m, none, 1, &p.image, 1, nullptr, &maps) == NEMO_ERROR_ARGUMENT);
     CHECK(has("nemo is NULL"));
     CHECK(nemo_object_save(obj, nullptr) == NEMO_ERROR_ARGUMENT);
     CHECK(nemo_outputs_get(nullptr, NEMO_MAP_PTS3D, nullptr) == NEMO_ERROR_ARGUMENT);
-    CHECK(nemo_stream_decode(nullptr, &p.image, 1, nullptr, &maps) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_decode(nullptr, &obj, 1, &p.image, 1, nullptr, &maps) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("model is NULL"));
     CHECK(maps == nullptr);
     // Every free takes NULL.
     nemo_model_free(nullptr);
@@ -180,7 +181,7 @@ TEST_CASE("api: bad sizes, shapes and non-finite numbers are errors", "[api]") {
     REQUIRE(nemo_model_encode(m, &p.image, 1, &eo, &obj) == NEMO_OK);
 
     nemo_outputs* out = nullptr;
-    REQUIRE(nemo_model_decode(m, &obj, 1, &p.image, 1, 0, &out) == NEMO_OK);
+    REQUIRE(nemo_decode(m, &obj, 1, &p.image, 1, nullptr, &out) == NEMO_OK);
     nemo_array a{};
     CHECK(nemo_outputs_get(out, nemo_map(7), &a) == NEMO_ERROR_ARGUMENT);
     nemo_pose_params pp;
@@ -289,7 +290,7 @@ TEST_CASE("api: results are the engine's, bit for bit", "[api]") {
     CHECK(std::memcmp(a.data, ref.surface_points.data(), 64 * 3 * sizeof(float)) == 0);
 
     nemo_outputs* out = nullptr;
-    REQUIRE(nemo_model_decode(m, &obj, 1, &im, 1, 0, &out) == NEMO_OK);
+    REQUIRE(nemo_decode(m, &obj, 1, &im, 1, nullptr, &out) == NEMO_OK);
     const nemo::DecodedMaps maps = engine.decode(ref, std::span(&img, 1));
     REQUIRE(nemo_outputs_get(out, NEMO_MAP_CONF, &a) == NEMO_OK);
     REQUIRE(a.rank == 3);
@@ -494,36 +495,6 @@ TEST_CASE("api: detection and its poses are the engine's", "[api]") {
 }
 #endif
 
-TEST_CASE("api: a stream decodes as the model does", "[api]") {
-    nemo_model* m = load();
-    Picture a(40, 40), b(52, 44);
-    nemo_object* objs[2] = {encode(m, a, 24), encode(m, b, 30)};
-    nemo_stream* st = nullptr;
-    REQUIRE(nemo_stream_create(m, objs, 2, 0, &st) == NEMO_OK);
-    nemo_outputs* frame = nullptr;  // one crop against both NeMOs
-    REQUIRE(nemo_stream_decode(st, &b.image, 1, nullptr, &frame) == NEMO_OK);
-    nemo_outputs* direct = nullptr;
-    REQUIRE(nemo_model_decode(m, objs, 2, &b.image, 1, 0, &direct) == NEMO_OK);
-    nemo_array x{}, y{};
-    REQUIRE(nemo_outputs_get(frame, NEMO_MAP_PTS3D, &x) == NEMO_OK);
-    REQUIRE(nemo_outputs_get(direct, NEMO_MAP_PTS3D, &y) == NEMO_OK);
-    REQUIRE(x.shape[0] == 2);
-    CHECK(std::memcmp(x.data, y.data, size_t(x.shape[0] * x.shape[1] * x.shape[2] * 3) * sizeof(float)) == 0);
-    const int64_t bad_of[1] = {2};
-    nemo_outputs* none = nullptr;
-    CHECK(nemo_stream_decode(st, &b.image, 1, bad_of, &none) == NEMO_ERROR_ARGUMENT);
-    CHECK(nemo_stream_decode_with(st, -1, &b.image, 1, &none) == NEMO_ERROR_ARGUMENT);
-    nemo_image three[3] = {a.image, b.image, a.image};
-    CHECK(nemo_stream_decode(st, three, 3, nullptr, &none) == NEMO_ERROR_ARGUMENT);
-    CHECK(none == nullptr);
-    nemo_outputs_free(direct);
-    nemo_outputs_free(frame);
-    nemo_stream_free(st);
-    nemo_object_free(objs[0]);
-    nemo_object_free(objs[1]);
-    nemo_model_free(m);
-}
-
 TEST_CASE("api: sample points, depth and fingerprints are read as the engine reads them", "[api]") {
     namespace fs = std::filesystem;
     const fs::path dir = fs::path(NEMO_BUILD_DIR) / ("test_api_files." + std::to_string(::getpid()));
@@ -702,6 +673,22 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     const nemo::Tensor P = nemo::Tensor::from({S, S, 3}, pts), C = nemo::Tensor::from({S, S}, conf),
                        M = nemo::Tensor::from({S, S}, mask), D = nemo::Tensor::from({80, 96}, depth);
     const nemo::geometry::DecodedMaps maps{P, C, M, nemo::Tensor()};
+    // The refinement's inputs as a caller fills them.
+    const auto input = [](const nemo_box& bx, const nemo_intrinsics& kx, const nemo_pose* pn,
+                          const nemo_depth& dx, const float* points, int64_t n,
+                          const nemo_pose_params& px, const nemo_icp_params* ix) {
+        nemo_refine_input in;
+        nemo_refine_input_init(&in);
+        in.box = bx;
+        in.K = kx;
+        in.pnp = pn;
+        in.depth = dx;
+        in.points = points;
+        in.num_points = n;
+        in.params = &px;
+        in.icp = ix;
+        return in;
+    };
     for (const nemo_icp_source source : {NEMO_ICP_SOURCE_POINTMAP, NEMO_ICP_SOURCE_NEMO}) {
         nemo_icp_params ip;
         nemo_icp_params_init(&ip);
@@ -709,9 +696,9 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
         const bool from_nemo = source == NEMO_ICP_SOURCE_NEMO;
         nemo_icp_result r;
         nemo_icp_result_init(&r);
-        REQUIRE(nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &b, &k, &p, &d,
-                                 from_nemo ? pts.data() : nullptr, from_nemo ? S * S : 0, &pp, &ip,
-                                 &r) == NEMO_OK);
+        const nemo_refine_input in =
+            input(b, k, &p, d, from_nemo ? pts.data() : nullptr, from_nemo ? S * S : 0, pp, &ip);
+        REQUIRE(nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &in, &r) == NEMO_OK);
         const nemo::geometry::IcpResult want = nemo::geometry::refine_crop_pose(
             pnp, maps, box, K, D, from_nemo ? nemo::geometry::IcpSource::nemo : nemo::geometry::IcpSource::pointmap,
             P.reshape(std::vector<int64_t>{S * S, 3}), gp);
@@ -734,12 +721,16 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     nemo_icp_result r;
     nemo_icp_result_init(&r);
     const auto run = [&](const nemo_depth* dd, const nemo_pose* pn, const nemo_icp_params* ipp) {
-        return nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &b, &k, pn, dd, pts.data(),
-                                S * S, &pp, ipp, &r);
+        const nemo_refine_input in = input(b, k, pn, *dd, pts.data(), S * S, pp, ipp);
+        return nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &in, &r);
     };
     CHECK(run(&d, &p, &ip) == NEMO_OK);
-    CHECK(run(nullptr, &p, &ip) == NEMO_ERROR_ARGUMENT);
+    CHECK(run(&d, &p, nullptr) == NEMO_OK);  // the default ICP parameters
+    const nemo_depth no_data{nullptr, 80, 96};
+    CHECK(run(&no_data, &p, &ip) == NEMO_ERROR_ARGUMENT);
     CHECK(run(&d, nullptr, &ip) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, nullptr, &r) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("input is NULL"));
     const nemo_depth empty{depth.data(), 0, 96};
     CHECK(run(&empty, &p, &ip) == NEMO_ERROR_ARGUMENT);
     nemo_pose nan_pose = p;
@@ -762,11 +753,10 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     bad = ip;
     bad.struct_size = sizeof bad + 8;
     CHECK(run(&d, &p, &bad) == NEMO_ERROR_ARGUMENT);
-    CHECK(nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &b, &k, &p, &d, nullptr, 0, &pp, &ip, &r) ==
-          NEMO_ERROR_ARGUMENT);
+    const nemo_refine_input no_points = input(b, k, &p, d, nullptr, 0, pp, &ip);
+    CHECK(nemo_pose_refine(pts.data(), conf.data(), mask.data(), S, &no_points, &r) == NEMO_ERROR_ARGUMENT);
     CHECK(has("NEMO_ICP_SOURCE_POINTMAP"));
-    CHECK(nemo_pose_refine(pts.data(), conf.data(), nullptr, S, &b, &k, &p, &d, nullptr, 0, &pp, &ip, &r) ==
-          NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_pose_refine(pts.data(), conf.data(), nullptr, S, &no_points, &r) == NEMO_ERROR_ARGUMENT);
     // A PnP pose that is not ok is an outcome, not an error.
     nemo_pose failed;
     nemo_pose_init(&failed);
@@ -784,7 +774,7 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     const nemo::Tensor pt = nemo::Tensor::from({64, 64, 3}, pic.rgb);
     const nemo::NemoObject ref = engine.encode(std::span(&pt, 1), 80, 0);
     nemo_outputs* out = nullptr;
-    REQUIRE(nemo_model_decode(m, &obj, 1, &im, 1, 0, &out) == NEMO_OK);
+    REQUIRE(nemo_decode(m, &obj, 1, &im, 1, nullptr, &out) == NEMO_OK);
     std::vector<float> flat(size_t(img.size(0) * img.size(1)), 0.8f);
     const nemo_depth dd{flat.data(), img.size(0), img.size(1)};
     const nemo_box whole{0, 0, double(img.size(1)), double(img.size(0))};
@@ -793,7 +783,9 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     p.ok = 1;
     p.T[11] = 0.9;
     pnp.T[11] = 0.9;
-    REQUIRE(nemo_outputs_refine_pose(out, 0, &whole, &kk, &p, &dd, obj, &pp, &ip, &r) == NEMO_OK);
+    nemo_refine_input rin = input(whole, kk, &p, dd, nullptr, 0, pp, &ip);
+    rin.nemo = obj;
+    REQUIRE(nemo_outputs_refine_pose(out, 0, &rin, &r) == NEMO_OK);
     const nemo::DecodedMaps om = engine.decode(ref, std::span(&img, 1));
     const nemo::geometry::IcpResult want = nemo::geometry::refine_crop_pose(
         pnp, {om.pts3d[0], om.conf[0], om.mask[0], om.mask_full[0]}, {whole.x0, whole.y0, whole.x1, whole.y1},
@@ -803,10 +795,12 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     CHECK(r.target_points == want.target_points);
     CHECK(std::memcmp(r.T, want.T.data(), sizeof r.T) == 0);
     CHECK(std::string(r.reason) == want.reason);
-    CHECK(nemo_outputs_refine_pose(out, 1, &whole, &kk, &p, &dd, obj, &pp, &ip, &r) == NEMO_ERROR_ARGUMENT);
-    CHECK(nemo_outputs_refine_pose(out, 0, &whole, &kk, &p, &dd, nullptr, &pp, &ip, &r) == NEMO_ERROR_ARGUMENT);
-    CHECK(nemo_outputs_refine_pose(reinterpret_cast<nemo_outputs*>(obj), 0, &whole, &kk, &p, &dd, obj, &pp, &ip,
-                                   &r) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_outputs_refine_pose(out, 1, &rin, &r) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_outputs_refine_pose(reinterpret_cast<nemo_outputs*>(obj), 0, &rin, &r) == NEMO_ERROR_ARGUMENT);
+    rin.nemo = nullptr;
+    CHECK(nemo_outputs_refine_pose(out, 0, &rin, &r) == NEMO_ERROR_ARGUMENT);
+    rin.struct_size = 4;
+    CHECK(nemo_outputs_refine_pose(out, 0, &rin, &r) == NEMO_ERROR_ARGUMENT);
     nemo_outputs_free(out);
     nemo_object_free(obj);
     nemo_model_free(m);
@@ -955,24 +949,32 @@ TEST_CASE("api: a file's header and a weights file's model are the readers'", "[
         CHECK(std::string(t.dtype) == nemo::weights::dtype_name(want.dtype));
         CHECK(std::vector<int64_t>(t.shape, t.shape + t.rank) == want.shape);
     }
-    nemo_weights_info w;
-    nemo_weights_info_init(&w);
-    REQUIRE(nemo_file_weights_info(f, &w) == NEMO_OK);
+    const auto value = [&](const char* key) {
+        const char* v = nullptr;
+        REQUIRE(nemo_file_model_value(f, key, &v) == NEMO_OK);
+        return std::string(v);
+    };
     const auto c = nemo::weights::ModelConfig::from_json(*st.metadata("config"), kWeights);
     const nemo::Model engine = nemo::Model::load(kWeights);
-    CHECK(w.width == engine.width());
-    CHECK(w.img_size == c.img_size);
-    CHECK(w.img_size / w.patch == engine.token_grid());
-    CHECK(w.decoder_layers == c.decoder_layers);
-    CHECK(std::string(w.head_type) == c.head_type);
-    CHECK(w.prepacked == 0);
+    CHECK(std::stoll(value("width")) == engine.width());
+    CHECK(c.img_size / std::stoll(value("patch")) == engine.token_grid());
+    // The config is the engine's reading of the file's: it reads back to the same fields.
+    const auto back = nemo::weights::ModelConfig::from_json(value("config"), "the API's config");
+    CHECK(back.img_size == c.img_size);
+    CHECK(back.decoder_layers == c.decoder_layers);
+    CHECK(back.head_type == c.head_type);
+    CHECK(back.dpt_conf_mode.name == c.dpt_conf_mode.name);
+    CHECK(back.dpt_conf_mode.vmax == c.dpt_conf_mode.vmax);
+    CHECK(back.to_json() == value("config"));
+    CHECK(value("prepacked") == "0");
+    CHECK(value("identity") == "the file fingerprint (no checkpoint_id in the metadata)");
     double params = 0;
     for (const auto& n : names) {
         double k = 1;
         for (int64_t d : st.info(n).shape) k *= double(d);
         params += k;
     }
-    CHECK(w.parameters == params);
+    CHECK(std::stod(value("parameters")) == params);
 
     // Mistakes, and files of other kinds.
     nemo_tensor_info t;
@@ -980,9 +982,12 @@ TEST_CASE("api: a file's header and a weights file's model are the readers'", "[
     CHECK(nemo_file_tensor(f, names.size(), &t) == NEMO_ERROR_ARGUMENT);
     CHECK(nemo_file_tensor(nullptr, 0, &t) == NEMO_ERROR_ARGUMENT);
     CHECK(nemo_file_tensor(reinterpret_cast<nemo_file*>(&t), 0, &t) == NEMO_ERROR_ARGUMENT);
-    nemo_weights_info small = w;
-    small.struct_size = 3;
-    CHECK(nemo_file_weights_info(f, &small) == NEMO_ERROR_ARGUMENT);
+    const char* v = nullptr;
+    CHECK(nemo_file_model_value(f, "no such key", &v) == NEMO_ERROR_ARGUMENT);
+    CHECK(std::string(nemo_last_error()).find("not one of config, identity") != std::string::npos);
+    CHECK(nemo_file_model_value(f, nullptr, &v) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_file_model_value(f, "width", nullptr) == NEMO_ERROR_ARGUMENT);
+    CHECK(v == nullptr);
     CHECK(nemo_file_metadata(nullptr, "format") == nullptr);
     CHECK(nemo_file_tensor_count(nullptr) == 0);
     nemo_file_free(f);
@@ -998,7 +1003,7 @@ TEST_CASE("api: a file's header and a weights file's model are the readers'", "[
         wr.write(outputs);
     }
     REQUIRE(nemo_file_open(outputs.c_str(), &g) == NEMO_OK);
-    CHECK(nemo_file_weights_info(g, &w) == NEMO_ERROR_FAILED);
+    CHECK(nemo_file_model_value(g, "width", &v) == NEMO_ERROR_FAILED);
     CHECK(has("not a weights file"));
     const nemo::api::File cf = nemo::api::File::open(outputs);
     CHECK(cf.metadata("format") == "nemo-outputs");

@@ -96,7 +96,7 @@ TEST_CASE("identity: one checkpoint in f32 and bf16 shares its checkpoint id", "
         CHECK(msg.find("checkpoint id " + other_id) != std::string::npos);
         CHECK(msg.find(other_path) != std::string::npos);
     }
-    CHECK_NOTHROW(other.decode(obj, queries, /*force=*/true));
+    CHECK_NOTHROW(other.decode(obj, queries, {.force = true}));
 
     // A file without checkpoint_id is identified by its fingerprint, as before: it refuses
     // the checkpoint's NeMO and accepts its own.

@@ -71,20 +71,27 @@ TEST_CASE("stream: frame by frame equals per-image decodes", "[stream]") {
         // One crop per NeMO.
         const std::vector<Tensor> crops = {frame, random_frame(32, 32, uint32_t(20 + f)),
                                            random_frame(50, 30, uint32_t(30 + f))};
-        const nemo::DecodedMaps each = stream.decode(crops);
+        const int64_t own[] = {0, 1, 2};
+        const nemo::DecodedMaps each = stream.decode(crops, {.nemo_of = own});
         for (int64_t k = 0; k < 3; ++k)
             CHECK(max_row_diff(each, k, model.decode(nemos[size_t(k)], {&crops[size_t(k)], 1}), 0) <=
                   1e-6f);
         // Some NeMOs only, each with its crop, in any order.
         const std::vector<Tensor> two = {crops[2], crops[0]};
         const int64_t which[] = {2, 0};
-        const nemo::DecodedMaps some = stream.decode(two, which);
+        const nemo::DecodedMaps some = stream.decode(two, {.nemo_of = which});
         CHECK(max_row_diff(some, 0, model.decode(nemos[2], {&two[0], 1}), 0) <= 1e-6f);
         CHECK(max_row_diff(some, 1, model.decode(nemos[0], {&two[1], 1}), 0) <= 1e-6f);
         // Several crops against one NeMO (detection windows).
-        const nemo::DecodedMaps with = stream.decode_with(1, crops);
+        const int64_t ones[] = {1, 1, 1};
+        const nemo::DecodedMaps with = stream.decode(crops, {.nemo_of = ones});
         const nemo::DecodedMaps ref = model.decode(nemos[1], crops);
         for (int64_t i = 0; i < 3; ++i) CHECK(max_row_diff(with, i, ref, i) <= 1e-6f);
+        // Every crop against every NeMO: row k * 3 + i, as Model::decode of all of them.
+        const nemo::DecodedMaps grid = stream.decode(crops);
+        const nemo::DecodedMaps direct = model.decode(nemos, crops);
+        REQUIRE(grid.pts3d.size(0) == 9);
+        for (int64_t r = 0; r < 9; ++r) CHECK(max_row_diff(grid, r, direct, r) == 0);
     }
 }
 
@@ -100,6 +107,12 @@ TEST_CASE("stream: wrong inputs are clear errors", "[stream]") {
     CHECK(nemo::Stream(model, {other}, /*force=*/true).size() == 1);
     const nemo::Stream s(model, {obj, obj});
     const std::vector<Tensor> three(3, frame);
-    CHECK(test_util::error_of([&] { s.decode(three); }).find("3 crops for 2 NeMOs") != std::string::npos);
-    CHECK(test_util::error_of([&] { s.decode_with(2, three); }).find("out of range") != std::string::npos);
+    const int64_t two[] = {0, 1};
+    CHECK(test_util::error_of([&] { s.decode(three, {.nemo_of = two}); }).find("3 queries for 2 NeMO indices") !=
+          std::string::npos);
+    const int64_t past[] = {0, 2, 1};
+    CHECK(test_util::error_of([&] { s.decode(three, {.nemo_of = past}); }).find("NeMO index 2 of query 1 out of range") !=
+          std::string::npos);
+    CHECK(test_util::error_of([&] { s.decode(three, {.force = true}); }).find("force is given when the stream is made") !=
+          std::string::npos);
 }

@@ -77,7 +77,7 @@ int main(int argc, char** argv) {
 
     nemo_outputs* out = NULL;
     const nemo_object* objs[1] = {obj};
-    if ((s = nemo_model_decode(model, objs, 1, images, (size_t)nq, 0, &out)) != NEMO_OK)
+    if ((s = nemo_decode(model, objs, 1, images, (size_t)nq, NULL, &out)) != NEMO_OK)
         return fail("decode", s);
     snprintf(path, sizeof path, "%s/outputs.safetensors", argv[2]);
     if ((s = nemo_outputs_save(out, path)) != NEMO_OK) return fail("save outputs", s);
