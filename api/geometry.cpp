@@ -43,6 +43,19 @@ geometry::Intrinsics intrinsics_of(const nemo_intrinsics* K) {
     return k;
 }
 
+geometry::PoseParams pose_params_or_model(const nemo_model* m, const nemo_pose_params* params) {
+    if (params) return params_of(params);
+    nemo_pose_params d;
+    nemo_model_pose_params(m, &d);
+    return params_of(&d);
+}
+
+nemo_pose_options pose_options_of(const nemo_pose_options* options) {
+    const nemo_pose_options o = read_struct(options, nemo_pose_options_init, "options");
+    if (o.force != 0 && o.force != 1) bad_argument("options.force is ", o.force, " (0 or 1)");
+    return o;
+}
+
 geometry::PoseParams params_of(const nemo_pose_params* p) {
     need(p, "params");
     const nemo_pose_params q = read_struct(p, nemo_pose_params_init, "params");
@@ -238,6 +251,8 @@ nemo_status nemo_pose_estimate(const float* pts3d, const float* conf, int64_t si
     });
 }
 
+void nemo_pose_options_init(nemo_pose_options* o) { init_struct(o); }
+
 void nemo_detect_params_init(nemo_detect_params* p) {
     init_struct(p);
     if (!p) return;
@@ -337,11 +352,14 @@ nemo_status nemo_detection_instance(const nemo_detection* d, size_t i, nemo_inst
 
 nemo_status nemo_model_detection_poses(const nemo_model* m, const nemo_object* nemo,
                                        const nemo_image* image, const nemo_detection* detection,
-                                       const nemo_intrinsics* K, const nemo_pose_params* params,
-                                       int force, nemo_pose* poses, nemo_outputs** maps) {
+                                       const nemo_pose_options* options, nemo_pose* poses,
+                                       nemo_outputs** maps) {
     return geometry_guard("nemo_model_detection_poses", [&] {
 #if NEMO_WITH_OPENCV
         const nemo_model& model = model_of(m);
+        need(options, "options");
+        const nemo_pose_options o = pose_options_of(options);
+        need(o.K, "options.K");
         const NemoObject& obj = object_of(nemo).obj;
         const nemo_detection& det = detection_of(detection);
         const Tensor img = images(image, 1, "image")[0];
@@ -349,15 +367,15 @@ nemo_status nemo_model_detection_poses(const nemo_model* m, const nemo_object* n
         if (fused.size(0) != img.size(0) || fused.size(1) != img.size(1))
             bad_argument("image is ", img.size(1), " x ", img.size(0), " pixels, the detection's ",
                          fused.size(1), " x ", fused.size(0), ": give the image it was made from");
-        const geometry::Intrinsics k = intrinsics_of(K);
-        const geometry::PoseParams p = params_of(params);
+        const geometry::Intrinsics k = intrinsics_of(o.K);
+        const geometry::PoseParams p = pose_params_or_model(m, o.params);
         const size_t n = det.detection.instances.size();
         if (n > 0) need(poses, "poses");
         for (size_t i = 0; i < n; ++i) check_pose_out(&poses[i]);
         const ModelThreads threads(model);
         std::vector<geometry::DecodedMaps> crops;
         const std::vector<geometry::PoseResult> r = geometry::instance_poses(
-            img, det.detection.instances, decoder_for(model.model, obj, force != 0), k, p,
+            img, det.detection.instances, decoder_for(model.model, obj, o.force == 1), k, p,
             det.batch_size, maps ? &crops : nullptr);
         if (maps) *maps = outputs_for(model.model, stack(crops));
         for (size_t i = 0; i < n; ++i) write_pose(r[i], &poses[i]);

@@ -27,6 +27,10 @@ nemo_status geometry_guard(const char* function, F&& f) {
 geometry::Box box_of(const nemo_box* b);
 geometry::Intrinsics intrinsics_of(const nemo_intrinsics* K);
 geometry::PoseParams params_of(const nemo_pose_params* p);
+// The caller's params, or the model's defaults when NULL.
+geometry::PoseParams pose_params_or_model(const nemo_model* m, const nemo_pose_params* params);
+// nemo_pose_options over its defaults (NULL: the defaults), force checked.
+nemo_pose_options pose_options_of(const nemo_pose_options* options);
 // A pose result into the caller's nemo_pose (checked first by check_pose_out).
 void write_pose(const geometry::PoseResult& r, nemo_pose* pose);
 void check_pose_out(nemo_pose* pose);

@@ -31,14 +31,6 @@ const nemo_reconstruction& reconstruction_of(const nemo_reconstruction* r) {
     return handle(r, kReconstructionTag, "reconstruction");
 }
 
-// The pose the caller's params give, or the model's defaults when NULL.
-geometry::PoseParams pose_params_or_model(const nemo_model* m, const nemo_pose_params* params) {
-    if (params) return params_of(params);
-    nemo_pose_params d;
-    nemo_model_pose_params(m, &d);
-    return params_of(&d);
-}
-
 geometry::PoseResult pnp_of(const nemo_pose* pnp) {
     need(pnp, "pnp");
     const nemo_pose p = read_struct(pnp, nemo_pose_init, "pnp");
@@ -126,15 +118,17 @@ extern "C" {
 
 nemo_status nemo_model_reconstruct(const nemo_model* m, const nemo_object* nemo,
                                    const nemo_image* views, size_t count, const nemo_box* boxes,
-                                   const nemo_intrinsics* K, const nemo_pose_params* params,
-                                   int force, nemo_reconstruction** reconstruction) {
+                                   const nemo_pose_options* options,
+                                   nemo_reconstruction** reconstruction) {
     return geometry_guard("nemo_model_reconstruct", [&] {
 #if NEMO_WITH_OPENCV
         const nemo_model& model = model_of(m);
+        const nemo_pose_options o = pose_options_of(options);
+        const nemo_intrinsics* K = o.K;
         const NemoObject& obj = object_of(nemo).obj;
         const std::vector<Tensor> imgs = images(views, count, "views");
         need(reconstruction, "reconstruction");
-        const geometry::PoseParams p = pose_params_or_model(m, params);
+        const geometry::PoseParams p = pose_params_or_model(m, o.params);
         const int64_t S = model.model.image_size();
         // Without intrinsics the views still give points; PnP runs on a stand-in camera
         // and its poses are dropped below.
@@ -149,7 +143,7 @@ nemo_status nemo_model_reconstruct(const nemo_model* m, const nemo_object* nemo,
             }
         }
         const ModelThreads threads(model);
-        const DecodedMaps maps = model.model.decode(obj, imgs, {.force = force != 0});
+        const DecodedMaps maps = model.model.decode(obj, imgs, {.force = o.force == 1});
         std::vector<geometry::ReconstructView> rv;
         for (size_t i = 0; i < count; ++i) {
             const int64_t r = int64_t(i);

@@ -445,6 +445,16 @@ typedef struct nemo_detect_params {
 } nemo_detect_params;
 void nemo_detect_params_init(nemo_detect_params* params);
 
+/* How the calls that decode crops and run PnP on them (a pose per detected instance, a
+ * reconstruction's views) do it (nemo_pose_options_init: NULLs, 0). */
+typedef struct nemo_pose_options {
+    size_t struct_size;
+    const nemo_intrinsics* K;       /* the camera's (a reconstruction without: no poses) */
+    const nemo_pose_params* params; /* NULL: the model's defaults (nemo_model_pose_params) */
+    int force;                      /* 1: accept a NeMO encoded with other weights */
+} nemo_pose_options;
+void nemo_pose_options_init(nemo_pose_options* options);
+
 /* Sliding windows over the whole image decoded against the NeMO; instances by score. */
 nemo_status nemo_model_detect(const nemo_model* model, const nemo_object* nemo,
                               const nemo_image* image, const nemo_detect_params* params,
@@ -478,12 +488,12 @@ void nemo_instance_init(nemo_instance* instance);
 nemo_status nemo_detection_instance(const nemo_detection* detection, size_t i,
                                     nemo_instance* instance);
 /* A pose per instance (crop around pose_box, decode, PnP) of the image the detection was
- * made from: poses[count]; `maps`, if not NULL, receives the decoded crops (row i =
- * instance i; pts3d, conf, mask and mask_full). */
+ * made from: poses[count]; options->K is required. `maps`, if not NULL, receives the
+ * decoded crops (row i = instance i; pts3d, conf, mask and mask_full). */
 nemo_status nemo_model_detection_poses(const nemo_model* model, const nemo_object* nemo,
                                        const nemo_image* image, const nemo_detection* detection,
-                                       const nemo_intrinsics* K, const nemo_pose_params* params,
-                                       int force, nemo_pose* poses, nemo_outputs** maps);
+                                       const nemo_pose_options* options, nemo_pose* poses,
+                                       nemo_outputs** maps);
 
 /* ---- reconstruction, ICP with depth, alignment (need OpenCV) ---------------------------- */
 
@@ -492,14 +502,14 @@ typedef struct nemo_reconstruction nemo_reconstruction;
 /* Decodes `count` views (images of any size, through the model's preprocessing) in one batch
  * and fuses the confident pointmap pixels (conf > params->conf_threshold, times
  * params->nemo_scale; non-finite ones skipped), coloured by the crop the model saw, into one
- * cloud in the NeMO frame, view by view in row-major pixel order. With K, each view also gets
- * its camera pose by PnP; boxes[i] is then the square box in the camera image that view i
- * was cut from (NULL: the box preprocessing cuts, nemo_model_crop_box). K NULL: no poses
- * (each view's pose has ok = 0) and boxes are not read. params NULL: the model's defaults. */
+ * cloud in the NeMO frame, view by view in row-major pixel order. With options->K, each view
+ * also gets its camera pose by PnP; boxes[i] is then the square box in the camera image that
+ * view i was cut from (NULL: the box preprocessing cuts, nemo_model_crop_box). K NULL (or
+ * options NULL): no poses (each view's pose has ok = 0) and boxes are not read. */
 nemo_status nemo_model_reconstruct(const nemo_model* model, const nemo_object* nemo,
                                    const nemo_image* views, size_t count, const nemo_box* boxes,
-                                   const nemo_intrinsics* K, const nemo_pose_params* params,
-                                   int force, nemo_reconstruction** reconstruction);
+                                   const nemo_pose_options* options,
+                                   nemo_reconstruction** reconstruction);
 void nemo_reconstruction_free(nemo_reconstruction* reconstruction);
 /* The cloud: xyz [n, 3] (a view valid while the handle lives) and, if rgb is not NULL, its
  * colours [n, 3] bytes round(255 * clamp(crop, 0, 1)) the same way. */

@@ -306,6 +306,15 @@ inline LoadedImage official_image(const uint8_t* pixels, int64_t height, int64_t
 }
 
 namespace detail {
+inline nemo_pose_options pose_options(const nemo_intrinsics* K, const nemo_pose_params* params,
+                                      bool force) {
+    nemo_pose_options o;
+    nemo_pose_options_init(&o);
+    o.K = K;
+    o.params = params;
+    o.force = force;
+    return o;
+}
 // What both refine_pose forms pass besides the maps and source points (borrowed).
 inline nemo_refine_input refine_input(const Box& box, const Intrinsics& K, const nemo_pose& pnp,
                                       const nemo_depth& depth, const nemo_pose_params& params,
@@ -565,9 +574,10 @@ public:
                                const PoseParams* params = nullptr, bool force = false) const {
         if (!boxes.empty() && boxes.size() != views.size())
             throw Error(NEMO_ERROR_ARGUMENT, "reconstruct: one box per view, or none");
+        const nemo_pose_options o = detail::pose_options(K, params, force);
         nemo_reconstruction* r = nullptr;
         check(nemo_model_reconstruct(h_, nemo.get(), views.data(), views.size(),
-                                     boxes.empty() ? nullptr : boxes.data(), K, params, force, &r));
+                                     boxes.empty() ? nullptr : boxes.data(), &o, &r));
         return Reconstruction(r);
     }
 
@@ -584,9 +594,10 @@ public:
                                       Outputs* maps = nullptr) const {
         std::vector<Pose> poses(detection.size());
         static_assert(sizeof(Pose) == sizeof(nemo_pose));
+        const nemo_pose_options po = detail::pose_options(&K, &params, force);
         nemo_outputs* o = nullptr;
-        check(nemo_model_detection_poses(h_, nemo.get(), &image, detection.get(), &K, &params,
-                                         force, poses.data(), maps ? &o : nullptr));
+        check(nemo_model_detection_poses(h_, nemo.get(), &image, detection.get(), &po, poses.data(),
+                                         maps ? &o : nullptr));
         if (maps) *maps = Outputs(o);
         return poses;
     }

@@ -474,7 +474,11 @@ TEST_CASE("api: detection and its poses are the engine's", "[api]") {
     std::vector<nemo_pose> poses(want_poses.size());
     for (auto& p : poses) nemo_pose_init(&p);
     nemo_outputs* maps = nullptr;
-    REQUIRE(nemo_model_detection_poses(m, obj, &im, det, &k, &pp, 0, poses.data(), &maps) == NEMO_OK);
+    nemo_pose_options po;
+    nemo_pose_options_init(&po);
+    po.K = &k;
+    po.params = &pp;
+    REQUIRE(nemo_model_detection_poses(m, obj, &im, det, &po, poses.data(), &maps) == NEMO_OK);
     REQUIRE(want_poses[0].valid_points >= 6);  // PnP ran
     for (size_t i = 0; i < poses.size(); ++i) {
         CHECK(poses[i].ok == want_poses[i].ok);
@@ -486,7 +490,7 @@ TEST_CASE("api: detection and its poses are the engine's", "[api]") {
     REQUIRE(nemo_outputs_size(maps, &rows, &side) == NEMO_OK);
     CHECK(rows == int64_t(poses.size()));
     const nemo_image other = {tmpl.data(), tmpl.size(0), tmpl.size(1) - 1};  // not the scene
-    CHECK(nemo_model_detection_poses(m, obj, &other, det, &k, &pp, 0, poses.data(), nullptr) ==
+    CHECK(nemo_model_detection_poses(m, obj, &other, det, &po, poses.data(), nullptr) ==
           NEMO_ERROR_ARGUMENT);
     nemo_outputs_free(maps);
     nemo_detection_free(det);
@@ -578,10 +582,13 @@ TEST_CASE("api: reconstruction is the engine's", "[api]") {
     }
     const nemo::geometry::Reconstruction want = nemo::geometry::reconstruct(rv, gp);
     REQUIRE(want.cloud.size() > 0);
+    nemo_pose_options po;
+    nemo_pose_options_init(&po);
+    po.K = &k;
+    po.params = &pp;
     {
         nemo_reconstruction* rec = nullptr;
-        REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), boxes.data(), &k, &pp, 0, &rec) ==
-                NEMO_OK);
+        REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), boxes.data(), &po, &rec) == NEMO_OK);
         nemo_array xyz{};
         const uint8_t* rgb = nullptr;
         REQUIRE(nemo_reconstruction_points(rec, &xyz, &rgb) == NEMO_OK);
@@ -602,7 +609,9 @@ TEST_CASE("api: reconstruction is the engine's", "[api]") {
     }
     // Without intrinsics: the same points, no poses.
     nemo_reconstruction* rec = nullptr;
-    REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), nullptr, nullptr, &pp, 0, &rec) == NEMO_OK);
+    nemo_pose_options no_k = po;
+    no_k.K = nullptr;
+    REQUIRE(nemo_model_reconstruct(m, obj, views.data(), views.size(), nullptr, &no_k, &rec) == NEMO_OK);
     nemo_array xyz{};
     REQUIRE(nemo_reconstruction_points(rec, &xyz, nullptr) == NEMO_OK);
     CHECK(std::memcmp(xyz.data, want.cloud.xyz.data(), want.cloud.xyz.size() * sizeof(float)) == 0);
@@ -621,14 +630,20 @@ TEST_CASE("api: reconstruction is the engine's", "[api]") {
     CHECK(nemo_reconstruction_view_count(nullptr) == 0);
     nemo_reconstruction_free(rec);
     nemo_reconstruction* none = nullptr;
-    CHECK(nemo_model_reconstruct(m, obj, views.data(), 0, nullptr, &k, &pp, 0, &none) == NEMO_ERROR_ARGUMENT);
-    CHECK(nemo_model_reconstruct(m, nullptr, views.data(), 1, nullptr, &k, &pp, 0, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_model_reconstruct(m, obj, views.data(), 0, nullptr, &po, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_model_reconstruct(m, nullptr, views.data(), 1, nullptr, &po, &none) == NEMO_ERROR_ARGUMENT);
     nemo_box bad = boxes[0];
     bad.x1 = NAN;
-    CHECK(nemo_model_reconstruct(m, obj, views.data(), 1, &bad, &k, &pp, 0, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_model_reconstruct(m, obj, views.data(), 1, &bad, &po, &none) == NEMO_ERROR_ARGUMENT);
     nemo_pose_params short_pp = pp;
     short_pp.struct_size = 2;
-    CHECK(nemo_model_reconstruct(m, obj, views.data(), 1, nullptr, &k, &short_pp, 0, &none) == NEMO_ERROR_ARGUMENT);
+    nemo_pose_options short_po = po;
+    short_po.params = &short_pp;
+    CHECK(nemo_model_reconstruct(m, obj, views.data(), 1, nullptr, &short_po, &none) == NEMO_ERROR_ARGUMENT);
+    short_po = po;
+    short_po.force = 2;
+    CHECK(nemo_model_reconstruct(m, obj, views.data(), 1, nullptr, &short_po, &none) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("options.force is 2"));
     CHECK(none == nullptr);
     nemo_object_free(obj);
     nemo_model_free(m);
