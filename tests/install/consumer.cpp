@@ -58,6 +58,17 @@ int main(int argc, char** argv) {
         out.save(std::string(argv[2]) + "/outputs.safetensors");
         if (out.rows() != int64_t(queries.size()) || out.side() != info.image_size) return 1;
 
+        // The same rows from a stream, each query against its one NeMO, timed.
+        const Nemo* one[1] = {&obj};
+        const Stream stream(model, one);
+        const std::vector<int64_t> of(queries.size(), 0);
+        DecodeTimings t;
+        const Outputs again = stream.decode(images_of(queries), DecodeOptions().pair(of).time(t));
+        const Array a = out.map(NEMO_MAP_CONF), b = again.map(NEMO_MAP_CONF);
+        for (int64_t i = 0; i < numel(a); ++i)
+            if (a.data[i] != b.data[i]) return 1;
+        if (t.threads != 2 || !(t.head_ms > 0)) return 1;
+
         // A mistake is an exception here, the library's message in it.
         try {
             (void)out.pose(out.rows(), box, K, model.pose_params());

@@ -12,6 +12,15 @@
 
 #define MAX_IMAGES 16
 
+/* The library's messages, counted (nemo_log_set): a first load into an empty cache says
+ * it packed the weights, once, at NEMO_LOG_INFO. */
+static int infos = 0, others = 0;
+static void on_log(nemo_log_level level, const char* text, void* user) {
+    (void)user;
+    if (level == NEMO_LOG_INFO && strncmp(text, "packed ", 7) == 0) ++infos;
+    else ++others;
+}
+
 static int fail(const char* what, nemo_status s) {
     fprintf(stderr, "consumer_c: %s: %s (%s)\n", what, nemo_last_error(), nemo_status_name(s));
     return 1;
@@ -57,8 +66,16 @@ int main(int argc, char** argv) {
     nemo_load_options lo;
     nemo_load_options_init(&lo);
     lo.threads = 2;
+    snprintf(path, sizeof path, "%s/cache", argv[2]);
+    lo.cache_dir = path;
+    nemo_log_set(on_log, NULL);
     nemo_status s = nemo_model_load(argv[1], &lo, &model);
     if (s != NEMO_OK) return fail("load", s);
+    nemo_log_set(NULL, NULL);
+    if (infos != 1 || others != 0) {
+        fprintf(stderr, "consumer_c: %d packing notes and %d other messages, not 1 and 0\n", infos, others);
+        return 1;
+    }
     nemo_model_info info;
     nemo_model_info_init(&info);
     if ((s = nemo_model_get_info(model, &info)) != NEMO_OK) return fail("info", s);
@@ -85,6 +102,28 @@ int main(int argc, char** argv) {
     if ((s = nemo_outputs_get(out, NEMO_MAP_PTS3D, &pts)) != NEMO_OK) return fail("pts3d", s);
     if (pts.rank != 4 || pts.shape[0] != nq || pts.shape[1] != info.image_size || pts.shape[3] != 3)
         return fail("pts3d shape", NEMO_ERROR_FAILED);
+
+    /* The same rows through a stream, query i against its one NeMO, timed. */
+    nemo_stream* stream = NULL;
+    if ((s = nemo_stream_create(model, objs, 1, 0, &stream)) != NEMO_OK) return fail("stream", s);
+    int64_t of[MAX_IMAGES] = {0};
+    nemo_decode_timings t;
+    nemo_decode_timings_init(&t);
+    nemo_decode_options o;
+    nemo_decode_options_init(&o);
+    o.stream = stream;
+    o.nemo_of = of;
+    o.timings = &t;
+    nemo_outputs* frame = NULL;
+    if ((s = nemo_decode(NULL, NULL, 0, images, (size_t)nq, &o, &frame)) != NEMO_OK)
+        return fail("stream decode", s);
+    nemo_array again;
+    if ((s = nemo_outputs_get(frame, NEMO_MAP_PTS3D, &again)) != NEMO_OK) return fail("pts3d", s);
+    const size_t floats = (size_t)(pts.shape[0] * pts.shape[1] * pts.shape[2] * 3);
+    if (memcmp(pts.data, again.data, floats * sizeof(float)) != 0 || t.threads != 2 || !(t.backbone_ms > 0))
+        return fail("stream decode differs, or its timings", NEMO_ERROR_FAILED);
+    nemo_outputs_free(frame);
+    nemo_stream_free(stream);
 
     nemo_pose_params pp;
     if ((s = nemo_model_pose_params(model, &pp)) != NEMO_OK) return fail("pose params", s);
