@@ -42,24 +42,35 @@ file(GLOB NEMO_SOURCES CONFIGURE_DEPENDS
 
 # SIMD microkernels: the portable build compiles each ISA's file with its own flags and
 # kernels/dispatch.cpp picks one at run time from the CPU; generic code needs no flags.
+# A file's ISA is its name's suffix (gemm_avx2.cpp) under DIR/x86 or DIR/arm, for the
+# kernels and for the benchmarks' peak probes (bench/).
 set(NEMO_ISA_DEFS)
+set(NEMO_ISAS)
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
-  file(GLOB NEMO_AVX512_SOURCES CONFIGURE_DEPENDS kernels/x86/*_avx512.cpp)
-  file(GLOB NEMO_AVX512BF16_SOURCES CONFIGURE_DEPENDS kernels/x86/*_avx512bf16.cpp)
-  file(GLOB NEMO_AVX2_SOURCES CONFIGURE_DEPENDS kernels/x86/*_avx2.cpp)
-  set_source_files_properties(${NEMO_AVX512_SOURCES} PROPERTIES COMPILE_OPTIONS
-      "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx2;-mfma;-mf16c")
-  set_source_files_properties(${NEMO_AVX512BF16_SOURCES} PROPERTIES COMPILE_OPTIONS
-      "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mavx2;-mfma;-mf16c")
-  set_source_files_properties(${NEMO_AVX2_SOURCES} PROPERTIES COMPILE_OPTIONS
-      "-mavx2;-mfma;-mf16c")
-  list(APPEND NEMO_SOURCES ${NEMO_AVX512_SOURCES} ${NEMO_AVX512BF16_SOURCES} ${NEMO_AVX2_SOURCES})
+  set(NEMO_ISA_DIR x86)
+  set(NEMO_ISAS avx512 avx512bf16 avx2)
+  set(NEMO_FLAGS_avx512 "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx2;-mfma;-mf16c")
+  set(NEMO_FLAGS_avx512bf16 "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx512bf16;-mavx2;-mfma;-mf16c")
+  set(NEMO_FLAGS_avx2 "-mavx2;-mfma;-mf16c")
   list(APPEND NEMO_ISA_DEFS NEMO_X86=1)
 elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "aarch64|arm64")
-  file(GLOB NEMO_NEON_SOURCES CONFIGURE_DEPENDS kernels/arm/*_neon.cpp)
-  list(APPEND NEMO_SOURCES ${NEMO_NEON_SOURCES})
+  set(NEMO_ISA_DIR arm)
+  set(NEMO_ISAS neon)  # Advanced SIMD is baseline AArch64: no flags
   list(APPEND NEMO_ISA_DEFS NEMO_ARM=1)
 endif()
+function(nemo_isa_sources out dir)
+  set(sources)
+  foreach(isa IN LISTS NEMO_ISAS)
+    file(GLOB files CONFIGURE_DEPENDS ${dir}/${NEMO_ISA_DIR}/*_${isa}.cpp)
+    if(NEMO_FLAGS_${isa})
+      set_source_files_properties(${files} PROPERTIES COMPILE_OPTIONS "${NEMO_FLAGS_${isa}}")
+    endif()
+    list(APPEND sources ${files})
+  endforeach()
+  set(${out} ${sources} PARENT_SCOPE)
+endfunction()
+nemo_isa_sources(NEMO_KERNEL_ISA_SOURCES kernels)
+list(APPEND NEMO_SOURCES ${NEMO_KERNEL_ISA_SOURCES})
 
 if(NEMO_WITH_OPENCV)
   find_package(OpenCV REQUIRED COMPONENTS core calib3d imgproc)
@@ -180,7 +191,9 @@ if(NEMO_BUILD_BENCH)
     list(FILTER NEMO_BENCH_SOURCES EXCLUDE REGEX "bench_pose\\.cpp$")
   endif()
   if(NEMO_BENCH_SOURCES)
-    add_executable(nemo_microbench ${NEMO_BENCH_SOURCES})
+    nemo_isa_sources(NEMO_BENCH_ISA_SOURCES bench)
+    add_executable(nemo_microbench ${NEMO_BENCH_SOURCES} ${NEMO_BENCH_ISA_SOURCES})
+    target_compile_definitions(nemo_microbench PRIVATE ${NEMO_ISA_DEFS})
     target_link_libraries(nemo_microbench PRIVATE nemo_engine benchmark::benchmark)
     target_compile_definitions(nemo_microbench PRIVATE
       NEMO_BUNDLED_WEIGHTS="${CMAKE_CURRENT_SOURCE_DIR}/weights/default/model.safetensors")

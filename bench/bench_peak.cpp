@@ -8,18 +8,53 @@
 #include <mutex>
 
 #include "bench/peak.hpp"
+#include "bench/peak_probe.hpp"
 #include "core/timer.hpp"
-#include "kernels/microkernels.hpp"
+#include "kernels/dispatch.hpp"
 
 namespace nemo::bench {
 namespace {
 
+using kernels::Isa;
 using kernels::Precision;
+
+// Plain loops the compiler vectorises at the baseline width (no ISA flags needed).
+double fma_probe_generic(int64_t rounds, float* sink) {
+    constexpr int kLanes = 64;
+    float acc[kLanes];
+    for (int i = 0; i < kLanes; ++i) acc[i] = float(i) * 1e-3f;
+    for (int64_t r = 0; r < rounds; ++r) {
+#pragma omp simd
+        for (int i = 0; i < kLanes; ++i) acc[i] = acc[i] * 0.999999f + 1e-7f;
+    }
+    float sum = 0;
+    for (float a : acc) sum += a;
+    *sink = sum;
+    return 2.0 * kLanes * double(rounds);
+}
+
+using Probe = double (*)(int64_t rounds, float* sink);
+
+// The probe of the ISA whose kernels run (the CPU's best, or NEMO_ISA's): its widest f32
+// FMAs, or for bf16 its bf16 dot products, f32 FMAs where it has none.
+Probe probe_for(Isa isa, [[maybe_unused]] Precision p) {
+    switch (isa) {
+#if NEMO_X86
+        case Isa::avx2: return fma_probe_avx2;
+        case Isa::avx512: return fma_probe_avx512;
+        case Isa::avx512_bf16:
+            return p == Precision::bf16 ? bf16_probe_avx512bf16 : fma_probe_avx512;
+#endif
+#if NEMO_ARM
+        case Isa::neon: return fma_probe_neon;
+#endif
+        default: return fma_probe_generic;
+    }
+}
 
 // Every thread runs `rounds` rounds; returns the total flops.
 double fma_all_threads(int64_t rounds, Precision p) {
-    const auto& k = kernels::detail::active_kernels();
-    const auto probe = p == Precision::bf16 && k.bf16_peak ? k.bf16_peak : k.fma_peak;
+    const Probe probe = probe_for(kernels::active_isa(), p);
     double flops = 0;
 #pragma omp parallel reduction(+ : flops)
     {

@@ -50,6 +50,9 @@ struct TileArgs {
     int64_t ldr = 0;
 };
 
+// Each ISA's file fills its table by name (designated initializers), so that two entries
+// of one signature (softmax_cols, softmax_rows) cannot trade places unnoticed; an entry
+// left out is null.
 struct IsaKernels {
     Isa isa;
     int mr;  // rows of the register tile
@@ -91,12 +94,6 @@ struct IsaKernels {
     void (*weighted_sums)(float* out, int64_t ldo, int64_t count, const float* base,
                           const float* src, const int64_t* off, const float* w, int taps,
                           int64_t n, bool relu);
-    // Peak probe for the benchmarks: `rounds` rounds of independent register-resident
-    // FMAs at the ISA's widest vector; returns the flops done (and a sum, so the work
-    // cannot be optimised away, through *sink).
-    double (*fma_peak)(int64_t rounds, float* sink);
-    // The same for bf16 dot products (2 flops per bf16 pair and lane); null without them.
-    double (*bf16_peak)(int64_t rounds, float* sink);
 };
 
 // Packs alpha * op(B)[k, n], element (p, j) = b[p * sp + j * sj], into ceil(n / 32)

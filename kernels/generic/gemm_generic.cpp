@@ -157,28 +157,20 @@ void generic_weighted_sums(float* out, int64_t ldo, int64_t count, const float* 
     }
 }
 
-// Plain loops the compiler vectorises at the baseline width.
-double generic_fma_peak(int64_t rounds, float* sink) {
-    constexpr int kLanes = 64;
-    float acc[kLanes];
-    for (int i = 0; i < kLanes; ++i) acc[i] = float(i) * 1e-3f;
-    for (int64_t r = 0; r < rounds; ++r) {
-#pragma omp simd
-        for (int i = 0; i < kLanes; ++i) acc[i] = acc[i] * 0.999999f + 1e-7f;
-    }
-    float sum = 0;
-    for (float a : acc) sum += a;
-    *sink = sum;
-    return 2.0 * kLanes * double(rounds);
-}
-
 }  // namespace
 
 const IsaKernels& generic_kernels() {
-    static const IsaKernels k{Isa::generic, kGenericMr, generic_tile, nullptr, nullptr, generic_erf,
-                              generic_softmax_cols, generic_softmax_rows, winograd_in<Scalar>,
-                              winograd_out<Scalar>, generic_weighted_sums, generic_fma_peak,
-                              nullptr};
+    static const IsaKernels k{
+        .isa = Isa::generic,
+        .mr = kGenericMr,
+        .tile = generic_tile,
+        .erf = generic_erf,
+        .softmax_cols = generic_softmax_cols,
+        .softmax_rows = generic_softmax_rows,
+        .winograd_in = winograd_in<Scalar>,
+        .winograd_out = winograd_out<Scalar>,
+        .weighted_sums = generic_weighted_sums,
+    };
     return k;
 }
 

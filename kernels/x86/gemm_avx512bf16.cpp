@@ -60,24 +60,6 @@ void round_bf16(const float* x, uint16_t* y, int64_t n) {
     }
 }
 
-// As fma_peak: 12 independent chains, each vdpbf16ps 2 multiply-adds per lane.
-double bf16_peak(int64_t rounds, float* sink) {
-    constexpr int kChains = 12;
-    __m512 acc[kChains];
-    for (int i = 0; i < kChains; ++i) acc[i] = _mm512_set1_ps(float(i) * 1e-3f);
-    const __m512bh x = _mm512_cvtne2ps_pbh(_mm512_set1_ps(0.999f), _mm512_set1_ps(1e-3f));
-    for (int64_t r = 0; r < rounds; ++r) {
-#pragma GCC unroll 16
-        for (int i = 0; i < kChains; ++i) acc[i] = _mm512_dpbf16_ps(acc[i], x, x);
-    }
-    __m512 sum = _mm512_setzero_ps();
-    for (int i = 0; i < kChains; ++i) sum = _mm512_add_ps(sum, acc[i]);
-    float lanes[Avx512::W];
-    _mm512_storeu_ps(lanes, sum);
-    *sink = lanes[0];
-    return 4.0 * kChains * Avx512::W * double(rounds);
-}
-
 }  // namespace
 
 const IsaKernels& avx512_bf16_kernels() {
@@ -86,7 +68,6 @@ const IsaKernels& avx512_bf16_kernels() {
         t.isa = Isa::avx512_bf16;
         t.tile_bf16 = tile_bf16;
         t.round_bf16 = round_bf16;
-        t.bf16_peak = bf16_peak;
         return t;
     }();
     return k;

@@ -408,26 +408,5 @@ void softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, float* l, 
     }
 }
 
-// 12 independent accumulators cover FMA latency x throughput of current x86 cores and
-// leave registers for the operands even with AVX2's 16.
-template <class V>
-double fma_peak(int64_t rounds, float* sink) {
-    using R = typename V::reg;
-    constexpr int kChains = 12;
-    R acc[kChains];
-    for (int i = 0; i < kChains; ++i) acc[i] = V::set1(float(i) * 1e-3f);
-    const R x = V::set1(0.999999f), y = V::set1(1e-7f);
-    for (int64_t r = 0; r < rounds; ++r) {
-#pragma GCC unroll 16
-        for (int i = 0; i < kChains; ++i) acc[i] = V::fmadd(acc[i], x, y);
-    }
-    R sum = V::zero();
-    for (int i = 0; i < kChains; ++i) sum = V::add(sum, acc[i]);
-    float lanes[V::W];
-    V::store(lanes, sum);
-    *sink = lanes[0];
-    return 2.0 * kChains * V::W * double(rounds);
-}
-
 }  // namespace
 }  // namespace nemo::kernels::detail
