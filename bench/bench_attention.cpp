@@ -36,15 +36,16 @@ void attention_bench(benchmark::State& state, kernels::Precision p, bool packed_
     if (packed_kv && !kernels::bf16_dot_available())
         return state.SkipWithError("no bf16 dot products on this CPU");
     const kernels::PackedKV kv =
-        packed_kv ? kernels::PackedKV::pack(k.data(), w, v.data(), w, nk, heads, d) : kernels::PackedKV();
+        packed_kv ? kernels::PackedKV::pack({k.data(), w}, {v.data(), w}, nk, heads, d)
+                  : kernels::PackedKV();
     run_flops(
         state, 4.0 * double(nq) * double(nk) * double(w),
         [&] {
             if (packed_kv)
-                kernels::attention(q.data(), w, kv, nq, scale, o.data(), w, lse.data());
+                kernels::attention({q.data(), w}, kv, nq, scale, {o.data(), w}, lse.data());
             else
-                kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d,
-                                   scale, o.data(), w, lse.data(), p);
+                kernels::attention({q.data(), w}, {k.data(), w}, {v.data(), w}, nq, nk, heads, d,
+                                   scale, {o.data(), w}, lse.data(), p);
             benchmark::DoNotOptimize(o.data());
         },
         p);
@@ -77,13 +78,13 @@ void BM_AttentionBackward(benchmark::State& state) {
     std::vector<float> o(size_t(nq * w)), lse(size_t(heads * nq)), dq(size_t(nq * w)),
         dk(size_t(nk * w)), dv(size_t(nk * w));
     const float scale = 1.0f / std::sqrt(float(d));
-    kernels::attention(q.data(), w, k.data(), w, v.data(), w, nq, nk, heads, d, scale, o.data(),
-                       w, lse.data());
+    kernels::attention({q.data(), w}, {k.data(), w}, {v.data(), w}, nq, nk, heads, d, scale,
+                       {o.data(), w}, lse.data());
     run_flops(state, (kv ? 10.0 : 6.0) * double(nq) * double(nk) * double(w), [&] {
-        kernels::attention_backward(q.data(), w, k.data(), w, v.data(), w, o.data(), w,
-                                    lse.data(), g.data(), w, nq, nk, heads, d, scale, dq.data(),
-                                    w, kv ? dk.data() : nullptr, w, kv ? dv.data() : nullptr,
-                                    w);
+        kernels::attention_backward({q.data(), w}, {k.data(), w}, {v.data(), w}, {o.data(), w},
+                                    lse.data(), {g.data(), w}, nq, nk, heads, d, scale,
+                                    {dq.data(), w}, {kv ? dk.data() : nullptr, w},
+                                    {kv ? dv.data() : nullptr, w});
         benchmark::DoNotOptimize(dq.data());
     });
 }

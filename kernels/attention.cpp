@@ -68,15 +68,16 @@ struct KvLayout {
     int64_t halves(int heads) const { return heads * k_blocks * (kblock + vblock); }
 };
 
-void pack_kv(const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t nk, int heads,
-             int64_t d, const KvLayout& L, uint16_t* kv16) {
+void pack_kv(ConstMatView k, ConstMatView v, int64_t nk, int heads, int64_t d,
+             const KvLayout& L, uint16_t* kv16) {
 #pragma omp parallel for collapse(2) schedule(static)
     for (int h = 0; h < heads; ++h)
         for (int64_t kb = 0; kb < L.k_blocks; ++kb) {
             const int64_t k0 = kb * L.bk, keys = std::min(L.bk, nk - k0);
             uint16_t* dst = kv16 + (h * L.k_blocks + kb) * (L.kblock + L.vblock);
-            detail::pack_b16(k + k0 * ldk + h * d, 1, ldk, d, keys, dst);  // B(p, j) = K[j, p]
-            detail::pack_b16(v + k0 * ldv + h * d, ldv, 1, keys, d, dst + L.kblock);
+            // B(p, j) = K[j, p]
+            detail::pack_b16(k.data + k0 * k.ld + h * d, 1, k.ld, d, keys, dst);
+            detail::pack_b16(v.data + k0 * v.ld + h * d, v.ld, 1, keys, d, dst + L.kblock);
         }
 }
 
@@ -86,8 +87,8 @@ void pack_kv(const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t n
 // contiguous row, rounded to bf16 by the vector kernel for P V (a transposed P would be
 // rounded element by element). Q (scaled) is rounded per block of queries; K and V come
 // rounded in the panels of pack_kv. Scores, softmax and the output accumulate in float.
-void attention_bf16(const float* q, int64_t ldq, const uint16_t* kv16, int64_t nq, int64_t nk,
-                    int heads, int64_t d, float qscale, float* o, int64_t ldo, float* lse) {
+void attention_bf16(ConstMatView q, const uint16_t* kv16, int64_t nq, int64_t nk, int heads,
+                    int64_t d, float qscale, MatView o, float* lse) {
     const IsaKernels& K = detail::active_kernels();
     const int mr = K.mr;
     const KvLayout L(nk, d);
@@ -113,7 +114,8 @@ void attention_bf16(const float* q, int64_t ldq, const uint16_t* kv16, int64_t n
             for (int64_t qb = 0; qb < q_blocks; ++qb) {
                 const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
                 for (int64_t i = 0; i < bq; ++i) {
-                    for (int64_t c = 0; c < d; ++c) qs[i * d + c] = q[(q0 + i) * ldq + h * d + c] * qscale;
+                    const float* qi = q.data + (q0 + i) * q.ld + h * d;
+                    for (int64_t c = 0; c < d; ++c) qs[i * d + c] = qi[c] * qscale;
                     K.round_bf16(qs + i * d, q16 + i * dp, d);
                     if (dp > d) q16[i * dp + d] = 0;
                 }
@@ -160,7 +162,7 @@ void attention_bf16(const float* q, int64_t ldq, const uint16_t* kv16, int64_t n
                         }
                     }
                 }
-                finish_rows(acc, m, l, bq, d, o + q0 * ldo + h * d, ldo,
+                finish_rows(acc, m, l, bq, d, o.data + q0 * o.ld + h * d, o.ld,
                             lse ? lse + h * nq + q0 : nullptr);
             }
     }
@@ -168,20 +170,18 @@ void attention_bf16(const float* q, int64_t ldq, const uint16_t* kv16, int64_t n
 
 }  // namespace
 
-void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
-               int64_t ldv, int64_t nq, int64_t nk, int heads, int head_dim, float scale,
-               float* o, int64_t ldo, float* lse, Precision precision) {
-    check_args("attention", nq, nk, heads, head_dim, ldq, ldk, ldv);
-    NEMO_CHECK(ldo >= int64_t(heads) * head_dim, "attention: ldo ", ldo, " too small");
+void attention(ConstMatView q, ConstMatView k, ConstMatView v, int64_t nq, int64_t nk,
+               int heads, int head_dim, float scale, MatView o, float* lse, Precision precision) {
+    check_args("attention", nq, nk, heads, head_dim, q.ld, k.ld, v.ld);
+    NEMO_CHECK(o.ld >= int64_t(heads) * head_dim, "attention: o.ld ", o.ld, " too small");
     if (nq == 0) return;
     if (precision == Precision::bf16 && bf16_dot_available()) {
         // K and V rounded once per call, in the calling thread's scratch (read by all).
         const KvLayout L(nk, head_dim);
         auto* kv16 = reinterpret_cast<uint16_t*>(
             scratch(Scratch::attn_kv, size_t(div_up(L.halves(heads), 2))));
-        pack_kv(k, ldk, v, ldv, nk, heads, head_dim, L, kv16);
-        return attention_bf16(q, ldq, kv16, nq, nk, heads, head_dim, scale * detail::kLog2e, o,
-                              ldo, lse);
+        pack_kv(k, v, nk, heads, head_dim, L, kv16);
+        return attention_bf16(q, kv16, nq, nk, heads, head_dim, scale * detail::kLog2e, o, lse);
     }
     const IsaKernels& K = detail::active_kernels();
     const int mr = K.mr;
@@ -204,20 +204,20 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
         for (int h = 0; h < heads; ++h)
             for (int64_t qb = 0; qb < q_blocks; ++qb) {
                 const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
-                detail::pack_b(q + q0 * ldq + h * d, 1, ldq, d, bq, qscale, qpack);
+                detail::pack_b(q.data + q0 * q.ld + h * d, 1, q.ld, d, bq, qscale, qpack);
                 std::fill_n(m, kBq, -std::numeric_limits<float>::infinity());
                 std::fill_n(l, kBq, 0.0f);
-                const float* kh = k + h * d;
-                const float* vh = v + h * d;
+                const float* kh = k.data + h * d;
+                const float* vh = v.data + h * d;
                 for (int64_t k0 = 0; k0 < nk; k0 += bk) {
                     const int64_t keys = std::min(bk, nk - k0);
                     TileArgs t;  // S^T = K_blk Q_blk^T, K rows read in place
                     t.kc = d;
                     t.a_stride = 1;
-                    t.a_rstride = ldk;
+                    t.a_rstride = k.ld;
                     t.ldc = kBq;
                     for (int64_t r0 = 0; r0 < keys; r0 += mr) {
-                        t.a = kh + (k0 + r0) * ldk;
+                        t.a = kh + (k0 + r0) * k.ld;
                         t.m = int(std::min<int64_t>(mr, keys - r0));
                         for (int64_t j0 = 0; j0 < bq; j0 += kPanel) {
                             t.b = qpack + j0 / kPanel * d * kPanel;
@@ -230,7 +230,7 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
                     TileArgs u;  // O = O * corr + P V_blk, P = (S^T)^T and V read in place
                     u.kc = keys;
                     u.a_stride = kBq;
-                    u.b_stride = ldv;
+                    u.b_stride = v.ld;
                     u.ldc = d;
                     u.accumulate = k0 > 0;
                     for (int64_t i0 = 0; i0 < bq; i0 += mr) {
@@ -238,17 +238,46 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
                         u.m = int(std::min<int64_t>(mr, bq - i0));
                         u.row_scale = corr + i0;
                         for (int64_t c0 = 0; c0 < d; c0 += kPanel) {
-                            u.b = vh + k0 * ldv + c0;
+                            u.b = vh + k0 * v.ld + c0;
                             u.c = acc + i0 * d + c0;
                             u.n = int(std::min<int64_t>(kPanel, d - c0));
                             K.tile(u);
                         }
                     }
                 }
-                finish_rows(acc, m, l, bq, d, o + q0 * ldo + h * d, ldo,
+                finish_rows(acc, m, l, bq, d, o.data + q0 * o.ld + h * d, o.ld,
                             lse ? lse + h * nq + q0 : nullptr);
             }
     }
+}
+
+PackedKV PackedKV::pack(ConstMatView k, ConstMatView v, int64_t nk, int heads, int head_dim) {
+    check_args("PackedKV::pack", 1, nk, heads, head_dim, int64_t(heads) * head_dim, k.ld, v.ld);
+    NEMO_CHECK(bf16_dot_available(), "PackedKV::pack: this CPU has no bf16 dot products");
+    PackedKV p;
+    p.nk_ = nk;
+    p.heads_ = heads;
+    p.d_ = head_dim;
+    const KvLayout L(nk, head_dim);
+    std::shared_ptr<float[]> f = allocate_floats(div_up(L.halves(heads), 2));
+    p.data_ = std::shared_ptr<uint16_t[]>(f, reinterpret_cast<uint16_t*>(f.get()));
+    pack_kv(k, v, nk, heads, head_dim, L, p.data_.get());
+    return p;
+}
+
+size_t PackedKV::bytes() const {
+    return empty() ? 0 : size_t(KvLayout(nk_, d_).halves(heads_)) * 2;
+}
+
+void attention(ConstMatView q, const PackedKV& kv, int64_t nq, float scale, MatView o,
+               float* lse) {
+    NEMO_CHECK(!kv.empty(), "attention: empty packed K/V");
+    const int heads = kv.heads();
+    const int64_t d = kv.head_dim();
+    NEMO_CHECK(nq >= 0 && q.ld >= heads * d && o.ld >= heads * d, "attention: bad query shape [",
+               nq, ", ", heads * d, "] (q.ld ", q.ld, ", o.ld ", o.ld, ")");
+    if (nq == 0) return;
+    attention_bf16(q, kv.data(), nq, kv.keys(), heads, d, scale * detail::kLog2e, o, lse);
 }
 
 // Backward, FlashAttention-2 style. With P = softmax(scale Q K^T) recomputed per block
@@ -264,51 +293,18 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
 // the query blocks; dQ is summed into per-thread buffers (static schedule, so the
 // result does not depend on timing) and reduced at the end. dQ only: (head, query
 // block), each owning its dQ rows. One parallel region for everything.
-PackedKV PackedKV::pack(const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t nk,
-                        int heads, int head_dim) {
-    check_args("PackedKV::pack", 1, nk, heads, head_dim, int64_t(heads) * head_dim, ldk, ldv);
-    NEMO_CHECK(bf16_dot_available(), "PackedKV::pack: this CPU has no bf16 dot products");
-    PackedKV p;
-    p.nk_ = nk;
-    p.heads_ = heads;
-    p.d_ = head_dim;
-    const KvLayout L(nk, head_dim);
-    std::shared_ptr<float[]> f = allocate_floats(div_up(L.halves(heads), 2));
-    p.data_ = std::shared_ptr<uint16_t[]>(f, reinterpret_cast<uint16_t*>(f.get()));
-    pack_kv(k, ldk, v, ldv, nk, heads, head_dim, L, p.data_.get());
-    return p;
-}
-
-size_t PackedKV::bytes() const {
-    return empty() ? 0 : size_t(KvLayout(nk_, d_).halves(heads_)) * 2;
-}
-
-void attention(const float* q, int64_t ldq, const PackedKV& kv, int64_t nq, float scale,
-               float* o, int64_t ldo, float* lse) {
-    NEMO_CHECK(!kv.empty(), "attention: empty packed K/V");
-    const int heads = kv.heads();
-    const int64_t d = kv.head_dim();
-    NEMO_CHECK(nq >= 0 && ldq >= heads * d && ldo >= heads * d, "attention: bad query shape [",
-               nq, ", ", heads * d, "] (ldq ", ldq, ", ldo ", ldo, ")");
-    if (nq == 0) return;
-    attention_bf16(q, ldq, kv.data(), nq, kv.keys(), heads, d, scale * detail::kLog2e, o, ldo,
-                   lse);
-}
-
-void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk,
-                        const float* v, int64_t ldv, const float* o, int64_t ldo,
-                        const float* lse, const float* d_o, int64_t ld_do, int64_t nq,
-                        int64_t nk, int heads, int head_dim, float scale, float* dq,
-                        int64_t ld_dq, float* dk, int64_t ld_dk, float* dv, int64_t ld_dv) {
-    check_args("attention_backward", nq, nk, heads, head_dim, ldq, ldk, ldv);
-    NEMO_CHECK(nq == 0 || (lse && dq), "attention_backward: lse and dq are required");
-    NEMO_CHECK(!dk == !dv, "attention_backward: dk and dv must be given together");
+void attention_backward(ConstMatView q, ConstMatView k, ConstMatView v, ConstMatView o,
+                        const float* lse, ConstMatView d_o, int64_t nq, int64_t nk, int heads,
+                        int head_dim, float scale, MatView dq, MatView dk, MatView dv) {
+    check_args("attention_backward", nq, nk, heads, head_dim, q.ld, k.ld, v.ld);
+    NEMO_CHECK(nq == 0 || (lse && dq.data), "attention_backward: lse and dq are required");
+    NEMO_CHECK(!dk.data == !dv.data, "attention_backward: dk and dv must be given together");
     const int64_t d = head_dim, width = int64_t(heads) * d;
-    const bool kv = dk != nullptr;
+    const bool kv = dk.data != nullptr;
     if (nq == 0) {  // no queries: dK = dV = 0
         for (int64_t j = 0; kv && j < nk; ++j) {
-            std::fill_n(dk + j * ld_dk, width, 0.0f);
-            std::fill_n(dv + j * ld_dv, width, 0.0f);
+            std::fill_n(dk.data + j * dk.ld, width, 0.0f);
+            std::fill_n(dv.data + j * dv.ld, width, 0.0f);
         }
         return;
     }
@@ -336,12 +332,13 @@ void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk
             for (int64_t qb = 0; qb < q_blocks; ++qb) {
                 const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
                 const int64_t at = (h * q_blocks + qb) * panel_floats;
-                detail::pack_b(q + q0 * ldq + h * d, 1, ldq, d, bq, qscale, qT + at);
-                detail::pack_b(d_o + q0 * ld_do + h * d, 1, ld_do, d, bq, 1.0f, doT + at);
+                detail::pack_b(q.data + q0 * q.ld + h * d, 1, q.ld, d, bq, qscale, qT + at);
+                detail::pack_b(d_o.data + q0 * d_o.ld + h * d, 1, d_o.ld, d, bq, 1.0f,
+                               doT + at);
                 for (int64_t i = q0; i < q0 + bq; ++i) {
                     float acc = 0;
                     for (int64_t c = 0; c < d; ++c)
-                        acc += d_o[i * ld_do + h * d + c] * o[i * ldo + h * d + c];
+                        acc += d_o.data[i * d_o.ld + h * d + c] * o.data[i * o.ld + h * d + c];
                     dsum[h * nq + i] = acc;
                     lse2[h * nq + i] = lse[h * nq + i] * detail::kLog2e;
                 }
@@ -371,8 +368,8 @@ void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk
             t.a_stride = 1;
             t.ldc = kBq;
             for (int pass = 0; pass < 2; ++pass) {
-                const float* a = pass ? v + h * d : k + h * d;
-                t.a_rstride = pass ? ldv : ldk;
+                const float* a = pass ? v.data + h * d : k.data + h * d;
+                t.a_rstride = pass ? v.ld : k.ld;
                 float* c = pass ? ds : s;
                 const float* b = (pass ? doT : qT) + at;
                 for (int64_t r0 = 0; r0 < keys; r0 += mr) {
@@ -429,22 +426,22 @@ void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk
                         const int64_t q0 = qb * kBq, bq = std::min(kBq, nq - q0);
                         block(h, k0, keys, qb, bq);
                         // dV += P^T dO, dK += dS^T Q, dQ += dS K (A = (dS^T)^T)
-                        product(s, 1, kBq, keys, bq, d_o + q0 * ld_do + h * d, ld_do, acc_a, d,
-                                qb > 0);
-                        product(ds, 1, kBq, keys, bq, q + q0 * ldq + h * d, ldq, acc_b, d,
-                                qb > 0);
-                        product(ds, kBq, 1, bq, keys, k + k0 * ldk + h * d, ldk,
+                        product(s, 1, kBq, keys, bq, d_o.data + q0 * d_o.ld + h * d, d_o.ld,
+                                acc_a, d, qb > 0);
+                        product(ds, 1, kBq, keys, bq, q.data + q0 * q.ld + h * d, q.ld, acc_b,
+                                d, qb > 0);
+                        product(ds, kBq, 1, bq, keys, k.data + k0 * k.ld + h * d, k.ld,
                                 dq_mine + q0 * width + h * d, width, true);
                     }
                     for (int64_t r = 0; r < keys; ++r) {
-                        std::copy_n(acc_a + r * d, d, dv + (k0 + r) * ld_dv + h * d);
-                        std::copy_n(acc_b + r * d, d, dk + (k0 + r) * ld_dk + h * d);
+                        std::copy_n(acc_a + r * d, d, dv.data + (k0 + r) * dv.ld + h * d);
+                        std::copy_n(acc_b + r * d, d, dk.data + (k0 + r) * dk.ld + h * d);
                     }
                 }
             // The implicit barrier above makes every thread's dQ sum complete.
 #pragma omp for schedule(static)
             for (int64_t i = 0; i < nq; ++i) {
-                float* dst = dq + i * ld_dq;
+                float* dst = dq.data + i * dq.ld;
                 std::copy_n(dq_part[0] + i * width, width, dst);
                 for (int t = 1; t < nthreads; ++t) {
                     const float* src = dq_part[size_t(t)];
@@ -460,11 +457,11 @@ void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk
                     for (int64_t kb = 0; kb < k_blocks; ++kb) {
                         const int64_t k0 = kb * bk, keys = std::min(bk, nk - k0);
                         block(h, k0, keys, qb, bq);
-                        product(ds, kBq, 1, bq, keys, k + k0 * ldk + h * d, ldk, acc_a, d,
-                                kb > 0);
+                        product(ds, kBq, 1, bq, keys, k.data + k0 * k.ld + h * d, k.ld, acc_a,
+                                d, kb > 0);
                     }
                     for (int64_t i = 0; i < bq; ++i)
-                        std::copy_n(acc_a + i * d, d, dq + (q0 + i) * ld_dq + h * d);
+                        std::copy_n(acc_a + i * d, d, dq.data + (q0 + i) * dq.ld + h * d);
                 }
         }
     }

@@ -1,8 +1,8 @@
 #pragma once
 // Multi-head scaled dot-product attention, non-causal, as torch.nn.MultiheadAttention
 // computes it after the input projections. Token-major layout: row i of Q holds all heads,
-// head h at columns [h*head_dim, (h+1)*head_dim). ld* are row strides, so Q/K/V can be
-// column blocks of one packed projection output.
+// head h at columns [h*head_dim, (h+1)*head_dim). Matrices are views (kernels/types.hpp):
+// Q/K/V can be column blocks of one packed projection output.
 #include <cstdint>
 #include <memory>
 
@@ -15,9 +15,8 @@ namespace nemo::kernels {
 // log-sum-exp of the scaled scores, [heads, nq], which attention_backward needs.
 // Precision::bf16 (on CPUs with bf16 dot products, else f32): Q, K, the probabilities and
 // V rounded to bf16 where they enter the two products; softmax and sums in float.
-void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const float* v,
-               int64_t ldv, int64_t nq, int64_t nk, int heads, int head_dim, float scale,
-               float* o, int64_t ldo, float* lse = nullptr,
+void attention(ConstMatView q, ConstMatView k, ConstMatView v, int64_t nq, int64_t nk,
+               int heads, int head_dim, float scale, MatView o, float* lse = nullptr,
                Precision precision = Precision::f32);
 
 // K and V rounded to bf16 once, in the panels attention's bf16 products read: for keys
@@ -26,9 +25,8 @@ void attention(const float* q, int64_t ldq, const float* k, int64_t ldk, const f
 class PackedKV {
 public:
     PackedKV() = default;
-    // K and V [nk, heads * head_dim] (row strides ldk, ldv). Needs bf16_dot_available().
-    static PackedKV pack(const float* k, int64_t ldk, const float* v, int64_t ldv, int64_t nk,
-                         int heads, int head_dim);
+    // K and V [nk, heads * head_dim]. Needs bf16_dot_available().
+    static PackedKV pack(ConstMatView k, ConstMatView v, int64_t nk, int heads, int head_dim);
     int64_t keys() const { return nk_; }
     int heads() const { return heads_; }
     int head_dim() const { return int(d_); }
@@ -44,15 +42,14 @@ private:
 
 // attention() with Precision::bf16 on K/V packed once: the same numbers as with the K and V
 // they were packed from, without rounding them again.
-void attention(const float* q, int64_t ldq, const PackedKV& kv, int64_t nq, float scale,
-               float* o, int64_t ldo, float* lse = nullptr);
+void attention(ConstMatView q, const PackedKV& kv, int64_t nq, float scale, MatView o,
+               float* lse = nullptr);
 
-// Vector-Jacobian product of attention(): given dO, writes dQ, and dK/dV when non-null
-// (overwritten, not accumulated). o and lse are the forward's outputs.
-void attention_backward(const float* q, int64_t ldq, const float* k, int64_t ldk,
-                        const float* v, int64_t ldv, const float* o, int64_t ldo,
-                        const float* lse, const float* d_o, int64_t ld_do, int64_t nq,
-                        int64_t nk, int heads, int head_dim, float scale, float* dq,
-                        int64_t ld_dq, float* dk, int64_t ld_dk, float* dv, int64_t ld_dv);
+// Vector-Jacobian product of attention(): given dO, writes dQ, and dK/dV when their data
+// is non-null (overwritten, not accumulated). o and lse are the forward's outputs.
+void attention_backward(ConstMatView q, ConstMatView k, ConstMatView v, ConstMatView o,
+                        const float* lse, ConstMatView d_o, int64_t nq, int64_t nk, int heads,
+                        int head_dim, float scale, MatView dq, MatView dk = {},
+                        MatView dv = {});
 
 }  // namespace nemo::kernels

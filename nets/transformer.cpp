@@ -44,8 +44,8 @@ Memory MultiheadAttention::project_memory(const Tensor& m) const {
     Memory mem{Tensor::empty({rows, 2 * d}), {}};
     kv_proj.forward(m.data(), rows, d, mem.kv.data(), 2 * d);
     if (precision() == kernels::Precision::bf16 && kernels::bf16_dot_available() && rows > 0) {
-        mem.kv16 = kernels::PackedKV::pack(mem.kv.data(), 2 * d, mem.kv.data() + d, 2 * d, rows,
-                                           heads, int(d / heads));
+        mem.kv16 = kernels::PackedKV::pack({mem.kv.data(), 2 * d}, {mem.kv.data() + d, 2 * d},
+                                           rows, heads, int(d / heads));
         mem.kv = Tensor();  // only the panels are read from here on
     }
     return mem;
@@ -64,8 +64,8 @@ void self_attention_forward(const MultiheadAttention& a, const float* x, int64_t
     a.kv_proj.forward(x, rows, d, qkv + d, 3 * d);
     for (int64_t b = 0; b < batch; ++b) {
         const float* blk = qkv + b * n * 3 * d;
-        kernels::attention(blk, 3 * d, blk + d, 3 * d, blk + 2 * d, 3 * d, n, n, a.heads,
-                           int(d / a.heads), a.scale(), o + b * n * d, d, lse, a.precision());
+        kernels::attention({blk, 3 * d}, {blk + d, 3 * d}, {blk + 2 * d, 3 * d}, n, n, a.heads,
+                           int(d / a.heads), a.scale(), {o + b * n * d, d}, lse, a.precision());
     }
     a.out_proj.forward(o, rows, d, y, d, Epilogue::none, residual, d);
 }
@@ -79,10 +79,10 @@ void self_attention_backward(const MultiheadAttention& a, const AttentionSaved& 
     a.out_proj.backward(dy, n, d, d_o.data(), d);
     Tensor dqkv = Tensor::empty({n, 3 * d});
     const float* q = s.qkv.data();
-    kernels::attention_backward(q, 3 * d, q + d, 3 * d, q + 2 * d, 3 * d, s.o.data(), d,
-                                s.lse.data(), d_o.data(), d, n, n, a.heads, int(d / a.heads),
-                                a.scale(), dqkv.data(), 3 * d, dqkv.data() + d, 3 * d,
-                                dqkv.data() + 2 * d, 3 * d);
+    float* dq = dqkv.data();
+    kernels::attention_backward({q, 3 * d}, {q + d, 3 * d}, {q + 2 * d, 3 * d}, {s.o.data(), d},
+                                s.lse.data(), {d_o.data(), d}, n, n, a.heads, int(d / a.heads),
+                                a.scale(), {dq, 3 * d}, {dq + d, 3 * d}, {dq + 2 * d, 3 * d});
     a.q_proj.backward(dqkv.data(), n, 3 * d, dx, d);
     a.kv_proj.backward(dqkv.data() + d, n, 3 * d, dx, d, true);
 }
@@ -100,14 +100,14 @@ void cross_attention_forward(const MultiheadAttention& a, const float* x, int64_
             NEMO_CHECK(m.kv16.heads() == a.heads && m.kv16.head_dim() * a.heads == d,
                        "cross-attention memory ", b, " has ", m.kv16.heads(), " heads of ",
                        m.kv16.head_dim(), ", expected ", a.heads, " of ", d / a.heads);
-            kernels::attention(q + b * n * d, d, m.kv16, n, a.scale(), o + b * n * d, d, lse);
+            kernels::attention({q + b * n * d, d}, m.kv16, n, a.scale(), {o + b * n * d, d}, lse);
             continue;
         }
         NEMO_CHECK(m.kv.defined() && m.kv.size(1) == 2 * d, "cross-attention memory ", b,
                    " has K/V shape ", m.kv.defined() ? m.kv.shape_str() : "(undefined)",
                    ", expected [nk, ", 2 * d, "]");
-        kernels::attention(q + b * n * d, d, m.kv.data(), 2 * d, m.kv.data() + d, 2 * d, n,
-                           m.rows(), a.heads, int(d / a.heads), a.scale(), o + b * n * d, d,
+        kernels::attention({q + b * n * d, d}, {m.kv.data(), 2 * d}, {m.kv.data() + d, 2 * d}, n,
+                           m.rows(), a.heads, int(d / a.heads), a.scale(), {o + b * n * d, d},
                            lse, a.precision());
     }
     a.out_proj.forward(o, rows, d, y, d, Epilogue::none, residual, d);
@@ -122,10 +122,10 @@ void cross_attention_backward(const MultiheadAttention& a, const AttentionSaved&
     Tensor d_o = Tensor::empty({n, d});
     a.out_proj.backward(dy, n, d, d_o.data(), d);
     Tensor dq = Tensor::empty({n, d});
-    kernels::attention_backward(s.qkv.data(), d, m.kv.data(), 2 * d, m.kv.data() + d, 2 * d,
-                                s.o.data(), d, s.lse.data(), d_o.data(), d, n, m.rows(),
-                                a.heads, int(d / a.heads), a.scale(), dq.data(), d, nullptr, 0,
-                                nullptr, 0);
+    kernels::attention_backward({s.qkv.data(), d}, {m.kv.data(), 2 * d},
+                                {m.kv.data() + d, 2 * d}, {s.o.data(), d}, s.lse.data(),
+                                {d_o.data(), d}, n, m.rows(), a.heads, int(d / a.heads),
+                                a.scale(), {dq.data(), d});
     a.q_proj.backward(dq.data(), n, d, dx, d);
 }
 

@@ -193,8 +193,8 @@ Tensor Backbone::vit_tokens(const Tensor& images) const {
         for (int64_t i = 0; i < t; ++i) {
             const float* q = qkv.data() + i * N * 3 * D;
             // The products follow the precision of the block's projections.
-            kernels::attention(q, 3 * D, q + D, 3 * D, q + 2 * D, 3 * D, N, N, heads_,
-                               int(kHeadDim), scale, att.data() + i * N * D, D, nullptr,
+            kernels::attention({q, 3 * D}, {q + D, 3 * D}, {q + 2 * D, 3 * D}, N, N, heads_,
+                               int(kHeadDim), scale, {att.data() + i * N * D, D}, nullptr,
                                b.qkv.packed.precision());
         }
         b.proj.forward(att.data(), rows, D, x.data(), D, kernels::Epilogue::none, x.data(), D);

@@ -27,6 +27,10 @@ struct Problem {
     int64_t ldq, ldk, ldv, ldo;
     float scale;
     std::vector<float> q, k, v;
+    // The operands as the kernels take them.
+    ConstMatView Q() const { return {q.data(), ldq}; }
+    ConstMatView K() const { return {k.data(), ldk}; }
+    ConstMatView V() const { return {v.data(), ldv}; }
 };
 
 Problem make(int64_t nq, int64_t nk, int heads, int d, float amp, std::mt19937& rng) {
@@ -90,8 +94,8 @@ TEST_CASE("attention forward with Precision::bf16 matches a double reference of 
                         << cs.heads << " d " << cs.d);
             Problem p = make(cs.nq, cs.nk, cs.heads, cs.d, 1.0f, rng);
             std::vector<float> o(size_t(p.nq * p.ldo), 77.0f), lse(size_t(p.heads * p.nq));
-            attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk,
-                      p.heads, p.d, p.scale, o.data(), p.ldo, lse.data(), Precision::bf16);
+            attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o.data(), p.ldo},
+                      lse.data(), Precision::bf16);
             const double log2e = 1.44269504088896341;
             const float qscale = p.scale * float(log2e);
             double worst = 0, worst_lse = 0;
@@ -144,19 +148,17 @@ TEST_CASE("attention with K/V packed once equals the per-call bf16 forward", "[a
                         << cs.heads << " d " << cs.d);
             const Problem p = make(cs.nq, cs.nk, cs.heads, cs.d, 1.0f, rng);
             if (!bf16_dot_available()) {
-                REQUIRE_THROWS_WITH(PackedKV::pack(p.k.data(), p.ldk, p.v.data(), p.ldv, p.nk,
-                                                   p.heads, p.d),
+                REQUIRE_THROWS_WITH(PackedKV::pack(p.K(), p.V(), p.nk, p.heads, p.d),
                                     Catch::Contains("no bf16 dot products"));
                 continue;
             }
-            const PackedKV kv = PackedKV::pack(p.k.data(), p.ldk, p.v.data(), p.ldv, p.nk,
-                                               p.heads, p.d);
+            const PackedKV kv = PackedKV::pack(p.K(), p.V(), p.nk, p.heads, p.d);
             CHECK(kv.keys() == p.nk);
             std::vector<float> o1(size_t(p.nq * p.ldo), 77.0f), o2 = o1;
             std::vector<float> l1(size_t(p.heads * p.nq)), l2 = l1;
-            attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk,
-                      p.heads, p.d, p.scale, o1.data(), p.ldo, l1.data(), Precision::bf16);
-            attention(p.q.data(), p.ldq, kv, p.nq, p.scale, o2.data(), p.ldo, l2.data());
+            attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o1.data(), p.ldo},
+                      l1.data(), Precision::bf16);
+            attention(p.Q(), kv, p.nq, p.scale, {o2.data(), p.ldo}, l2.data());
             CHECK(o1 == o2);
             CHECK(l1 == l2);
         }
@@ -179,8 +181,8 @@ TEST_CASE("attention forward matches a double reference", "[attention]") {
                         << cs.heads << " d " << cs.d << " amp " << cs.amp);
             Problem p = make(cs.nq, cs.nk, cs.heads, cs.d, cs.amp, rng);
             std::vector<float> o(size_t(p.nq * p.ldo), 77.0f), lse(size_t(p.heads * p.nq));
-            attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk,
-                      p.heads, p.d, p.scale, o.data(), p.ldo, lse.data());
+            attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o.data(), p.ldo},
+                      lse.data());
             double worst = 0, worst_lse = 0;
             for (int h = 0; h < p.heads; ++h) {
                 std::vector<double> P, L;
@@ -213,10 +215,9 @@ TEST_CASE("attention forward without lse output", "[attention]") {
     Problem p = make(20, 40, 2, 64, 1.0f, rng);
     std::vector<float> o1(size_t(p.nq * p.ldo)), o2(size_t(p.nq * p.ldo)),
         lse(size_t(p.heads * p.nq));
-    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
-              p.d, p.scale, o1.data(), p.ldo, lse.data());
-    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
-              p.d, p.scale, o2.data(), p.ldo);
+    attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o1.data(), p.ldo},
+              lse.data());
+    attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o2.data(), p.ldo});
     CHECK(o1 == o2);
 }
 
@@ -230,15 +231,15 @@ struct Grads {
 // the heads.
 Grads run_backward(const Problem& p, const std::vector<float>& g, int64_t ldg) {
     std::vector<float> o(size_t(p.nq * p.ldo)), lse(size_t(p.heads * p.nq));
-    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
-              p.d, p.scale, o.data(), p.ldo, lse.data());
+    attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o.data(), p.ldo},
+              lse.data());
     Grads r;
     r.dq.assign(size_t(p.nq * p.ldq), 55.0f);
     r.dk.assign(size_t(p.nk * p.ldk), 55.0f);
     r.dv.assign(size_t(p.nk * p.ldv), 55.0f);
-    attention_backward(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, o.data(),
-                       p.ldo, lse.data(), g.data(), ldg, p.nq, p.nk, p.heads, p.d, p.scale,
-                       r.dq.data(), p.ldq, r.dk.data(), p.ldk, r.dv.data(), p.ldv);
+    attention_backward(p.Q(), p.K(), p.V(), {o.data(), p.ldo}, lse.data(), {g.data(), ldg},
+                       p.nq, p.nk, p.heads, p.d, p.scale, {r.dq.data(), p.ldq},
+                       {r.dk.data(), p.ldk}, {r.dv.data(), p.ldv});
     return r;
 }
 
@@ -324,8 +325,8 @@ TEST_CASE("attention backward agrees with finite differences of the forward",
     // L = sum(g * O), evaluated in float by the kernel itself.
     auto loss = [&](const Problem& pp) {
         std::vector<float> o(size_t(pp.nq * pp.ldo));
-        attention(pp.q.data(), pp.ldq, pp.k.data(), pp.ldk, pp.v.data(), pp.ldv, pp.nq, pp.nk,
-                  pp.heads, pp.d, pp.scale, o.data(), pp.ldo);
+        attention(pp.Q(), pp.K(), pp.V(), pp.nq, pp.nk, pp.heads, pp.d, pp.scale,
+                  {o.data(), pp.ldo});
         double s = 0;
         for (int64_t i = 0; i < pp.nq; ++i)
             for (int64_t c = 0; c < ldg; ++c) s += double(g[i * ldg + c]) * o[i * pp.ldo + c];
@@ -363,12 +364,11 @@ TEST_CASE("attention backward with dK and dV omitted", "[attention]") {
     const auto g = random_vec(size_t(p.nq * ldg), rng, 1.0f);
     const Grads full = run_backward(p, g, ldg);
     std::vector<float> o(size_t(p.nq * p.ldo)), lse(size_t(p.nq));
-    attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads, p.d,
-              p.scale, o.data(), p.ldo, lse.data());
+    attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o.data(), p.ldo},
+              lse.data());
     std::vector<float> dq(size_t(p.nq * p.ldq), 55.0f);
-    attention_backward(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, o.data(), p.ldo,
-                       lse.data(), g.data(), ldg, p.nq, p.nk, p.heads, p.d, p.scale, dq.data(),
-                       p.ldq, nullptr, 0, nullptr, 0);
+    attention_backward(p.Q(), p.K(), p.V(), {o.data(), p.ldo}, lse.data(), {g.data(), ldg},
+                       p.nq, p.nk, p.heads, p.d, p.scale, {dq.data(), p.ldq});
     CHECK(dq == full.dq);
 }
 
@@ -386,12 +386,11 @@ TEST_CASE("attention backward dQ only agrees with the full backward over many bl
         INFO("isa " << isa_name(isa));
         const Grads full = run_backward(p, g, ldg);
         std::vector<float> o(size_t(p.nq * p.ldo)), lse(size_t(p.heads * p.nq));
-        attention(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, p.nq, p.nk, p.heads,
-                  p.d, p.scale, o.data(), p.ldo, lse.data());
+        attention(p.Q(), p.K(), p.V(), p.nq, p.nk, p.heads, p.d, p.scale, {o.data(), p.ldo},
+                  lse.data());
         std::vector<float> dq(size_t(p.nq * p.ldq), 55.0f);
-        attention_backward(p.q.data(), p.ldq, p.k.data(), p.ldk, p.v.data(), p.ldv, o.data(),
-                           p.ldo, lse.data(), g.data(), ldg, p.nq, p.nk, p.heads, p.d, p.scale,
-                           dq.data(), p.ldq, nullptr, 0, nullptr, 0);
+        attention_backward(p.Q(), p.K(), p.V(), {o.data(), p.ldo}, lse.data(), {g.data(), ldg},
+                           p.nq, p.nk, p.heads, p.d, p.scale, {dq.data(), p.ldq});
         double err = 0, mag = 0;
         for (size_t i = 0; i < dq.size(); ++i) {
             err = std::max(err, double(std::fabs(dq[i] - full.dq[i])));
