@@ -44,6 +44,9 @@ struct Element {
     std::vector<Prop> props;
 };
 
+// The vertex properties read as Mesh::colors (uchar only).
+const char* const kColours[3] = {"red", "green", "blue"};
+
 // PLY scalar type name -> (bytes, float, signed); 0 bytes for an unknown name.
 std::array<int, 3> ply_type(const std::string& t) {
     if (t == "char" || t == "int8") return {1, 0, 1};
@@ -168,23 +171,31 @@ Mesh read_ply(const std::string& path, const std::string& data) {
         NEMO_CHECK(e.props.empty() || e.count <= int64_t(in.remaining()), "mesh ", path,
                    ": element ", e.name, " declares ", e.count, " items, more than the file holds");
         int ix = -1, iy = -1, iz = -1, iface = -1;
+        int irgb[3] = {-1, -1, -1};
         for (size_t k = 0; k < e.props.size(); ++k) {
-            const std::string& n = e.props[k].name;
+            const Prop& p = e.props[k];
+            const std::string& n = p.name;
             if (n == "x") ix = int(k);
             if (n == "y") iy = int(k);
             if (n == "z") iz = int(k);
             if (n == "vertex_indices" || n == "vertex_index") iface = int(k);
+            const bool uchar = !p.list && p.type == 1 && !p.is_float && !p.is_signed;
+            for (int c = 0; c < 3; ++c)
+                if (uchar && n == kColours[c]) irgb[c] = int(k);
         }
         const bool is_vertex = e.name == "vertex", is_face = e.name == "face";
+        const bool coloured = is_vertex && irgb[0] >= 0 && irgb[1] >= 0 && irgb[2] >= 0;
         NEMO_CHECK(!is_vertex || (ix >= 0 && iy >= 0 && iz >= 0), "mesh ", path,
                    ": vertex element lacks x, y or z");
         NEMO_CHECK(!is_face || (iface >= 0 && e.props[size_t(iface)].list), "mesh ", path,
                    ": face element lacks a vertex_indices list");
         if (e.props.empty()) continue;  // items of no properties take no bytes: nothing to read
         if (is_vertex) m.vertices.reserve(size_t(e.count));
+        if (coloured) m.colors.reserve(size_t(e.count));
         std::vector<int> poly;
         for (int64_t i = 0; i < e.count; ++i) {
             V3 v{};
+            std::array<uint8_t, 3> rgb{};
             for (size_t k = 0; k < e.props.size(); ++k) {
                 const Prop& p = e.props[k];
                 if (!p.list) {
@@ -192,6 +203,13 @@ Mesh read_ply(const std::string& path, const std::string& data) {
                     if (is_vertex && int(k) == ix) v[0] = x;
                     if (is_vertex && int(k) == iy) v[1] = x;
                     if (is_vertex && int(k) == iz) v[2] = x;
+                    for (int c = 0; coloured && c < 3; ++c)
+                        if (int(k) == irgb[c]) {
+                            // ASCII holds any number where the header says uchar
+                            NEMO_CHECK(x >= 0 && x <= 255 && x == std::floor(x), "mesh ", path,
+                                       ": vertex ", i, ": colour ", x, " is not a uchar");
+                            rgb[size_t(c)] = uint8_t(x);
+                        }
                     continue;
                 }
                 const double cnt = in.next(p.count_type, false, false);
@@ -209,6 +227,7 @@ Mesh read_ply(const std::string& path, const std::string& data) {
                 for (size_t j = 2; j < poly.size(); ++j) m.triangles.push_back({poly[0], poly[j - 1], poly[j]});
             }
             if (is_vertex) m.vertices.push_back(v);
+            if (coloured) m.colors.push_back(rgb);
         }
     }
     return m;
@@ -254,20 +273,20 @@ double norm(const V3& a) { return std::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a
 
 }  // namespace
 
-Mesh read_mesh(const std::string& path) {
+Mesh read_mesh(const std::string& path, MeshContent need) {
     const auto dot = path.rfind('.');
     std::string ext = dot == std::string::npos ? "" : path.substr(dot + 1);
     for (char& c : ext) c = char(std::tolower(static_cast<unsigned char>(c)));
     NEMO_CHECK(ext == "ply" || ext == "obj", "mesh ", path, ": unknown mesh format (.ply or .obj)");
-    return parse_mesh(read_all(path), ext == "ply", path);
+    return parse_mesh(read_all(path), ext == "ply", path, need);
 }
 
-Mesh parse_mesh(const std::string& data, bool ply, const std::string& path) {
+Mesh parse_mesh(const std::string& data, bool ply, const std::string& path, MeshContent need) {
     Mesh m = ply ? read_ply(path, data) : read_obj(path, data);
     for (const V3& v : m.vertices)
         NEMO_CHECK(std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2]), "mesh ", path,
                    ": a vertex is not finite");
-    NEMO_CHECK(!m.triangles.empty(), "mesh ", path, ": has no faces (", m.vertices.size(),
+    NEMO_CHECK(need == MeshContent::points || !m.triangles.empty(), "mesh ", path, ": has no faces (", m.vertices.size(),
                " vertices): a point cloud is no surface to sample");
     return m;
 }

@@ -21,13 +21,20 @@ namespace nemo::geometry {
 struct Mesh {
     std::vector<std::array<double, 3>> vertices;
     std::vector<std::array<int, 3>> triangles;  // polygons are split into fans
+    // One per vertex where a PLY vertex has uchar red, green and blue; empty otherwise.
+    std::vector<std::array<uint8_t, 3>> colors;
 };
 
-// PLY (ascii, binary_little_endian, binary_big_endian; BOP's models) or OBJ (v and f lines)
-// by extension. Throws nemo::Error naming the file and the problem.
-Mesh read_mesh(const std::string& path);
+// What a file must hold: a surface (faces; a point cloud is an error, there is nothing to
+// sample), or any vertices (a point cloud, such as geometry::write_ply's).
+enum class MeshContent { surface, points };
+
+// PLY (ascii, binary_little_endian, binary_big_endian; BOP's models, write_ply's clouds) or
+// OBJ (v and f lines) by extension. Throws nemo::Error naming the file and the problem.
+Mesh read_mesh(const std::string& path, MeshContent need = MeshContent::surface);
 // As read_mesh, from the file's bytes (`ply`: PLY, else OBJ); `path` names them in errors.
-Mesh parse_mesh(const std::string& data, bool ply, const std::string& path);
+Mesh parse_mesh(const std::string& data, bool ply, const std::string& path,
+                MeshContent need = MeshContent::surface);
 
 // n points area-uniformly on the surface (a triangle by area, then uniform barycentric
 // coordinates), seeded: the same seed gives the same points. Needs a positive total area.

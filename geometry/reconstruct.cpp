@@ -4,11 +4,8 @@
 #include <bit>
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
-#include <cstring>
 #include <filesystem>
 #include <fstream>
-#include <sstream>
 
 #include <unistd.h>
 
@@ -60,12 +57,6 @@ namespace {
 void put_f32_le(std::string& buf, float f) {
     const uint32_t u = std::bit_cast<uint32_t>(f);
     for (int b = 0; b < 4; ++b) buf.push_back(char((u >> (8 * b)) & 0xff));
-}
-
-float get_f32_le(const unsigned char* p) {
-    uint32_t u = 0;
-    for (int b = 0; b < 4; ++b) u |= uint32_t(p[b]) << (8 * b);
-    return std::bit_cast<float>(u);
 }
 
 const char* kProperties[] = {"property float x",   "property float y",     "property float z",
@@ -122,83 +113,6 @@ void write_ply(const std::string& path, const PointCloud& cloud, PlyFormat forma
         std::filesystem::remove(tmp, ec);
         fail("write_ply: cannot rename ", tmp, " to ", path);
     }
-}
-
-PointCloud read_ply(const std::string& path) {
-    std::ifstream f(path, std::ios::binary);
-    NEMO_CHECK(f.good(), "read_ply: cannot open ", path);
-    auto next_line = [&](const char* what) {
-        std::string line;
-        NEMO_CHECK(std::getline(f, line), "read_ply ", path, ": header ends before ", what);
-        if (!line.empty() && line.back() == '\r') line.pop_back();
-        return line;
-    };
-    auto next_non_comment = [&](const char* what) {
-        std::string line;
-        do line = next_line(what);
-        while (line.rfind("comment", 0) == 0 || line.rfind("obj_info", 0) == 0);
-        return line;
-    };
-    NEMO_CHECK(next_line("magic") == "ply", "read_ply ", path, ": not a PLY file");
-    const std::string fmt = next_non_comment("format");
-    bool ascii = false;
-    if (fmt == "format ascii 1.0")
-        ascii = true;
-    else
-        NEMO_CHECK(fmt == "format binary_little_endian 1.0", "read_ply ", path,
-                   ": unsupported format line '", fmt, "'");
-    const std::string elem = next_non_comment("element vertex");
-    size_t n = 0;
-    {
-        std::istringstream is(elem);
-        std::string e, v;
-        NEMO_CHECK((is >> e >> v >> n) && e == "element" && v == "vertex", "read_ply ", path,
-                   ": expected 'element vertex N', got '", elem, "'");
-    }
-    for (const char* p : kProperties) {
-        const std::string line = next_non_comment("properties");
-        NEMO_CHECK(line == p, "read_ply ", path, ": expected '", p, "', got '", line,
-                   "' (only write_ply's vertex layout is supported)");
-    }
-    const std::string end = next_non_comment("end_header");
-    NEMO_CHECK(end == "end_header", "read_ply ", path, ": expected end_header, got '", end,
-               "' (only one vertex element is supported)");
-
-    PointCloud cloud;
-    cloud.xyz.resize(n * 3);
-    cloud.rgb.resize(n * 3);
-    if (ascii) {
-        // strtof, not operator>>: it accepts subnormals, inf and nan as written by %.9g
-        std::string tok;
-        auto number = [&](size_t i) {
-            NEMO_CHECK(f >> tok, "read_ply ", path, ": vertex ", i, " of ", n, " is missing");
-            char* endp = nullptr;
-            const float v = std::strtof(tok.c_str(), &endp);
-            NEMO_CHECK(endp && *endp == '\0' && !tok.empty(), "read_ply ", path, ": vertex ", i,
-                       ": '", tok, "' is not a number");
-            return v;
-        };
-        for (size_t i = 0; i < n; ++i) {
-            for (int k = 0; k < 3; ++k) cloud.xyz[3 * i + k] = number(i);
-            for (int k = 0; k < 3; ++k) {
-                const float c = number(i);
-                NEMO_CHECK(c >= 0 && c <= 255 && c == std::floor(c), "read_ply ", path,
-                           ": colour ", tok, " of vertex ", i, " is not a uchar");
-                cloud.rgb[3 * i + k] = uint8_t(c);
-            }
-        }
-    } else {
-        std::vector<unsigned char> raw(n * 15);
-        f.read(reinterpret_cast<char*>(raw.data()), std::streamsize(raw.size()));
-        NEMO_CHECK(size_t(f.gcount()) == raw.size(), "read_ply ", path, ": file holds ",
-                   f.gcount() / 15, " of ", n, " vertices");
-        for (size_t i = 0; i < n; ++i) {
-            const unsigned char* v = raw.data() + i * 15;
-            for (int k = 0; k < 3; ++k) cloud.xyz[3 * i + k] = get_f32_le(v + 4 * k);
-            for (int k = 0; k < 3; ++k) cloud.rgb[3 * i + k] = v[12 + k];
-        }
-    }
-    return cloud;
 }
 
 }  // namespace nemo::geometry

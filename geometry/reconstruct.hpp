@@ -49,11 +49,9 @@ Reconstruction reconstruct(const std::vector<ReconstructView>& views,
 
 enum class PlyFormat { binary_little_endian, ascii };
 
-// Writes atomically (a temporary file in the same directory, then rename).
+// Writes atomically (a temporary file in the same directory, then rename). The file reads
+// back with read_mesh(path, MeshContent::points) (geometry/mesh.hpp), colours included.
 void write_ply(const std::string& path, const PointCloud& cloud,
                PlyFormat format = PlyFormat::binary_little_endian);
-
-// Reads PLY files with exactly the vertex layout write_ply produces (either format).
-PointCloud read_ply(const std::string& path);
 
 }  // namespace nemo::geometry

@@ -136,6 +136,29 @@ TEST_CASE("mesh: PLY (ascii, both binaries) and OBJ read the same cube", "[geome
     fs::remove_all(d);
 }
 
+TEST_CASE("mesh: PLY vertex colours, and point clouds where asked for", "[geometry][mesh]") {
+    const fs::path d = scratch();
+    const std::string head = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                             "property float z\nproperty uchar red\nproperty uchar green\n";
+    std::ofstream(d / "rgb.ply") << head << "property uchar blue\nend_header\n0 1 2 0 128 255\n3 4 5 7 8 9\n";
+    const Mesh m = read_mesh((d / "rgb.ply").string(), MeshContent::points);
+    REQUIRE(m.vertices.size() == 2);
+    CHECK(m.triangles.empty());
+    REQUIRE(m.colors.size() == 2);
+    CHECK(m.colors[0] == std::array<uint8_t, 3>{0, 128, 255});
+    CHECK(m.colors[1] == std::array<uint8_t, 3>{7, 8, 9});
+    CHECK(m.vertices[1] == std::array<double, 3>{3, 4, 5});
+    // a point cloud is still no surface by default
+    CHECK_THROWS_WITH(read_mesh((d / "rgb.ply").string()), Catch::Contains("no faces"));
+    std::ofstream(d / "big.ply") << head << "property uchar blue\nend_header\n0 1 2 0 128 256\n3 4 5 7 8 9\n";
+    CHECK_THROWS_WITH(read_mesh((d / "big.ply").string(), MeshContent::points),
+                      Catch::Contains("vertex 0: colour 256 is not a uchar"));
+    // colours of another type are not Mesh::colors
+    std::ofstream(d / "frgb.ply") << head << "property float blue\nend_header\n0 1 2 0 1 0.5\n3 4 5 7 8 9\n";
+    CHECK(read_mesh((d / "frgb.ply").string(), MeshContent::points).colors.empty());
+    fs::remove_all(d);
+}
+
 TEST_CASE("mesh: fuzzer findings are quick errors (tests/fuzz/regressions/mesh)", "[geometry][mesh]") {
     // Elements without properties announcing 2^31 items each were looped over item by item
     // (2.3 s a line); 2^40 vertices or faces are refused in the header, before allocating.

@@ -1,5 +1,5 @@
 // Reconstruction: fused coloured cloud and camera poses from decoded views; PLY written in
-// both formats, re-read, bit-identical; malformed PLY rejected.
+// both formats and re-read by the mesh reader (geometry/mesh.hpp), bit-identical.
 #include <catch2/catch.hpp>
 
 #include <cmath>
@@ -11,6 +11,7 @@
 #include <opencv2/calib3d.hpp>
 
 #include "core/error.hpp"
+#include "geometry/mesh.hpp"
 #include "geometry/reconstruct.hpp"
 
 using namespace nemo;
@@ -50,6 +51,20 @@ bool identical(const PointCloud& a, const PointCloud& b) {
            std::memcmp(a.xyz.data(), b.xyz.data(), a.xyz.size() * sizeof(float)) == 0;
 }
 
+// A PLY file as the project's one PLY reader sees it (read_mesh), as a cloud.
+PointCloud read_cloud(const fs::path& p) {
+    const Mesh m = read_mesh(p.string(), MeshContent::points);
+    REQUIRE(m.colors.size() == m.vertices.size());
+    REQUIRE(m.triangles.empty());
+    PointCloud c;
+    for (size_t i = 0; i < m.vertices.size(); ++i)
+        for (int k = 0; k < 3; ++k) {
+            c.xyz.push_back(float(m.vertices[i][size_t(k)]));  // floats read exactly as doubles
+            c.rgb.push_back(m.colors[i][size_t(k)]);
+        }
+    return c;
+}
+
 std::string slurp(const fs::path& p) {
     std::ifstream f(p, std::ios::binary);
     return {std::istreambuf_iterator<char>(f), {}};
@@ -63,7 +78,7 @@ TEST_CASE("reconstruct: PLY binary and ASCII round-trip bit for bit", "[geometry
     for (PlyFormat fmt : {PlyFormat::binary_little_endian, PlyFormat::ascii}) {
         const fs::path p = dir / (fmt == PlyFormat::ascii ? "a.ply" : "b.ply");
         write_ply(p.string(), c, fmt);
-        REQUIRE(identical(read_ply(p.string()), c));
+        REQUIRE(identical(read_cloud(p), c));
     }
     const std::string bin = slurp(dir / "b.ply");
     const std::string header =
@@ -82,26 +97,18 @@ TEST_CASE("reconstruct: PLY binary and ASCII round-trip bit for bit", "[geometry
 
     // overwriting an existing file works and an empty cloud is valid
     write_ply((dir / "b.ply").string(), PointCloud{});
-    REQUIRE(read_ply((dir / "b.ply").string()).size() == 0);
+    REQUIRE(read_cloud(dir / "b.ply").size() == 0);
 }
 
-TEST_CASE("reconstruct: malformed PLY files are errors", "[geometry]") {
+// Malformed PLY files in general are test_mesh's; here a cut write_ply file.
+TEST_CASE("reconstruct: bad clouds and cut PLY files are errors", "[geometry]") {
     const fs::path dir = scratch_dir("malformed");
     const PointCloud c = random_cloud(10, 6);
     write_ply((dir / "ok.ply").string(), c);
     const std::string good = slurp(dir / "ok.ply");
-    auto write = [&](const std::string& name, const std::string& content) {
-        std::ofstream((dir / name).string(), std::ios::binary) << content;
-        return (dir / name).string();
-    };
-    REQUIRE_THROWS_WITH(read_ply(write("short.ply", good.substr(0, good.size() - 7))),
-                        Catch::Contains("holds 9 of 10 vertices"));
-    std::string dbl = good;
-    dbl.replace(dbl.find("property float x"), 16, "property double x");
-    REQUIRE_THROWS_WITH(read_ply(write("double.ply", dbl)),
-                        Catch::Contains("only write_ply's vertex layout"));
-    REQUIRE_THROWS_WITH(read_ply(write("text.ply", "hello\n")), Catch::Contains("not a PLY"));
-    REQUIRE_THROWS_WITH(read_ply((dir / "missing.ply").string()), Catch::Contains("cannot open"));
+    std::ofstream((dir / "short.ply").string(), std::ios::binary)
+        << good.substr(0, good.size() - 7);
+    REQUIRE_THROWS_WITH(read_cloud(dir / "short.ply"), Catch::Contains("ends inside the data"));
     PointCloud ragged = c;
     ragged.rgb.pop_back();
     REQUIRE_THROWS_WITH(write_ply((dir / "r.ply").string(), ragged),
@@ -200,7 +207,7 @@ TEST_CASE("reconstruct: fused cloud and camera poses from decoded views", "[geom
     // the cloud survives the trip through a file
     const fs::path dir = scratch_dir("fused");
     write_ply((dir / "cloud.ply").string(), rec.cloud);
-    REQUIRE(identical(read_ply((dir / "cloud.ply").string()), rec.cloud));
+    REQUIRE(identical(read_cloud(dir / "cloud.ply"), rec.cloud));
 
     views[1].crop = Tensor({32, 32, 3});
     REQUIRE_THROWS_WITH(reconstruct(views, p), Catch::Contains("view 1: crop must be [64, 64, 3]"));
