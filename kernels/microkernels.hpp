@@ -50,9 +50,9 @@ struct TileArgs {
     int64_t ldr = 0;
 };
 
-// Each ISA's file fills its table by name (designated initializers), so that two entries
-// of one signature (softmax_cols, softmax_rows) cannot trade places unnoticed; an entry
-// left out is null.
+// Filled by name (designated initializers: generic/gemm_generic.cpp, and simd_kernels in
+// x86/simd_kernels.hpp for the SIMD ISAs), so that two entries of one signature
+// (softmax_cols, softmax_rows) cannot trade places unnoticed; an entry left out is null.
 struct IsaKernels {
     Isa isa;
     int mr;  // rows of the register tile

@@ -23,17 +23,7 @@ constexpr int kMr = 5;
 }  // namespace
 
 const IsaKernels& neon_kernels() {
-    static const IsaKernels k{
-        .isa = Isa::neon,
-        .mr = kMr,
-        .tile = tile<Neon, kMr, 4>,
-        .erf = erf_n<Neon>,
-        .softmax_cols = softmax_cols<Neon>,
-        .softmax_rows = softmax_rows<Neon>,
-        .winograd_in = winograd_in<Neon>,
-        .winograd_out = winograd_out<Neon>,
-        .weighted_sums = weighted_sums<Neon>,
-    };
+    static const IsaKernels k = simd_kernels<Neon, kMr, 4>(Isa::neon);
     return k;
 }
 

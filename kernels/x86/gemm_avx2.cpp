@@ -11,17 +11,7 @@ constexpr int kMr = 6;
 }  // namespace
 
 const IsaKernels& avx2_kernels() {
-    static const IsaKernels k{
-        .isa = Isa::avx2,
-        .mr = kMr,
-        .tile = tile<Avx2, kMr, 2>,
-        .erf = erf_n<Avx2>,
-        .softmax_cols = softmax_cols<Avx2>,
-        .softmax_rows = softmax_rows<Avx2>,
-        .winograd_in = winograd_in<Avx2>,
-        .winograd_out = winograd_out<Avx2>,
-        .weighted_sums = weighted_sums<Avx2>,
-    };
+    static const IsaKernels k = simd_kernels<Avx2, kMr, 2>(Isa::avx2);
     return k;
 }
 

@@ -6,17 +6,7 @@
 
 namespace nemo::kernels::detail {
 const IsaKernels& avx512_kernels() {
-    static const IsaKernels k{
-        .isa = Isa::avx512,
-        .mr = kAvx512Mr,
-        .tile = tile<Avx512, kAvx512Mr, 2>,
-        .erf = erf_n<Avx512>,
-        .softmax_cols = softmax_cols<Avx512>,
-        .softmax_rows = softmax_rows<Avx512>,
-        .winograd_in = winograd_in<Avx512>,
-        .winograd_out = winograd_out<Avx512>,
-        .weighted_sums = weighted_sums<Avx512>,
-    };
+    static const IsaKernels k = simd_kernels<Avx512, kAvx512Mr, 2>(Isa::avx512);
     return k;
 }
 

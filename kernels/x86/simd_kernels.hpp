@@ -408,5 +408,22 @@ void softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, float* l, 
     }
 }
 
+// The table of a SIMD ISA: register tiles of MR rows and NV vectors, the rest written
+// once above. tile_bf16 and round_bf16 stay null (gemm_avx512bf16.cpp adds its own).
+template <class V, int MR, int NV>
+IsaKernels simd_kernels(Isa isa) {
+    return {
+        .isa = isa,
+        .mr = MR,
+        .tile = tile<V, MR, NV>,
+        .erf = erf_n<V>,
+        .softmax_cols = softmax_cols<V>,
+        .softmax_rows = softmax_rows<V>,
+        .winograd_in = winograd_in<V>,
+        .winograd_out = winograd_out<V>,
+        .weighted_sums = weighted_sums<V>,
+    };
+}
+
 }  // namespace
 }  // namespace nemo::kernels::detail
