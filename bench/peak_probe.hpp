@@ -3,8 +3,9 @@
 // a file compiled with its ISA's flags as the kernels are (bench/x86/, bench/arm/; see
 // CMakeLists.txt). A probe runs `rounds` rounds of independent register-resident
 // multiply-adds and returns the flops done, with a sum through *sink so that the work
-// cannot be optimised away. Only <cstdint> and intrinsics here: an inline function of a
-// wider header compiled with AVX-512 flags could be the copy the linker keeps for all.
+// cannot be optimised away. The ISA files include only this header, intrinsics and a
+// vector-ops header of kernels/: an inline function of a wider header compiled there with
+// AVX-512 flags could be the copy the linker keeps for every caller.
 #include <cstdint>
 
 namespace nemo::bench {
