@@ -18,11 +18,19 @@ void set_log_sink(LogSink sink, void* user) {
 }
 
 void log(LogLevel level, const std::string& text) {
-    const std::lock_guard lock(sink_mutex);  // also keeps lines from two threads apart
-    if (sink_fn)
-        sink_fn(int(level), text.c_str(), sink_user);
+    // The sink runs outside the lock: one that waits on a lock of its own (Python's GIL)
+    // cannot deadlock against a thread that logs while holding that lock.
+    LogSink fn;
+    void* user;
+    {
+        const std::lock_guard lock(sink_mutex);
+        fn = sink_fn;
+        user = sink_user;
+    }
+    if (fn)
+        fn(int(level), text.c_str(), user);
     else
-        std::fprintf(stderr, "nemo-cpp: %s\n", text.c_str());
+        std::fprintf(stderr, "nemo-cpp: %s\n", text.c_str());  // one write: lines stay whole
 }
 
 }  // namespace nemo

@@ -12,7 +12,8 @@ enum class LogLevel { info = 0, warning = 1, error = 2 };
 using LogSink = void (*)(int level, const char* text, void* user);
 
 // Routes every later message to sink (process-wide); nullptr restores the default,
-// "nemo-cpp: <text>" on stderr.
+// "nemo-cpp: <text>" on stderr. A message already on its way on another thread may still
+// reach the sink it was sent to.
 void set_log_sink(LogSink sink, void* user);
 
 void log(LogLevel level, const std::string& text);

@@ -69,8 +69,9 @@ typedef enum nemo_log_level {
 /* Receives one message: text without prefix or newline, valid during the call. */
 typedef void (*nemo_log_callback)(nemo_log_level level, const char* text, void* user);
 /* Routes every message the library would print to callback, with `user` (process-wide;
- * called on the thread that logs, one message at a time; it must not call nemo_log_set).
- * NULL restores the default: one line "nemo-cpp: <text>" on stderr. Errors are never
+ * called on the thread that logs, possibly on several threads at once). NULL restores the
+ * default: one line "nemo-cpp: <text>" on stderr. A message being delivered on another
+ * thread while this is called may still reach the previous callback. Errors are never
  * logged: they are the failing call's status and nemo_last_error(). */
 void nemo_log_set(nemo_log_callback callback, void* user);
 
