@@ -2,7 +2,9 @@
 # build/python/nemo_cpp/ (__init__.py + the _core extension), importable with
 # PYTHONPATH=build/python; `cmake --install build --component python` puts it where
 # Debian's python3 looks (NEMO_PYTHON_INSTALL_DIR, README "Python").
-pybind11_add_module(nemo_cpp_core MODULE module.cpp)
+# The extension's sources, by concern (module.cpp says which is which).
+pybind11_add_module(nemo_cpp_core MODULE module.cpp errors.cpp arrays.cpp values.cpp nemos.cpp
+                    model.cpp geometry.cpp files.cpp)
 target_link_libraries(nemo_cpp_core PRIVATE nemo)
 set(NEMO_PYTHON_PACKAGE_DIR ${CMAKE_BINARY_DIR}/python/nemo_cpp)
 set_target_properties(nemo_cpp_core PROPERTIES OUTPUT_NAME _core

@@ -1,0 +1,256 @@
+// Model (load, encode, decode, point encoder, NeMO edits, the official forward) and Stream.
+#include "model.hpp"
+
+#include "arrays.hpp"
+#include "errors.hpp"
+#include "nemos.hpp"
+#include "values.hpp"
+
+#include <pybind11/stl.h>
+
+#include <optional>
+#include <random>
+
+namespace nemo_py {
+
+namespace {
+
+constexpr std::pair<const char*, nemo_map> kMapKeys[] = {
+    {"pts3d", NEMO_MAP_PTS3D},
+    {"conf", NEMO_MAP_CONF},
+    {"depth_scaled", NEMO_MAP_DEPTH_SCALED},
+    {"depth_scaled_conf", NEMO_MAP_DEPTH_SCALED_CONF},
+    {"mask", NEMO_MAP_MASK},
+    {"mask_full", NEMO_MAP_MASK_FULL}};
+
+api::Array map_of(const api::Outputs& o, nemo_map which) { return o.map(which); }
+
+// Decoded maps of every batch row (row i: its t queries) as the official dict:
+// pts3d [b, t, S, S, 3], the others [b, t, S, S].
+py::dict maps_dict(std::vector<api::Outputs>&& rows) { return stacked_dict(std::move(rows), kMapKeys, map_of); }
+
+// Maps of one Outputs as a dict of [rows, S, S(, 3)] views (the arrays keep it alive).
+py::dict rows_dict(api::Outputs&& o) {
+    const py::capsule base = keeper(std::move(o));
+    const auto& out = *static_cast<const api::Outputs*>(base.get_pointer());
+    py::dict d;
+    for (const auto& [key, which] : kMapKeys) d[key] = view(out.map(which), base, true);
+    return d;
+}
+
+Model from_checkpoint(const std::string& path, const std::string& precision_name,
+                      std::optional<int> threads, py::handle device) {
+    check_device(device);
+    if (threads && *threads < 1)
+        throw py::value_error("threads must be at least 1, got " + std::to_string(*threads));
+    const api::LoadOptions options(precision(precision_name), threads.value_or(0));
+    py::gil_scoped_release release;
+    api::Model model = file_op([&] { return api::Model::load(path, options); });
+    api::ModelInfo info = model.info();
+    return Model{std::move(model), std::move(info)};
+}
+
+py::dict encode_images(const Model& m, py::handle images, py::handle sample_points,
+                       std::optional<uint64_t> seed) {
+    const ImageArray imgs(images, "images", ImageArray::Batch);
+    const int64_t b = imgs.array.shape(0), t = imgs.array.shape(1);
+    std::optional<FloatArray> points;  // [b, n, 3], or none: `count` random points each
+    int64_t count = 0;
+    if (py::isinstance<py::int_>(sample_points)) {
+        count = sample_points.cast<int64_t>();
+        if (count < 1)
+            throw py::value_error("'sample_points' must be a positive count, got " + std::to_string(count));
+    } else {
+        points = float_array(sample_points, "sample_points");
+        if (points->ndim() != 3 || points->shape(2) != 3)
+            throw py::value_error("'sample_points' tensor must have shape [b, n, 3], but got shape " +
+                                  shape_of(*points));
+        if (points->shape(0) != b)
+            throw py::value_error("Sample points has to have the same batch size as input images: " +
+                                  shape_of(*points) + " for images " + shape_of(imgs.array));
+    }
+    const uint64_t base = seed ? *seed : std::random_device{}();
+    std::vector<api::Nemo> nemos;
+    {
+        py::gil_scoped_release release;
+        std::vector<float> pixels;
+        for (int64_t i = 0; i < b; ++i) {
+            const auto templates = imgs.hwc(i * t, t, pixels);
+            const int64_t n = points ? points->shape(1) : 0;
+            nemos.push_back(m.model.encode(
+                templates, points ? api::EncodeOptions::points({points->data() + i * n * 3, size_t(n * 3)})
+                                  : api::EncodeOptions::random(count, base + uint64_t(i))));
+        }
+    }
+    return nemo_dict(std::move(nemos));
+}
+
+py::array_t<float> point_encoder(const Model& m, py::handle points) {
+    const FloatArray p = float_array(points, "points");
+    if (p.ndim() < 2 || p.ndim() > 3 || p.shape(p.ndim() - 1) != 3)
+        throw py::value_error("'points' must have shape [b, n, 3] or [n, 3], but got shape " +
+                              shape_of(p));
+    Shape shape(p.shape(), p.shape() + p.ndim());
+    shape.back() = py::ssize_t(m.info.width);
+    py::array_t<float> out(shape);  // written by the library in place
+    float* dst = out.mutable_data();
+    py::gil_scoped_release release;
+    api::check(nemo_model_point_encoder(m.model.get(), p.data(), p.size() / 3, dst));
+    return out;
+}
+
+py::dict decode_images(const Model& m, py::handle images, py::handle features, bool force) {
+    const ImageArray imgs(images, "images", ImageArray::Batch);
+    const int64_t b = imgs.array.shape(0), t = imgs.array.shape(1);
+    std::vector<api::Nemo> nemos;
+    std::optional<FloatArray> f;
+    if (py::isinstance<py::dict>(features)) {
+        if (b != 1)
+            throw py::value_error("decode_images: a NeMO dict holds one object, but images has " +
+                                  std::to_string(b) + " batch rows");
+        nemos.push_back(nemo_from_dict(py::reinterpret_borrow<py::dict>(features)));
+    } else {
+        f = float_array(features, "features_3d");
+        if (!((f->ndim() == 3 && f->shape(0) == b) || (f->ndim() == 2 && b == 1)))
+            throw py::value_error("'features_3d' must have shape [b, n, c] with b = " +
+                                  std::to_string(b) + " (the images' batch size), but got shape " +
+                                  shape_of(*f));
+    }
+    std::vector<api::Outputs> rows;
+    {
+        py::gil_scoped_release release;
+        if (f) {
+            const int64_t n = f->shape(f->ndim() - 2), d = f->shape(f->ndim() - 1);
+            for (int64_t i = 0; i < b; ++i)
+                nemos.push_back(features_nemo(f->data() + i * n * d, n, d, m.info.identity, m.info.image_size));
+        }
+        std::vector<float> pixels;
+        for (int64_t i = 0; i < b; ++i)
+            rows.push_back(m.model.decode(nemos[size_t(i)], imgs.hwc(i * t, t, pixels), force));
+    }
+    return maps_dict(std::move(rows));
+}
+
+py::dict transform(const Model& m, const py::dict& nemo, py::handle rotation, py::handle translation,
+                   float scale, bool force) {
+    const api::Similarity T = similarity(rotation, translation, scale, "transform");
+    const api::Nemo obj = nemo_from_dict(nemo);
+    std::vector<api::Nemo> out;
+    {
+        py::gil_scoped_release release;
+        out.push_back(m.model.transform(obj, T, force));
+    }
+    return nemo_dict(std::move(out));
+}
+
+py::dict concat(const Model& m, const std::vector<py::dict>& nemos, bool force) {
+    const std::vector<api::Nemo> objs = nemos_from_dicts(nemos);
+    std::vector<api::Nemo> out;
+    {
+        py::gil_scoped_release release;
+        out.push_back(m.model.concat(pointers(objs), force));
+    }
+    return nemo_dict(std::move(out));
+}
+
+py::object forward(py::object self, const std::string& run, py::args args, py::kwargs kwargs) {
+    if (run == "nemo") return self.attr("encode_images")(*args, **kwargs);
+    if (run == "xyz") return self.attr("decode_images")(*args, **kwargs);
+    if (run != "pnp_pose_estimation") throw py::attribute_error("Unknown run type run='" + run + "'");
+    py::list poses;
+    for (py::handle r : self.attr("estimate_poses")(*args, **kwargs)) poses.append(r.attr("T"));
+    return poses;
+}
+
+// A stream: NeMOs whose K/V are projected once, decoded against frame after frame.
+struct Stream {
+    api::Stream stream;
+    size_t nemos = 0;
+};
+
+Stream make_stream(const Model& model, const std::vector<py::dict>& nemos, bool force) {
+    const std::vector<api::Nemo> objs = nemos_from_dicts(nemos);
+    py::gil_scoped_release release;
+    return Stream{api::Stream(model.model, pointers(objs), force), objs.size()};
+}
+
+py::dict stream_decode(const Stream& s, py::handle crops, std::optional<std::vector<int64_t>> nemo_of) {
+    const ImageArray a(crops, "crops", ImageArray::Crops);
+    api::Outputs out;
+    {
+        py::gil_scoped_release release;
+        std::vector<float> pixels;
+        out = s.stream.decode(a.hwc(0, a.count, pixels),
+                              nemo_of ? std::span<const int64_t>(*nemo_of) : std::span<const int64_t>());
+    }
+    return rows_dict(std::move(out));
+}
+
+py::dict stream_decode_with(const Stream& s, int64_t k, py::handle crops) {
+    const ImageArray a(crops, "crops", ImageArray::Crops);
+    api::Outputs out;
+    {
+        py::gil_scoped_release release;
+        std::vector<float> pixels;
+        out = s.stream.decode_with(k, a.hwc(0, a.count, pixels));
+    }
+    return rows_dict(std::move(out));
+}
+
+}  // namespace
+
+void bind_model(py::module_& m) {
+    py::class_<Model>(m, "Model",
+                      "A loaded weights file. Methods may be called from several threads at "
+                      "once; the GIL is released while the engine runs.")
+        .def_static("from_checkpoint", &from_checkpoint, py::arg("path"), py::arg("precision") = "f32",
+                    py::arg("threads") = py::none(), py::arg("device") = py::none(),
+                    "Loads a weights file (.safetensors, converted or pre-packed). precision: \"f32\" "
+                    "(PyTorch's results) or \"bf16\". threads: this model's thread count (all cores "
+                    "without).")
+        .def("encode_images", &encode_images, py::arg("images"), py::arg("sample_points") = 1000,
+             py::arg("seed") = py::none(),
+             "images [b, t, 3, H, W] in [0, 1] (template views, the first the anchor); "
+             "sample_points: a count (uniform in [-1, 1]^3, from `seed`, else random) or [b, n, 3]. "
+             "Returns distances [b,n,1], gradients, surface_points, sample_points [b,n,3], "
+             "features_3d, features_3d_updated [b,n,d] and the NeMO's model_fingerprint, "
+             "num_templates, image_size.")
+        .def("point_encoder", &point_encoder, py::arg("points"),
+             "[b, n, 3] or [n, 3] -> [..., d]: features_3d + point_encoder(surface_points) is "
+             "features_3d_updated.")
+        .def("decode_images", &decode_images, py::arg("images"), py::arg("features_3d"),
+             py::arg("force") = false,
+             "images [b, t, 3, H, W] in [0, 1] against features_3d [b, n, d] (the NeMOs' "
+             "features_3d_updated) or a NeMO dict (its model checked unless force). Returns "
+             "pts3d [b,t,S,S,3], conf, depth_scaled, depth_scaled_conf, mask, mask_full [b,t,S,S].")
+        .def("forward", &forward, py::arg("run"),
+             "\"nemo\" (encode_images), \"xyz\" (decode_images) or \"pnp_pose_estimation\" "
+             "(xyz_results, scene_bboxes, intrinsic, ...: a 4x4 array or None per crop).")
+        .def("transform", &transform, py::arg("nemo"), py::arg("rotation"), py::arg("translation"),
+             py::arg("scale") = 1.0f, py::arg("force") = false,
+             "The NeMO moved by p -> scale * R p + t (nemo transform): gradients rotated, distances "
+             "scaled, features_3d_updated recomputed")
+        .def("concat", &concat, py::arg("nemos"), py::arg("force") = false,
+             "The union of NeMOs of one object and anchor, in order (nemo merge)")
+        .def("eval", [](py::object self) { return self; }, "No-op (inference only), as nn.Module.eval")
+        .def_property_readonly("input_size", [](const Model& m) { return m.info.image_size; })
+        .def_property_readonly("image_size", [](const Model& m) { return m.info.image_size; })
+        .def_property_readonly("width", [](const Model& m) { return m.info.width; })
+        .def_property_readonly("identity", [](const Model& m) { return m.info.identity; })
+        .def_property_readonly("path", [](const Model& m) { return m.info.path; })
+        .def_property_readonly("precision", [](const Model& m) {
+            return m.info.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32";
+        });
+
+    py::class_<Stream>(m, "Stream",
+                       "NeMOs (dicts) whose K/V are projected once, then decoded against frame "
+                       "after frame; maps come back as [rows, S, S(, 3)]")
+        .def(py::init(&make_stream), py::arg("model"), py::arg("nemos"), py::arg("force") = false)
+        .def("decode", &stream_decode, py::arg("crops"), py::arg("nemo_of") = py::none(),
+             "crops [n, 3, H, W]: one crop against every NeMO (row k = NeMO k), one crop per "
+             "NeMO (row k), or crop i against NeMO nemo_of[i] (row i)")
+        .def("decode_with", &stream_decode_with, py::arg("k"), py::arg("crops"),
+             "crops [n, 3, H, W] against NeMO k alone, row i = crop i");
+}
+
+}  // namespace nemo_py
