@@ -3,7 +3,7 @@
 # PYTHONPATH=build/python; `cmake --install build --component python` puts it where
 # Debian's python3 looks (NEMO_PYTHON_INSTALL_DIR, README "Python").
 # The extension's sources, by concern (module.cpp says which is which).
-pybind11_add_module(nemo_cpp_core MODULE module.cpp errors.cpp arrays.cpp values.cpp nemos.cpp
+pybind11_add_module(nemo_cpp_core MODULE module.cpp errors.cpp log.cpp arrays.cpp values.cpp nemos.cpp
                     model.cpp geometry.cpp files.cpp)
 target_link_libraries(nemo_cpp_core PRIVATE nemo)
 set(NEMO_PYTHON_PACKAGE_DIR ${CMAKE_BINARY_DIR}/python/nemo_cpp)

@@ -38,12 +38,24 @@ py::dict rows_dict(api::Outputs&& o) {
     return d;
 }
 
+// The thread count argument: None (all cores) or at least 1.
+int thread_count(std::optional<int> threads) {
+    if (threads && *threads < 1)
+        throw py::value_error("threads must be at least 1, got " + std::to_string(*threads));
+    return threads.value_or(0);
+}
+
+void set_threads(Model& m, std::optional<int> threads) { m.model.set_threads(thread_count(threads)); }
+
+std::optional<int> threads(const Model& m) {
+    const int n = m.model.info().threads;
+    return n ? std::optional<int>(n) : std::nullopt;
+}
+
 Model from_checkpoint(const std::string& path, const std::string& precision_name,
                       std::optional<int> threads, py::handle device) {
     check_device(device);
-    if (threads && *threads < 1)
-        throw py::value_error("threads must be at least 1, got " + std::to_string(*threads));
-    const api::LoadOptions options(precision(precision_name), threads.value_or(0));
+    const api::LoadOptions options(precision(precision_name), thread_count(threads));
     py::gil_scoped_release release;
     api::Model model = file_op([&] { return api::Model::load(path, options); });
     api::ModelInfo info = model.info();
@@ -99,9 +111,45 @@ py::array_t<float> point_encoder(const Model& m, py::handle points) {
     return out;
 }
 
-py::dict decode_images(const Model& m, py::handle images, py::handle features, bool force) {
+// A decode call's `timings` argument: None, or a dict to fill with the call's milliseconds
+// by stage (summed over its decodes).
+class Timings {
+public:
+    explicit Timings(py::object dict) : dict_(std::move(dict)) {
+        if (!dict_.is_none() && !py::isinstance<py::dict>(dict_))
+            throw py::value_error("timings: a dict to fill, or None");
+    }
+    // The options of one decode, timed when a dict was given.
+    api::DecodeOptions options(bool force) {
+        api::DecodeOptions o = api::DecodeOptions::forced(force);
+        if (!dict_.is_none()) o.time(step_);
+        return o;
+    }
+    // After each decode: its stages added to the call's.
+    void add() {
+        sum_.preprocess_ms += step_.preprocess_ms;
+        sum_.backbone_ms += step_.backbone_ms;
+        sum_.tokens_ms += step_.tokens_ms;
+        sum_.head_ms += step_.head_ms;
+    }
+    void fill() const {
+        if (dict_.is_none()) return;
+        dict_["preprocess_ms"] = sum_.preprocess_ms;
+        dict_["backbone_ms"] = sum_.backbone_ms;
+        dict_["tokens_ms"] = sum_.tokens_ms;
+        dict_["head_ms"] = sum_.head_ms;
+    }
+
+private:
+    py::object dict_;
+    api::DecodeTimings step_, sum_;
+};
+
+py::dict decode_images(const Model& m, py::handle images, py::handle features, bool force,
+                       py::object timings) {
     const ImageArray imgs(images, "images", ImageArray::Batch);
     const int64_t b = imgs.array.shape(0), t = imgs.array.shape(1);
+    Timings times(std::move(timings));
     std::vector<api::Nemo> nemos;
     std::optional<FloatArray> f;
     if (py::isinstance<py::dict>(features)) {
@@ -116,7 +164,7 @@ py::dict decode_images(const Model& m, py::handle images, py::handle features, b
                                   std::to_string(b) + " (the images' batch size), but got shape " +
                                   shape_of(*f));
     }
-    std::vector<api::Outputs> rows;
+    std::vector<api::Outputs> rows;  // row i: its t queries against NeMO i
     {
         py::gil_scoped_release release;
         if (f) {
@@ -125,9 +173,12 @@ py::dict decode_images(const Model& m, py::handle images, py::handle features, b
                 nemos.push_back(features_nemo(f->data() + i * n * d, n, d, m.info.identity, m.info.image_size));
         }
         std::vector<float> pixels;
-        for (int64_t i = 0; i < b; ++i)
-            rows.push_back(m.model.decode(nemos[size_t(i)], imgs.hwc(i * t, t, pixels), force));
+        for (int64_t i = 0; i < b; ++i) {
+            rows.push_back(m.model.decode(nemos[size_t(i)], imgs.hwc(i * t, t, pixels), times.options(force)));
+            times.add();
+        }
     }
+    times.fill();
     return maps_dict(std::move(rows));
 }
 
@@ -174,27 +225,35 @@ Stream make_stream(const Model& model, const std::vector<py::dict>& nemos, bool 
     return Stream{api::Stream(model.model, pointers(objs), force), objs.size()};
 }
 
-py::dict stream_decode(const Stream& s, py::handle crops, std::optional<std::vector<int64_t>> nemo_of) {
-    const ImageArray a(crops, "crops", ImageArray::Crops);
+// Crops against the stream's NeMOs, crop i against NeMO pairs[i] (row i), or every crop
+// against every NeMO (row k * crops + i) when pairs is empty.
+py::dict decode_crops(const Stream& s, const ImageArray& crops, const std::vector<int64_t>& pairs,
+                      py::object timings) {
+    Timings times(std::move(timings));
     api::Outputs out;
     {
         py::gil_scoped_release release;
         std::vector<float> pixels;
-        out = s.stream.decode(a.hwc(0, a.count, pixels),
-                              nemo_of ? std::span<const int64_t>(*nemo_of) : std::span<const int64_t>());
+        out = s.stream.decode(crops.hwc(0, crops.count, pixels), times.options(false).pair(pairs));
+        times.add();
     }
+    times.fill();
     return rows_dict(std::move(out));
 }
 
-py::dict stream_decode_with(const Stream& s, int64_t k, py::handle crops) {
+// Without nemo_of, as many crops as NeMOs: crop k against NeMO k.
+py::dict stream_decode(const Stream& s, py::handle crops, std::optional<std::vector<int64_t>> nemo_of,
+                       py::object timings) {
     const ImageArray a(crops, "crops", ImageArray::Crops);
-    api::Outputs out;
-    {
-        py::gil_scoped_release release;
-        std::vector<float> pixels;
-        out = s.stream.decode_with(k, a.hwc(0, a.count, pixels));
-    }
-    return rows_dict(std::move(out));
+    std::vector<int64_t> pairs = nemo_of.value_or(std::vector<int64_t>());
+    if (!nemo_of && a.count > 1 && size_t(a.count) == s.nemos)
+        for (int64_t k = 0; k < a.count; ++k) pairs.push_back(k);
+    return decode_crops(s, a, pairs, std::move(timings));
+}
+
+py::dict stream_decode_with(const Stream& s, int64_t k, py::handle crops, py::object timings) {
+    const ImageArray a(crops, "crops", ImageArray::Crops);
+    return decode_crops(s, a, std::vector<int64_t>(size_t(a.count), k), std::move(timings));
 }
 
 }  // namespace
@@ -219,10 +278,17 @@ void bind_model(py::module_& m) {
              "[b, n, 3] or [n, 3] -> [..., d]: features_3d + point_encoder(surface_points) is "
              "features_3d_updated.")
         .def("decode_images", &decode_images, py::arg("images"), py::arg("features_3d"),
-             py::arg("force") = false,
+             py::arg("force") = false, py::kw_only(), py::arg("timings") = py::none(),
              "images [b, t, 3, H, W] in [0, 1] against features_3d [b, n, d] (the NeMOs' "
              "features_3d_updated) or a NeMO dict (its model checked unless force). Returns "
-             "pts3d [b,t,S,S,3], conf, depth_scaled, depth_scaled_conf, mask, mask_full [b,t,S,S].")
+             "pts3d [b,t,S,S,3], conf, depth_scaled, depth_scaled_conf, mask, mask_full [b,t,S,S]. "
+             "timings: a dict to fill with the milliseconds by stage (preprocess_ms, "
+             "backbone_ms, tokens_ms, head_ms).")
+        .def("set_threads", &set_threads, py::arg("threads"),
+             "This model's thread count from its next call on, its streams' included (None: all "
+             "cores).")
+        .def_property_readonly("threads", &threads,
+                               "The thread count set (at load or by set_threads); None: all cores.")
         .def("forward", &forward, py::arg("run"),
              "\"nemo\" (encode_images), \"xyz\" (decode_images) or \"pnp_pose_estimation\" "
              "(xyz_results, scene_bboxes, intrinsic, ...: a 4x4 array or None per crop).")
@@ -246,11 +312,13 @@ void bind_model(py::module_& m) {
                        "NeMOs (dicts) whose K/V are projected once, then decoded against frame "
                        "after frame; maps come back as [rows, S, S(, 3)]")
         .def(py::init(&make_stream), py::arg("model"), py::arg("nemos"), py::arg("force") = false)
-        .def("decode", &stream_decode, py::arg("crops"), py::arg("nemo_of") = py::none(),
-             "crops [n, 3, H, W]: one crop against every NeMO (row k = NeMO k), one crop per "
-             "NeMO (row k), or crop i against NeMO nemo_of[i] (row i)")
-        .def("decode_with", &stream_decode_with, py::arg("k"), py::arg("crops"),
-             "crops [n, 3, H, W] against NeMO k alone, row i = crop i");
+        .def("decode", &stream_decode, py::arg("crops"), py::arg("nemo_of") = py::none(), py::kw_only(),
+             py::arg("timings") = py::none(),
+             "crops [n, 3, H, W]: crop i against NeMO nemo_of[i] (row i); without nemo_of one crop "
+             "per NeMO (row k), else every crop against every NeMO (row k * n + i). At the model's "
+             "thread count of the call. timings: as decode_images'.")
+        .def("decode_with", &stream_decode_with, py::arg("k"), py::arg("crops"), py::kw_only(),
+             py::arg("timings") = py::none(), "crops [n, 3, H, W] against NeMO k alone, row i = crop i");
 }
 
 }  // namespace nemo_py

@@ -15,6 +15,7 @@
 PYBIND11_MODULE(_core, m) {
     m.doc() = "nemo.cpp: the NeMO engine as a Python module (see nemo_cpp's docstring)";
     nemo_py::bind_errors(m);
+    nemo_py::bind_log(m);
     nemo_py::bind_model(m);
     nemo_py::bind_geometry(m);  // after bind_model: it adds methods to Model
     nemo_py::bind_files(m);

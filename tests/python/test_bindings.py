@@ -1,6 +1,7 @@
 """The binding's own behaviour: outputs the library holds reach numpy without a copy (their
 base keeps the library's buffer alive), and every argument of a kind is checked alike."""
 import gc
+import logging
 import os
 
 import numpy as np
@@ -102,3 +103,78 @@ def test_intrinsics_are_checked_alike_everywhere(case, nemo_cpp):
     for call in calls:
         with pytest.raises(ValueError, match=r"intrinsic.*\[\[fx, 0, cx\]"):
             call()
+
+
+def test_library_messages_go_to_logging(nemo_cpp, monkeypatch, caplog, capfd, tmp_path):
+    """The packing cache's notes (a load, the GIL released: the hook takes it) as records of
+    the "nemo_cpp" logger, INFO for a packing and WARNING for a cache it cannot write, and
+    nothing on stderr."""
+    weights = os.path.join(ROOT, "tests", "golden", GOLDEN, "model.safetensors")
+    caplog.set_level(logging.INFO, logger="nemo_cpp")
+    monkeypatch.setenv("NEMO_CACHE_DIR", str(tmp_path / "cache"))
+    nemo_cpp.Model.from_checkpoint(weights)
+    (tmp_path / "file").write_text("not a directory")
+    monkeypatch.setenv("NEMO_CACHE_DIR", str(tmp_path / "file"))
+    nemo_cpp.Model.from_checkpoint(weights)
+    records = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "nemo_cpp"]
+    assert len(records) == 2, records
+    assert records[0][0] == logging.INFO and records[0][1].startswith("packed " + weights)
+    assert records[1][0] == logging.WARNING and "cannot cache" in records[1][1]
+    assert "nemo-cpp:" not in capfd.readouterr().err
+
+
+THREADS_SCRIPT = """
+import os, sys
+import numpy as np
+import nemo_cpp
+threads = lambda: len(os.listdir("/proc/self/task"))
+model = nemo_cpp.Model.from_checkpoint(sys.argv[1], threads=1)
+S = model.image_size
+rng = np.random.default_rng(0)
+nemo = model.encode_images(rng.random((1, 1, 3, S, S), np.float32), 20, seed=0)
+stream = nemo_cpp.Stream(model, [nemo])
+crop = rng.random((1, 3, S, S), np.float32)
+stream.decode(crop)
+before = threads()
+model.set_threads(2)
+stream.decode(crop)
+print(before, threads(), model.threads)
+"""
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="counts threads in /proc")
+def test_a_stream_follows_set_threads(nemo_cpp, tmp_path):
+    """Threads set on the model after its stream was made reach the stream's next decode:
+    in a fresh process whose decodes ran on one thread, the engine's pool (OpenMP's,
+    started by the first call with more than one) gains its thread then."""
+    import subprocess
+    import sys
+
+    weights = os.path.join(ROOT, "tests", "golden", GOLDEN, "model.safetensors")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OMP_")}
+    env.update(PYTHONPATH=os.path.dirname(os.path.dirname(nemo_cpp.__file__)), NEMO_CACHE_DIR="off")
+    out = subprocess.run([sys.executable, "-c", THREADS_SCRIPT, weights], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    before, after, set_ = int(out[0]), int(out[1]), out[2]
+    assert set_ == "2" and after == before + 1, out
+
+
+def test_decode_timings_and_pairs(case, nemo_cpp):
+    model, nemo, queries = case
+    timings = {}
+    out = model.decode_images(queries, nemo, timings=timings)
+    assert set(timings) == {"preprocess_ms", "backbone_ms", "tokens_ms", "head_ms"}
+    assert all(v > 0 for v in timings.values()), timings
+    stream = nemo_cpp.Stream(model, [nemo, nemo])
+    # Two crops, two NeMOs: crop k against NeMO k; decode_with: every crop against one NeMO.
+    t2 = {}
+    rows = stream.decode(queries[0], timings=t2)
+    assert rows["conf"].shape[0] == 2 and t2["backbone_ms"] > 0
+    np.testing.assert_array_equal(rows["conf"], out["conf"][0])
+    np.testing.assert_array_equal(stream.decode_with(1, queries[0])["conf"], out["conf"][0])
+    # Three crops and two NeMOs: every crop against every NeMO, row k * 3 + i.
+    three = np.concatenate([queries[0], queries[0, :1]])
+    np.testing.assert_array_equal(stream.decode(three)["conf"][[0, 1, 3, 4]],
+                                  np.concatenate([out["conf"][0]] * 2))
+    with pytest.raises(ValueError, match="timings"):
+        model.decode_images(queries, nemo, timings=[])
