@@ -14,7 +14,8 @@
 
 numpy arrays in and out (torch tensors are accepted, torch is never imported). Bad shapes
 and values raise ValueError, unreadable or malformed files OSError, with the engine's
-message. The GIL is released while the engine runs.
+message. The GIL is released while the engine runs. The engine's notes (the packing cache's)
+are records of logging.getLogger("nemo_cpp").
 """
 import numpy as _np
 
