@@ -7,7 +7,7 @@ namespace py = pybind11;
 
 namespace {
 
-// Any thread may call this, one that does not hold the GIL included (a load released it).
+// Any thread may call this, one that does not hold the GIL included (a load releases it).
 void to_logging(nemo_log_level level, const char* text, void*) noexcept {
     if (!Py_IsInitialized()) return;
     py::gil_scoped_acquire gil;
@@ -19,12 +19,19 @@ void to_logging(nemo_log_level level, const char* text, void*) noexcept {
     }
 }
 
+// The library calls the hook under its own lock, which the hook holds while it waits for
+// the GIL: so the hook is set with the GIL released, as every call that may log is made.
+void set_hook(nemo_log_callback hook) {
+    py::gil_scoped_release release;
+    nemo::api::set_log(hook);
+}
+
 }  // namespace
 
 void bind_log(py::module_&) {
-    nemo::api::set_log(&to_logging);
+    set_hook(&to_logging);
     // The library outlives the interpreter: its messages go back to stderr at exit.
-    py::module_::import("atexit").attr("register")(py::cpp_function([] { nemo::api::set_log(nullptr); }));
+    py::module_::import("atexit").attr("register")(py::cpp_function([] { set_hook(nullptr); }));
 }
 
 }  // namespace nemo_py
