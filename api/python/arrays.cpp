@@ -39,13 +39,6 @@ py::array_t<float> view(const api::Array& a, py::handle base, bool writeable, Sh
     return view(a.data, prefix, base, writeable);
 }
 
-py::array_t<float> copy_of(const api::Array& a) {
-    Shape shape(a.shape, a.shape + a.rank);
-    py::array_t<float> out(shape);
-    std::copy(a.data, a.data + api::numel(a), out.mutable_data());
-    return out;
-}
-
 py::array_t<double> matrix(const double* values, py::ssize_t rows, py::ssize_t cols) {
     py::array_t<double> a({rows, cols});
     std::copy(values, values + rows * cols, a.mutable_data());

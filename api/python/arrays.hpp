@@ -50,9 +50,6 @@ py::array_t<T> view(const T* data, const Shape& shape, py::handle base, bool wri
 // The same of a library array view, its shape after `prefix`.
 py::array_t<float> view(const api::Array& a, py::handle base, bool writeable, Shape prefix = {});
 
-// A new array holding a copy of `a`.
-py::array_t<float> copy_of(const api::Array& a);
-
 // A new float64 array [rows, cols] holding a copy of `values`.
 py::array_t<double> matrix(const double* values, py::ssize_t rows, py::ssize_t cols);
 
