@@ -25,7 +25,8 @@ ImageArray::ImageArray(py::handle obj, const char* what, Form form) : array(floa
     }
     height = a.shape(a.ndim() - 2);
     width = a.shape(a.ndim() - 1);
-    count = a.size() / (3 * std::max<int64_t>(height * width, 1));
+    count = 1;
+    for (py::ssize_t i = 0; i + 3 < a.ndim(); ++i) count *= a.shape(i);
 }
 
 std::vector<api::Image> ImageArray::hwc(int64_t first, int64_t n, std::vector<float>& pixels) const {
