@@ -12,6 +12,7 @@
 #include "cli/bop_job.hpp"
 #include "cli/commands.hpp"
 #include "cli/common.hpp"
+#include "model.hpp"
 
 namespace py = pybind11;
 namespace cli = nemo::cli;
@@ -65,6 +66,8 @@ private:
 
 }  // namespace
 
+namespace nemo_py {
+
 void bind_cli_jobs(py::module_& m) {
     // The commands' errors (nemo::Error: one line naming the file or option).
     py::register_exception<nemo::Error>(m, "CommandError", PyExc_RuntimeError);
@@ -103,3 +106,5 @@ void bind_cli_jobs(py::module_& m) {
         .def("run", &PyBopJob::run, py::arg("i"), py::call_guard<py::gil_scoped_release>())
         .def("write", &PyBopJob::write, py::arg("results"), py::call_guard<py::gil_scoped_release>());
 }
+
+}  // namespace nemo_py
