@@ -6,6 +6,8 @@
 #include <cstdlib>
 #include <cstring>
 #include <filesystem>
+#include <memory>
+#include <mutex>
 #include <new>
 
 #include "api/internal.hpp"
@@ -213,6 +215,22 @@ LoadOptions engine_load_options(const char* path, const nemo_load_options& o,
 
 }  // namespace
 
+namespace {
+
+struct LogTarget {
+    nemo_log_callback callback;
+    void* user;
+};
+
+void forward_log(int level, const char* text, void* target) {
+    static_assert(int(LogLevel::info) == NEMO_LOG_INFO && int(LogLevel::warning) == NEMO_LOG_WARNING &&
+                  int(LogLevel::error) == NEMO_LOG_ERROR);
+    const auto* t = static_cast<const LogTarget*>(target);
+    t->callback(static_cast<nemo_log_level>(level), text, t->user);
+}
+
+}  // namespace
+
 extern "C" {
 
 const char* nemo_version(void) {
@@ -241,10 +259,15 @@ const char* nemo_status_name(nemo_status s) {
 void nemo_free(void* p) { std::free(p); }
 
 void nemo_log_set(nemo_log_callback callback, void* user) {
-    // The callback's level is the enum's integer (core/log.hpp's LogLevel, the same values).
-    static_assert(int(LogLevel::info) == NEMO_LOG_INFO && int(LogLevel::warning) == NEMO_LOG_WARNING &&
-                  int(LogLevel::error) == NEMO_LOG_ERROR);
-    set_log_sink(reinterpret_cast<LogSink>(callback), user);
+    // core/log's sink takes the level as an int and one user pointer: it calls forward_log
+    // with the caller's pair, kept for the life of the process since a message already on
+    // its way on another thread may still read a pair replaced here.
+    static std::mutex mutex;
+    static std::vector<std::unique_ptr<LogTarget>> targets;
+    if (!callback) return set_log_sink(nullptr, nullptr);
+    const std::lock_guard lock(mutex);
+    targets.push_back(std::make_unique<LogTarget>(LogTarget{callback, user}));
+    set_log_sink(forward_log, targets.back().get());
 }
 
 nemo_status nemo_image_load(const char* path, float** rgb, int64_t* height, int64_t* width) {
