@@ -53,9 +53,9 @@ const nlohmann::json& camera_entry(const nlohmann::json& cams, int im, const std
 
 }  // namespace
 
-geometry::Intrinsics bop_intrinsics(const nlohmann::json& cams, int im, const std::string& scene_dir) {
+api::Intrinsics bop_intrinsics(const nlohmann::json& cams, int im, const std::string& scene_dir) {
     const std::vector<double> k9 = camera_entry(cams, im, scene_dir)["cam_K"].get<std::vector<double>>();
-    const geometry::Intrinsics K{k9[0], k9[4], k9[2], k9[5]};
+    const api::Intrinsics K{k9[0], k9[4], k9[2], k9[5]};
     NEMO_CHECK(K.fx > 0 && K.fy > 0, scene_dir, "/scene_camera.json: image ", im, " has focal lengths <= 0");
     return K;
 }

@@ -2,11 +2,10 @@
 // What `nemo bop` reads from a BOP dataset, as plain values: the targets file and a
 // scene's scene_camera.json entries. Text or parsed JSON in, every error a nemo::Error
 // naming the file; no file system, so tests/fuzz/fuzz_bop.cpp runs these on any bytes.
+#include <nemo/nemo.hpp>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include "geometry/pose.hpp"
 
 namespace nemo::cli {
 
@@ -25,7 +24,7 @@ std::vector<BopTarget> parse_targets(const nlohmann::json& j, const std::string&
 
 // Image `im` of a scene's scene_camera.json (`cams`, read from scene_dir): the intrinsics
 // of its cam_K (positive focal lengths), its depth_scale (mm per depth unit, default 1).
-geometry::Intrinsics bop_intrinsics(const nlohmann::json& cams, int im, const std::string& scene_dir);
+api::Intrinsics bop_intrinsics(const nlohmann::json& cams, int im, const std::string& scene_dir);
 double bop_depth_scale(const nlohmann::json& cams, int im, const std::string& scene_dir);
 
 }  // namespace nemo::cli

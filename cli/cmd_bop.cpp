@@ -74,7 +74,7 @@ void bop_target(const BopTarget& t, const RgbImage& rgb, const Tensor& image,
         std::vector<Tensor> crops;
         for (size_t i = b0; i < b1; ++i) {
             boxes.push_back(det.instance(i).pose_box);
-            crops.push_back(box_crop(rgb, cli_box(boxes.back()), false, S));
+            crops.push_back(box_crop(rgb, boxes.back(), false, S));
         }
         const api::Outputs maps = m.decode(obj, api_images(crops), force);
         for (size_t i = b0; i < b1; ++i) {
@@ -84,7 +84,8 @@ void bop_target(const BopTarget& t, const RgbImage& rgb, const Tensor& image,
                 fail_entry("pose: " + std::string(pose.reason));
                 continue;
             }
-            std::array<double, 16> T = pose4(pose.T);
+            std::array<double, 16> T;
+            std::copy(pose.T, pose.T + 16, T.begin());
             if (depth) {
                 const api::IcpResult r = maps.refine_pose(row, boxes[i - b0], K, pose, depth->depth(), obj.get(),
                                                           params, icp);
@@ -134,7 +135,7 @@ int cmd_bop(int argc, char** argv) {
     check_writable_parent(out);
     if (auto d = a.get("detections")) check_writable_parent(*d);
     NEMO_CHECK(!a.get("nemo-scale"), "nemo bop takes the scale from each NeMO's mesh_to_nemo: no --nemo-scale");
-    const api::DetectParams dp = api_detect_params(a);
+    const api::DetectParams dp = detect_params(a);
     const std::vector<BopTarget> targets = read_targets(a.require("targets"));
     const nlohmann::json info = read_json_file(root + "/models/models_info.json", "BOP models info");
     std::map<int, api::Nemo> nemos;
@@ -170,7 +171,7 @@ int cmd_bop(int argc, char** argv) {
         const std::string scene_dir = root + "/" + split + "/" + six(scene);
         if (!cameras.count(scene)) cameras[scene] = read_json_file(scene_dir + "/scene_camera.json", "BOP scene camera");
         const nlohmann::json& cams = cameras[scene];
-        const api::Intrinsics K = api_intrinsics(bop_intrinsics(cams, im, scene_dir));
+        const api::Intrinsics K = bop_intrinsics(cams, im, scene_dir);
         const RgbImage rgb = load_rgb({bop_image(scene_dir, im)})[0];
         const Tensor image = image_to_tensor(rgb);
         std::optional<api::DepthImage> depth;

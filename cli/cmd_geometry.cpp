@@ -13,29 +13,6 @@ namespace nemo::cli {
 
 namespace {
 
-// --depth and its companions: the depth image in metres and the ICP parameters.
-struct DepthInput {
-    api::DepthImage depth;
-    api::IcpParams params;
-};
-
-std::optional<DepthInput> depth_input(const Args& a, bool have_nemo) {
-    if (!a.get("depth")) {
-        NEMO_CHECK(!a.get("depth-scale") && !a.get("icp-source") && !a.flag("icp-rigid"),
-                   "--depth-scale, --icp-source and --icp-rigid need --depth");
-        return std::nullopt;
-    }
-    DepthInput d;
-    const std::string src = a.get("icp-source").value_or(have_nemo ? "nemo" : "pointmap");
-    NEMO_CHECK(src == "nemo" || src == "pointmap", "--icp-source must be nemo or pointmap, got '", src, "'");
-    NEMO_CHECK(src == "pointmap" || have_nemo,
-               "--icp-source nemo needs the NeMO's points: with --outputs use --icp-source pointmap");
-    d.params.source = src == "nemo" ? NEMO_ICP_SOURCE_NEMO : NEMO_ICP_SOURCE_POINTMAP;
-    d.params.estimate_scale = !a.flag("icp-rigid");
-    d.depth = api::load_depth(*a.get("depth"), a.get_double("depth-scale", 0.001));
-    return d;
-}
-
 nlohmann::json icp_json(const api::IcpResult& r, const double (&before)[16]) {
     nlohmann::json j = {{"ok", r.ok != 0},
                         {"T_before", matrix_json(before)},
@@ -80,13 +57,9 @@ int cmd_pose(int argc, char** argv) {
             {"picture", "PNG", "also draw the pose(s) over the image"},
             {"force", "", "use a NeMO encoded with other weights"},
             resize_option(),
-            {"depth", "PNG", "16-bit depth image registered to the colour image: refine by ICP"},
-            {"depth-scale", "S", "metres per depth unit (default 0.001)"},
-            {"icp-source", "nemo|pointmap", "ICP source: the NeMO's surface points (default with "
-                                            "--nemo) or the confident pointmap pixels"},
-            {"icp-rigid", "", "rigid ICP instead of a similarity (when --nemo-scale is metric)"},
         },
-        pose_options()));
+        concat(depth_options("PNG", "16-bit depth image registered to the colour image: refine by ICP"),
+               pose_options())));
     Args a("pose", specs, argc, argv, 2);
     if (show_help(a, "usage: nemo pose [--weights W] --nemo OBJ --image IMG --intrinsics FX,FY,CX,CY "
                      "[--box X0,Y0,X1,Y1] --json OUT.json\n"
@@ -100,10 +73,12 @@ int cmd_pose(int argc, char** argv) {
         return 0;
     const Reporter r = start(a);
     const std::string json_path = a.require("json");
-    const api::Intrinsics K = api_intrinsics(parse_intrinsics(a));
+    const api::Intrinsics K = parse_intrinsics(a);
     check_writable_parent(json_path);
     if (auto pic = a.get("picture")) check_writable_parent(*pic);
-    const std::optional<DepthInput> depth = depth_input(a, !a.get("outputs"));
+    const std::optional<api::IcpParams> icp = icp_params(a, !a.get("outputs"));
+    std::optional<api::DepthImage> depth;
+    if (icp) depth = api::load_depth(*a.get("depth"), depth_scale(a));
     nlohmann::json j;
     std::vector<api::Pose> poses;
     api::Outputs maps;         // the decoded rows the poses were found on, for ICP
@@ -115,7 +90,7 @@ int cmd_pose(int argc, char** argv) {
     if (auto outputs = a.get("outputs")) {
         NEMO_CHECK(!a.get("image") && !a.get("nemo"),
                    "--outputs works on saved maps: give no --image or --nemo with it");
-        const api::Box box = api_box(parse_box(a, "box"));
+        const api::Box box = parse_box(a, "box");
         maps = api::Outputs::load(*outputs);
         const int row = a.get_int("row", 0);
         NEMO_CHECK(row >= 0 && row < maps.rows(), "--row ", row, " out of range: ", *outputs, " has ",
@@ -127,12 +102,12 @@ int cmd_pose(int argc, char** argv) {
     } else {
         const std::string image_path = a.require("image");
         std::optional<api::Box> box;
-        if (a.get("box")) box = api_box(parse_box(a, "box"));
+        if (a.get("box")) box = parse_box(a, "box");
         const RgbImage rgb = load_rgb({image_path})[0];
         image = image_to_tensor(rgb);
         if (depth)
-            NEMO_CHECK(depth->depth.height == image.size(0) && depth->depth.width == image.size(1),
-                       "--depth ", *a.get("depth"), " is ", depth->depth.width, " x ", depth->depth.height,
+            NEMO_CHECK(depth->height == image.size(0) && depth->width == image.size(1),
+                       "--depth ", *a.get("depth"), " is ", depth->width, " x ", depth->height,
                        " pixels, the image ", image.size(1), " x ", image.size(0),
                        ": the depth must be registered to the colour image");
         obj = api::Nemo::load(a.require("nemo"));
@@ -140,7 +115,7 @@ int cmd_pose(int argc, char** argv) {
         params = pose_params(a, m.pose_params());
         const bool force = a.flag("force");
         if (box) {
-            const Tensor crop = box_crop(rgb, cli_box(*box), official_resize(a), m.info().image_size);
+            const Tensor crop = box_crop(rgb, *box, official_resize(a), m.info().image_size);
             maps = m.decode(*obj, api_images({crop}), force);
             rows.push_back(0);
             boxes.push_back(*box);
@@ -164,19 +139,19 @@ int cmd_pose(int argc, char** argv) {
     for (size_t i = 0; i < poses.size(); ++i) {
         nlohmann::json e = pose_json(poses[i]);
         if (depth) {
-            const api::IcpResult icp = maps.refine_pose(rows[i], boxes[i], K, poses[i], depth->depth.depth(),
-                                                        obj ? obj->get() : nullptr, params, depth->params);
-            e["icp"] = icp_json(icp, poses[i].T);
-            if (icp.ok) {
-                std::copy(icp.T, icp.T + 16, poses[i].T);
-                e["T"] = matrix_json(icp.T);
+            const api::IcpResult r = maps.refine_pose(rows[i], boxes[i], K, poses[i], depth->depth(),
+                                                      obj ? obj->get() : nullptr, params, *icp);
+            e["icp"] = icp_json(r, poses[i].T);
+            if (r.ok) {
+                std::copy(r.T, r.T + 16, poses[i].T);
+                e["T"] = matrix_json(r.T);
                 ++refined;
             }
         }
         jp.push_back(e);
     }
     nlohmann::json jb = nlohmann::json::array();
-    for (const auto& b : boxes) jb.push_back({b.x0, b.y0, b.x1, b.y1});
+    for (const auto& b : boxes) jb.push_back(box_json(b));
     j["boxes"] = jb;
     if (auto pic = a.get("picture"); pic && obj) {
         RgbImage img = to_rgb8(image);
@@ -184,10 +159,8 @@ int cmd_pose(int argc, char** argv) {
         nemo_bounds(*obj, params.nemo_scale, lo, hi);
         const double axis = 0.5 * std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
         for (const auto& p : poses)
-            if (p.ok) draw_pose(img, pose4(p.T), {K.fx, K.fy, K.cx, K.cy}, axis, lo, hi);
-        std::vector<geometry::Box> drawn;
-        for (const auto& b : boxes) drawn.push_back(cli_box(b));
-        draw_boxes(img, drawn, {});
+            if (p.ok) draw_pose(img, p.T, K, axis, lo, hi);
+        draw_boxes(img, boxes, {});
         save_png(*pic, img);
     }
     j["poses"] = jp;
@@ -221,9 +194,9 @@ int cmd_detect(int argc, char** argv) {
     const std::string dir = a.require("out-dir");
     const Tensor image = load_images({a.require("image")})[0];
     const api::Nemo obj = api::Nemo::load(a.require("nemo"));
-    api::DetectParams dp = api_detect_params(a);
+    api::DetectParams dp = detect_params(a);
     std::optional<api::Intrinsics> K;
-    if (a.get("intrinsics")) K = api_intrinsics(parse_intrinsics(a));
+    if (a.get("intrinsics")) K = parse_intrinsics(a);
     const api::Model m = open_model(a, r);
     make_dir(dir);
     const size_t windows = api::detect_window_count(image.size(0), image.size(1), dp);
@@ -236,16 +209,16 @@ int cmd_detect(int argc, char** argv) {
     std::vector<api::Pose> poses;
     if (K) poses = m.detection_poses(obj, image_view(image), det, *K, pose_params(a, m.pose_params()), a.flag("force"));
     nlohmann::json ji = nlohmann::json::array();
-    std::vector<geometry::Box> boxes;
+    std::vector<api::Box> boxes;
     std::vector<double> scores;
     for (size_t i = 0; i < det.size(); ++i) {
         const api::Instance in = det.instance(i);
-        nlohmann::json e = {{"box", {in.box.x0, in.box.y0, in.box.x1, in.box.y1}},
+        nlohmann::json e = {{"box", box_json(in.box)},
                             {"score", in.score},
                             {"area", in.area}};
         if (K) e["pose"] = pose_json(poses[i]);
         ji.push_back(e);
-        boxes.push_back(cli_box(in.box));
+        boxes.push_back(in.box);
         scores.push_back(in.score);
         const int64_t n = api::numel(in.amodal);
         std::vector<uint8_t> m8(static_cast<size_t>(n));
@@ -305,10 +278,10 @@ int cmd_reconstruct(int argc, char** argv) {
     const std::vector<Tensor> images = frame_inputs(files, official, S);
     std::vector<api::Box> boxes;
     for (const RgbImage& f : files)
-        boxes.push_back(official ? api_box(centre_square(f.height, f.width)) : m.crop_box(f.height, f.width));
+        boxes.push_back(official ? centre_square(f.height, f.width, true) : m.crop_box(f.height, f.width));
     // Without intrinsics the views still give points; their poses are not reported.
     std::optional<api::Intrinsics> K;
-    if (a.get("intrinsics")) K = api_intrinsics(parse_intrinsics(a));
+    if (a.get("intrinsics")) K = parse_intrinsics(a);
     r.progress("decoding " + std::to_string(images.size()) + " view(s)");
     const api::Reconstruction rec =
         m.reconstruct(obj, api_images(images), boxes, K ? &*K : nullptr, &params, a.flag("force"));

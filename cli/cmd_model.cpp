@@ -218,7 +218,7 @@ int cmd_decode(int argc, char** argv) {
                      mask = tensor_of(maps.map(NEMO_MAP_MASK)), mask_full = tensor_of(maps.map(NEMO_MAP_MASK_FULL));
         for (size_t i = 0; i < images.size(); ++i) {
             const int64_t k = int64_t(i);
-            const Tensor crop = visible_crop(images[i], info.image_size);
+            const Tensor crop = square_image(api::model_view(m, api_images({images[i]})[0]), info.image_size);
             const std::string base = dir + "/query" + std::to_string(i);
             save_png(base + "_masks.png", mask_overlay(crop, mask[k], mask_full[k]));
             save_png(base + "_conf.png", colour_map(conf[k]));

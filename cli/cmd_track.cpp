@@ -85,10 +85,20 @@ private:
     std::array<int64_t, 10000> bins_{};
 };
 
-}  // namespace
+// What the command line asks of a run, checked before the model loads.
+struct TrackSetup {
+    std::unique_ptr<FrameSource> source;
+    bool newest = false, realtime = false, detect = false, official = true, force = false;
+    int detect_every = 1, max_frames = -1;
+    std::optional<api::Box> fixed_box;
+    api::Intrinsics K{};
+    api::DetectParams dp;
+    std::string out_path;
+    std::optional<VideoSink> video;
+};
 
-int cmd_track(int argc, char** argv) {
-    const auto specs = with_common(concat(
+std::vector<OptionSpec> track_options() {
+    return with_common(concat(
         {
             {"weights", "W", "model weights (default: the bundled model)"},
             {"video", "FILE|DIR|GLOB", "frames from a video file, or the images of a directory or glob (name order)"},
@@ -107,60 +117,230 @@ int cmd_track(int argc, char** argv) {
             resize_option(),
         },
         concat(detect_options(), pose_options())));
-    Args a("track", specs, argc, argv, 2);
-    if (show_help(a, "usage: nemo track [--weights W] (--video FILE|DIR|GLOB [--realtime] | --camera N) "
-                     "--nemo A.nemo [--nemo B.nemo ...] [--box X0,Y0,X1,Y1 | --detect [--detect-every K]] "
-                     "--intrinsics FX,FY,CX,CY --out FILE.jsonl|- [--out-video FILE]\n\n"
-                     "Frames through decode -> mask -> pose for each NeMO. A video file or images are "
-                     "read frame by frame in order; a camera, or a video with --realtime (released by "
-                     "the clock at its time stamps), gives the newest frame only: frames that arrive "
-                     "while the engine is busy are dropped and counted. FILE.jsonl gets one line per "
-                     "processed frame, appended and written whole as soon as the frame is done (a "
-                     "reader tailing it sees whole lines only; a killed run keeps every finished "
-                     "frame); --out - writes the lines to stdout and nothing else there. A line: "
-                     "\"frame\" (its number in the source), \"dropped_before\" (source frames "
-                     "skipped since the previous line), \"t\" (seconds), \"latency_ms\" (from the "
-                     "frame's capture to its line), \"decode_ms\", \"stages_ms\" (wait from capture "
-                     "to start, detect, preprocess, backbone, tokens, head, pnp, annotate) and "
-                     "\"objects\", per NeMO its \"box\" (null when not detected), \"mask_area\" and "
-                     "\"amodal_area\" (frame pixels), \"pose\" as in nemo pose --json and "
-                     "\"latency_ms\" (its detection and PnP). Progress and frames per second on "
-                     "stderr; Ctrl-C stops after the current frame and keeps every finished one.",
-                  specs))
-        return 0;
-    const Reporter r = start(a);
+}
+
+constexpr const char* kTrackUsage =
+    "usage: nemo track [--weights W] (--video FILE|DIR|GLOB [--realtime] | --camera N) "
+    "--nemo A.nemo [--nemo B.nemo ...] [--box X0,Y0,X1,Y1 | --detect [--detect-every K]] "
+    "--intrinsics FX,FY,CX,CY --out FILE.jsonl|- [--out-video FILE]\n\n"
+    "Frames through decode -> mask -> pose for each NeMO. A video file or images are "
+    "read frame by frame in order; a camera, or a video with --realtime (released by "
+    "the clock at its time stamps), gives the newest frame only: frames that arrive "
+    "while the engine is busy are dropped and counted. FILE.jsonl gets one line per "
+    "processed frame, appended and written whole as soon as the frame is done (a "
+    "reader tailing it sees whole lines only; a killed run keeps every finished "
+    "frame); --out - writes the lines to stdout and nothing else there. A line: "
+    "\"frame\" (its number in the source), \"dropped_before\" (source frames "
+    "skipped since the previous line), \"t\" (seconds), \"latency_ms\" (from the "
+    "frame's capture to its line), \"decode_ms\", \"stages_ms\" (wait from capture "
+    "to start, detect, preprocess, backbone, tokens, head, pnp, annotate) and "
+    "\"objects\", per NeMO its \"box\" (null when not detected), \"mask_area\" and "
+    "\"amodal_area\" (frame pixels), \"pose\" as in nemo pose --json and "
+    "\"latency_ms\" (its detection and PnP). Progress and frames per second on "
+    "stderr; Ctrl-C stops after the current frame and keeps every finished one.";
+
+// Fills `s` (a VideoSink does not move).
+void track_setup(const Args& a, TrackSetup& s) {
     NEMO_CHECK(a.get("video").has_value() != a.get("camera").has_value(),
                "give exactly one of --video or --camera (see nemo track --help)");
-    const bool realtime = a.flag("realtime");
-    NEMO_CHECK(!realtime || a.get("video"), "--realtime needs --video (a camera always is)");
-    const std::vector<std::string> nemo_paths = a.get_all("nemo");
-    NEMO_CHECK(!nemo_paths.empty(), "missing --nemo (see nemo track --help)");
+    s.realtime = a.flag("realtime");
+    NEMO_CHECK(!s.realtime || a.get("video"), "--realtime needs --video (a camera always is)");
+    NEMO_CHECK(!a.get_all("nemo").empty(), "missing --nemo (see nemo track --help)");
     NEMO_CHECK(!(a.get("box") && a.flag("detect")), "give --box or --detect, not both");
     NEMO_CHECK(!a.get("detect-every") || a.flag("detect"), "--detect-every needs --detect");
-    const bool detect = a.flag("detect");
-    const int detect_every = a.get_int("detect-every", 1);
-    NEMO_CHECK(detect_every >= 1, "--detect-every must be >= 1, got ", detect_every);
-    const int max_frames = a.get_int("max-frames", -1);
-    NEMO_CHECK(!a.get("max-frames") || max_frames >= 1, "--max-frames must be >= 1");
+    s.detect = a.flag("detect");
+    s.detect_every = a.get_int("detect-every", 1);
+    NEMO_CHECK(s.detect_every >= 1, "--detect-every must be >= 1, got ", s.detect_every);
+    s.max_frames = a.get_int("max-frames", -1);
+    NEMO_CHECK(!a.get("max-frames") || s.max_frames >= 1, "--max-frames must be >= 1");
     const double image_fps = a.get_double("fps", 30.0);
     NEMO_CHECK(image_fps > 0, "--fps must be > 0");
-    const api::DetectParams dp = api_detect_params(a);
-    const bool official = official_resize(a);
-    std::optional<api::Box> fixed_box;
-    if (a.get("box")) fixed_box = api_box(parse_box(a, "box"));
-    const api::Intrinsics K = api_intrinsics(parse_intrinsics(a));
-    const std::string out_path = a.require("out");
-    if (out_path != "-") check_writable_parent(out_path);
+    s.dp = detect_params(a);
+    s.official = official_resize(a);
+    s.force = a.flag("force");
+    if (a.get("box")) s.fixed_box = parse_box(a, "box");
+    s.K = parse_intrinsics(a);
+    s.out_path = a.require("out");
+    if (s.out_path != "-") check_writable_parent(s.out_path);
+    s.source = a.get("video") ? open_video(*a.get("video"), image_fps) : open_camera(a.get_int("camera", 0));
+    s.newest = s.realtime || s.source->is_camera();
+    if (auto v = a.get("out-video")) s.video.emplace(*v, s.source->fps());
+}
 
-    std::unique_ptr<FrameSource> source =
-        a.get("video") ? open_video(*a.get("video"), image_fps) : open_camera(a.get_int("camera", 0));
-    const bool newest = realtime || source->is_camera();
-    std::optional<VideoSink> video;
-    if (auto v = a.get("out-video")) video.emplace(*v, source->fps());
+// One frame's work, step by step, with each step's milliseconds.
+struct FrameWork {
+    std::vector<double> object_ms;  // per NeMO: its detection and PnP
+    std::vector<Tensor> crops;      // decoded against the NeMOs of `which`
+    std::vector<int64_t> which;
+    api::StreamTimings engine;
+    api::Outputs maps;
+    std::vector<api::Pose> poses;
+    double detect_ms = 0, cut_ms = 0, decode_ms = 0, pnp_ms = 0, annotate_ms = 0;
+};
+
+// Boxes: fixed, the centre square, or detection (on every K-th frame; in between the last
+// boxes are kept).
+void choose_boxes(const TrackSetup& s, const api::Model& model, const std::vector<api::Nemo>& nemos,
+                  const RgbImage& rgb, int64_t frame_number, std::vector<Tracked>& objects, FrameWork& w) {
+    const Stopwatch stage;
+    const int64_t H = rgb.height, W = rgb.width;
+    if (!s.detect) {
+        for (auto& o : objects) o.box = s.fixed_box ? *s.fixed_box : centre_square(H, W, s.official);
+    } else if (frame_number % s.detect_every == 0) {
+        const Tensor image = image_to_tensor(rgb);
+        for (size_t k = 0; k < objects.size(); ++k) {
+            const Stopwatch t;
+            const api::Detection det = model.detect(nemos[k], {image.data(), H, W}, s.dp, s.force);
+            objects[k].box.reset();
+            if (det.size() > 0) objects[k].box = det.instance(0).pose_box;
+            w.object_ms[k] += t.seconds() * 1e3;
+        }
+    }
+    w.detect_ms = stage.seconds() * 1e3;
+}
+
+// Decode: one crop for all when the boxes are shared, else each object's own. The
+// official loaders cut and resize the 8-bit frame (exactly the decoded values).
+void decode_crops(const TrackSetup& s, const api::Stream& stream, int64_t side, const RgbImage& rgb,
+                  const std::vector<Tracked>& objects, FrameWork& w) {
+    Stopwatch stage;
+    for (size_t k = 0; k < objects.size(); ++k)
+        if (objects[k].box) {
+            w.which.push_back(int64_t(k));
+            if (!s.detect && !w.crops.empty()) continue;
+            w.crops.push_back(box_crop(rgb, *objects[k].box, s.official, side));
+        }
+    w.cut_ms = stage.seconds() * 1e3;
+    stage.restart();
+    if (!w.which.empty()) {
+        const bool shared = w.crops.size() == 1 && w.which.size() == objects.size();
+        w.maps = decode_timed(stream, api_images(w.crops), shared ? std::span<const int64_t>() : w.which, w.engine);
+    }
+    w.decode_ms = stage.seconds() * 1e3;
+}
+
+// PnP on each decoded row.
+void find_poses(const std::vector<Tracked>& objects, const api::Intrinsics& K, const api::PoseParams& params,
+                FrameWork& w) {
+    const Stopwatch stage;
+    w.poses.resize(objects.size());
+    for (size_t k = 0, row = 0; k < objects.size(); ++k)
+        if (objects[k].box) {
+            const Stopwatch t;
+            w.poses[k] = w.maps.pose(int64_t(row++), *objects[k].box, K, params);
+            w.object_ms[k] += t.seconds() * 1e3;
+        } else {
+            std::snprintf(w.poses[k].reason, sizeof w.poses[k].reason, "not detected");
+        }
+    w.pnp_ms = stage.seconds() * 1e3;
+}
+
+// The objects' JSON entries and, with --out-video, the frame with their masks, boxes and poses.
+nlohmann::json annotate(TrackSetup& s, const RgbImage& rgb, const std::vector<Tracked>& objects, FrameWork& w) {
+    const Stopwatch stage;
+    RgbImage picture;
+    if (s.video) picture = rgb;
+    const Tensor masks = w.maps ? tensor_of(w.maps.map(NEMO_MAP_MASK)) : Tensor();
+    const Tensor amodal = w.maps ? tensor_of(w.maps.map(NEMO_MAP_MASK_FULL)) : Tensor();
+    nlohmann::json jo = nlohmann::json::array();
+    for (size_t k = 0, row = 0; k < objects.size(); ++k) {
+        const Tracked& o = objects[k];
+        const api::Pose& pose = w.poses[k];
+        nlohmann::json e = {{"nemo", o.path}, {"label", o.label}};
+        if (!o.box) {
+            e["box"] = nullptr;
+            e["mask_area"] = e["amodal_area"] = 0;
+        } else {
+            const api::Box& b = *o.box;
+            const Tensor mask = masks[int64_t(row)], full = amodal[int64_t(row)];
+            ++row;
+            e["box"] = box_json(b);
+            e["mask_area"] = mask_area(mask, b);
+            e["amodal_area"] = mask_area(full, b);
+            if (s.video) {
+                const auto& colour = kColours[k % kColours.size()];
+                tint_mask(picture, mask, b, colour);
+                if (pose.ok) draw_pose(picture, pose.T, s.K, o.axis, o.lo, o.hi);
+                draw_box(picture, b, o.label + (pose.ok ? "" : " (no pose)"), colour);
+            }
+        }
+        e["pose"] = pose_json(pose);
+        e["latency_ms"] = w.object_ms[k];
+        jo.push_back(e);
+    }
+    if (s.video) s.video->write(picture);
+    w.annotate_ms = stage.seconds() * 1e3;
+    return jo;
+}
+
+// The frame's line, its latency measured as it goes out (its one write() follows).
+nlohmann::json frame_line(const Frame& frame, Clock::time_point started, nlohmann::json objects, const FrameWork& w) {
+    const nlohmann::json stages = {
+        {"wait", ms_between(frame.captured, started)},
+        {"detect", w.detect_ms},
+        {"preprocess", w.cut_ms + w.engine.preprocess_ms},
+        {"backbone", w.engine.backbone_ms},
+        {"tokens", w.engine.tokens_ms},
+        {"head", w.engine.head_ms},
+        {"pnp", w.pnp_ms},
+        {"annotate", w.annotate_ms},
+    };
+    nlohmann::json line = {{"frame", frame.index},     {"dropped_before", frame.dropped},
+                           {"t", frame.time_s},        {"objects", std::move(objects)},
+                           {"decode_ms", w.decode_ms}, {"stages_ms", stages}};
+    line["latency_ms"] = ms_between(frame.captured, Clock::now());
+    return line;
+}
+
+// Frames, poses, drops and latencies of a run, for the progress lines and the summary.
+struct RunStats {
+    int64_t frames = 0, with_pose = 0, dropped = 0, frames_at_report = 0;
+    double latency_total = 0;
+    LatencyHistogram latencies;
+    Stopwatch since_report, since_first;
+
+    void add(const Frame& frame, const FrameWork& w, double latency_ms, const Reporter& r) {
+        for (const api::Pose& p : w.poses) with_pose += p.ok;
+        latency_total += latency_ms;
+        latencies.add(latency_ms);
+        dropped += frame.dropped;
+        ++frames;
+        if (since_report.seconds() < 1.0) return;
+        char buf[160];
+        std::snprintf(buf, sizeof buf, "  frame %lld: %.1f frames/s, %.0f ms latency, %lld dropped",
+                      (long long)frame.index, double(frames - frames_at_report) / since_report.seconds(),
+                      latency_ms, (long long)dropped);
+        r.progress(buf);
+        since_report.restart();
+        frames_at_report = frames;
+    }
+    std::string summary(bool reader_gone, const std::string& out) const {
+        char buf[320];
+        std::snprintf(buf, sizeof buf,
+                      "%lld frame(s)%s, %.2f frames/s, latency mean %.0f ms, p95 %.0f ms, %lld dropped, "
+                      "%lld pose(s) found -> %s",
+                      (long long)frames,
+                      g_interrupted ? " (stopped by Ctrl-C)" : reader_gone ? " (the reader of stdout went away)" : "",
+                      double(frames) / since_first.seconds(), latency_total / double(frames),
+                      latencies.percentile(0.95, frames), (long long)dropped, (long long)with_pose, out.c_str());
+        return buf;
+    }
+};
+
+}  // namespace
+
+int cmd_track(int argc, char** argv) {
+    const auto specs = track_options();
+    Args a("track", specs, argc, argv, 2);
+    if (show_help(a, kTrackUsage, specs)) return 0;
+    const Reporter r = start(a);
+    TrackSetup s;
+    track_setup(a, s);
+    const std::vector<std::string> nemo_paths = a.get_all("nemo");
     std::vector<api::Nemo> nemos;
     for (const auto& p : nemo_paths) nemos.push_back(api::Nemo::load(p));
     const api::Model model = open_model(a, r);
-    const api::ModelInfo info = model.info();
+    const int64_t side = model.info().image_size;
     const api::PoseParams params = pose_params(a, model.pose_params());
     std::vector<Tracked> objects;
     std::vector<const api::Nemo*> handles;
@@ -171,159 +351,35 @@ int cmd_track(int argc, char** argv) {
         objects.push_back(t);
         handles.push_back(&nemos[k]);
     }
-    const api::Stream stream(model, handles, a.flag("force"));
-    r.progress("tracking " + std::to_string(objects.size()) + " NeMO(s) on " + source->name() +
-               (newest ? " (newest frame only)" : ""));
+    const api::Stream stream(model, handles, s.force);
+    r.progress("tracking " + std::to_string(objects.size()) + " NeMO(s) on " + s.source->name() +
+               (s.newest ? " (newest frame only)" : ""));
     // From here the source is read on its own thread; --realtime's clock starts now.
-    source = read_ahead(std::move(source), newest ? Delivery::newest_frame : Delivery::every_frame, realtime);
+    s.source = read_ahead(std::move(s.source), s.newest ? Delivery::newest_frame : Delivery::every_frame, s.realtime);
 
-    JsonlSink jsonl(out_path);
+    JsonlSink jsonl(s.out_path);
     const SignalGuard signals;
     bool reader_gone = false;
     Frame frame;
-    int64_t frames = 0, with_pose = 0, dropped = 0;
-    double latency_total = 0;
-    LatencyHistogram latencies;
-    Stopwatch since_report, since_first;
-    int64_t frames_at_report = 0;
-    while (!g_interrupted && !reader_gone && (max_frames < 0 || frames < max_frames) && source->next(frame)) {
+    RunStats stats;
+    while (!g_interrupted && !reader_gone && (s.max_frames < 0 || stats.frames < s.max_frames) &&
+           s.source->next(frame)) {
         const Clock::time_point started = Clock::now();
-        if (frames == 0) since_first.restart();
-        const int64_t H = frame.rgb.height, W = frame.rgb.width;
-        std::vector<double> object_ms(objects.size(), 0.0);
-        // Boxes: fixed, the centre square, or detection (on every K-th frame; in between the
-        // last boxes are kept).
-        Stopwatch stage;
-        if (!detect) {
-            for (auto& o : objects)
-                o.box = fixed_box ? *fixed_box
-                                  : api_box(official ? centre_square(H, W) : center_crop_box(H, W, std::min(H, W)));
-        } else if (frames % detect_every == 0) {
-            const Tensor image = image_to_tensor(frame.rgb);
-            for (size_t k = 0; k < objects.size(); ++k) {
-                Stopwatch w;
-                const api::Detection det = model.detect(nemos[k], {image.data(), H, W}, dp, a.flag("force"));
-                objects[k].box.reset();
-                if (det.size() > 0) objects[k].box = det.instance(0).pose_box;
-                object_ms[k] += w.seconds() * 1e3;
-            }
-        }
-        const double detect_ms = stage.seconds() * 1e3;
-        // Decode: one crop for all when the boxes are shared, else each object's own. The
-        // official loaders cut and resize the 8-bit frame (exactly the decoded values).
-        stage.restart();
-        std::vector<Tensor> crops;
-        std::vector<int64_t> which;
-        for (size_t k = 0; k < objects.size(); ++k)
-            if (objects[k].box) {
-                which.push_back(int64_t(k));
-                if (!detect && !crops.empty()) continue;
-                crops.push_back(box_crop(frame.rgb, cli_box(*objects[k].box), official, info.image_size));
-            }
-        const double cut_ms = stage.seconds() * 1e3;
-        stage.restart();
-        api::StreamTimings engine;
-        api::Outputs maps;
-        if (!which.empty()) {
-            const bool shared = crops.size() == 1 && which.size() == objects.size();
-            maps = decode_timed(stream, api_images(crops), shared ? std::span<const int64_t>() : which, engine);
-        }
-        const double decode_ms = stage.seconds() * 1e3;
-
-        stage.restart();
-        std::vector<api::Pose> poses(objects.size());
-        for (size_t k = 0, row = 0; k < objects.size(); ++k)
-            if (objects[k].box) {
-                Stopwatch w;
-                poses[k] = maps.pose(int64_t(row++), *objects[k].box, K, params);
-                object_ms[k] += w.seconds() * 1e3;
-            } else {
-                std::snprintf(poses[k].reason, sizeof poses[k].reason, "not detected");
-            }
-        const double pnp_ms = stage.seconds() * 1e3;
-
-        stage.restart();
-        RgbImage picture;
-        if (video) picture = frame.rgb;
-        const Tensor masks = maps ? tensor_of(maps.map(NEMO_MAP_MASK)) : Tensor();
-        const Tensor amodal = maps ? tensor_of(maps.map(NEMO_MAP_MASK_FULL)) : Tensor();
-        nlohmann::json jo = nlohmann::json::array();
-        for (size_t k = 0, row = 0; k < objects.size(); ++k) {
-            const Tracked& o = objects[k];
-            nlohmann::json e = {{"nemo", o.path}, {"label", o.label}};
-            if (!o.box) {
-                e["box"] = nullptr;
-                e["mask_area"] = e["amodal_area"] = 0;
-            } else {
-                const api::Box& b = *o.box;
-                const Tensor mask = masks[int64_t(row)], full = amodal[int64_t(row)];
-                ++row;
-                e["box"] = {b.x0, b.y0, b.x1, b.y1};
-                e["mask_area"] = mask_area(mask, b);
-                e["amodal_area"] = mask_area(full, b);
-                if (video) {
-                    const auto& colour = kColours[k % kColours.size()];
-                    tint_mask(picture, mask, cli_box(b), colour);
-                    if (poses[k].ok) {
-                        std::array<double, 16> T;
-                        std::copy(poses[k].T, poses[k].T + 16, T.begin());
-                        draw_pose(picture, T, {K.fx, K.fy, K.cx, K.cy}, o.axis, o.lo, o.hi);
-                    }
-                    draw_box(picture, cli_box(b), o.label + (poses[k].ok ? "" : " (no pose)"), colour);
-                }
-            }
-            with_pose += poses[k].ok;
-            e["pose"] = pose_json(poses[k]);
-            e["latency_ms"] = object_ms[k];
-            jo.push_back(e);
-        }
-        if (video) video->write(picture);
-        const double annotate_ms = stage.seconds() * 1e3;
-
-        const nlohmann::json stages = {
-            {"wait", ms_between(frame.captured, started)},
-            {"detect", detect_ms},
-            {"preprocess", cut_ms + engine.preprocess_ms},
-            {"backbone", engine.backbone_ms},
-            {"tokens", engine.tokens_ms},
-            {"head", engine.head_ms},
-            {"pnp", pnp_ms},
-            {"annotate", annotate_ms},
-        };
-        nlohmann::json line = {{"frame", frame.index}, {"dropped_before", frame.dropped},
-                               {"t", frame.time_s},    {"objects", jo},
-                               {"decode_ms", decode_ms}, {"stages_ms", stages}};
-        // Capture to this line: measured as the line goes out (its one write() follows).
-        const double latency_ms = ms_between(frame.captured, Clock::now());
-        line["latency_ms"] = latency_ms;
+        if (stats.frames == 0) stats.since_first.restart();
+        FrameWork w;
+        w.object_ms.assign(objects.size(), 0.0);
+        choose_boxes(s, model, nemos, frame.rgb, stats.frames, objects, w);
+        decode_crops(s, stream, side, frame.rgb, objects, w);
+        find_poses(objects, s.K, params, w);
+        nlohmann::json line = frame_line(frame, started, annotate(s, frame.rgb, objects, w), w);
+        const double latency_ms = line["latency_ms"];
         reader_gone = !jsonl.write_line(line.dump() + "\n");
-        latency_total += latency_ms;
-        latencies.add(latency_ms);
-        dropped += frame.dropped;
-        ++frames;
-        if (since_report.seconds() >= 1.0) {
-            char buf[160];
-            std::snprintf(buf, sizeof buf, "  frame %lld: %.1f frames/s, %.0f ms latency, %lld dropped",
-                          (long long)frame.index, double(frames - frames_at_report) / since_report.seconds(),
-                          latency_ms, (long long)dropped);
-            r.progress(buf);
-            since_report.restart();
-            frames_at_report = frames;
-        }
+        stats.add(frame, w, latency_ms, r);
     }
-    NEMO_CHECK(frames > 0, source->name(), ": no frame was processed");
+    NEMO_CHECK(stats.frames > 0, s.source->name(), ": no frame was processed");
     jsonl.finish();
-    if (video) video->commit();
-    char buf[320];
-    std::snprintf(buf, sizeof buf,
-                  "%lld frame(s)%s, %.2f frames/s, latency mean %.0f ms, p95 %.0f ms, %lld dropped, "
-                  "%lld pose(s) found -> %s",
-                  (long long)frames,
-                  g_interrupted ? " (stopped by Ctrl-C)" : reader_gone ? " (the reader of stdout went away)" : "",
-                  double(frames) / since_first.seconds(), latency_total / double(frames),
-                  latencies.percentile(0.95, frames), (long long)dropped, (long long)with_pose,
-                  jsonl.name().c_str());
-    r.summary("track", buf);
+    if (s.video) s.video->commit();
+    r.summary("track", stats.summary(reader_gone, jsonl.name()));
     return 0;
 }
 

@@ -11,9 +11,6 @@
 #include "core/error.hpp"
 #include "core/image.hpp"
 #include "core/threads.hpp"
-#include "geometry/detect.hpp"
-#include "geometry/reconstruct.hpp"
-#include "nets/preprocess.hpp"
 
 namespace nemo::cli {
 
@@ -122,6 +119,18 @@ std::vector<Tensor> load_images(const std::vector<std::string>& paths) {
     return out;
 }
 
+Tensor square_image(std::vector<float> rgb, int64_t side) {
+    const auto owner = std::make_shared<const std::vector<float>>(std::move(rgb));
+    const std::array<int64_t, 3> shape{side, side, 3};
+    return Tensor::alias(owner, owner->data(), shape);
+}
+
+Tensor tensor_of(api::LoadedImage image) {
+    const auto owner = std::make_shared<const api::LoadedImage>(std::move(image));
+    const std::array<int64_t, 3> shape{owner->height(), owner->width(), 3};
+    return Tensor::alias(owner, owner->data(), shape);
+}
+
 OptionSpec resize_option() {
     return {"resize", "official|model",
             "official (default): the official loaders' 8-bit S x S input (a file stretched to S x S, "
@@ -142,41 +151,57 @@ std::vector<RgbImage> load_rgb(const std::vector<std::string>& paths) {
     return out;
 }
 
-std::vector<Tensor> file_inputs(const std::vector<RgbImage>& images, bool official, int64_t side) {
+namespace {
+
+// The official loaders' input of each image (cut by `options`), or (model) the image.
+std::vector<Tensor> inputs(const std::vector<RgbImage>& images, bool official, int64_t side,
+                           const api::OfficialOptions& options) {
     std::vector<Tensor> out;
     out.reserve(images.size());
-    for (const RgbImage& im : images) out.push_back(image_to_tensor(official ? file_input(im, side) : im));
+    for (const RgbImage& im : images)
+        out.push_back(official ? tensor_of(api::official_image(im.pixels.data(), im.height, im.width, side, options))
+                               : image_to_tensor(im));
     return out;
 }
 
-Tensor box_crop(const RgbImage& image, const geometry::Box& b, bool official, int64_t side) {
-    const int x0 = int(std::floor(b.x0)), y0 = int(std::floor(b.y0)), s = int(std::lround(b.width()));
-    if (official) return image_to_tensor(box_input(image, x0, y0, s, side));
-    return geometry::crop_square(image_to_tensor(image), x0, y0, s);
+}  // namespace
+
+std::vector<Tensor> file_inputs(const std::vector<RgbImage>& images, bool official, int64_t side) {
+    return inputs(images, official, side, {});
 }
 
-geometry::Box centre_square(int64_t h, int64_t w) {
+std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool official, int64_t side) {
+    return inputs(images, official, side, api::OfficialOptions::centre());
+}
+
+Tensor box_crop(const RgbImage& image, const api::Box& b, bool official, int64_t side) {
+    const int64_t x0 = int64_t(std::floor(b.x0)), y0 = int64_t(std::floor(b.y0)), s = std::lround(b.x1 - b.x0);
+    if (official)
+        return tensor_of(api::official_image(image.pixels.data(), image.height, image.width, side,
+                                             api::OfficialOptions::box(x0, y0, s)));
+    const Tensor t = image_to_tensor(image);
+    return square_image(api::crop_image({t.data(), t.size(0), t.size(1)}, x0, y0, s), s);
+}
+
+api::Box centre_square(int64_t h, int64_t w, bool official) {
     const int64_t s = std::min(h, w);
-    const double x0 = double((w - s) / 2), y0 = double((h - s) / 2);
+    const auto offset = [&](int64_t n) {
+        const int64_t half = (n - s) / 2;
+        return official || (n - s) % 2 == 0 || half % 2 == 0 ? half : half + 1;  // x.5 to even
+    };
+    const double x0 = double(offset(w)), y0 = double(offset(h));
     return {x0, y0, x0 + double(s), y0 + double(s)};
 }
 
-geometry::Intrinsics parse_intrinsics(const Args& args) {
+api::Intrinsics parse_intrinsics(const Args& args) {
     return intrinsics_value(args.require("intrinsics"), args.command());
 }
 
-geometry::Box parse_box(const Args& args, const std::string& name) {
+api::Box parse_box(const Args& args, const std::string& name) {
     return box_value(args.require(name), args.command(), name);
 }
 
-Tensor visible_crop(const Tensor& rgb, int64_t side) { return resize_and_crop(rgb, side); }
-
-geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side) {
-    const auto [x0, y0, x1, y1] = center_crop_square(h, w, side);
-    return {x0, y0, x1, y1};
-}
-
-nlohmann::json matrix_json(const geometry::Pose4& T) {
+nlohmann::json matrix_json(const double (&T)[16]) {
     nlohmann::json j = nlohmann::json::array();
     for (int r = 0; r < 4; ++r) {
         nlohmann::json row = nlohmann::json::array();
@@ -186,52 +211,21 @@ nlohmann::json matrix_json(const geometry::Pose4& T) {
     return j;
 }
 
-nlohmann::json matrix_json(const double (&T)[16]) { return matrix_json(pose4(T)); }
-
-geometry::Pose4 pose4(const double (&T)[16]) {
-    geometry::Pose4 P;
-    std::copy(T, T + 16, P.begin());
-    return P;
-}
-
 nlohmann::json pose_json(const api::Pose& p) {
-    geometry::PoseResult r;
-    r.ok = p.ok != 0;
-    r.T = pose4(p.T);
-    r.inlier_ratio = p.inlier_ratio;
-    r.valid_points = p.valid_points;
-    r.inliers = p.inliers;
-    r.reason = p.reason;
-    return pose_json(r);
-}
-
-api::Box api_box(const geometry::Box& b) { return {b.x0, b.y0, b.x1, b.y1}; }
-geometry::Box cli_box(const api::Box& b) { return {b.x0, b.y0, b.x1, b.y1}; }
-api::Intrinsics api_intrinsics(const geometry::Intrinsics& K) { return {K.fx, K.fy, K.cx, K.cy}; }
-
-std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool official, int64_t side) {
-    std::vector<Tensor> out;
-    out.reserve(images.size());
-    for (const RgbImage& im : images) out.push_back(image_to_tensor(official ? frame_input(im, side) : im));
-    return out;
-}
-
-void write_cloud(const std::string& path, const float* xyz, const uint8_t* rgb, size_t n, bool ascii) {
-    geometry::PointCloud cloud;
-    cloud.xyz.assign(xyz, xyz + 3 * n);
-    cloud.rgb.assign(rgb, rgb + 3 * n);
-    geometry::write_ply(path, cloud, ascii ? geometry::PlyFormat::ascii : geometry::PlyFormat::binary_little_endian);
-}
-
-nlohmann::json pose_json(const geometry::PoseResult& p) {
     nlohmann::json j;
-    j["ok"] = p.ok;
+    j["ok"] = p.ok != 0;
     j["T"] = matrix_json(p.T);
     j["inlier_ratio"] = p.inlier_ratio;
     j["valid_points"] = p.valid_points;
     j["inliers"] = p.inliers;
-    if (!p.ok) j["reason"] = p.reason;
+    if (!p.ok) j["reason"] = std::string(p.reason);
     return j;
+}
+
+nlohmann::json box_json(const api::Box& b) { return {b.x0, b.y0, b.x1, b.y1}; }
+
+void write_cloud(const std::string& path, const float* xyz, const uint8_t* rgb, size_t n, bool ascii) {
+    api::save_ply(path, {xyz, 3 * n}, {rgb, 3 * n}, ascii);
 }
 
 void write_json(const std::string& path, const nlohmann::json& j) {

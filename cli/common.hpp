@@ -12,7 +12,6 @@
 #include "core/image.hpp"
 #include "core/tensor.hpp"
 #include "core/timer.hpp"
-#include "geometry/pose.hpp"
 
 namespace nemo::cli {
 
@@ -48,48 +47,42 @@ std::vector<api::Image> api_images(const std::vector<Tensor>& images);
 Tensor tensor_of(const api::Array& a);
 // Images as [H, W, 3] floats in [0, 1]; throws naming the file.
 std::vector<Tensor> load_images(const std::vector<std::string>& paths);
+// Images the API made as tensors, without a copy: [side, side, 3] floats, and the
+// library's own buffer (official_image).
+Tensor square_image(std::vector<float> rgb, int64_t side);
+Tensor tensor_of(api::LoadedImage image);
 
 // How an image becomes the model's S x S input (docs/usage.md, "How an image becomes the
 // model's input"): --resize official (default) makes the official loaders' 8-bit input
-// (nets/preprocess.hpp: a file stretched, a box or centre square cut, then Pillow's
+// (api::official_image: a file stretched, a box or centre square cut, then Pillow's
 // bicubic); --resize model hands the model the whole image or cut in float, and its own
 // transform resizes the shorter side and crops the centre.
 OptionSpec resize_option();
 bool official_resize(const Args& args);
 // Decoded images; throws naming the file.
 std::vector<RgbImage> load_rgb(const std::vector<std::string>& paths);
-// The model inputs of image files: file_input, or (model) the whole image.
+// The model inputs of image files: the official whole-image input, or (model) the image.
 std::vector<Tensor> file_inputs(const std::vector<RgbImage>& images, bool official, int64_t side);
-// The model input of a square box of an image: box_input, or (model) the cut in float.
-Tensor box_crop(const RgbImage& image, const geometry::Box& box, bool official, int64_t side);
-// The centre square that the official loaders cut from a frame (offsets (h - s) // 2).
-geometry::Box centre_square(int64_t h, int64_t w);
+// Frames as the model's input (reconstruct's views): the official loaders' centre square,
+// or (model) the whole image.
+std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool official, int64_t side);
+// The model input of a square box of an image: the official box input, or (model) the cut
+// in float.
+Tensor box_crop(const RgbImage& image, const api::Box& box, bool official, int64_t side);
+// The centre square of an h x w frame: offsets (h - s) / 2 and (w - s) / 2 rounded down as
+// the official loaders cut it, or (model) rounded to even as torchvision's center_crop.
+api::Box centre_square(int64_t h, int64_t w, bool official);
 
 // "fx,fy,cx,cy" -> intrinsics (finite, positive focal lengths).
-geometry::Intrinsics parse_intrinsics(const Args& args);
+api::Intrinsics parse_intrinsics(const Args& args);
 // "x0,y0,x1,y1" -> box (square, positive side).
-geometry::Box parse_box(const Args& args, const std::string& name);
-
-// The S x S crop the model sees (resize + center crop, not normalized), for pictures.
-Tensor visible_crop(const Tensor& rgb, int64_t side);
-// The square box, in image pixels, that preprocessing cuts from an h x w image.
-geometry::Box center_crop_box(int64_t h, int64_t w, int64_t side);
+api::Box parse_box(const Args& args, const std::string& name);
 
 // A 4x4 row-major pose as nested lists.
-nlohmann::json matrix_json(const geometry::Pose4& T);
 nlohmann::json matrix_json(const double (&T)[16]);
 // Pose result as the interfaces' JSON entry ("ok", "T", "inlier_ratio", ...).
-nlohmann::json pose_json(const geometry::PoseResult& p);
 nlohmann::json pose_json(const api::Pose& p);
-// The API's pose as an array, and its box and intrinsics as geometry's and back (the same
-// fields), for the CLI's option values and pictures.
-geometry::Pose4 pose4(const double (&T)[16]);
-api::Box api_box(const geometry::Box& b);
-geometry::Box cli_box(const api::Box& b);
-api::Intrinsics api_intrinsics(const geometry::Intrinsics& K);
-// Frames as the model's input (reconstruct's views): the official loaders' centre square
-// (frame_input), or (model) the whole image.
-std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool official, int64_t side);
+nlohmann::json box_json(const api::Box& b);
 // A point cloud (xyz [n, 3], rgb [n, 3]) as a PLY file, binary or ASCII, written atomically.
 void write_cloud(const std::string& path, const float* xyz, const uint8_t* rgb, size_t n,
                  bool ascii);

@@ -6,25 +6,24 @@
 
 #include "cli/args.hpp"
 #include "core/error.hpp"
-#include "nets/nemo_object.hpp"
 
 namespace nemo::cli {
 
-geometry::Intrinsics intrinsics_value(const std::string& text, const std::string& command) {
+api::Intrinsics intrinsics_value(const std::string& text, const std::string& command) {
     const std::vector<double> v = parse_list(text, 4, command, "intrinsics");
     NEMO_CHECK(v[0] > 0 && v[1] > 0, "--intrinsics: focal lengths must be positive, got fx=",
                v[0], " fy=", v[1]);
     return {v[0], v[1], v[2], v[3]};
 }
 
-geometry::Box box_value(const std::string& text, const std::string& command, const std::string& name) {
+api::Box box_value(const std::string& text, const std::string& command, const std::string& name) {
     const std::vector<double> v = parse_list(text, 4, command, name);
-    const geometry::Box b{v[0], v[1], v[2], v[3]};
-    NEMO_CHECK(b.width() > 0 && b.height() > 0, "--", name, ": x1 > x0 and y1 > y0 needed, got ",
-               v[0], ",", v[1], ",", v[2], ",", v[3]);
-    NEMO_CHECK(std::abs(b.width() - b.height()) <= 1e-6 * b.width(), "--", name,
-               ": the box must be square, got ", b.width(), " x ", b.height());
-    return b;
+    const double width = v[2] - v[0], height = v[3] - v[1];
+    NEMO_CHECK(width > 0 && height > 0, "--", name, ": x1 > x0 and y1 > y0 needed, got ", v[0], ",", v[1], ",",
+               v[2], ",", v[3]);
+    NEMO_CHECK(std::abs(width - height) <= 1e-6 * width, "--", name, ": the box must be square, got ", width,
+               " x ", height);
+    return {v[0], v[1], v[2], v[3]};
 }
 
 AnchorPose anchor_pose_value(const std::string& text, const std::string& command) {
@@ -32,7 +31,7 @@ AnchorPose anchor_pose_value(const std::string& text, const std::string& command
     AnchorPose p;
     std::copy(v.begin(), v.begin() + 9, p.R.begin());
     std::copy(v.begin() + 9, v.end(), p.t.begin());
-    nets::check_rotation(p.R, "--anchor-pose: R");
+    api::check_rotation(p.R, "--anchor-pose: R");
     return p;
 }
 

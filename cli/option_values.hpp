@@ -3,17 +3,16 @@
 // but what a frame pattern names), so tests/fuzz/fuzz_options.cpp runs them on any text.
 // `command` is the subcommand the option belongs to, for the messages.
 #include <array>
+#include <nemo/nemo.hpp>
 #include <string>
 #include <vector>
-
-#include "geometry/pose.hpp"
 
 namespace nemo::cli {
 
 // --intrinsics "fx,fy,cx,cy": finite numbers, positive focal lengths.
-geometry::Intrinsics intrinsics_value(const std::string& text, const std::string& command);
+api::Intrinsics intrinsics_value(const std::string& text, const std::string& command);
 // --box (or `name`) "x0,y0,x1,y1": a square with a positive side.
-geometry::Box box_value(const std::string& text, const std::string& command, const std::string& name);
+api::Box box_value(const std::string& text, const std::string& command, const std::string& name);
 
 // --anchor-pose "R11,..,R33,T1,T2,T3": a rotation (row-major) and a translation.
 struct AnchorPose {

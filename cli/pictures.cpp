@@ -72,7 +72,7 @@ RgbImage pointmap_rgb(const Tensor& pts3d, const Tensor& conf) {
     return out;
 }
 
-void draw_box(RgbImage& img, const geometry::Box& b, const std::string& label,
+void draw_box(RgbImage& img, const api::Box& b, const std::string& label,
               const std::array<uint8_t, 3>& colour) {
     cv::Mat m = as_mat(img);
     const cv::Scalar c(colour[0], colour[1], colour[2]);
@@ -81,7 +81,7 @@ void draw_box(RgbImage& img, const geometry::Box& b, const std::string& label,
                 cv::FONT_HERSHEY_SIMPLEX, 0.5, c, 1, cv::LINE_AA);
 }
 
-void draw_boxes(RgbImage& img, const std::vector<geometry::Box>& boxes,
+void draw_boxes(RgbImage& img, const std::vector<api::Box>& boxes,
                 const std::vector<double>& scores) {
     for (size_t i = 0; i < boxes.size(); ++i) {
         char text[32];
@@ -90,12 +90,12 @@ void draw_boxes(RgbImage& img, const std::vector<geometry::Box>& boxes,
     }
 }
 
-void tint_mask(RgbImage& img, const Tensor& mask, const geometry::Box& box,
+void tint_mask(RgbImage& img, const Tensor& mask, const api::Box& box,
                const std::array<uint8_t, 3>& colour) {
     NEMO_CHECK(mask.dim() == 2 && mask.size(0) == mask.size(1), "picture: expected an S x S mask, got ",
                mask.shape_str());
     const int64_t S = mask.size(0);
-    const double scale = double(S) / box.width();
+    const double scale = double(S) / (box.x1 - box.x0);
     const int y0 = std::max(0, int(std::floor(box.y0))), y1 = std::min(img.height, int(std::ceil(box.y1)));
     const int x0 = std::max(0, int(std::floor(box.x0))), x1 = std::min(img.width, int(std::ceil(box.x1)));
     for (int y = y0; y < y1; ++y)
@@ -108,7 +108,7 @@ void tint_mask(RgbImage& img, const Tensor& mask, const geometry::Box& box,
         }
 }
 
-void draw_pose(RgbImage& img, const std::array<double, 16>& T, const geometry::Intrinsics& K,
+void draw_pose(RgbImage& img, const double (&T)[16], const api::Intrinsics& K,
                double axis_length, const std::array<double, 3>& lo,
                const std::array<double, 3>& hi) {
     cv::Mat m = as_mat(img);

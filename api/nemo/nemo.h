@@ -604,6 +604,26 @@ nemo_status nemo_stream_decode_timed(const nemo_stream* stream, const nemo_image
                                      size_t count, const int64_t* nemo_of,
                                      nemo_stream_timings* timings, nemo_outputs** outputs);
 
+/* ---- crops, the model's view, clouds, rotations: what a client program needs beside ----
+ * ---- the model (the CLI's own needs, issue 39) ---------------------------------------- */
+
+/* The square [x0, x0 + side) x [y0, y0 + side) of an image, in float, black where it
+ * leaves the image -> out [side, side, 3] (side * side * 3 floats, the caller's): the cut
+ * `nemo-cpp --resize model` decodes for a box (the model's transform then resizes it). */
+nemo_status nemo_image_crop(const nemo_image* image, int64_t x0, int64_t y0, int64_t side,
+                            float* out);
+/* The S x S image the model sees of `image` (its own transform: the shorter side resized
+ * to S, antialiased bicubic, the centre cropped; not normalized) -> out [S, S, 3] (S the
+ * model's image_size; an S x S image comes back unchanged), e.g. to draw maps over it. */
+nemo_status nemo_model_view(const nemo_model* model, const nemo_image* image, float* out);
+/* n points xyz [n, 3] coloured rgb [n, 3] as a PLY file, binary little-endian (ascii 0) or
+ * ASCII, written atomically (needs OpenCV, as geometry/ does). */
+nemo_status nemo_points_save_ply(const char* path, const float* xyz, const uint8_t* rgb,
+                                 int64_t n, int ascii);
+/* NEMO_OK when R (row-major 3x3) is a rotation (|R R^T - I| < 1e-4, det R > 0); else
+ * NEMO_ERROR_FAILED, the message "<what> is not a rotation (...)". */
+nemo_status nemo_rotation_check(const double R[9], const char* what);
+
 #ifdef __cplusplus
 }
 #endif

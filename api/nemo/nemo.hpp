@@ -621,4 +621,32 @@ inline Outputs decode_timed(const Stream& stream, std::span<const Image> crops,
     return Outputs(o);
 }
 
+// ---- crops, the model's view, clouds, rotations (what a client needs beside the model) ----
+
+// The square [x0, x0 + side) x [y0, y0 + side) of `image` in float, black outside it:
+// [side, side, 3] flat (nemo_image_crop).
+inline std::vector<float> crop_image(const Image& image, int64_t x0, int64_t y0, int64_t side) {
+    std::vector<float> out(size_t(side > 0 ? side * side * 3 : 0));
+    check(nemo_image_crop(&image, x0, y0, side, out.data()));
+    return out;
+}
+// The S x S image the model sees of `image`: [S, S, 3] flat (nemo_model_view).
+inline std::vector<float> model_view(const Model& model, const Image& image) {
+    const int64_t side = model.info().image_size;
+    std::vector<float> out(size_t(side * side * 3));
+    check(nemo_model_view(model.get(), &image, out.data()));
+    return out;
+}
+// Points xyz [n, 3] coloured rgb [n, 3] as a PLY file, written atomically.
+inline void save_ply(const std::string& path, std::span<const float> xyz, std::span<const uint8_t> rgb,
+                     bool ascii = false) {
+    if (xyz.size() % 3 || rgb.size() != xyz.size())
+        throw Error(NEMO_ERROR_ARGUMENT, "save_ply: xyz and rgb need 3 values per point each");
+    check(nemo_points_save_ply(path.c_str(), xyz.data(), rgb.data(), int64_t(xyz.size() / 3), ascii));
+}
+// Throws unless R (row-major) is a rotation; the message names `what`.
+inline void check_rotation(const std::array<double, 9>& R, const std::string& what) {
+    check(nemo_rotation_check(R.data(), what.c_str()));
+}
+
 }  // namespace nemo::api

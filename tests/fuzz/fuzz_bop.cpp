@@ -48,7 +48,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
                 images.push_back(std::stoi(key));
     for (int im : images) {
         expect_error_or([&] {
-            const nemo::geometry::Intrinsics K = bop_intrinsics(j, im, "fuzz-input");
+            const nemo_intrinsics K = bop_intrinsics(j, im, "fuzz-input");
             if (!(K.fx > 0 && K.fy > 0)) __builtin_trap();
         });
         expect_error_or([&] { (void)bop_depth_scale(j, im, "fuzz-input"); });

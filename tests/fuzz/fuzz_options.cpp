@@ -66,8 +66,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
         });
         value_or_error([&] {
             const auto b = box_value(value, "fuzz", "box");
-            if (!(b.width() > 0 && b.height() > 0) || !finite(std::array{b.x0, b.y0, b.x1, b.y1}) ||
-                std::abs(b.width() - b.height()) > 1e-6 * b.width())
+            const double width = b.x1 - b.x0, height = b.y1 - b.y0;
+            if (!(width > 0 && height > 0) || !finite(std::array{b.x0, b.y0, b.x1, b.y1}) ||
+                std::abs(width - height) > 1e-6 * width)
                 __builtin_trap();
         });
         value_or_error([&] {
