@@ -13,19 +13,6 @@ namespace nemo::cli {
 
 namespace {
 
-nlohmann::json icp_json(const api::IcpResult& r, const double (&before)[16]) {
-    nlohmann::json j = {{"ok", r.ok != 0},
-                        {"T_before", matrix_json(before)},
-                        {"scale", r.scale},
-                        {"inlier_rmse", r.inlier_rmse},
-                        {"inliers", r.inliers},
-                        {"correspondences", r.correspondences},
-                        {"depth_points", r.target_points},
-                        {"iterations", r.iterations}};
-    if (!r.ok) j["reason"] = std::string(r.reason);
-    return j;
-}
-
 std::string pose_summary(const std::vector<api::Pose>& poses) {
     int ok = 0;
     for (const auto& p : poses) ok += p.ok;
@@ -141,7 +128,8 @@ int cmd_pose(int argc, char** argv) {
         if (depth) {
             const api::IcpResult r = maps.refine_pose(rows[i], boxes[i], K, poses[i], depth->depth(),
                                                       obj ? obj->get() : nullptr, params, *icp);
-            e["icp"] = icp_json(r, poses[i].T);
+            e["icp"] = icp_json(r);
+            e["icp"]["T_before"] = matrix_json(poses[i].T);
             if (r.ok) {
                 std::copy(r.T, r.T + 16, poses[i].T);
                 e["T"] = matrix_json(r.T);

@@ -1,7 +1,9 @@
-// nemo track: decode -> mask -> pose for one or more NeMOs on every frame of a video, a
-// camera or an image sequence. A client of the public API (nemo/nemo.hpp): the frames are
-// read on their own thread (cli/video.hpp), decoded by an api::Stream, posed by PnP on
-// its outputs; each frame's JSON line is written as soon as it is done (cli/jsonl_sink.hpp).
+// nemo track: decode -> mask -> pose (-> ICP with depth) for one or more NeMOs on every
+// frame of a video, a camera or an image sequence. A client of the public API
+// (nemo/nemo.hpp): the frames are read on their own thread (cli/video.hpp), cut along each
+// NeMO's box (its last pose's, detection's or the fixed one), decoded by an api::Stream and
+// posed by api::frame_poses; each frame's JSON line is written as soon as it is done
+// (cli/jsonl_sink.hpp).
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -49,12 +51,19 @@ struct SignalGuard {
 const std::array<std::array<uint8_t, 3>, 6> kColours = {
     {{255, 80, 80}, {80, 200, 255}, {255, 200, 0}, {160, 255, 90}, {230, 110, 255}, {255, 150, 60}}};
 
-// What one NeMO brings to every frame.
+// Where an object's crop came from on a frame.
+enum class CropSource { pose, detect, box };
+const char* crop_name(CropSource c) { return c == CropSource::pose ? "pose" : c == CropSource::detect ? "detect" : "box"; }
+
+// What one NeMO brings to every frame, and what it keeps from the last one.
 struct Tracked {
     std::string path, label;
     std::array<double, 3> lo{}, hi{};
     double axis = 0;
-    std::optional<api::Box> box;  // this frame's square crop box, if any
+    std::optional<api::Box> box;       // this frame's square crop box, if any
+    CropSource source = CropSource::box;
+    std::optional<api::Box> detected;  // the last detection's box (--detect)
+    std::optional<api::Pose> last;     // the last frame's accepted pose (refined where ICP took)
 };
 
 double ms_between(Clock::time_point from, Clock::time_point to) {
@@ -89,15 +98,21 @@ private:
 struct TrackSetup {
     std::unique_ptr<FrameSource> source;
     bool newest = false, realtime = false, detect = false, official = true, force = false;
+    bool follow = true, depth_optional = false;
     int detect_every = 1, max_frames = -1;
     std::optional<api::Box> fixed_box;
     api::Intrinsics K{};
     api::DetectParams dp;
+    api::PoseBoxParams box_params;
+    std::optional<DepthFrames> depth;
+    double depth_scale = 0;
+    api::IcpParams icp;
     std::string out_path;
     std::optional<VideoSink> video;
 };
 
 std::vector<OptionSpec> track_options() {
+    const api::IcpParams icp;
     return with_common(concat(
         {
             {"weights", "W", "model weights (default: the bundled model)"},
@@ -108,6 +123,7 @@ std::vector<OptionSpec> track_options() {
             {"box", "X0,Y0,X1,Y1", "fixed square crop box for every NeMO (default: the frame's centre square)"},
             {"detect", "", "find each NeMO by detection, then crop around its last box"},
             {"detect-every", "K", "with --detect: detect on every K-th processed frame (default 1)"},
+            {"no-pose-crop", "", "cut every frame along the fixed box, centre square or detection, never the last pose"},
             {"intrinsics", "FX,FY,CX,CY", "camera intrinsics of the frames, pixels"},
             {"out", "FILE.jsonl|-", "one JSON object per line and frame, appended and flushed line by line; - for stdout"},
             {"out-video", "FILE", "the annotated frames as a video (.mp4, .mov, .avi, .mkv)"},
@@ -116,14 +132,26 @@ std::vector<OptionSpec> track_options() {
             {"force", "", "use NeMOs encoded with other weights"},
             resize_option(),
         },
-        concat(detect_options(), pose_options())));
+        concat(depth_options("DIR|GLOB",
+                             "16-bit depth PNGs paired with the --video images by name (depth/000123.png with "
+                             "rgb/000123.png), registered to the colour frames in the --intrinsics camera: every pose "
+                             "is refined by ICP as nemo pose --depth does (at most " +
+                                 std::to_string(icp.max_iterations) +
+                                 " iterations over the NeMO's points against the depth pixels in the crop's mask)"),
+               concat({{"depth-optional", "", "a frame whose depth frame is missing or of another size is tracked "
+                                              "without ICP (its reason in the line) instead of failing"}},
+                      concat(crop_options(), concat(detect_options(), pose_options()))))));
 }
 
 constexpr const char* kTrackUsage =
     "usage: nemo track [--weights W] (--video FILE|DIR|GLOB [--realtime] | --camera N) "
     "--nemo A.nemo [--nemo B.nemo ...] [--box X0,Y0,X1,Y1 | --detect [--detect-every K]] "
-    "--intrinsics FX,FY,CX,CY --out FILE.jsonl|- [--out-video FILE]\n\n"
-    "Frames through decode -> mask -> pose for each NeMO. A video file or images are "
+    "--intrinsics FX,FY,CX,CY [--depth DIR|GLOB --depth-scale S [--depth-optional]] "
+    "--out FILE.jsonl|- [--out-video FILE]\n\n"
+    "Frames through decode -> mask -> pose (-> ICP with --depth) for each NeMO. A NeMO whose "
+    "pose was found on the last frame is cut along the square box around its points projected "
+    "at that pose (\"crop\": \"pose\"); else along its detection (--detect, \"detect\") or the "
+    "fixed box or centre square (\"box\"). A video file or images are "
     "read frame by frame in order; a camera, or a video with --realtime (released by "
     "the clock at its time stamps), gives the newest frame only: frames that arrive "
     "while the engine is busy are dropped and counted. FILE.jsonl gets one line per "
@@ -133,10 +161,13 @@ constexpr const char* kTrackUsage =
     "\"frame\" (its number in the source), \"dropped_before\" (source frames "
     "skipped since the previous line), \"t\" (seconds), \"latency_ms\" (from the "
     "frame's capture to its line), \"decode_ms\", \"stages_ms\" (wait from capture "
-    "to start, detect, preprocess, backbone, tokens, head, pnp, annotate) and "
-    "\"objects\", per NeMO its \"box\" (null when not detected), \"mask_area\" and "
-    "\"amodal_area\" (frame pixels), \"pose\" as in nemo pose --json and "
-    "\"latency_ms\" (its detection and PnP). Progress and frames per second on "
+    "to start, detect, preprocess, backbone, tokens, head, pnp, icp (reading the depth frame "
+    "and ICP), annotate) and \"objects\", per NeMO its \"box\" (null when not detected), "
+    "\"crop\" (pose, detect or box), \"mask_area\" and "
+    "\"amodal_area\" (frame pixels), \"pose\" (PnP) as in nemo pose --json, with --depth "
+    "\"icp\" (\"ok\", \"T\" the refined pose, \"fitness\" = inliers / correspondences, "
+    "\"inlier_rmse\" in metres, \"scale\", \"iterations\", ... and \"reason\" when not refined) and "
+    "\"latency_ms\" (its detection, PnP and ICP). Progress and frames per second on "
     "stderr; Ctrl-C stops after the current frame and keeps every finished one.";
 
 // Fills `s` (a VideoSink does not move).
@@ -158,81 +189,175 @@ void track_setup(const Args& a, TrackSetup& s) {
     s.dp = detect_params(a);
     s.official = official_resize(a);
     s.force = a.flag("force");
+    s.follow = !a.flag("no-pose-crop");
+    s.box_params = crop_params(a);
+    NEMO_CHECK(s.follow || !a.get("crop-margin"), "--crop-margin is for pose crops: not with --no-pose-crop");
     if (a.get("box")) s.fixed_box = parse_box(a, "box");
     s.K = parse_intrinsics(a);
+    if (const auto icp = icp_params(a, true)) {
+        s.icp = *icp;
+        s.depth_scale = depth_scale(a);
+        NEMO_CHECK(s.depth_scale > 0, "--depth-scale must be > 0");
+        s.depth.emplace(*a.get("depth"));
+        s.depth_optional = a.flag("depth-optional");
+    }
+    NEMO_CHECK(!a.flag("depth-optional") || s.depth, "--depth-optional needs --depth");
     s.out_path = a.require("out");
     if (s.out_path != "-") check_writable_parent(s.out_path);
     s.source = a.get("video") ? open_video(*a.get("video"), image_fps) : open_camera(a.get_int("camera", 0));
     s.newest = s.realtime || s.source->is_camera();
+    if (s.depth) {  // every colour frame's depth frame is there, before any work
+        const std::vector<std::string> colour = s.source->files();
+        NEMO_CHECK(!colour.empty(), "--depth pairs depth PNGs with images: ", s.source->name(),
+                   " is not a directory or glob of images");
+        for (const std::string& c : colour)
+            NEMO_CHECK(s.depth_optional || !s.depth->find(c).empty(), "no depth frame ", s.depth->expected(c),
+                       " for ", c, " (--depth-optional tracks such frames without ICP)");
+    }
     if (auto v = a.get("out-video")) s.video.emplace(*v, s.source->fps());
 }
 
 // One frame's work, step by step, with each step's milliseconds.
 struct FrameWork {
-    std::vector<double> object_ms;  // per NeMO: its detection and PnP
-    std::vector<Tensor> crops;      // decoded against the NeMOs of `which`
+    std::vector<double> object_ms;  // per NeMO: its detection, PnP and ICP
+    std::vector<Tensor> crops;      // decoded against the NeMOs of `which` (or one for all)
     std::vector<int64_t> which;
+    bool shared = false;            // one crop against every NeMO
     api::StreamTimings engine;
     api::Outputs maps;
+    std::optional<api::DepthImage> depth;
+    std::string no_depth;           // why the frame has no depth (--depth-optional)
     std::vector<api::Pose> poses;
-    double detect_ms = 0, cut_ms = 0, decode_ms = 0, pnp_ms = 0, annotate_ms = 0;
+    std::vector<std::optional<api::IcpResult>> icp;
+    double detect_ms = 0, cut_ms = 0, decode_ms = 0, pnp_ms = 0, icp_ms = 0, annotate_ms = 0;
 };
 
-// Boxes: fixed, the centre square, or detection (on every K-th frame; in between the last
-// boxes are kept).
+// The frame's depth, read and checked against the colour frame; with --depth-optional a
+// missing or mis-sized one leaves the frame without ICP and says why.
+void read_depth(const TrackSetup& s, const Frame& frame, FrameWork& w) {
+    const Stopwatch stage;
+    const std::string path = s.depth->find(frame.path);
+    std::string problem;
+    if (path.empty()) {
+        problem = "no depth frame " + s.depth->expected(frame.path) + " for " + frame.path;
+    } else {
+        try {
+            w.depth = api::load_depth(path, s.depth_scale);
+        } catch (const api::Error& e) {
+            fail(e.what(), " (the depth frame of ", frame.path, ")");
+        }
+        if (w.depth->height != frame.rgb.height || w.depth->width != frame.rgb.width) {
+            problem = "depth frame " + path + " is " + std::to_string(w.depth->width) + " x " +
+                      std::to_string(w.depth->height) + " pixels, colour frame " + frame.path + " " +
+                      std::to_string(frame.rgb.width) + " x " + std::to_string(frame.rgb.height) +
+                      ": the depth must be registered to the colour frames";
+            w.depth.reset();
+        }
+    }
+    NEMO_CHECK(problem.empty() || s.depth_optional, problem, " (--depth-optional tracks such frames without ICP)");
+    w.no_depth = problem;
+    w.icp_ms += stage.seconds() * 1e3;
+}
+
+// Boxes: the last pose's, else fixed, the centre square, or detection (on every K-th frame,
+// and at once for a NeMO that lost its pose; in between its last detection is kept).
 void choose_boxes(const TrackSetup& s, const api::Model& model, const std::vector<api::Nemo>& nemos,
                   const RgbImage& rgb, int64_t frame_number, std::vector<Tracked>& objects, FrameWork& w) {
     const Stopwatch stage;
     const int64_t H = rgb.height, W = rgb.width;
-    if (!s.detect) {
-        for (auto& o : objects) o.box = s.fixed_box ? *s.fixed_box : centre_square(H, W, s.official);
-    } else if (frame_number % s.detect_every == 0) {
-        const Tensor image = image_to_tensor(rgb);
-        for (size_t k = 0; k < objects.size(); ++k) {
+    std::optional<Tensor> image;  // converted once, for detection
+    for (size_t k = 0; k < objects.size(); ++k) {
+        Tracked& o = objects[k];
+        if (s.follow && o.last) {
+            const api::PredictedBox b = api::pose_box(nemos[k], *o.last, s.K, H, W, s.box_params);
+            if (b.found) {
+                o.box = b.box;
+                o.source = CropSource::pose;
+                o.detected.reset();  // the object moved since
+                continue;
+            }
+        }
+        if (!s.detect) {
+            o.box = s.fixed_box ? *s.fixed_box : centre_square(H, W, s.official);
+            o.source = CropSource::box;
+            continue;
+        }
+        if (frame_number % s.detect_every == 0 || o.source == CropSource::pose) {  // or it lost its pose
             const Stopwatch t;
-            const api::Detection det = model.detect(nemos[k], {image.data(), H, W}, s.dp, s.force);
-            objects[k].box.reset();
-            if (det.size() > 0) objects[k].box = det.instance(0).pose_box;
+            if (!image) image = image_to_tensor(rgb);
+            const api::Detection det = model.detect(nemos[k], {image->data(), H, W}, s.dp, s.force);
+            o.detected.reset();
+            if (det.size() > 0) o.detected = det.instance(0).pose_box;
             w.object_ms[k] += t.seconds() * 1e3;
         }
+        o.box = o.detected;
+        o.source = CropSource::detect;
     }
     w.detect_ms = stage.seconds() * 1e3;
 }
 
-// Decode: one crop for all when the boxes are shared, else each object's own. The
-// official loaders cut and resize the 8-bit frame (exactly the decoded values).
+// Decode: one crop for all when every NeMO has the fixed box or centre square, else each
+// its own. The official loaders cut and resize the 8-bit frame (exactly the decoded values).
 void decode_crops(const TrackSetup& s, const api::Stream& stream, int64_t side, const RgbImage& rgb,
                   const std::vector<Tracked>& objects, FrameWork& w) {
     Stopwatch stage;
+    w.shared = std::all_of(objects.begin(), objects.end(),
+                           [](const Tracked& o) { return o.box && o.source == CropSource::box; });
     for (size_t k = 0; k < objects.size(); ++k)
         if (objects[k].box) {
             w.which.push_back(int64_t(k));
-            if (!s.detect && !w.crops.empty()) continue;
+            if (w.shared && !w.crops.empty()) continue;
             w.crops.push_back(box_crop(rgb, *objects[k].box, s.official, side));
         }
     w.cut_ms = stage.seconds() * 1e3;
     stage.restart();
-    if (!w.which.empty()) {
-        const bool shared = w.crops.size() == 1 && w.which.size() == objects.size();
-        w.maps = decode_timed(stream, api_images(w.crops), shared ? std::span<const int64_t>() : w.which, w.engine);
-    }
+    if (!w.which.empty())
+        w.maps = decode_timed(stream, api_images(w.crops), w.shared ? std::span<const int64_t>() : w.which, w.engine);
     w.decode_ms = stage.seconds() * 1e3;
 }
 
-// PnP on each decoded row.
-void find_poses(const std::vector<Tracked>& objects, const api::Intrinsics& K, const api::PoseParams& params,
-                FrameWork& w) {
-    const Stopwatch stage;
+// PnP on each decoded row, refined by ICP where the frame has depth; the accepted poses
+// are the next frame's crops.
+void find_poses(const TrackSetup& s, const api::PoseParams& params, std::span<const api::Nemo* const> nemos,
+                std::vector<Tracked>& objects, FrameWork& w) {
     w.poses.resize(objects.size());
-    for (size_t k = 0, row = 0; k < objects.size(); ++k)
-        if (objects[k].box) {
-            const Stopwatch t;
-            w.poses[k] = w.maps.pose(int64_t(row++), *objects[k].box, K, params);
-            w.object_ms[k] += t.seconds() * 1e3;
-        } else {
-            std::snprintf(w.poses[k].reason, sizeof w.poses[k].reason, "not detected");
+    w.icp.resize(objects.size());
+    for (size_t k = 0; k < objects.size(); ++k)
+        if (!objects[k].box) std::snprintf(w.poses[k].reason, sizeof w.poses[k].reason, "not detected");
+    if (!w.which.empty()) {
+        std::vector<api::Box> boxes;
+        for (int64_t k : w.which) boxes.push_back(*objects[size_t(k)].box);
+        const nemo_depth d = w.depth ? w.depth->depth() : nemo_depth{};
+        api::PosesTimings t;
+        const api::FramePoses fp =
+            api::frame_poses(w.maps, boxes, nemos, w.shared ? std::span<const int64_t>() : w.which, s.K,
+                             w.depth ? &d : nullptr, params, s.icp, &t);
+        for (size_t row = 0; row < w.which.size(); ++row) {
+            const size_t k = size_t(w.which[row]);
+            w.poses[k] = fp.pnp[row];
+            if (w.depth) w.icp[k] = fp.icp[row];
+            w.object_ms[k] += fp.row_ms[row];
         }
-    w.pnp_ms = stage.seconds() * 1e3;
+        w.pnp_ms = t.pnp_ms;
+        w.icp_ms += t.icp_ms;
+    }
+    for (size_t k = 0; k < objects.size(); ++k) {
+        std::optional<api::Pose>& last = objects[k].last;
+        last.reset();
+        if (!w.poses[k].ok) continue;
+        last = w.poses[k];
+        if (w.icp[k] && w.icp[k]->ok) std::copy(w.icp[k]->T, w.icp[k]->T + 16, last->T);
+    }
+}
+
+// With --depth: the object's ICP entry ("T" the refined pose), or why it was not refined.
+nlohmann::json icp_entry(const FrameWork& w, size_t k) {
+    if (!w.icp[k]) return {{"ok", false}, {"reason", w.no_depth.empty() ? w.poses[k].reason : w.no_depth}};
+    const api::IcpResult& r = *w.icp[k];
+    nlohmann::json j = icp_json(r);
+    j["T"] = matrix_json(r.T);
+    j["fitness"] = r.correspondences > 0 ? double(r.inliers) / r.correspondences : 0.0;
+    return j;
 }
 
 // The objects' JSON entries and, with --out-video, the frame with their masks, boxes and poses.
@@ -245,26 +370,27 @@ nlohmann::json annotate(TrackSetup& s, const RgbImage& rgb, const std::vector<Tr
     nlohmann::json jo = nlohmann::json::array();
     for (size_t k = 0, row = 0; k < objects.size(); ++k) {
         const Tracked& o = objects[k];
-        const api::Pose& pose = w.poses[k];
         nlohmann::json e = {{"nemo", o.path}, {"label", o.label}};
         if (!o.box) {
-            e["box"] = nullptr;
+            e["box"] = e["crop"] = nullptr;
             e["mask_area"] = e["amodal_area"] = 0;
         } else {
             const api::Box& b = *o.box;
             const Tensor mask = masks[int64_t(row)], full = amodal[int64_t(row)];
             ++row;
             e["box"] = box_json(b);
+            e["crop"] = crop_name(o.source);
             e["mask_area"] = mask_area(mask, b);
             e["amodal_area"] = mask_area(full, b);
             if (s.video) {
                 const auto& colour = kColours[k % kColours.size()];
                 tint_mask(picture, mask, b, colour);
-                if (pose.ok) draw_pose(picture, pose.T, s.K, o.axis, o.lo, o.hi);
-                draw_box(picture, b, o.label + (pose.ok ? "" : " (no pose)"), colour);
+                if (o.last) draw_pose(picture, o.last->T, s.K, o.axis, o.lo, o.hi);
+                draw_box(picture, b, o.label + (o.last ? "" : " (no pose)"), colour);
             }
         }
-        e["pose"] = pose_json(pose);
+        e["pose"] = pose_json(w.poses[k]);
+        if (s.depth) e["icp"] = icp_entry(w, k);
         e["latency_ms"] = w.object_ms[k];
         jo.push_back(e);
     }
@@ -283,6 +409,7 @@ nlohmann::json frame_line(const Frame& frame, Clock::time_point started, nlohman
         {"tokens", w.engine.tokens_ms},
         {"head", w.engine.head_ms},
         {"pnp", w.pnp_ms},
+        {"icp", w.icp_ms},
         {"annotate", w.annotate_ms},
     };
     nlohmann::json line = {{"frame", frame.index},     {"dropped_before", frame.dropped},
@@ -292,15 +419,22 @@ nlohmann::json frame_line(const Frame& frame, Clock::time_point started, nlohman
     return line;
 }
 
-// Frames, poses, drops and latencies of a run, for the progress lines and the summary.
+// Frames, poses, crops, drops and latencies of a run, for the progress lines and the summary.
 struct RunStats {
-    int64_t frames = 0, with_pose = 0, dropped = 0, frames_at_report = 0;
+    int64_t frames = 0, with_pose = 0, refined = 0, without_depth = 0, dropped = 0, frames_at_report = 0;
+    std::array<int64_t, 3> crops{};  // by CropSource
     double latency_total = 0;
     LatencyHistogram latencies;
     Stopwatch since_report, since_first;
 
-    void add(const Frame& frame, const FrameWork& w, double latency_ms, const Reporter& r) {
-        for (const api::Pose& p : w.poses) with_pose += p.ok;
+    void add(const Frame& frame, const std::vector<Tracked>& objects, const FrameWork& w, double latency_ms,
+             const Reporter& r) {
+        for (size_t k = 0; k < objects.size(); ++k) {
+            with_pose += w.poses[k].ok;
+            refined += w.icp[k] && w.icp[k]->ok;
+            if (objects[k].box) ++crops[size_t(objects[k].source)];
+        }
+        without_depth += !w.no_depth.empty();
         latency_total += latency_ms;
         latencies.add(latency_ms);
         dropped += frame.dropped;
@@ -314,16 +448,21 @@ struct RunStats {
         since_report.restart();
         frames_at_report = frames;
     }
-    std::string summary(bool reader_gone, const std::string& out) const {
-        char buf[320];
+    std::string summary(bool reader_gone, bool depth, const std::string& out) const {
+        char buf[512];
         std::snprintf(buf, sizeof buf,
                       "%lld frame(s)%s, %.2f frames/s, latency mean %.0f ms, p95 %.0f ms, %lld dropped, "
-                      "%lld pose(s) found -> %s",
+                      "%lld pose(s) found, crops %lld pose / %lld detect / %lld box",
                       (long long)frames,
                       g_interrupted ? " (stopped by Ctrl-C)" : reader_gone ? " (the reader of stdout went away)" : "",
                       double(frames) / since_first.seconds(), latency_total / double(frames),
-                      latencies.percentile(0.95, frames), (long long)dropped, (long long)with_pose, out.c_str());
-        return buf;
+                      latencies.percentile(0.95, frames), (long long)dropped, (long long)with_pose,
+                      (long long)crops[0], (long long)crops[1], (long long)crops[2]);
+        std::string text = buf;
+        if (depth)
+            text += ", " + std::to_string(refined) + " refined by ICP, " + std::to_string(without_depth) +
+                    " frame(s) without depth";
+        return text + " -> " + out;
     }
 };
 
@@ -342,10 +481,13 @@ int cmd_track(int argc, char** argv) {
     const api::Model model = open_model(a, r);
     const int64_t side = model.info().image_size;
     const api::PoseParams params = pose_params(a, model.pose_params());
+    s.box_params.nemo_scale = params.nemo_scale;
     std::vector<Tracked> objects;
     std::vector<const api::Nemo*> handles;
     for (size_t k = 0; k < nemos.size(); ++k) {
-        Tracked t{nemo_paths[k], std::filesystem::path(nemo_paths[k]).stem().string(), {}, {}, 0, {}};
+        Tracked t;
+        t.path = nemo_paths[k];
+        t.label = std::filesystem::path(nemo_paths[k]).stem().string();
         nemo_bounds(nemos[k], params.nemo_scale, t.lo, t.hi);
         t.axis = 0.5 * std::max({t.hi[0] - t.lo[0], t.hi[1] - t.lo[1], t.hi[2] - t.lo[2]});
         objects.push_back(t);
@@ -368,18 +510,19 @@ int cmd_track(int argc, char** argv) {
         if (stats.frames == 0) stats.since_first.restart();
         FrameWork w;
         w.object_ms.assign(objects.size(), 0.0);
+        if (s.depth) read_depth(s, frame, w);
         choose_boxes(s, model, nemos, frame.rgb, stats.frames, objects, w);
         decode_crops(s, stream, side, frame.rgb, objects, w);
-        find_poses(objects, s.K, params, w);
+        find_poses(s, params, handles, objects, w);
         nlohmann::json line = frame_line(frame, started, annotate(s, frame.rgb, objects, w), w);
         const double latency_ms = line["latency_ms"];
         reader_gone = !jsonl.write_line(line.dump() + "\n");
-        stats.add(frame, w, latency_ms, r);
+        stats.add(frame, objects, w, latency_ms, r);
     }
     NEMO_CHECK(stats.frames > 0, s.source->name(), ": no frame was processed");
     jsonl.finish();
     if (s.video) s.video->commit();
-    r.summary("track", stats.summary(reader_gone, jsonl.name()));
+    r.summary("track", stats.summary(reader_gone, s.depth.has_value(), jsonl.name()));
     return 0;
 }
 

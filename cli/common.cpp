@@ -224,6 +224,18 @@ nlohmann::json pose_json(const api::Pose& p) {
 
 nlohmann::json box_json(const api::Box& b) { return {b.x0, b.y0, b.x1, b.y1}; }
 
+nlohmann::json icp_json(const api::IcpResult& r) {
+    nlohmann::json j = {{"ok", r.ok != 0},
+                        {"scale", r.scale},
+                        {"inlier_rmse", r.inlier_rmse},
+                        {"inliers", r.inliers},
+                        {"correspondences", r.correspondences},
+                        {"depth_points", r.target_points},
+                        {"iterations", r.iterations}};
+    if (!r.ok) j["reason"] = std::string(r.reason);
+    return j;
+}
+
 void write_cloud(const std::string& path, const float* xyz, const uint8_t* rgb, size_t n, bool ascii) {
     api::save_ply(path, {xyz, 3 * n}, {rgb, 3 * n}, ascii);
 }

@@ -83,6 +83,9 @@ nlohmann::json matrix_json(const double (&T)[16]);
 // Pose result as the interfaces' JSON entry ("ok", "T", "inlier_ratio", ...).
 nlohmann::json pose_json(const api::Pose& p);
 nlohmann::json box_json(const api::Box& b);
+// An ICP result's figures ("ok", "scale", "inlier_rmse", "inliers", "correspondences",
+// "depth_points", "iterations", "reason" when not ok); the callers add its poses.
+nlohmann::json icp_json(const api::IcpResult& r);
 // A point cloud (xyz [n, 3], rgb [n, 3]) as a PLY file, binary or ASCII, written atomically.
 void write_cloud(const std::string& path, const float* xyz, const uint8_t* rgb, size_t n,
                  bool ascii);

@@ -57,6 +57,13 @@ const Field<nemo_detect_params> kDetectFields[] = {
     {"min-area", "PX", "drop smaller components", &nemo_detect_params::min_area},
 };
 
+const Field<nemo_pose_box_params> kCropFields[] = {
+    {"crop-margin", "M",
+     "a NeMO posed on the last frame is cut along its points' box at that pose, grown by M times its longer "
+     "side on each side",
+     &nemo_pose_box_params::margin},
+};
+
 // The depth unit of 16-bit PNGs as RGB-D cameras (RealSense, Kinect) write them: mm.
 constexpr double kDepthScale = 0.001;
 
@@ -118,6 +125,20 @@ api::DetectParams detect_params(const Args& a) {
     p.drop_border = !a.flag("keep-border");
     NEMO_CHECK(p.stride_divisor >= 1 && p.batch_size >= 1 && p.min_area >= 0,
                "--stride-divisor and --batch must be >= 1, --min-area >= 0");
+    return p;
+}
+
+std::vector<OptionSpec> crop_options() {
+    const api::PoseBoxParams d;
+    std::vector<OptionSpec> v;
+    for (const auto& f : kCropFields) v.push_back(spec(f, static_cast<const nemo_pose_box_params&>(d)));
+    return v;
+}
+
+api::PoseBoxParams crop_params(const Args& a) {
+    api::PoseBoxParams p;
+    for (const auto& f : kCropFields) apply(f, a, static_cast<nemo_pose_box_params&>(p));
+    NEMO_CHECK(p.margin >= 0, "--crop-margin must be >= 0");
     return p;
 }
 

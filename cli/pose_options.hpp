@@ -22,6 +22,10 @@ api::PoseParams pose_params(const Args& a, api::PoseParams defaults);
 std::vector<OptionSpec> detect_options();
 api::DetectParams detect_params(const Args& a);
 
+// --crop-margin: nemo track's crops from the last pose (api::pose_box).
+std::vector<OptionSpec> crop_options();
+api::PoseBoxParams crop_params(const Args& a);
+
 // --depth and its companions (`depth_help` says what --depth takes): the ICP refinement
 // of nemo pose --depth and nemo track --depth.
 std::vector<OptionSpec> depth_options(const std::string& depth_value, const std::string& depth_help);

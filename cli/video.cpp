@@ -95,12 +95,14 @@ public:
         f.rgb = load_image(files_[next_]);
         f.time_s = double(next_) / fps_;
         f.index = int64_t(next_);
+        f.path = files_[next_];
         f.captured = std::chrono::steady_clock::now();
         ++next_;
         return true;
     }
     double fps() const override { return fps_; }
     const std::string& name() const override { return name_; }
+    std::vector<std::string> files() const override { return files_; }
 
 private:
     std::string name_;
@@ -189,6 +191,7 @@ public:
     double fps() const override { return source_->fps(); }
     const std::string& name() const override { return source_->name(); }
     bool is_camera() const override { return source_->is_camera(); }
+    std::vector<std::string> files() const override { return source_->files(); }
 
 private:
     void run() {
@@ -234,28 +237,53 @@ private:
     std::thread thread_;  // last: started once the members above exist
 };
 
-}  // namespace
-
-std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fps) {
-    quiet_opencv();
+// The files of a glob pattern, or the images (`is_image`) of a directory, in name order;
+// nullopt when `spec` is neither (a video file). Throws when nothing matches.
+std::optional<std::vector<std::string>> sequence_files(const std::string& spec, bool (*is_image)(const std::string&)) {
     std::vector<std::string> files;
     if (is_glob_pattern(spec)) {
         for (const auto& f : glob_files(spec))
             if (fs::is_regular_file(f)) files.push_back(f);
         NEMO_CHECK(!files.empty(), spec, ": no file matches the pattern");
-        return std::make_unique<ImageSequence>(spec, files, image_fps);
+        return files;
     }
     NEMO_CHECK(fs::exists(spec), spec, ": no such file or directory");
-    if (fs::is_directory(spec)) {
-        for (const auto& e : fs::directory_iterator(spec))
-            if (e.is_regular_file() && is_image_file(e.path().string())) files.push_back(e.path().string());
-        std::sort(files.begin(), files.end());
-        NEMO_CHECK(!files.empty(), spec, ": the directory holds no PNG, JPEG or BMP images");
-        return std::make_unique<ImageSequence>(spec, files, image_fps);
-    }
+    if (!fs::is_directory(spec)) return std::nullopt;
+    for (const auto& e : fs::directory_iterator(spec))
+        if (e.is_regular_file() && is_image(e.path().string())) files.push_back(e.path().string());
+    std::sort(files.begin(), files.end());
+    NEMO_CHECK(!files.empty(), spec, is_image == is_image_file ? ": the directory holds no PNG, JPEG or BMP images"
+                                                               : ": the directory holds no PNG images");
+    return files;
+}
+
+bool is_png(const std::string& path) { return lower_extension(path) == ".png"; }
+
+}  // namespace
+
+std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fps) {
+    quiet_opencv();
+    if (auto files = sequence_files(spec, is_image_file))
+        return std::make_unique<ImageSequence>(spec, std::move(*files), image_fps);
     std::unique_ptr<videoio::Reader> reader = backend(spec).open_file(spec);
     NEMO_CHECK(reader, spec, ": cannot open as a video (damaged, or a format FFmpeg does not read)");
     return std::make_unique<Capture>(spec, std::move(reader), false);
+}
+
+DepthFrames::DepthFrames(const std::string& spec) : spec_(spec) {
+    const auto files = sequence_files(spec, is_png);
+    NEMO_CHECK(files, "--depth ", spec, ": not a directory or glob pattern of 16-bit PNGs");
+    for (const std::string& f : *files) by_stem_.emplace(fs::path(f).stem().string(), f);
+}
+
+std::string DepthFrames::find(const std::string& colour_path) const {
+    const auto it = by_stem_.find(fs::path(colour_path).stem().string());
+    return it == by_stem_.end() ? std::string() : it->second;
+}
+
+std::string DepthFrames::expected(const std::string& colour_path) const {
+    const std::string name = fs::path(colour_path).stem().string() + ".png";
+    return is_glob_pattern(spec_) ? name + " matching " + spec_ : (fs::path(spec_) / name).string();
 }
 
 std::unique_ptr<FrameSource> read_ahead(std::unique_ptr<FrameSource> source, Delivery delivery,

@@ -5,8 +5,10 @@
 // target and renamed onto it by commit(), so a failed run leaves no partial video.
 #include <chrono>
 #include <cstdint>
+#include <map>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "core/image.hpp"
 #include "core/tensor.hpp"
@@ -20,6 +22,7 @@ struct Frame {
     // When a camera gave it, --realtime released it, or (every frame in order) it was taken.
     std::chrono::steady_clock::time_point captured;
     int64_t dropped = 0;  // frames of the source skipped since the one delivered before it
+    std::string path;     // the image file of an image sequence; empty for videos and cameras
 };
 
 class FrameSource {
@@ -31,12 +34,31 @@ public:
     virtual double fps() const = 0;  // for the output video
     virtual const std::string& name() const = 0;
     virtual bool is_camera() const { return false; }
+    // An image sequence's files in order; empty for videos and cameras.
+    virtual std::vector<std::string> files() const { return {}; }
 };
 
 // A directory (its PNG/JPEG/BMP images), a glob pattern (contains *, ? or [), or a video
 // file. Images carry time stamps index / image_fps. Throws one clear line when there is
 // nothing to read: no such file, no images, a video no frame of which decodes.
 std::unique_ptr<FrameSource> open_video(const std::string& spec, double image_fps);
+// Depth frames paired with an image sequence's colour frames by name (rgb/000123.png with
+// depth/000123.png, as RGB-D recorders and BOP scenes lay them out): the PNGs of a directory
+// or a glob pattern.
+class DepthFrames {
+public:
+    // Throws naming `spec` when it holds no PNG.
+    explicit DepthFrames(const std::string& spec);
+    // The depth file whose name (without extension) is the colour file's; empty if none.
+    std::string find(const std::string& colour_path) const;
+    // Where a colour file's depth frame would be, for messages.
+    std::string expected(const std::string& colour_path) const;
+
+private:
+    std::string spec_;
+    std::map<std::string, std::string> by_stem_;
+};
+
 // Camera N (V4L2 /dev/videoN); throws when it cannot be opened or gives no frame.
 std::unique_ptr<FrameSource> open_camera(int index);
 

@@ -624,6 +624,68 @@ nemo_status nemo_points_save_ply(const char* path, const float* xyz, const uint8
  * NEMO_ERROR_FAILED, the message "<what> is not a rotation (...)". */
 nemo_status nemo_rotation_check(const double R[9], const char* what);
 
+/* ---- RGB-D tracking (issue 40): the next crop from the last pose, PnP and ICP per frame - */
+
+typedef struct nemo_pose_box_params {
+    size_t struct_size;
+    double nemo_scale; /* 1: NeMO units -> the pose's units (the pose's nemo_pose_params) */
+    double margin;     /* 0.1: the points' box grows by this share of its longer side, each side */
+    double min_side;   /* 16: pixels; a smaller box is not found */
+} nemo_pose_box_params;
+void nemo_pose_box_params_init(nemo_pose_box_params* params);
+
+typedef struct nemo_predicted_box {
+    size_t struct_size;
+    int found;
+    nemo_box box;     /* square, integer corners; inside the image where it fits */
+    char reason[128]; /* why not found; "" when found */
+} nemo_predicted_box;
+void nemo_predicted_box_init(nemo_predicted_box* box);
+
+/* The square crop box of the next frame from an accepted pose: the NeMO's surface points
+ * (times params->nemo_scale) projected with K at `pose`, their bounding box cut to the
+ * height x width image and grown by the margin, made square as detection's pose_box is
+ * (nemo_instance). Not found (NEMO_OK, box->found = 0, a reason): the pose is not ok, a point
+ * lies at or behind the camera plane, no point projects into the image, or the box is
+ * smaller than min_side. params NULL: the defaults. */
+nemo_status nemo_object_pose_box(const nemo_object* nemo, const nemo_pose* pose,
+                                 const nemo_intrinsics* K, int64_t height, int64_t width,
+                                 const nemo_pose_box_params* params, nemo_predicted_box* box);
+
+/* Milliseconds one nemo_outputs_poses call spent in PnP and in ICP. */
+typedef struct nemo_poses_timings {
+    size_t struct_size;
+    double pnp_ms, icp_ms;
+} nemo_poses_timings;
+void nemo_poses_timings_init(nemo_poses_timings* timings);
+
+/* What nemo_outputs_poses reads: rows 0 .. count - 1 of decoded maps (a stream's or a
+ * model's), each with the square box it was decoded from and its NeMO. */
+typedef struct nemo_poses_input {
+    size_t struct_size;
+    const nemo_box* boxes;           /* [count] */
+    size_t count;
+    const nemo_object* const* nemos; /* the NeMOs decoded against (ICP's NeMO source) */
+    size_t num_nemos;
+    const int64_t* nemo_of;          /* NULL: row k is NeMO k's; else row i is NeMO nemo_of[i]'s */
+    nemo_intrinsics K;
+    nemo_depth depth;                /* data NULL: PnP only */
+    const nemo_pose_params* params;  /* NULL: the outputs' defaults (nemo_outputs_pose_params) */
+    const nemo_icp_params* icp;      /* NULL: the defaults */
+    nemo_poses_timings* timings;     /* NULL; or filled */
+    double* row_ms;                  /* NULL; or [count]: each row's PnP and ICP milliseconds */
+} nemo_poses_input;
+void nemo_poses_input_init(nemo_poses_input* input);
+
+/* One frame's poses: PnP on each row (nemo_outputs_pose) into pnp[count] and, with depth,
+ * each refined by ICP against it as nemo_outputs_refine_pose does (the row's NeMO for
+ * NEMO_ICP_SOURCE_NEMO) into icp[count] (may be NULL without depth): icp[i].ok = 0 with a
+ * reason where there is no refinement (no PnP pose, no depth in the mask, ...). ICP's cost
+ * is bounded: icp->max_iterations steps over at most the NeMO's points (or the crop's S x S
+ * pixels) against the depth pixels inside the box. */
+nemo_status nemo_outputs_poses(const nemo_outputs* outputs, const nemo_poses_input* input,
+                               nemo_pose* pnp, nemo_icp_result* icp);
+
 #ifdef __cplusplus
 }
 #endif

@@ -649,4 +649,59 @@ inline void check_rotation(const std::array<double, 9>& R, const std::string& wh
     check(nemo_rotation_check(R.data(), what.c_str()));
 }
 
+// ---- RGB-D tracking: the next crop from the last pose, PnP and ICP per frame ----
+
+struct PoseBoxParams : nemo_pose_box_params {
+    PoseBoxParams() { nemo_pose_box_params_init(this); }
+};
+struct PredictedBox : nemo_predicted_box {
+    PredictedBox() { nemo_predicted_box_init(this); }
+};
+// The next frame's square crop box from an accepted pose (see nemo_object_pose_box).
+inline PredictedBox pose_box(const Nemo& nemo, const Pose& pose, const Intrinsics& K, int64_t height,
+                             int64_t width, const PoseBoxParams& params = {}) {
+    PredictedBox b;
+    check(nemo_object_pose_box(nemo.get(), &pose, &K, height, width, &params, &b));
+    return b;
+}
+
+struct PosesTimings : nemo_poses_timings {
+    PosesTimings() { nemo_poses_timings_init(this); }
+};
+// One frame's PnP poses and, with depth, their ICP refinements (icp empty without depth),
+// and each row's milliseconds.
+struct FramePoses {
+    std::vector<Pose> pnp;
+    std::vector<IcpResult> icp;
+    std::vector<double> row_ms;
+};
+// See nemo_outputs_poses: rows 0 .. boxes.size() - 1 of `maps`; nemo_of empty: row k is NeMO
+// k's; depth nullptr: PnP only; timings, if given, filled.
+inline FramePoses frame_poses(const Outputs& maps, std::span<const Box> boxes, std::span<const Nemo* const> nemos,
+                              std::span<const int64_t> nemo_of, const Intrinsics& K, const nemo_depth* depth,
+                              const PoseParams& params, const IcpParams& icp = {},
+                              PosesTimings* timings = nullptr) {
+    const auto hs = detail::handles(nemos);
+    nemo_poses_input in;
+    nemo_poses_input_init(&in);
+    in.boxes = boxes.data();
+    in.count = boxes.size();
+    in.nemos = hs.data();
+    in.num_nemos = hs.size();
+    in.nemo_of = nemo_of.empty() ? nullptr : nemo_of.data();
+    in.K = K;
+    if (depth) in.depth = *depth;
+    in.params = &params;
+    in.icp = &icp;
+    in.timings = timings;
+    FramePoses out;
+    out.row_ms.resize(boxes.size());
+    in.row_ms = out.row_ms.data();
+    out.pnp.resize(boxes.size());
+    if (depth) out.icp.resize(boxes.size());
+    static_assert(sizeof(Pose) == sizeof(nemo_pose) && sizeof(IcpResult) == sizeof(nemo_icp_result));
+    check(nemo_outputs_poses(maps.get(), &in, out.pnp.data(), depth ? out.icp.data() : nullptr));
+    return out;
+}
+
 }  // namespace nemo::api
