@@ -38,7 +38,7 @@ void nemo_pose_box_params_init(nemo_pose_box_params* p) {
     init_struct(p);
     if (!p) return;
     p->nemo_scale = 1;
-    p->margin = 0.1;
+    p->margin = 0.2;
     p->min_side = 16;
 }
 

@@ -50,7 +50,7 @@ foreach(src ${NEMO_TEST_SOURCES})
     NEMO_BUILD_DIR="${CMAKE_BINARY_DIR}")
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST PROPERTIES ENVIRONMENT ${NEMO_TEST_ENV})
   # These also run the built nemo command (test_util.hpp run_nemo).
-  if(TARGET nemo_cli AND name MATCHES "^test_(icp|mesh|bop)$")
+  if(TARGET nemo_cli AND name MATCHES "^test_(icp|mesh|bop|track_rgbd)$")
     target_compile_definitions(${name} PRIVATE NEMO_CLI="${NEMO_CLI_BINARY}")
     add_dependencies(${name} nemo_cli)
   endif()

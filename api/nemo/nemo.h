@@ -629,7 +629,7 @@ nemo_status nemo_rotation_check(const double R[9], const char* what);
 typedef struct nemo_pose_box_params {
     size_t struct_size;
     double nemo_scale; /* 1: NeMO units -> the pose's units (the pose's nemo_pose_params) */
-    double margin;     /* 0.1: the points' box grows by this share of its longer side, each side */
+    double margin;     /* 0.2: the points' box grows by this share of its longer side, each side */
     double min_side;   /* 16: pixels; a smaller box is not found */
 } nemo_pose_box_params;
 void nemo_pose_box_params_init(nemo_pose_box_params* params);

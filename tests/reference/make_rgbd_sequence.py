@@ -1,5 +1,6 @@
-"""The recorded RGB-D test sequence of `nemo track --depth` (tests/data/rgbd_sequence/): an
-asymmetric textured extrusion moving and turning in front of a wall, rendered with
+"""The recorded RGB-D test sequence of `nemo track --depth` (tests/data/rgbd_sequence/): a
+lumpy textured ellipsoid (curved everywhere, no symmetry: ICP's scale and pose are both
+observable, which flat faces would not give) moving and turning in front of a wall, rendered with
 train/render.py's ray caster along a known pose trajectory. Writes rgb/NNNNNN.png (8-bit),
 depth/NNNNNN.png (16-bit, millimetres; 0 = no measurement) and poses.json (intrinsics,
 each frame's object-to-camera pose in metres, the wall's depth and surface points of the
@@ -29,10 +30,33 @@ def rot(axis, angle):
     return np.eye(3) + math.sin(angle) * x + (1 - math.cos(angle)) * x @ x
 
 
+def lumpy_ellipsoid(texture, rings=14, segments=28):
+    """Semi-axes 5, 3.5 and 3 cm with three bumps of different sizes, as a triangle mesh."""
+    V = [[0, 0, -1.0]]
+    for i in range(1, rings):
+        th = math.pi * i / rings
+        for j in range(segments):
+            ph = 2 * math.pi * j / segments
+            V.append([math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), -math.cos(th)])
+    V.append([0, 0, 1.0])
+    V = np.array(V)
+    bump = np.ones(len(V))
+    for c, h, w in (([0.6, 0.5, 0.4], 0.4, 6), ([-0.7, 0.1, -0.6], 0.3, 10), ([0.1, -0.8, 0.5], 0.5, 14)):
+        bump += h * np.exp(-w * ((V - np.array(c)) ** 2).sum(1))
+    V = V * bump[:, None] * np.array([0.05, 0.035, 0.03])
+    F, top = [], len(V) - 1
+    ring = lambda i, j: 1 + (i - 1) * segments + j % segments  # noqa: E731
+    for j in range(segments):
+        F.append([0, ring(1, j + 1), ring(1, j)])
+        F.append([top, ring(rings - 1, j), ring(rings - 1, j + 1)])
+        for i in range(1, rings - 1):
+            F += [[ring(i, j), ring(i, j + 1), ring(i + 1, j + 1)], [ring(i, j), ring(i + 1, j + 1), ring(i + 1, j)]]
+    return render.Mesh(V, F, texture, "ellipsoid")
+
+
 def main(out):
     rng = np.random.default_rng(40)
-    radii = 0.045 * np.array([1.0, 0.7, 0.9, 0.55, 0.8, 0.6, 1.0, 0.5])
-    mesh = render.extrusion_mesh(radii, 0.05, render.make_texture("checker", rng))
+    mesh = lumpy_ellipsoid(render.make_texture("checker", rng))
     background = np.clip(cv2.resize(rng.random((4, 4, 3)), (W, H), interpolation=cv2.INTER_CUBIC), 0, 1) * 0.6 + 0.2
     R0 = rot([0.3, 0.8, 0.5], 0.7)
     os.makedirs(os.path.join(out, "rgb"), exist_ok=True)
