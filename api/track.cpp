@@ -140,8 +140,16 @@ nemo_status nemo_outputs_poses(const nemo_outputs* outputs, const nemo_poses_inp
             if (depth) {
                 const auto icp_start = std::chrono::steady_clock::now();
                 nemo_icp_result_init(&icp[i]);
-                pass_on(nemo_outputs_refine_pose(outputs, int64_t(i), &in.boxes[i], &in.K, &pnp[i], &in.depth,
-                                                 nemo_of(i), &params, in.icp, &icp[i]));
+                nemo_refine_input r;
+                nemo_refine_input_init(&r);
+                r.box = in.boxes[i];
+                r.K = in.K;
+                r.pnp = &pnp[i];
+                r.depth = in.depth;
+                r.nemo = nemo_of(i);
+                r.params = &params;
+                r.icp = in.icp;
+                pass_on(nemo_outputs_refine_pose(outputs, int64_t(i), &r, &icp[i]));
                 t.icp_ms += ms_since(icp_start);
             }
             if (in.row_ms) in.row_ms[i] = ms_since(start);

@@ -76,7 +76,7 @@ void bop_target(const BopTarget& t, const RgbImage& rgb, const Tensor& image,
             boxes.push_back(det.instance(i).pose_box);
             crops.push_back(box_crop(rgb, boxes.back(), false, S));
         }
-        const api::Outputs maps = m.decode(obj, api_images(crops), force);
+        const api::Outputs maps = m.decode(obj, api_images(crops), api::DecodeOptions::forced(force));
         for (size_t i = b0; i < b1; ++i) {
             const int64_t row = int64_t(i - b0);
             const api::Pose pose = maps.pose(row, boxes[i - b0], K, params);

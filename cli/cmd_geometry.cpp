@@ -27,6 +27,106 @@ void progress_line(int done, int total, void* reporter) {
 
 api::Image image_view(const Tensor& t) { return api_images({t})[0]; }
 
+// What nemo pose found: a pose per crop, the decoded rows they were found on (for ICP).
+struct PoseRun {
+    std::vector<api::Pose> poses;
+    api::Outputs maps;
+    std::vector<int64_t> rows;  // pose i's row of maps
+    std::vector<api::Box> boxes;
+    api::PoseParams params;
+    Tensor image;               // with --image
+    std::optional<api::Nemo> obj;
+    std::string fingerprint;    // the model's, with --image
+};
+
+// --outputs: PnP on row --row of saved maps.
+void poses_of_outputs(const Args& a, const api::Intrinsics& K, PoseRun& run) {
+    const std::string outputs = *a.get("outputs");
+    NEMO_CHECK(!a.get("image") && !a.get("nemo"), "--outputs works on saved maps: give no --image or --nemo with it");
+    const api::Box box = parse_box(a, "box");
+    run.maps = api::Outputs::load(outputs);
+    const int row = a.get_int("row", 0);
+    NEMO_CHECK(row >= 0 && row < run.maps.rows(), "--row ", row, " out of range: ", outputs, " has ",
+               run.maps.rows(), " rows");
+    run.params = pose_params(a, run.maps.pose_params());
+    run.rows.push_back(row);
+    run.boxes.push_back(box);
+    run.poses.push_back(run.maps.pose(row, box, K, run.params));
+}
+
+// --image: decode the --box crop, or every detected instance, and PnP on each.
+void poses_of_image(const Args& a, const api::Intrinsics& K, const std::optional<api::DepthImage>& depth,
+                    const Reporter& r, PoseRun& run) {
+    std::optional<api::Box> box;
+    if (a.get("box")) box = parse_box(a, "box");
+    const RgbImage rgb = load_rgb({a.require("image")})[0];
+    run.image = image_to_tensor(rgb);
+    const int64_t H = run.image.size(0), W = run.image.size(1);
+    if (depth)
+        NEMO_CHECK(depth->height == H && depth->width == W, "--depth ", *a.get("depth"), " is ", depth->width, " x ",
+                   depth->height, " pixels, the image ", W, " x ", H,
+                   ": the depth must be registered to the colour image");
+    run.obj = api::Nemo::load(a.require("nemo"));
+    const api::Model m = open_model(a, r);
+    run.params = pose_params(a, m.pose_params());
+    const bool force = a.flag("force");
+    if (box) {
+        const Tensor crop = box_crop(rgb, *box, official_resize(a), m.info().image_size);
+        run.maps = m.decode(*run.obj, api_images({crop}), api::DecodeOptions::forced(force));
+        run.rows.push_back(0);
+        run.boxes.push_back(*box);
+        run.poses.push_back(run.maps.pose(0, *box, K, run.params));
+    } else {
+        r.progress("no --box: detecting instances first");
+        api::DetectParams dp;
+        dp.progress = progress_line;
+        dp.user = const_cast<Reporter*>(&r);
+        const api::Detection det = m.detect(*run.obj, image_view(run.image), dp, force);
+        for (size_t i = 0; i < det.size(); ++i) {
+            run.boxes.push_back(det.instance(i).pose_box);
+            run.rows.push_back(int64_t(i));
+        }
+        run.poses = m.detection_poses(*run.obj, image_view(run.image), det, K, run.params, force, &run.maps);
+    }
+    run.fingerprint = m.info().identity;
+}
+
+// The poses' JSON entries; with depth each pose refined by ICP ("T" the refined pose,
+// "icp" its figures and the PnP pose), counted in `refined`.
+nlohmann::json poses_json(PoseRun& run, const api::Intrinsics& K, const std::optional<api::DepthImage>& depth,
+                          const std::optional<api::IcpParams>& icp, int& refined) {
+    nlohmann::json jp = nlohmann::json::array();
+    for (size_t i = 0; i < run.poses.size(); ++i) {
+        api::Pose& pose = run.poses[i];
+        nlohmann::json e = pose_json(pose);
+        if (depth) {
+            const api::IcpResult r = run.maps.refine_pose(run.rows[i], run.boxes[i], K, pose, depth->depth(),
+                                                          run.obj ? run.obj->get() : nullptr, run.params, *icp);
+            e["icp"] = icp_json(r);
+            e["icp"]["T_before"] = matrix_json(pose.T);
+            if (r.ok) {
+                std::copy(r.T, r.T + 16, pose.T);
+                e["T"] = matrix_json(r.T);
+                ++refined;
+            }
+        }
+        jp.push_back(e);
+    }
+    return jp;
+}
+
+// --picture: the poses' axes and 3D boxes and the crop boxes over the image.
+void pose_picture(const std::string& path, const PoseRun& run, const api::Intrinsics& K) {
+    RgbImage img = to_rgb8(run.image);
+    std::array<double, 3> lo, hi;
+    nemo_bounds(*run.obj, run.params.nemo_scale, lo, hi);
+    const double axis = 0.5 * std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
+    for (const auto& p : run.poses)
+        if (p.ok) draw_pose(img, p.T, K, axis, lo, hi);
+    draw_boxes(img, run.boxes, {});
+    save_png(path, img);
+}
+
 }  // namespace
 
 int cmd_pose(int argc, char** argv) {
@@ -66,97 +166,22 @@ int cmd_pose(int argc, char** argv) {
     const std::optional<api::IcpParams> icp = icp_params(a, !a.get("outputs"));
     std::optional<api::DepthImage> depth;
     if (icp) depth = api::load_depth(*a.get("depth"), depth_scale(a));
+    PoseRun run;
+    if (a.get("outputs")) poses_of_outputs(a, K, run);
+    else poses_of_image(a, K, depth, r, run);
     nlohmann::json j;
-    std::vector<api::Pose> poses;
-    api::Outputs maps;         // the decoded rows the poses were found on, for ICP
-    std::vector<int64_t> rows;  // pose i's row of maps
-    std::vector<api::Box> boxes;
-    api::PoseParams params;
-    Tensor image;
-    std::optional<api::Nemo> obj;
-    if (auto outputs = a.get("outputs")) {
-        NEMO_CHECK(!a.get("image") && !a.get("nemo"),
-                   "--outputs works on saved maps: give no --image or --nemo with it");
-        const api::Box box = parse_box(a, "box");
-        maps = api::Outputs::load(*outputs);
-        const int row = a.get_int("row", 0);
-        NEMO_CHECK(row >= 0 && row < maps.rows(), "--row ", row, " out of range: ", *outputs, " has ",
-                   maps.rows(), " rows");
-        params = pose_params(a, maps.pose_params());
-        rows.push_back(row);
-        boxes.push_back(box);
-        poses.push_back(maps.pose(row, box, K, params));
-    } else {
-        const std::string image_path = a.require("image");
-        std::optional<api::Box> box;
-        if (a.get("box")) box = parse_box(a, "box");
-        const RgbImage rgb = load_rgb({image_path})[0];
-        image = image_to_tensor(rgb);
-        if (depth)
-            NEMO_CHECK(depth->height == image.size(0) && depth->width == image.size(1),
-                       "--depth ", *a.get("depth"), " is ", depth->width, " x ", depth->height,
-                       " pixels, the image ", image.size(1), " x ", image.size(0),
-                       ": the depth must be registered to the colour image");
-        obj = api::Nemo::load(a.require("nemo"));
-        const api::Model m = open_model(a, r);
-        params = pose_params(a, m.pose_params());
-        const bool force = a.flag("force");
-        if (box) {
-            const Tensor crop = box_crop(rgb, *box, official_resize(a), m.info().image_size);
-            maps = m.decode(*obj, api_images({crop}), force);
-            rows.push_back(0);
-            boxes.push_back(*box);
-            poses.push_back(maps.pose(0, *box, K, params));
-        } else {
-            r.progress("no --box: detecting instances first");
-            api::DetectParams dp;
-            dp.progress = progress_line;
-            dp.user = const_cast<Reporter*>(&r);
-            const api::Detection det = m.detect(*obj, image_view(image), dp, force);
-            for (size_t i = 0; i < det.size(); ++i) {
-                boxes.push_back(det.instance(i).pose_box);
-                rows.push_back(int64_t(i));
-            }
-            poses = m.detection_poses(*obj, image_view(image), det, K, params, force, &maps);
-        }
-        j["model_fingerprint"] = m.info().identity;
-    }
-    nlohmann::json jp = nlohmann::json::array();
+    if (!run.fingerprint.empty()) j["model_fingerprint"] = run.fingerprint;
     int refined = 0;
-    for (size_t i = 0; i < poses.size(); ++i) {
-        nlohmann::json e = pose_json(poses[i]);
-        if (depth) {
-            const api::IcpResult r = maps.refine_pose(rows[i], boxes[i], K, poses[i], depth->depth(),
-                                                      obj ? obj->get() : nullptr, params, *icp);
-            e["icp"] = icp_json(r);
-            e["icp"]["T_before"] = matrix_json(poses[i].T);
-            if (r.ok) {
-                std::copy(r.T, r.T + 16, poses[i].T);
-                e["T"] = matrix_json(r.T);
-                ++refined;
-            }
-        }
-        jp.push_back(e);
-    }
+    j["poses"] = poses_json(run, K, depth, icp, refined);
     nlohmann::json jb = nlohmann::json::array();
-    for (const auto& b : boxes) jb.push_back(box_json(b));
+    for (const auto& b : run.boxes) jb.push_back(box_json(b));
     j["boxes"] = jb;
-    if (auto pic = a.get("picture"); pic && obj) {
-        RgbImage img = to_rgb8(image);
-        std::array<double, 3> lo, hi;
-        nemo_bounds(*obj, params.nemo_scale, lo, hi);
-        const double axis = 0.5 * std::max({hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]});
-        for (const auto& p : poses)
-            if (p.ok) draw_pose(img, p.T, K, axis, lo, hi);
-        draw_boxes(img, boxes, {});
-        save_png(*pic, img);
-    }
-    j["poses"] = jp;
+    if (auto pic = a.get("picture"); pic && run.obj) pose_picture(*pic, run, K);
     j["intrinsics"] = {K.fx, K.fy, K.cx, K.cy};
     j["timings"] = {{"total_s", r.total.seconds()}};
     write_json(json_path, j);
-    r.summary("pose", pose_summary(poses) + (depth ? ", " + std::to_string(refined) + " refined by ICP" : "") +
-                          " -> " + json_path);
+    r.summary("pose", pose_summary(run.poses) +
+                          (depth ? ", " + std::to_string(refined) + " refined by ICP" : "") + " -> " + json_path);
     return 0;
 }
 

@@ -208,7 +208,7 @@ int cmd_decode(int argc, char** argv) {
     make_dir(dir);
     r.progress("decoding " + std::to_string(images.size()) + " query image(s)");
     Stopwatch w;
-    const api::Outputs maps = m.decode(obj, api_images(images), a.flag("force"));
+    const api::Outputs maps = m.decode(obj, api_images(images), api::DecodeOptions::forced(a.flag("force")));
     const double decode_s = w.seconds();
     maps.save(dir + "/outputs.safetensors");
 

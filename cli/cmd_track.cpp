@@ -223,7 +223,7 @@ struct FrameWork {
     std::vector<Tensor> crops;      // decoded against the NeMOs of `which` (or one for all)
     std::vector<int64_t> which;
     bool shared = false;            // one crop against every NeMO
-    api::StreamTimings engine;
+    api::DecodeTimings engine;
     api::Outputs maps;
     std::optional<api::DepthImage> depth;
     std::string no_depth;           // why the frame has no depth (--depth-optional)
@@ -312,7 +312,8 @@ void decode_crops(const TrackSetup& s, const api::Stream& stream, int64_t side, 
     w.cut_ms = stage.seconds() * 1e3;
     stage.restart();
     if (!w.which.empty())
-        w.maps = decode_timed(stream, api_images(w.crops), w.shared ? std::span<const int64_t>() : w.which, w.engine);
+        w.maps = stream.decode(api_images(w.crops),
+                               api::DecodeOptions().pair(w.shared ? std::span<const int64_t>() : w.which).time(w.engine));
     w.decode_ms = stage.seconds() * 1e3;
 }
 
