@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 
 #include "api/geometry_internal.hpp"
@@ -121,10 +122,15 @@ nemo_status nemo_outputs_poses(const nemo_outputs* outputs, const nemo_poses_inp
         const bool depth = in.depth.data != nullptr;
         if (depth) need(icp, "icp");
         if (in.num_nemos > 0) need(in.nemos, "input.nemos");
+        if (in.nemo_of)
+            for (size_t i = 0; i < in.count; ++i)
+                if (in.nemo_of[i] < 0 || size_t(in.nemo_of[i]) >= in.num_nemos)
+                    bad_argument("input.nemo_of[", i, "] = ", in.nemo_of[i], " names no NeMO (", in.num_nemos,
+                                 " given)");
+        // Without a NeMO for a row, refine_pose says whether the ICP source needed one.
         const auto nemo_of = [&](size_t i) -> const nemo_object* {
-            const int64_t k = in.nemo_of ? in.nemo_of[i] : int64_t(i);
-            if (k < 0 || size_t(k) >= in.num_nemos) return nullptr;  // refine_pose says what it needed
-            return in.nemos[k];
+            const size_t k = in.nemo_of ? size_t(in.nemo_of[i]) : i;
+            return k < in.num_nemos ? in.nemos[k] : nullptr;
         };
         nemo_pose_params params;
         if (in.params) params = read_struct(in.params, nemo_pose_params_init, "input.params");

@@ -201,6 +201,9 @@ TEST_CASE("track: ICP lowers the pose error on every frame of the recorded RGB-D
             nemo::api::frame_poses(maps, {&pb.box, 1}, nemos, {}, s.K, &depth, pp, ip, &t);
         const nemo::api::FramePoses without = nemo::api::frame_poses(maps, {&pb.box, 1}, nemos, {}, s.K, nullptr, pp);
         REQUIRE(with.pnp[0].ok);
+        const int64_t nowhere[] = {1};  // one NeMO given
+        CHECK_THROWS_WITH(nemo::api::frame_poses(maps, {&pb.box, 1}, nemos, nowhere, s.K, &depth, pp, ip),
+                          Catch::Contains("nemo_of[0] = 1 names no NeMO"));
         REQUIRE(without.icp.empty());
         CHECK(std::equal(with.pnp[0].T, with.pnp[0].T + 16, without.pnp[0].T));  // ICP leaves PnP alone
         const auto [t0, r0] = pose_error(f, with.pnp[0].T);
