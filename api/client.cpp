@@ -28,11 +28,11 @@ nemo_status nemo_image_crop(const nemo_image* image, int64_t x0, int64_t y0, int
     return geometry_guard("nemo_image_crop", [&] {
 #if NEMO_WITH_OPENCV
         const Tensor im = images(image, 1, "image")[0];
-        need(out, "out");
         constexpr int64_t kMaxCoord = 1 << 20;
         if (side < 1 || side > (1 << 16)) bad_argument("side ", side, " (1 to 65536)");
         if (x0 < -kMaxCoord || x0 > kMaxCoord || y0 < -kMaxCoord || y0 > kMaxCoord)
             bad_argument("x0, y0 ", x0, ", ", y0, " out of range (|x| <= 2^20)");
+        need(out, "out");
         copy_out(geometry::crop_square(im, int(x0), int(y0), int(side)), out);
 #endif
     });
