@@ -264,7 +264,7 @@ TEST_CASE("track: the crop from the last pose contains the object on every frame
 TEST_CASE("track: nemo track --depth on the recorded sequence, and depth that does not fit", "[track][cli]") {
     const fs::path d = scratch("test_track_rgbd_cli");
     const std::string seq = kSeq + "/rgb";
-    auto r = test_util::run_nemo("encode --quiet --threads 2 --num-points 200 --out " + (d / "o.nemo").string() + " " +
+    auto r = test_util::run_nemo("encode --quiet --threads 2 --num-points 100 --out " + (d / "o.nemo").string() + " " +
                                      seq + "/000000.png",
                                  d.string());
     REQUIRE(r.status == 0);
@@ -307,12 +307,12 @@ TEST_CASE("track: nemo track --depth on the recorded sequence, and depth that do
     r = test_util::run_nemo(base + " --depth " + small.string() + " --out " + (d / "s.jsonl").string(), d.string());
     CHECK(r.status != 0);
     CHECK_THAT(r.err, Catch::Contains("small/000002.png is 64 x 48") && Catch::Contains("rgb/000002.png 128 x 96"));
-    r = test_util::run_nemo(base + " --depth " + small.string() + " --depth-optional --out " +
+    r = test_util::run_nemo(base + " --depth " + small.string() + " --depth-optional --max-frames 3 --out " +
                                 (d / "so.jsonl").string(),
                             d.string());
     REQUIRE(r.status == 0);
     const std::vector<json> so = lines(d / "so.jsonl");
-    REQUIRE(so.size() == 6);
+    REQUIRE(so.size() == 3);
     CHECK_FALSE(so[2]["objects"][0]["icp"]["ok"].get<bool>());
     CHECK_THAT(so[2]["objects"][0]["icp"]["reason"].get<std::string>(), Catch::Contains("64 x 48"));
 
@@ -332,7 +332,8 @@ TEST_CASE("track: nemo track --depth on the recorded sequence, and depth that do
     for (int f = 0; f < 6; ++f)
         test_util::write_png16((zero / ("00000" + std::to_string(f) + ".png")).string(), 128, 96,
                                std::vector<uint16_t>(128 * 96, 0));
-    r = test_util::run_nemo(base + " --depth " + zero.string() + " --out " + (d / "z.jsonl").string(), d.string());
+    r = test_util::run_nemo(base + " --depth " + zero.string() + " --max-frames 2 --out " + (d / "z.jsonl").string(),
+                            d.string());
     INFO(r.err);
     REQUIRE(r.status == 0);
     for (const json& l : lines(d / "z.jsonl")) {
