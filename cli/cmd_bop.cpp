@@ -74,9 +74,9 @@ void bop_target(const BopTarget& t, const RgbImage& rgb, const Tensor& image,
         std::vector<Tensor> crops;
         for (size_t i = b0; i < b1; ++i) {
             boxes.push_back(det.instance(i).pose_box);
-            crops.push_back(box_crop(rgb, cli_box(boxes.back()), false, S));
+            crops.push_back(box_crop(rgb, boxes.back(), false, S));
         }
-        const api::Outputs maps = m.decode(obj, api_images(crops), force);
+        const api::Outputs maps = m.decode(obj, api_images(crops), api::DecodeOptions::forced(force));
         for (size_t i = b0; i < b1; ++i) {
             const int64_t row = int64_t(i - b0);
             const api::Pose pose = maps.pose(row, boxes[i - b0], K, params);
@@ -84,7 +84,8 @@ void bop_target(const BopTarget& t, const RgbImage& rgb, const Tensor& image,
                 fail_entry("pose: " + std::string(pose.reason));
                 continue;
             }
-            std::array<double, 16> T = pose4(pose.T);
+            std::array<double, 16> T;
+            std::copy(pose.T, pose.T + 16, T.begin());
             if (depth) {
                 const api::IcpResult r = maps.refine_pose(row, boxes[i - b0], K, pose, depth->depth(), obj.get(),
                                                           params, icp);
@@ -128,7 +129,7 @@ BopJob::BopJob(const Args& a, const Reporter& r)
     check_writable_parent(out_);
     if (!detections_.empty()) check_writable_parent(detections_);
     NEMO_CHECK(!a.get("nemo-scale"), "nemo bop takes the scale from each NeMO's mesh_to_nemo: no --nemo-scale");
-    dp_ = api_detect_params(a);
+    dp_ = detect_params(a);
     const std::vector<BopTarget> targets = read_targets(a.require("targets"));
     const nlohmann::json info = read_json_file(root_ + "/models/models_info.json", "BOP models info");
     for (const BopTarget& t : targets) {
@@ -166,7 +167,7 @@ BopImageResult BopJob::run(size_t ii) const {
     Stopwatch w;
     const std::string scene_dir = root_ + "/" + split_ + "/" + six(scene);
     const nlohmann::json& cams = cameras(scene, scene_dir);
-    const api::Intrinsics K = api_intrinsics(bop_intrinsics(cams, im, scene_dir));
+    const api::Intrinsics K = bop_intrinsics(cams, im, scene_dir);
     const RgbImage rgb = load_rgb({bop_image(scene_dir, im)})[0];
     const Tensor image = image_to_tensor(rgb);
     std::optional<api::DepthImage> depth;
