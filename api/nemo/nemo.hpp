@@ -522,13 +522,6 @@ public:
         const Nemo* one = &nemo;
         return decode(std::span<const Nemo* const>(&one, 1), queries, options);
     }
-    // Deprecated: decode(..., DecodeOptions::forced(force)).
-    Outputs decode(std::span<const Nemo* const> nemos, std::span<const Image> queries, bool force) const {
-        return decode(nemos, queries, DecodeOptions::forced(force));
-    }
-    Outputs decode(const Nemo& nemo, std::span<const Image> queries, bool force) const {
-        return decode(nemo, queries, DecodeOptions::forced(force));
-    }
 
     // point_encoder(points [n, 3]) -> [n, d].
     std::vector<float> point_encoder(std::span<const float> points) const {
@@ -665,29 +658,7 @@ public:
         check(nemo_decode(nullptr, nullptr, 0, crops.data(), crops.size(), &o, &out));
         return Outputs(out);
     }
-    // Deprecated, removed with issue 39: decode(crops, DecodeOptions().pair(nemo_of)).
-    // nemo_of empty with one crop per NeMO: crop k against NeMO k.
-    Outputs decode(std::span<const Image> crops, std::span<const int64_t> nemo_of) const {
-        DecodeTimings unused;
-        return legacy(crops, nemo_of, unused);
-    }
-    Outputs decode_with(int64_t k, std::span<const Image> crops) const {
-        const std::vector<int64_t> all(crops.size(), k);
-        return decode(crops, DecodeOptions().pair(all));
-    }
-    Outputs legacy(std::span<const Image> crops, std::span<const int64_t> nemo_of, DecodeTimings& t) const {
-        std::vector<int64_t> each;
-        if (nemo_of.empty() && crops.size() > 1)
-            for (size_t k = 0; k < crops.size(); ++k) each.push_back(int64_t(k));
-        return decode(crops, DecodeOptions().pair(nemo_of.empty() ? std::span<const int64_t>(each) : nemo_of).time(t));
-    }
 };
-
-using StreamTimings = DecodeTimings;
-inline Outputs decode_timed(const Stream& stream, std::span<const Image> crops,
-                            std::span<const int64_t> nemo_of, StreamTimings& timings) {
-    return stream.legacy(crops, nemo_of, timings);
-}
 
 // ---- crops, the model's view, clouds, rotations (what a client needs beside the model) ----
 
