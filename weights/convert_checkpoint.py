@@ -29,9 +29,12 @@ import math
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import safe_pickle  # noqa: E402  (reads torch.save files without running what they name)
-import safetensors_io  # noqa: E402  (the project's pure-Python safetensors reader/writer)
+if __package__:  # nemo_cpp's copy (_convert_checkpoint), beside its copies of the two
+    from . import _safe_pickle as safe_pickle, _safetensors_io as safetensors_io
+else:
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    import safe_pickle  # noqa: E402  (reads torch.save files without running what they name)
+    import safetensors_io  # noqa: E402  (the project's pure-Python safetensors reader/writer)
 
 
 class ConvertError(Exception):
@@ -124,6 +127,9 @@ def hyper_parameters_config(hp):
                 cfg = node
         except Exception as e:  # unresolvable interpolations and the like
             fail(f"cannot resolve hyper_parameters.config: {type(e).__name__}: {e}")
+    elif type(cfg).__module__.startswith("omegaconf."):  # a live DictConfig (a checkpoint dict in memory)
+        from omegaconf import OmegaConf
+        cfg = OmegaConf.to_container(cfg, resolve=True)
     if not isinstance(cfg, dict):
         fail(f"hyper_parameters.config is a {type(cfg).__name__}, expected a DictConfig or dict")
     return cfg

@@ -7,14 +7,19 @@ target_link_libraries(nemo_cpp_core PRIVATE nemo)
 set(NEMO_PYTHON_PACKAGE_DIR ${CMAKE_BINARY_DIR}/python/nemo_cpp)
 set_target_properties(nemo_cpp_core PROPERTIES OUTPUT_NAME _core
                       LIBRARY_OUTPUT_DIRECTORY ${NEMO_PYTHON_PACKAGE_DIR})
-# __init__.py, and model.py / utils.py: nemolib.model's and nemolib.utils' names.
-set(NEMO_PYTHON_SOURCES nemo_cpp/__init__.py nemo_cpp/model.py nemo_cpp/utils.py)
+# __init__.py; model.py, utils.py, visualization.py: nemolib's modules' names (torch
+# tensors through _torch.py); NeMO.pt files (_nemo_pt.py); official checkpoints (_checkpoint.py).
+set(NEMO_PYTHON_SOURCES nemo_cpp/__init__.py nemo_cpp/model.py nemo_cpp/utils.py
+    nemo_cpp/visualization.py nemo_cpp/_torch.py nemo_cpp/_nemo_pt.py nemo_cpp/_checkpoint.py)
 foreach(f ${NEMO_PYTHON_SOURCES})
   configure_file(${f} ${CMAKE_BINARY_DIR}/python/${f} COPYONLY)
 endforeach()
-# The converter's safe unpickler, for load_nemo of an official NeMO.pt.
-set(NEMO_SAFE_PICKLE ${PROJECT_SOURCE_DIR}/weights/safe_pickle.py)
-configure_file(${NEMO_SAFE_PICKLE} ${NEMO_PYTHON_PACKAGE_DIR}/_safe_pickle.py COPYONLY)
+# The converter and its safe unpickler and safetensors writer, as _<name>.py: load_nemo of a
+# NeMO.pt, and Model.from_checkpoint of an official checkpoint (nemo_cpp.model).
+set(NEMO_WEIGHTS_PY safe_pickle safetensors_io convert_checkpoint)
+foreach(f ${NEMO_WEIGHTS_PY})
+  configure_file(${PROJECT_SOURCE_DIR}/weights/${f}.py ${NEMO_PYTHON_PACKAGE_DIR}/_${f}.py COPYONLY)
+endforeach()
 
 execute_process(COMMAND ${PYTHON_EXECUTABLE} -c "import sysconfig; print(sysconfig.get_path('platlib'))"
                 OUTPUT_VARIABLE NEMO_PYTHON_PLATLIB OUTPUT_STRIP_TRAILING_WHITESPACE)
@@ -24,5 +29,7 @@ install(TARGETS nemo_cpp_core LIBRARY DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nem
         COMPONENT python EXCLUDE_FROM_ALL)
 install(FILES ${NEMO_PYTHON_SOURCES} DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
         COMPONENT python EXCLUDE_FROM_ALL)
-install(FILES ${NEMO_SAFE_PICKLE} DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
-        RENAME _safe_pickle.py COMPONENT python EXCLUDE_FROM_ALL)
+foreach(f ${NEMO_WEIGHTS_PY})
+  install(FILES ${PROJECT_SOURCE_DIR}/weights/${f}.py DESTINATION ${NEMO_PYTHON_INSTALL_DIR}/nemo_cpp
+          RENAME _${f}.py COMPONENT python EXCLUDE_FROM_ALL)
+endforeach()
