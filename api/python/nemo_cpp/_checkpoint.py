@@ -78,7 +78,7 @@ def weights_file(ckpt):
             if not os.path.isfile(target):
                 os.makedirs(cache, exist_ok=True)
                 _convert(path, target, path)
-                _torch.log.warning("nemo_cpp: converted %s to the engine's weights, once: %s "
+                _torch.log.warning("nemo-cpp: converted %s to the engine's weights, once: %s "
                                    "(NEMO_CACHE_DIR=off: no cache)", path, target)
             yield target
             return

@@ -92,7 +92,7 @@ class _Pickle:
         elif _is_tensor(v):
             self.tensor(v, where)
         else:
-            raise TypeError(f"{where} is a {type(v).__name__}: a NeMO.pt holds tensors, "
+            raise TypeError(f"{where} is of type {type(v).__name__}: a NeMO.pt holds tensors, "
                             "numbers, strings, None, lists and dicts")
 
     def tensor(self, v, where):

@@ -16,8 +16,9 @@ and the CLI's) instead.
 import numpy as np
 
 from . import _checkpoint, _core, _torch
+from .utils import MaybeToTensor  # noqa: F401  (nemolib.model defines it too)
 
-__all__ = ["Model"]
+__all__ = ["Model", "MaybeToTensor"]
 
 _MIN_POINTS = 16 * 16  # the official's minimum of confident pixels for PnP
 
