@@ -9,10 +9,14 @@ Supported dtypes: F32, F16, BF16 (BF16 is produced by round-to-nearest-even from
 import json
 import os
 import struct
-import tempfile
 
 import numpy as np
 import torch
+
+if __package__:  # nemo_cpp's copy (_safetensors_io), beside its copy of atomic_write
+    from ._atomic_write import write_atomically
+else:
+    from atomic_write import write_atomically
 
 _ITEM = {"F32": 4, "F16": 2, "BF16": 2}
 
@@ -52,22 +56,14 @@ def save(path, tensors, metadata=None, dtypes=None):
         header["__metadata__"] = dict(metadata)
     hb = json.dumps(header, separators=(",", ":")).encode("utf-8")
     hb += b" " * ((-len(hb)) % 8)  # pad so the data area is 8-byte aligned
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".safetensors", dir=d)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(struct.pack("<Q", len(hb)))
-            f.write(hb)
-            for b in blobs:
-                f.write(b)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    def write(f):
+        f.write(struct.pack("<Q", len(hb)))
+        f.write(hb)
+        for b in blobs:
+            f.write(b)
+
+    write_atomically(path, ".safetensors", write)
 
 
 def read_header(path):

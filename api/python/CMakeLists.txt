@@ -14,9 +14,9 @@ set(NEMO_PYTHON_SOURCES nemo_cpp/__init__.py nemo_cpp/model.py nemo_cpp/utils.py
 foreach(f ${NEMO_PYTHON_SOURCES})
   configure_file(${f} ${CMAKE_BINARY_DIR}/python/${f} COPYONLY)
 endforeach()
-# The converter and its safe unpickler and safetensors writer, as _<name>.py: load_nemo of a
-# NeMO.pt, and Model.from_checkpoint of an official checkpoint (nemo_cpp.model).
-set(NEMO_WEIGHTS_PY safe_pickle safetensors_io convert_checkpoint)
+# The converter, its safe unpickler and safetensors writer, and the atomic file writer, as
+# _<name>.py: NeMO.pt files, and Model.from_checkpoint of an official checkpoint (nemo_cpp.model).
+set(NEMO_WEIGHTS_PY safe_pickle safetensors_io convert_checkpoint atomic_write)
 foreach(f ${NEMO_WEIGHTS_PY})
   configure_file(${PROJECT_SOURCE_DIR}/weights/${f}.py ${NEMO_PYTHON_PACKAGE_DIR}/_${f}.py COPYONLY)
 endforeach()

@@ -17,7 +17,7 @@ def test_install_component(tmp_path):
     assert files == sorted(["__init__.py", "_core" + sysconfig.get_config_var("EXT_SUFFIX"),
                             "model.py", "utils.py", "visualization.py", "_torch.py", "_nemo_pt.py",
                             "_checkpoint.py", "_safe_pickle.py", "_safetensors_io.py",
-                            "_convert_checkpoint.py"])
+                            "_convert_checkpoint.py", "_atomic_write.py"])
     code = "import nemo_cpp; print(nemo_cpp.__file__); print(nemo_cpp.Model.from_checkpoint)"
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
                          cwd=str(tmp_path), env=dict(os.environ, PYTHONPATH=site)).stdout

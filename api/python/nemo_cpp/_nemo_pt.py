@@ -13,12 +13,12 @@ stride, requires_grad, OrderedDict())` and every storage a persistent id
 Reading goes through the converter's safe unpickler (weights/safe_pickle.py): only tensors
 and plain data are rebuilt, nothing a file names is run.
 """
-import os
 import struct
-import tempfile
 import zipfile
 
 import numpy as np
+
+from ._atomic_write import write_atomically
 
 # numpy dtype -> torch's storage class (what torch.save names for a tensor of it).
 _STORAGES = {np.dtype(k): v for k, v in {
@@ -143,26 +143,16 @@ def save(nemo, path):
     p = _Pickle()
     p.value(nemo)
     data = p.bytes()
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=d)
-    try:
-        with os.fdopen(fd, "w+b") as f:
-            with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED) as z:
-                _record(z, f, "data.pkl", data)
-                _record(z, f, "byteorder", b"little")
-                for key, a in enumerate(p.storages):
-                    _record(z, f, f"data/{key}", a.tobytes())
-                _record(z, f, "version", b"3\n")
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    def write(f):
+        with zipfile.ZipFile(f, "w", zipfile.ZIP_STORED) as z:
+            _record(z, f, "data.pkl", data)
+            _record(z, f, "byteorder", b"little")
+            for key, a in enumerate(p.storages):
+                _record(z, f, f"data/{key}", a.tobytes())
+            _record(z, f, "version", b"3\n")
+
+    write_atomically(path, ".pt", write)
 
 
 def _plain(v, where):
