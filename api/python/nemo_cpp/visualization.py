@@ -289,7 +289,9 @@ def _plotly_figure(scene, marker_size, camera, aspectmode, figure=None):
 def _matplotlib_image(scene, marker_size, camera, width, height):
     """The scene drawn by matplotlib's 3D axes, [height, width, 3] uint8: plotly's view
     (eye about centre, up) as elevation, azimuth, roll about the vertical axis nearest to
-    up; plotly's marker diameters and line widths in pixels as points (100 dpi)."""
+    up, the eye's distance as zoom against plotly's default eye (1.25, 1.25, 1.25), never
+    closer than the whole box; plotly's marker diameters and line widths in pixels as points
+    (100 dpi)."""
     figure_mod = _need("matplotlib.figure", "get_point_cloud_image without kaleido", "python3-matplotlib")
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
@@ -308,7 +310,7 @@ def _matplotlib_image(scene, marker_size, camera, width, height):
                  roll=180 if up[v] < 0 else 0, vertical_axis="xyz"[v])
     r = scene.axis_size
     ax.set_xlim(-r, r), ax.set_ylim(-r, r), ax.set_zlim(-r, r)
-    ax.set_box_aspect((1, 1, 1), zoom=min(1.25 * math.sqrt(3) / n, 2.0))
+    ax.set_box_aspect((1, 1, 1), zoom=min(1.25 * math.sqrt(3) / n, 1.0))  # closer: never past the box
     ax.set_xlabel("X"), ax.set_ylabel("Y"), ax.set_zlabel("Z")
     ax.set_xticks([]), ax.set_yticks([]), ax.set_zticks([])
     p = scene.points
