@@ -183,6 +183,8 @@ def test_draw_3d_box_and_axes(V):
     a = 1 - (mean[near] - depth.min()) / (depth.max() - depth.min() + 1e-6)
     mid = (uv[near[0]] + uv[near[1]]) // 2
     assert tuple(shaded[mid[1], mid[0]]) == (int(255 * a), int(255 * a), int(255 * (0.4 + 0.6 * a)))
+    integer = V.draw_3d_box(np.zeros((224, 224, 3), np.uint8), T, K.astype(np.int64), scale=0.1)
+    np.testing.assert_array_equal(integer, shaded)  # nemo_demo.py's camera: OpenCV refuses int64
     behind = pose(0.5, [0, 0, -1])  # every corner behind the camera: nothing drawn
     assert not V.draw_3d_box(np.zeros((224, 224, 3), np.uint8), behind, K).any()
 

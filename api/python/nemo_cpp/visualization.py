@@ -76,10 +76,12 @@ def cat(a, b):
 
 def _project(points, pose_4x4, intrinsic):
     """Pixels (truncated to int, as the official) of object points under the pose, and the
-    points' depths in the camera."""
+    points' depths in the camera. The intrinsics as float64: OpenCV refuses integer ones
+    (nemo_demo.py's), and converts float32 ones to float64 itself."""
     cv2 = _need("cv2", "drawing a pose", "python3-opencv")
     R, t = pose_4x4[:3, :3], pose_4x4[:3, 3].reshape(3, 1)
-    pixels, _ = cv2.projectPoints(points, cv2.Rodrigues(R)[0], t, intrinsic, None)
+    K = np.asarray(_torch.numpy(intrinsic), np.float64)
+    pixels, _ = cv2.projectPoints(points, cv2.Rodrigues(R)[0], t, K, None)
     return cv2, pixels.reshape(-1, 2).astype(int), (R @ points.T + t).T[:, 2]
 
 
@@ -97,7 +99,7 @@ def draw_3d_box(image, pose_4x4, intrinsic, scale=0.1, hide_back_faces=True, col
     `color`; with hide_back_faces only edges whose both ends are in front of the camera."""
     pose_4x4 = _torch.numpy(pose_4x4)
     cube = _CUBE * np.float32(scale / 2)
-    cv2, pixels, depth = _project(cube, pose_4x4, _torch.numpy(intrinsic))
+    cv2, pixels, depth = _project(cube, pose_4x4, intrinsic)
     edges = [e for e in _EDGES if not hide_back_faces or (depth[e[0]] > 0 and depth[e[1]] > 0)]
     edges.sort(key=lambda e: (depth[e[0]] + depth[e[1]]) / 2, reverse=True)  # stable: ties keep order
     near, span = np.min(depth), np.max(depth) - np.min(depth) + 1e-6
@@ -112,7 +114,7 @@ def draw_pose_axes(image, pose_4x4, intrinsic, axis_length=0.1):
     """The object's x, y, z axes (red, green, blue in BGR order: (0, 0, 255), (0, 255, 0),
     (255, 0, 0)), `axis_length` long, as arrows into `image` (in place, and returned)."""
     axes = np.float32([[0, 0, 0], [axis_length, 0, 0], [0, axis_length, 0], [0, 0, axis_length]])
-    cv2, p, _ = _project(axes, _torch.numpy(pose_4x4), _torch.numpy(intrinsic))
+    cv2, p, _ = _project(axes, _torch.numpy(pose_4x4), intrinsic)
     for end, c in ((1, (0, 0, 255)), (2, (0, 255, 0)), (3, (255, 0, 0))):
         cv2.arrowedLine(image, tuple(p[0]), tuple(p[end]), c, 2)
     return image
