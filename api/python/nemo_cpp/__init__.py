@@ -14,7 +14,8 @@
 
 numpy arrays in and out (torch tensors are accepted, torch is never imported). Bad shapes
 and values raise ValueError, unreadable or malformed files OSError, with the engine's
-message. The GIL is released while the engine runs.
+message. The GIL is released while the engine runs. The engine's notes (the packing cache's)
+are records of logging.getLogger("nemo_cpp").
 
 nemo_cpp.model, nemo_cpp.utils and nemo_cpp.visualization carry the official nemolib
 modules' names (an official script runs with `nemolib` replaced by `nemo_cpp` in its
