@@ -415,6 +415,8 @@ nemo_status nemo_model_get_info(const nemo_model* m, nemo_model_info* info) {
         i.conf_mode = model.config().dpt_conf_mode.name.c_str();
         i.conf_min = model.config().dpt_conf_mode.vmin;
         i.conf_max = model.config().dpt_conf_mode.vmax;
+        i.patch = model.backbone().patch_size();
+        i.vit_width = model.backbone().width();
         write_struct(i, info, "info");
     });
 }
@@ -570,6 +572,22 @@ nemo_status nemo_model_point_encoder(const nemo_model* m, const float* points, i
         const ModelThreads threads(model);
         const Tensor f = model.model.encoder().encode_points(q);
         std::copy(f.values().begin(), f.values().end(), out);
+    });
+}
+
+nemo_status nemo_model_vit_tokens(const nemo_model* m, const float* images, int64_t count,
+                                  int64_t side, float* out) {
+    return guard("nemo_model_vit_tokens", [&] {
+        const nemo_model& model = model_of(m);
+        need(out, "out");
+        const int64_t P = model.model.backbone().patch_size();
+        if (count < 1 || count > 4096) bad_argument("count is ", count, " (1 to 4096)");
+        if (side < P || side > kMaxImageSide || side % P != 0)
+            bad_argument("side is ", side, ": a multiple of the patch ", P, " up to ", kMaxImageSide);
+        const Tensor x = array(images, {count, side, side, 3}, "images");
+        const ModelThreads threads(model);
+        const Tensor t = model.model.backbone().vit_tokens(x);
+        std::copy(t.values().begin(), t.values().end(), out);
     });
 }
 

@@ -208,6 +208,8 @@ typedef struct nemo_model_info {
     const char* config_json;   /* the checkpoint config, as the file's metadata holds it */
     const char* conf_mode;     /* the confidence mode: "exp", "tanh", ... */
     double conf_min, conf_max; /* its range parameters */
+    int64_t patch;             /* P: the ViT's patch side */
+    int64_t vit_width;         /* D: the ViT's width (d after backbone_out) */
 } nemo_model_info;
 void nemo_model_info_init(nemo_model_info* info);
 nemo_status nemo_model_get_info(const nemo_model* model, nemo_model_info* info);
@@ -313,6 +315,13 @@ nemo_status nemo_object_set_mesh_to_nemo(nemo_object* nemo, const nemo_similarit
  * n * d floats). */
 nemo_status nemo_model_point_encoder(const nemo_model* model, const float* points, int64_t n,
                                      float* out);
+/* The ViT's last-layer tokens after its final norm, the class token dropped (the official
+ * extract_feature, before backbone_out): images already preprocessed as the model's input,
+ * normalized [count, side, side, 3] channels last with side a multiple of the patch ->
+ * out [count, g, g, D] (g = side / patch, D = vit_width; the caller's count * g * g * D
+ * floats). */
+nemo_status nemo_model_vit_tokens(const nemo_model* model, const float* images, int64_t count,
+                                  int64_t side, float* out);
 /* A copy of the NeMO with features_3d_updated = features_3d + point_encoder(surface_points).
  * `force` (here and below): accept a NeMO encoded with other weights. */
 nemo_status nemo_model_update_nemo(const nemo_model* model, const nemo_object* nemo, int force,

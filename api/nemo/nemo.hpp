@@ -15,6 +15,7 @@
 // arrays the handles own are returned as Array views (valid while the handle lives).
 #include <nemo/nemo.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <cstdlib>
@@ -216,6 +217,7 @@ struct ModelInfo {
     int threads = 0;
     std::string path, identity, config_json, conf_mode;
     double conf_min = 0, conf_max = 0;
+    int64_t patch = 0, vit_width = 0;  // P, D
 };
 
 struct NemoInfo {
@@ -499,7 +501,7 @@ public:
         nemo_model_info_init(&i);
         check(nemo_model_get_info(h_, &i));
         return {i.image_size, i.token_grid, i.width, i.precision, i.threads, i.path,
-                i.identity, i.config_json, i.conf_mode, i.conf_min, i.conf_max};
+                i.identity, i.config_json, i.conf_mode, i.conf_min, i.conf_max, i.patch, i.vit_width};
     }
 
     // Templates of any size, the first the anchor.
@@ -527,6 +529,18 @@ public:
     std::vector<float> point_encoder(std::span<const float> points) const {
         std::vector<float> out(points.size() / 3 * size_t(info().width));
         check(nemo_model_point_encoder(h_, points.data(), int64_t(points.size() / 3), out.data()));
+        return out;
+    }
+    // The ViT's tokens of preprocessed images [count, side, side, 3] -> [count, g, g, D] flat
+    // (nemo_model_vit_tokens).
+    std::vector<float> vit_tokens(std::span<const float> images, int64_t side) const {
+        const ModelInfo i = info();
+        const int64_t count = side > 0 ? int64_t(images.size()) / (side * side * 3) : 0;
+        if (side < 1 || size_t(count * side * side * 3) != images.size())
+            throw Error(NEMO_ERROR_ARGUMENT, "vit_tokens: images are not [count, side, side, 3]");
+        const int64_t g = i.patch > 0 ? side / i.patch : 0;
+        std::vector<float> out(size_t(std::max<int64_t>(count * g * g * i.vit_width, 0)));
+        check(nemo_model_vit_tokens(h_, images.data(), count, side, out.data()));
         return out;
     }
     Nemo update_nemo(const Nemo& nemo, bool force = false) const {

@@ -111,6 +111,35 @@ py::array_t<float> point_encoder(const Model& m, py::handle points) {
     return out;
 }
 
+// The official extract_feature: normalized images [b, 3, s, s] -> the ViT's tokens
+// [b, D, s / P, s / P] (channels first both ways, as the official; the library's are last).
+py::array_t<float> extract_feature(const Model& m, py::handle images) {
+    const FloatArray x = float_array(images, "x");
+    if (x.ndim() != 4 || x.shape(1) != 3 || x.shape(2) != x.shape(3))
+        throw py::value_error("'x' must have shape [b, 3, s, s] (normalized images), but got shape " +
+                              shape_of(x));
+    const int64_t b = x.shape(0), side = x.shape(2), P = m.info.patch, D = m.info.vit_width;
+    if (P < 1 || side % P != 0)
+        throw py::value_error("'x' is " + std::to_string(side) + " px wide: not a multiple of the patch " +
+                              std::to_string(P));
+    const int64_t g = side / P, hw = side * side;
+    py::array_t<float> out({b, D, g, g});
+    float* dst = out.mutable_data();
+    {
+        py::gil_scoped_release release;
+        std::vector<float> last(size_t(b * hw * 3));
+        for (int64_t i = 0; i < b; ++i)
+            for (int64_t c = 0; c < 3; ++c)
+                for (int64_t p = 0; p < hw; ++p) last[size_t((i * hw + p) * 3 + c)] = x.data()[(i * 3 + c) * hw + p];
+        std::vector<float> tokens(size_t(b * g * g * D));
+        api::check(nemo_model_vit_tokens(m.model.get(), last.data(), b, side, tokens.data()));
+        for (int64_t i = 0; i < b; ++i)
+            for (int64_t p = 0; p < g * g; ++p)
+                for (int64_t c = 0; c < D; ++c) dst[(i * D + c) * g * g + p] = tokens[size_t((i * g * g + p) * D + c)];
+    }
+    return out;
+}
+
 // A decode call's `timings` argument: None, or a dict to fill with the call's milliseconds
 // by stage (summed over its decodes).
 class Timings {
@@ -277,6 +306,9 @@ void bind_model(py::module_& m) {
         .def("point_encoder", &point_encoder, py::arg("points"),
              "[b, n, 3] or [n, 3] -> [..., d]: features_3d + point_encoder(surface_points) is "
              "features_3d_updated.")
+        .def("extract_feature", &extract_feature, py::arg("x"),
+             "x: normalized images [b, 3, s, s] (s a multiple of the patch) -> the ViT's last-layer "
+             "tokens after its final norm [b, D, s/P, s/P], as the official extract_feature.")
         .def("decode_images", &decode_images, py::arg("images"), py::arg("features_3d"),
              py::arg("force") = false, py::kw_only(), py::arg("timings") = py::none(),
              "images [b, t, 3, H, W] in [0, 1] against features_3d [b, n, d] (the NeMOs' "

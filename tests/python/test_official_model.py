@@ -115,8 +115,26 @@ def test_module_habits(golden, caplog):
     assert "inference-mode results only" in caplog.text
     golden.eval()
     assert golden.image_size == golden.input_size == 32  # the core model's attributes
-    with pytest.raises(NotImplementedError, match="backbone"):
-        golden.extract_feature(torch.zeros(1, 3, 32, 32))
+
+
+def test_extract_feature_is_the_reference_backbone(golden):
+    """The ViT tokens of the golden templates, channels first as the official returns them,
+    against the PyTorch reference's (tests/golden, the backbone.tokens stage)."""
+    from conftest import relative_l2
+
+    model_dir = os.path.basename(os.path.dirname(GOLDEN))
+    inputs, enc = load_golden(model_dir, "inputs.safetensors"), load_golden(model_dir, "encoder.safetensors")
+    images = torch.from_numpy(inputs["templates"]).permute(0, 3, 1, 2)  # normalized, [t, 3, S, S]
+    got = golden.extract_feature(images)
+    tokens = enc["backbone.tokens"]  # [t, g*g, D]
+    g = int(round(tokens.shape[1] ** 0.5))
+    want = tokens.reshape(tokens.shape[0], g, g, -1).transpose(0, 3, 1, 2)
+    assert isinstance(got, torch.Tensor) and tuple(got.shape) == want.shape
+    assert relative_l2(got.numpy(), want) < 1e-5  # the golden backbone test's bound
+    with pytest.raises(ValueError, match="multiple of the patch"):
+        golden.extract_feature(torch.zeros(1, 3, images.shape[2] + 1, images.shape[2] + 1))
+    with pytest.raises(ValueError, match=r"\[b, 3, s, s\]"):
+        golden.extract_feature(torch.zeros(1, 3, 28, 42))
 
 
 def test_loaders_give_tensors(official, nemo_cpp):

@@ -13,6 +13,7 @@
 #include <cstring>
 #include <filesystem>
 #include <string>
+#include <random>
 #include <thread>
 #include <unistd.h>
 #include <vector>
@@ -818,6 +819,32 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     CHECK(nemo_outputs_refine_pose(out, 0, &rin, &r) == NEMO_ERROR_ARGUMENT);
     nemo_outputs_free(out);
     nemo_object_free(obj);
+    nemo_model_free(m);
+}
+
+TEST_CASE("api: the ViT's tokens are the backbone's", "[api]") {
+    nemo_model* m = load();
+    const nemo::Model engine = nemo::Model::load(kWeights);
+    nemo_model_info info;
+    nemo_model_info_init(&info);
+    REQUIRE(nemo_model_get_info(m, &info) == NEMO_OK);
+    CHECK(info.patch == engine.backbone().patch_size());
+    CHECK(info.vit_width == engine.backbone().width());
+    const int64_t side = 2 * info.patch, g = 2;
+    std::mt19937 rng(5);
+    std::normal_distribution<float> nd;
+    std::vector<float> x(size_t(3 * side * side * 3));
+    for (float& v : x) v = nd(rng);
+    std::vector<float> out(size_t(3 * g * g * info.vit_width), -1.f);
+    REQUIRE(nemo_model_vit_tokens(m, x.data(), 3, side, out.data()) == NEMO_OK);
+    const nemo::Tensor want = engine.backbone().vit_tokens(nemo::Tensor::from({3, side, side, 3}, x));
+    REQUIRE(want.numel() == int64_t(out.size()));
+    CHECK(std::memcmp(out.data(), want.data(), out.size() * sizeof(float)) == 0);
+    CHECK(nemo_model_vit_tokens(m, x.data(), 3, side + 1, out.data()) == NEMO_ERROR_ARGUMENT);
+    CHECK(has("a multiple of the patch"));
+    CHECK(nemo_model_vit_tokens(m, x.data(), 0, side, out.data()) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_model_vit_tokens(m, nullptr, 3, side, out.data()) == NEMO_ERROR_ARGUMENT);
+    CHECK(nemo_model_vit_tokens(m, x.data(), 3, side, nullptr) == NEMO_ERROR_ARGUMENT);
     nemo_model_free(m);
 }
 

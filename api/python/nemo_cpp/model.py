@@ -110,11 +110,9 @@ class Model:
         raise AttributeError(f"Unknown run type {run=}")
 
     def extract_feature(self, x):
-        """The backbone's token maps of normalized images [b, 3, h, w]: not exposed by the
-        engine's API."""
-        raise NotImplementedError(
-            "extract_feature: the engine's API does not expose the DINOv2 backbone's features "
-            "alone; encode_images / decode_images run it as part of the model")
+        """Normalized images [b, 3, s, s] -> the DINOv2 ViT's last-layer tokens after its final
+        norm, [b, D, s/14, s/14] (get_intermediate_layers(x, n=1)[0] reshaped, as the official)."""
+        return self._out(self._core.extract_feature(x))
 
     def pnp_pose_estimation(self, xyz_results, scene_bboxes, intrinsic, conf_threshold=0.1,
                             nemo_scale_factor=1.0, confidence=0.99999, iterationsCount=100_000,
