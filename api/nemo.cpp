@@ -651,6 +651,7 @@ nemo_status nemo_decode(const nemo_model* m, const nemo_object* const* list, siz
         if (st) {
             if (list || num_nemos) bad_argument("options.stream is given: nemos must be NULL, num_nemos 0");
             if (o.force) bad_argument("options.force with a stream: force is nemo_stream_create's");
+            // A stream holds a copy of its model's handle: the same model shares one identity.
             if (m && &model_of(m).model.identity() != &st->stream.model().identity())
                 bad_argument("options.stream was made with another model");
         } else {
