@@ -123,6 +123,26 @@ py::dict box_dict(const api::Box& b) {
     return d;
 }
 
+// nemo track's next crop from an accepted pose (nemo_object_pose_box): (box, "") or
+// (None, reason).
+py::tuple pose_box(const py::dict& nemo, py::handle pose, py::handle intrinsic, int64_t height,
+                   int64_t width, double nemo_scale, double margin, double min_side) {
+    const api::Nemo obj = nemo_from_dict(nemo);
+    const api::Pose p = nemo_py::pose(pose, "pose");
+    const api::Intrinsics K = intrinsics(intrinsic, "intrinsic");
+    api::PoseBoxParams params;
+    params.nemo_scale = nemo_scale;
+    params.margin = margin;
+    params.min_side = min_side;
+    api::PredictedBox b;
+    {
+        py::gil_scoped_release release;
+        b = api::pose_box(obj, p, K, height, width, params);
+    }
+    if (!b.found) return py::make_tuple(py::none(), std::string(b.reason));
+    return py::make_tuple(box_dict(b.box), std::string());
+}
+
 py::dict detection_maps(py::object self) {
     const api::Detection& det = self.cast<const Detection&>().detection;
     py::dict out;
@@ -356,6 +376,15 @@ void bind_geometry(py::module_& m) {
               "[S, S]; box: the square box it was cut along) refined by point-to-plane ICP against "
               "depth [H, W] (metres) inside its mask; source: the NeMO dict's surface points, or "
               "without nemo the confident pointmap pixels. Returns the icp entry's keys and T.");
+    const api::PoseBoxParams box_defaults;
+    m.def("pose_box", &pose_box, py::arg("nemo"), py::arg("pose"), py::arg("intrinsic"), py::arg("height"),
+          py::arg("width"), py::arg("nemo_scale") = box_defaults.nemo_scale,
+          py::arg("margin") = box_defaults.margin, py::arg("min_side") = box_defaults.min_side,
+          "nemo track's crop from the last pose: the NeMO dict's surface points (times nemo_scale) "
+          "projected with intrinsic (3x3) at pose (a PoseResult or 4x4), their box in the height x "
+          "width image grown by margin and made square. Returns ({x0, y0, x1, y1}, '') or (None, "
+          "reason) when the pose is not ok, a point is behind the camera, none is in the image, or "
+          "the box is under min_side pixels.");
     m.def("align_poses", &align_poses, py::arg("T_est"), py::arg("T_gt"), py::arg("k") = align_defaults.k,
           py::arg("iterations") = align_defaults.iterations,
           py::arg("learning_rate") = align_defaults.learning_rate,

@@ -187,3 +187,28 @@ def test_file_readers(nemo_cpp, work, tmp_path):
         nemo_cpp.load_sample_points(W)
     with pytest.raises(OSError):
         nemo_cpp.file_fingerprint(SCENE)
+
+
+def test_pose_box_holds_the_projected_points(nemo_cpp, work):
+    """nemo track's next crop from a pose: a square around the NeMO's projected points, with
+    the margin; None and a reason where the pose gives none."""
+    _, nemo_path, _ = work
+    nemo = nemo_cpp.load_nemo(nemo_path)
+    pts = nemo["surface_points"].astype(np.float64).reshape(-1, 3)
+    T = np.eye(4)
+    T[2, 3] = 20.0  # the object (a random model's points, within 5 units) in front of the camera
+    box, reason = nemo_cpp.pose_box(nemo, T, K, 160, 160)
+    assert reason == "" and box is not None
+    cam = pts + T[:3, 3]
+    u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
+    v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
+    assert box["x1"] - box["x0"] == pytest.approx(box["y1"] - box["y0"])  # square
+    inside = lambda lo, hi, a: lo <= a.min() and a.max() <= hi
+    assert inside(box["x0"], box["x1"], np.clip(u, 0, 160)) and inside(box["y0"], box["y1"], np.clip(v, 0, 160))
+    tight, _ = nemo_cpp.pose_box(nemo, T, K, 160, 160, margin=0.0)
+    assert tight["x1"] - tight["x0"] < box["x1"] - box["x0"]  # the margin grows it
+    T[2, 3] = -20.0
+    none, why = nemo_cpp.pose_box(nemo, T, K, 160, 160)
+    assert none is None and "behind the camera" in why
+    with pytest.raises(ValueError):
+        nemo_cpp.pose_box(nemo, T, np.zeros((3, 3)), 160, 160)

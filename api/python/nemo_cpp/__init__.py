@@ -28,13 +28,13 @@ from . import _core
 from ._core import Detection, Model, PoseResult, Stream, image_to_tensor, load_image
 # Reconstruction, ICP with depth and alignment (Model.reconstruct and Model.refine_pose too).
 from ._core import (align_poses, apply_alignment, axis_angle_to_rotation, file_fingerprint,
-                    load_depth, load_sample_points)
+                    load_depth, load_sample_points, pose_box)
 from . import _nemo_pt
 
 __all__ = ["Detection", "Model", "PoseResult", "Stream", "center_crop", "image_to_tensor",
            "load_image", "load_images", "load_nemo", "save_nemo",
            "align_poses", "apply_alignment", "axis_angle_to_rotation", "file_fingerprint",
-           "load_depth", "load_sample_points", "checkpoint_weights"]
+           "load_depth", "load_sample_points", "pose_box", "checkpoint_weights"]
 
 _NEMO_KEYS = ("distances", "gradients", "surface_points", "sample_points", "features_3d",
               "features_3d_updated")
