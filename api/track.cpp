@@ -1,12 +1,12 @@
 // The C API's RGB-D tracking (api/nemo/nemo.h, "RGB-D tracking"): the next frame's crop
 // from the last accepted pose, and one frame's PnP and ICP over the rows of decoded maps.
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
 
 #include "api/geometry_internal.hpp"
+#include "core/timer.hpp"
 
 #if !NEMO_WITH_OPENCV
 #pragma GCC diagnostic ignored "-Wunused-parameter"
@@ -27,10 +27,6 @@ void pass_on(nemo_status s) {
     if (s == NEMO_OK) return;
     if (s == NEMO_ERROR_ARGUMENT) throw ArgumentError(nemo_last_error());
     throw Error(nemo_last_error());
-}
-
-double ms_since(std::chrono::steady_clock::time_point t) {
-    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
 }
 
 }  // namespace
@@ -138,13 +134,12 @@ nemo_status nemo_outputs_poses(const nemo_outputs* outputs, const nemo_poses_inp
         nemo_poses_timings t;
         nemo_poses_timings_init(&t);
         for (size_t i = 0; i < in.count; ++i) {
-            const auto start = std::chrono::steady_clock::now();
+            const Stopwatch row;
             nemo_pose_init(&pnp[i]);
             pass_on(nemo_outputs_pose(outputs, int64_t(i), &in.boxes[i], &in.K, &params, &pnp[i]));
-            const double pnp_ms = ms_since(start);
-            t.pnp_ms += pnp_ms;
+            t.pnp_ms += row.seconds() * 1e3;
             if (depth) {
-                const auto icp_start = std::chrono::steady_clock::now();
+                const Stopwatch refine;
                 nemo_icp_result_init(&icp[i]);
                 nemo_refine_input r;
                 nemo_refine_input_init(&r);
@@ -156,9 +151,9 @@ nemo_status nemo_outputs_poses(const nemo_outputs* outputs, const nemo_poses_inp
                 r.params = &params;
                 r.icp = in.icp;
                 pass_on(nemo_outputs_refine_pose(outputs, int64_t(i), &r, &icp[i]));
-                t.icp_ms += ms_since(icp_start);
+                t.icp_ms += refine.seconds() * 1e3;
             }
-            if (in.row_ms) in.row_ms[i] = ms_since(start);
+            if (in.row_ms) in.row_ms[i] = row.seconds() * 1e3;
         }
         if (in.timings) write_struct(t, in.timings, "input.timings");
 #endif
