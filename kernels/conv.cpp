@@ -64,6 +64,8 @@ PackedConv PackedConv::pack(const float* w_oihw, const float* bias, int64_t cout
                ", ", cin, ", ", kh, ", ", kw, "]");
     NEMO_CHECK(params.stride > 0 && params.pad >= 0, "PackedConv::pack: stride ", params.stride,
                " pad ", params.pad);
+    // Convolutions stay float under int8 (docs/performance.md, "int8": measured error).
+    precision = float_precision(precision);
     PackedConv c;
     c.cout_ = cout;
     c.cin_ = cin;
@@ -217,7 +219,7 @@ PackedConvTranspose PackedConvTranspose::pack(const float* w_iohw, const float* 
     c.cin_ = cin;
     c.cout_ = cout;
     c.k_ = k;
-    c.w_ = PackedWeights::pack(w.data(), rows, cin, precision);
+    c.w_ = PackedWeights::pack(w.data(), rows, cin, float_precision(precision));
     if (bias) c.bias_.assign(bias, bias + cout);
     return c;
 }

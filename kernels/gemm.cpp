@@ -34,7 +34,14 @@ int64_t div_up(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
 }  // namespace
 
-const char* precision_name(Precision p) { return p == Precision::bf16 ? "bf16" : "f32"; }
+const char* precision_name(Precision p) {
+    switch (p) {
+        case Precision::f32: return "f32";
+        case Precision::bf16: return "bf16";
+        case Precision::int8: return "int8";
+    }
+    return "unknown";
+}
 
 void detail::pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float alpha,
                     float* dst) {
@@ -98,6 +105,28 @@ const uint16_t* round_rows_bf16(const float* a, int64_t m, int64_t k, int64_t ld
         if (kp > k) row[k] = 0;
     }
     return dst;
+}
+
+// A [m, k] (row stride lda) quantized per row into the active ISA's int8 form (rows of
+// i8_panel_k(k) elements) and the rows' scales, in a per-thread scratch buffer.
+struct RowsI8 {
+    const void* data;
+    int64_t ld;  // elements
+    const float* scale;
+};
+
+RowsI8 quantize_rows_i8(const float* a, int64_t m, int64_t k, int64_t lda) {
+    const IsaKernels& K = detail::active_kernels();
+    const int64_t kp = detail::i8_panel_k(k);
+    const int bytes = detail::i8_rows_bytes(K.i8_rows);
+    // The scales first, then the rows from a 64-byte boundary.
+    const int64_t scale_floats = div_up(m, 16) * 16;
+    float* buf = scratch(Scratch::gemm_a8, size_t(scale_floats + div_up(m * kp * bytes, 4)));
+    auto* rows = reinterpret_cast<uint8_t*>(buf + scale_floats);
+#pragma omp parallel for schedule(static)
+    for (int64_t i = 0; i < m; ++i)
+        buf[i] = K.quantize_i8(a + i * lda, k, kp, rows + i * kp * bytes, K.i8_rows);
+    return {rows, kp, buf};
 }
 
 // The right operand of run(): f32 panels (f) or bf16 panels (h) of kp rows each.
@@ -179,9 +208,86 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
             }
 }
 
+// C[m, n] (+)= dequantized A B with int8 arithmetic (one int32 sum over the whole k, then
+// the epilogue), A int8 rows in the active ISA's form, w int8 weights.
+void run_i8(int64_t m, const RowsI8& a, const PackedWeights& w, float* c, int64_t ldc,
+            bool accumulate, const Epi& epi) {
+    const IsaKernels& K = detail::active_kernels();
+    const int64_t n = w.n(), kp = detail::i8_panel_k(w.k());
+    const int mr = K.mr_i8, bytes = detail::i8_rows_bytes(K.i8_rows);
+    const int64_t blocks_m = div_up(m, kMcTarget);
+    const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
+    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
+#pragma omp parallel for collapse(2) schedule(dynamic, 1)
+    for (int64_t ti = 0; ti < tiles_m; ++ti)
+        for (int64_t tj = 0; tj < tiles_n; ++tj) {
+            const int64_t i0 = ti * mc, rows = std::min(mc, m - i0);
+            const int64_t j0 = tj * kNc, cols = std::min(kNc, n - j0);
+            for (int64_t ii = 0; ii < rows; ii += mr) {
+                const int64_t i = i0 + ii;
+                TileArgs t;
+                t.kc = w.k();
+                t.a8 = static_cast<const uint8_t*>(a.data) + i * a.ld * bytes;
+                t.a8_rstride = a.ld;
+                t.i8_form = K.i8_rows;
+                t.a_scale = a.scale + i;
+                t.ldc = ldc;
+                t.m = int(std::min<int64_t>(mr, rows - ii));
+                t.accumulate = accumulate;
+                t.act = epi.act;
+                t.ldr = epi.ldr;
+                for (int64_t jj = 0; jj < cols; jj += kPanel) {
+                    const int64_t j = j0 + jj;
+                    t.b8 = w.data8() + (j / kPanel) * kp * kPanel;
+                    t.b_scale = w.scales() + j;
+                    t.b_colsum = w.colsums() + j;
+                    t.c = c + i * ldc + j;
+                    t.n = int(std::min<int64_t>(kPanel, n - j));
+                    t.bias = epi.bias ? epi.bias + j : nullptr;
+                    t.residual = epi.residual ? epi.residual + i * epi.ldr + j : nullptr;
+                    K.tile_i8(t);
+                }
+            }
+        }
+}
+
 }  // namespace
 
+// The largest k whose int32 sums cannot overflow in any form (u8: |sum| <= k * 255 * 127).
+constexpr int64_t kMaxI8K = (int64_t(1) << 31) / (255 * 127);
+
 struct PackedAccess {
+    // W [n, k] quantized per row (output channel) into int8 panels, scales and column sums.
+    static PackedWeights make_i8(const float* w, int64_t n, int64_t k) {
+        NEMO_CHECK(k <= kMaxI8K, "PackedWeights::pack: k = ", k, " exceeds the int8 limit ", kMaxI8K);
+        PackedWeights p;
+        p.n_ = n;
+        p.k_ = k;
+        p.precision_ = Precision::int8;
+        const int64_t panels = div_up(n, kPanel), kp = detail::i8_panel_k(k), np = panels * kPanel;
+        std::shared_ptr<float[]> f = allocate_floats(panels * kPanel * kp / 4);
+        p.data8_ = std::shared_ptr<int8_t[]>(f, reinterpret_cast<int8_t*>(f.get()));
+        p.scale_ = std::shared_ptr<float[]>(new float[size_t(np)]());
+        p.colsum_ = std::shared_ptr<int32_t[]>(new int32_t[size_t(np)]());
+        const auto quantize = detail::generic_quantize_i8;
+#pragma omp parallel for schedule(static)
+        for (int64_t q = 0; q < panels; ++q) {
+            int8_t* d = p.data8_.get() + q * kp * kPanel;
+            std::vector<int8_t> row(static_cast<size_t>(kp));
+            for (int64_t c = 0; c < kPanel; ++c) {
+                const int64_t j = q * kPanel + c;
+                if (j < n) p.scale_[j] = quantize(w + j * k, k, kp, row.data(), detail::I8Rows::s8);
+                else std::fill(row.begin(), row.end(), int8_t(0));
+                int32_t sum = 0;
+                for (int64_t i = 0; i < kp; ++i) {
+                    d[(i / 4) * 4 * kPanel + 4 * c + i % 4] = row[size_t(i)];
+                    sum += row[size_t(i)];
+                }
+                p.colsum_[j] = sum;
+            }
+        }
+        return p;
+    }
     static PackedWeights make(int64_t n, int64_t k, bool bf16, Precision precision) {
         PackedWeights p;
         p.n_ = n;
@@ -210,10 +316,17 @@ size_t PackedWeights::storage_bytes(int64_t n, int64_t k, bool bf16) {
     return bf16 ? size_t(panels * kPanel * bf16_panel_k(k)) * 2 : size_t(panels * kPanel * k) * 4;
 }
 
-size_t PackedWeights::bytes() const { return storage_bytes(n_, k_, data16_ != nullptr); }
+size_t PackedWeights::i8_storage_bytes(int64_t n, int64_t k) {
+    return size_t(div_up(n, kPanel) * kPanel * detail::i8_panel_k(k));
+}
+
+size_t PackedWeights::bytes() const {
+    return data8_ ? i8_storage_bytes(n_, k_) : storage_bytes(n_, k_, data16_ != nullptr);
+}
 
 PackedWeights PackedWeights::pack(const float* w, int64_t n, int64_t k, Precision precision) {
     NEMO_CHECK(n > 0 && k >= 0, "PackedWeights::pack: bad weight shape [", n, ", ", k, "]");
+    if (precision == Precision::int8) return PackedAccess::make_i8(w, n, k);
     bool bf16 = precision == Precision::bf16;
     if (!bf16) {
         bf16 = true;
@@ -239,8 +352,29 @@ PackedWeights PackedWeights::from_storage(int64_t n, int64_t k, Precision precis
     return p;
 }
 
+PackedWeights PackedWeights::from_i8_storage(int64_t n, int64_t k, std::shared_ptr<int8_t[]> panels,
+                                             std::span<const float> scales,
+                                             std::span<const int32_t> colsums) {
+    NEMO_CHECK(n > 0 && k > 0 && k <= kMaxI8K && panels && int64_t(scales.size()) == n &&
+                   int64_t(colsums.size()) == n,
+               "PackedWeights::from_i8_storage: bad int8 weights [", n, ", ", k, "] with ",
+               scales.size(), " scales and ", colsums.size(), " column sums");
+    PackedWeights p;
+    p.n_ = n;
+    p.k_ = k;
+    p.precision_ = Precision::int8;
+    p.data8_ = std::move(panels);
+    const int64_t np = div_up(n, kPanel) * kPanel;
+    p.scale_ = std::shared_ptr<float[]>(new float[size_t(np)]());
+    p.colsum_ = std::shared_ptr<int32_t[]>(new int32_t[size_t(np)]());
+    std::copy(scales.begin(), scales.end(), p.scale_.get());
+    std::copy(colsums.begin(), colsums.end(), p.colsum_.get());
+    return p;
+}
+
 PackedWeights PackedWeights::transposed() const {
     NEMO_CHECK(!empty() && k_ > 0, "PackedWeights::transposed: empty weights");
+    NEMO_CHECK(!data8_, "PackedWeights::transposed: int8 weights have no VJP form");
     // Unpack W [n, k] (panel q holds W[q*kPanel + c, p]), then pack W' = W^T, whose
     // B' = W'^T is W itself: B'(p, j) = W[p, j], a row-major read. bf16 values stay
     // bf16 values, so the storage carries over exactly.
@@ -277,7 +411,7 @@ void linear_any(const float* x, int64_t ldx, const uint16_t* a16, int64_t lda16,
         // In place, no activation: y already holds the residual, so accumulate onto it.
         accumulate = true;
         epi.residual = nullptr;
-    } else if (residual && k > kKc) {
+    } else if (residual && k > kKc && !w.i8_storage()) {
         // Later K blocks would read a residual that earlier blocks overwrote if it
         // overlaps y; a copy is cheap next to the product.
         const float* r_end = residual + (m - 1) * ldr + n;
@@ -289,6 +423,10 @@ void linear_any(const float* x, int64_t ldx, const uint16_t* a16, int64_t lda16,
             epi.residual = res_copy.data();
             epi.ldr = n;
         }
+    }
+    if (w.i8_storage()) {
+        run_i8(m, quantize_rows_i8(x, m, k, ldx), w, y, ldy, accumulate, epi);
+        return;
     }
     const BPanels bp{w.data(), w.data16(), w.bf16_storage() ? bf16_panel_k(k) : k};
     if (!a16 && w.precision() == Precision::bf16 && w.bf16_storage() && bf16_dot_available()) {

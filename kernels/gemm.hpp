@@ -7,6 +7,7 @@
 //              backward passes and anything whose right operand changes per call.
 #include <cstdint>
 #include <memory>
+#include <span>
 #include <vector>
 
 #include "kernels/types.hpp"  // Epilogue, and kPanel: the width of the packed panels
@@ -17,14 +18,26 @@ namespace nemo::kernels {
 //   f32:  float products and sums, exact up to summation order.
 //   bf16: weights rounded to bf16, and on CPUs with bf16 dot products (AVX-512 BF16) the
 //         activations too, where they enter the product; sums in float.
-enum class Precision { f32, bf16 };
+//   int8: weights quantized symmetrically to int8 per output channel (one scale per row of
+//         W), activations per row (token or pixel) where they enter the product, int32
+//         sums, dequantized (with bias, activation and residual) in the store; on every
+//         ISA (8-bit dot products where the CPU has them). Products the engine keeps in
+//         floats under int8 (attention, convolutions, the VJP layers) take
+//         float_precision(int8) = bf16.
+enum class Precision { f32, bf16, int8 };
 
 const char* precision_name(Precision p);
+// The precision of a product that has no int8 form, under the model's precision p.
+inline Precision float_precision(Precision p) {
+    return p == Precision::int8 ? Precision::bf16 : p;
+}
 
 // W [n, k] row-major, rearranged once into the layout the microkernel streams: 32-bit
 // float panels, or 16-bit bf16 panels (half the memory) when the precision is bf16 or
 // every weight is a bf16 value already (as in a BF16 weights file), which loses nothing.
 // The kernels widen bf16 panels exactly, so f32 results do not depend on the storage.
+// Precision::int8: int8 panels (a quarter of the memory) with a scale and the int32 sum of
+// the quantized values per output channel.
 class PackedWeights {
 public:
     PackedWeights() = default;
@@ -38,22 +51,37 @@ public:
     static PackedWeights from_storage(int64_t n, int64_t k, Precision precision,
                                       std::shared_ptr<float[]> f32,
                                       std::shared_ptr<uint16_t[]> b16);
+    // int8 weights packed earlier: i8_storage_bytes(n, k) of panels with values in
+    // [-127, 127], and the n scales (finite, >= 0) and column sums of the panels.
+    static PackedWeights from_i8_storage(int64_t n, int64_t k, std::shared_ptr<int8_t[]> panels,
+                                         std::span<const float> scales,
+                                         std::span<const int32_t> colsums);
     int64_t n() const { return n_; }
     int64_t k() const { return k_; }
     bool empty() const { return n_ == 0; }
     Precision precision() const { return precision_; }
     bool bf16_storage() const { return data16_ != nullptr; }
-    size_t bytes() const;
+    bool i8_storage() const { return data8_ != nullptr; }
+    size_t bytes() const;  // of the panels
     // The storage of weights [n, k] in 32-bit or bf16 panels, in bytes.
     static size_t storage_bytes(int64_t n, int64_t k, bool bf16);
+    // The int8 panels of weights [n, k], in bytes (scales and sums apart).
+    static size_t i8_storage_bytes(int64_t n, int64_t k);
     const float* data() const { return data_.get(); }          // f32 storage
     const uint16_t* data16() const { return data16_.get(); }   // bf16 storage
+    const int8_t* data8() const { return data8_.get(); }       // int8 storage
+    // int8 storage: per output channel, padded with zeros to whole panels.
+    const float* scales() const { return scale_.get(); }
+    const int32_t* colsums() const { return colsum_.get(); }
 
 private:
     int64_t n_ = 0, k_ = 0;
     Precision precision_ = Precision::f32;
     std::shared_ptr<float[]> data_;
     std::shared_ptr<uint16_t[]> data16_;
+    std::shared_ptr<int8_t[]> data8_;
+    std::shared_ptr<float[]> scale_;
+    std::shared_ptr<int32_t[]> colsum_;
     friend struct PackedAccess;
 };
 

@@ -17,6 +17,19 @@ namespace nemo::kernels::detail {
 // operations (bf16 is the upper half of a float), so every ISA reads the same panels.
 inline int64_t bf16_panel_k(int64_t k) { return (k + 1) / 2 * 2; }
 
+// An int8 B panel (Precision::int8 weights) holds groups of 4 consecutive k: element (p, j)
+// of the panel is b8[(p / 4) * 4 * kPanel + 4 * j + p % 4], k padded with zeros to a
+// multiple of 4. One 32-bit lane is then a (p .. p + 3) group, the operand layout of the
+// 8-bit dot-product instructions (vpdpbusd, SDOT). Values are in [-127, 127] (symmetric).
+inline int64_t i8_panel_k(int64_t k) { return (k + 3) / 4 * 4; }
+
+// The form in which an ISA's tile_i8 reads its int8 A rows (quantize_i8 writes it): the
+// row's values q in [-127, 127] as int8 (s8), as uint8 q + 128 (u8: the unsigned operand of
+// vpdpbusd; the tile subtracts 128 * the column sums of B), or widened to int16 (s16: the
+// operand of vpmaddwd). Rows hold i8_panel_k(k) values, zeros (q = 0) past k.
+enum class I8Rows { s8, u8, s16 };
+inline int i8_rows_bytes(I8Rows form) { return form == I8Rows::s16 ? 2 : 1; }
+
 // One register tile: C[m, n] (+)= A[m, kc] B[kc, n], m <= mr, n <= kPanel.
 // A element (p, r) is a[p * a_stride + r * a_rstride] (packed panels: a_stride == mr,
 // a_rstride == 1; a row-major matrix read in place: a_stride == 1, a_rstride == ld).
@@ -36,6 +49,20 @@ struct TileArgs {
     // padded with a zero to an even kc (a and the strides above unused).
     const uint16_t* a16 = nullptr;
     int64_t a16_rstride = 0;
+    // tile_i8 only (int8 arithmetic, int32 sums over the whole kc, which the driver does not
+    // split): A as int8 rows in the ISA's I8Rows form, element (p, r) at element
+    // r * a8_rstride + p of a8 (elements of i8_rows_bytes(form) bytes); B the int8 panel b8
+    // (layout above), kc rounded up to a multiple of 4 by the padding of both. The int32
+    // sum acc[r][j] = sum_p A(p, r) B(p, j) (the u8 form corrected with b_colsum[j], the
+    // sum over k of B's column j) becomes float(acc) * a_scale[r] * b_scale[j], the value
+    // the epilogue below (accumulate, bias, act, residual) then sees as AB.
+    const void* a8 = nullptr;
+    int64_t a8_rstride = 0;
+    I8Rows i8_form = I8Rows::s8;  // a8's form: the ISA's i8_rows (the generic tile reads any)
+    const int8_t* b8 = nullptr;
+    const float* a_scale = nullptr;   // [m]: the rows' scales
+    const float* b_scale = nullptr;   // [n]: the columns' scales
+    const int32_t* b_colsum = nullptr;  // [n]
     float* c = nullptr;
     int64_t ldc = 0;
     int m = 0, n = 0;
@@ -94,6 +121,16 @@ struct IsaKernels {
     void (*weighted_sums)(float* out, int64_t ldo, int64_t count, const float* base,
                           const float* src, const int64_t* off, const float* w, int taps,
                           int64_t n, bool relu);
+    // int8 arithmetic (Precision::int8), on every ISA: rows of its register tile, the form
+    // of A it reads, the tile (t.a8 x t.b8, int32 sums) and the row quantizer.
+    int mr_i8;
+    I8Rows i8_rows;
+    void (*tile_i8)(const TileArgs& t);
+    // One row of n floats quantized symmetrically: with amax = max |x|, scale = amax / 127
+    // and q = x * (127 / amax) rounded to nearest even, clamped to [-127, 127] (q = 0 and
+    // scale 0 for an all-zero row); q written in `form` at dst, then q = 0 up to n_pad.
+    // Returns the scale. Every ISA computes the same q bit for bit.
+    float (*quantize_i8)(const float* x, int64_t n, int64_t n_pad, void* dst, I8Rows form);
 };
 
 // Packs alpha * op(B)[k, n], element (p, j) = b[p * sp + j * sj], into ceil(n / 32)
@@ -105,6 +142,10 @@ void pack_b(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, float 
 // The same (alpha = 1) into bf16 panels (layout above: ceil(n / 32) panels of
 // bf16_panel_k(k) x kPanel), each value rounded to the nearest bf16, ties to even.
 void pack_b16(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t n, uint16_t* dst);
+
+// The generic int8 kernels, which SIMD tables without their own take.
+void generic_tile_i8(const TileArgs& t);
+float generic_quantize_i8(const float* x, int64_t n, int64_t n_pad, void* dst, I8Rows form);
 
 // The table of the active ISA (set by set_isa or chosen from the CPU at first use).
 const IsaKernels& active_kernels();

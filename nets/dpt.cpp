@@ -33,13 +33,19 @@ void check_dims(const weights::Loader& l, const std::string& name, int64_t cout,
                "], expected [", want_cout, ", ", want_cin, "]");
 }
 
+// The head's products stay float under int8 (kernels::float_precision; docs/performance.md,
+// "int8", has the measured error that decided it).
+kernels::Precision head_precision(const weights::Loader& l) {
+    return kernels::float_precision(l.precision());
+}
+
 PackedConv take_conv(weights::Loader& l, const std::string& name, int64_t cout, int64_t cin,
                      int k, bool bias, ConvParams params = {}) {
     PackedConv c = l.packed<PackedConv>(name, [&] {
         const Tensor w = l.take_view(name + ".weight", {cout, cin, k, k});
         const Tensor b = bias ? l.take(name + ".bias", {w.size(0)}) : Tensor();
         return PackedConv::pack(w.data(), bias ? b.data() : nullptr, w.size(0), w.size(1), k, k,
-                                params, l.precision());
+                                params, head_precision(l));
     });
     check_dims(l, name, c.cout(), cout, c.cin(), cin);
     const ConvParams& p = c.params();
@@ -233,7 +239,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         };
         h.prescale_[size_t(k)].up = l.packed<kernels::PackedConvTranspose>(name, [&] {
             const auto [w, b] = up();
-            return kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s, l.precision());
+            return kernels::PackedConvTranspose::pack(w.data(), b.data(), d, d, s, head_precision(l));
         });
         check_dims(l, name, h.prescale_[size_t(k)].up.cout(), d, h.prescale_[size_t(k)].up.cin(),
                    d);
@@ -242,7 +248,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
             const auto [w, b] = up();
             const Tensor rn = l.take_view(rn_name(k) + ".weight", {f, d, 3, 3});
             return FusedUpConv3x3::pack(w.data(), b.data(), d, d, s, rn.data(), nullptr, f,
-                                        l.precision());
+                                        head_precision(l));
         });
         check_dims(l, fused, h.fused_up_[size_t(k)].cout(), f, h.fused_up_[size_t(k)].cin(), d);
         NEMO_CHECK(h.prescale_[size_t(k)].up.k() == s && h.fused_up_[size_t(k)].stride() == s,
@@ -271,7 +277,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
             const Tensor wo = l.take_view(rn1 + ".weight", {f, f, 1, 1});
             const Tensor bo = l.take(rn1 + ".bias", {f});
             return UpsampleConv3x3::pack(w0.data(), b0.data(), w0.size(0), f, wo.data(), bo.data(),
-                                         f, l.precision());
+                                         f, head_precision(l));
         });
         check_dims(l, p + "head.0", h.head0_.cout(), -1, h.head0_.cin(), f);
         const int64_t c0 = h.head0_.cout();
@@ -279,7 +285,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
             const Tensor w2 = l.take_view(p + "head.2.weight", {-1, c0, 3, 3});
             const Tensor b2 = l.take(p + "head.2.bias", {w2.size(0)});
             return UpsampleConv3x3::pack(w2.data(), b2.data(), w2.size(0), c0, nullptr, nullptr,
-                                         c0, l.precision());
+                                         c0, head_precision(l));
         });
         check_dims(l, p + "head.2", h.head2_.cout(), -1, h.head2_.cin(), c0);
     }
@@ -305,7 +311,7 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
                 for (int64_t r = 0; r < 256; ++r)
                     wperm[size_t(dst * c * 256 + r * c + ic)] =
                         pw.data()[src_row(dst) * c * 256 + ic * 256 + r];
-        return kernels::PackedWeights::pack(wperm.data(), rows, c * 256, l.precision());
+        return kernels::PackedWeights::pack(wperm.data(), rows, c * 256, head_precision(l));
     });
     check_dims(l, p + "patch_linear.weight", h.patch_linear_.n(), rows, h.patch_linear_.k(),
                c * 256);
@@ -470,7 +476,7 @@ LinearHead LinearHead::load(weights::Loader& l, const std::string& prefix,
         for (int64_t dst = 0; dst < rows; ++dst)
             std::memcpy(wperm.data() + dst * h.dim_, w.data() + src_row(dst) * h.dim_,
                         size_t(h.dim_) * sizeof(float));
-        return kernels::PackedWeights::pack(wperm.data(), rows, h.dim_, l.precision());
+        return kernels::PackedWeights::pack(wperm.data(), rows, h.dim_, head_precision(l));
     });
     check_dims(l, wname, h.proj_.n(), rows, h.proj_.k(), h.dim_);
     h.bias_ = l.packed<std::vector<float>>(bname, [&] {

@@ -43,7 +43,8 @@ Memory MultiheadAttention::project_memory(const Tensor& m) const {
     const int64_t rows = rows_of(m, d, "cross-attention memory");
     Memory mem{Tensor::empty({rows, 2 * d}), {}};
     kv_proj.forward(m.data(), rows, d, mem.kv.data(), 2 * d);
-    if (precision() == kernels::Precision::bf16 && kernels::bf16_dot_available() && rows > 0) {
+    if (kernels::float_precision(precision()) == kernels::Precision::bf16 &&
+        kernels::bf16_dot_available() && rows > 0) {
         mem.kv16 = kernels::PackedKV::pack({mem.kv.data(), 2 * d}, {mem.kv.data() + d, 2 * d},
                                            rows, heads, int(d / heads));
         mem.kv = Tensor();  // only the panels are read from here on

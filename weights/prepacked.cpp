@@ -1,6 +1,7 @@
 #include "weights/prepacked.hpp"
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 
@@ -19,11 +20,12 @@ using kernels::Precision;
 Precision parse_precision(const std::string& s, const std::string& where) {
     if (s == "f32") return Precision::f32;
     if (s == "bf16") return Precision::bf16;
-    fail(where, ": unknown precision \"", printable(s), "\" (f32 or bf16)");
+    if (s == "int8") return Precision::int8;
+    fail(where, ": unknown precision \"", printable(s), "\" (f32, bf16 or int8)");
 }
 
 // The first value whose exponent is all ones (Inf/NaN) among `panels` (32-bit or bf16
-// storage): {panel index, flat index}, or {-1, -1}. One pass across the threads in equal
+// storage; int8 storage: the value -128): {panel index, flat index}, or {-1, -1}. One pass across the threads in equal
 // chunks of all panels together (most panels alone are too small to split evenly), each
 // chunk scanned block-wise so the loop vectorises. Panels in `file`'s mapping are read
 // through the file (SafeTensorsFile::read_into), a chunk at a time into a buffer of the
@@ -32,15 +34,18 @@ Precision parse_precision(const std::string& s, const std::string& where) {
 struct PanelBytes {
     const uint8_t* p;
     size_t bytes;
-    bool bf16;
+    DType dtype;
 };
+
+// A panel dtype's bits that mark a bad value (all-ones exponent; int8's -128), and its width.
+uint32_t bad_bits(DType d) { return d == DType::F32 ? 0x7f800000u : d == DType::BF16 ? 0x7f80u : 0x80u; }
 
 std::pair<int64_t, int64_t> first_non_finite_bits(const std::vector<PanelBytes>& panels,
                                                   const SafeTensorsFile* file) {
     constexpr size_t kChunk = size_t(1) << 16, kBlock = 256;
     std::vector<std::pair<size_t, size_t>> chunks;  // {panel, first element}
     for (size_t i = 0; i < panels.size(); ++i)
-        for (size_t b = 0; b < panels[i].bytes / (panels[i].bf16 ? 2 : 4); b += kChunk)
+        for (size_t b = 0; b < panels[i].bytes / dtype_size(panels[i].dtype); b += kChunk)
             chunks.emplace_back(i, b);
     std::vector<int64_t> bad(chunks.size(), -1);
 #pragma omp parallel
@@ -49,7 +54,7 @@ std::pair<int64_t, int64_t> first_non_finite_bits(const std::vector<PanelBytes>&
 #pragma omp for schedule(static)
         for (int64_t c = 0; c < int64_t(chunks.size()); ++c) {
             const PanelBytes& panel = panels[chunks[size_t(c)].first];
-            const size_t width = panel.bf16 ? 2 : 4, n = panel.bytes / width;
+            const size_t width = dtype_size(panel.dtype), n = panel.bytes / width;
             const size_t begin = chunks[size_t(c)].second, len = std::min(n, begin + kChunk) - begin;
             const uint8_t* src = panel.p + begin * width;
             if (file) {
@@ -58,16 +63,21 @@ std::pair<int64_t, int64_t> first_non_finite_bits(const std::vector<PanelBytes>&
             }
             const auto* h = reinterpret_cast<const uint16_t*>(src);
             const auto* w = reinterpret_cast<const uint32_t*>(src);
+            const uint32_t mask = bad_bits(panel.dtype);
+            const auto bits = [&](size_t i) {
+                return panel.dtype == DType::F32 ? w[i] : panel.dtype == DType::BF16 ? h[i] : src[i];
+            };
             for (size_t b = 0; b < len && bad[size_t(c)] < 0; b += kBlock) {
                 const size_t e = std::min(len, b + kBlock);
                 uint32_t any = 0;
-                if (panel.bf16)
-                    for (size_t i = b; i < e; ++i) any |= uint32_t((h[i] & 0x7f80u) == 0x7f80u);
+                if (panel.dtype == DType::BF16)
+                    for (size_t i = b; i < e; ++i) any |= uint32_t((h[i] & mask) == mask);
+                else if (panel.dtype == DType::F32)
+                    for (size_t i = b; i < e; ++i) any |= uint32_t((w[i] & mask) == mask);
                 else
-                    for (size_t i = b; i < e; ++i) any |= uint32_t((w[i] & 0x7f800000u) == 0x7f800000u);
+                    for (size_t i = b; i < e; ++i) any |= uint32_t(src[i] == mask);
                 for (size_t i = b; any && i < e; ++i) {
-                    const uint32_t bits = panel.bf16 ? uint32_t(h[i]) << 16 : w[i];
-                    if ((bits & 0x7f800000u) == 0x7f800000u) {
+                    if (panel.dtype == DType::I8 ? bits(i) == mask : (bits(i) & mask) == mask) {
                         bad[size_t(c)] = int64_t(begin + i);
                         break;
                     }
@@ -141,19 +151,31 @@ PrepackedSource::PrepackedSource(const SafeTensorsFile& file) : file_(file) {
                    " is listed as folded but is in the file");
 }
 
-std::pair<const uint8_t*, bool> PrepackedSource::panel(const std::string& name) const {
+namespace {
+
+size_t panel_bytes(int64_t n, int64_t k, DType d) {
+    return d == DType::I8 ? PackedWeights::i8_storage_bytes(n, k)
+                          : PackedWeights::storage_bytes(n, k, d == DType::BF16);
+}
+
+}  // namespace
+
+std::pair<const uint8_t*, DType> PrepackedSource::panel(const std::string& name) const {
     const auto it = weights_.find(name);
     NEMO_CHECK(it != weights_.end() && file_.contains(name), file_.path(),
                ": pre-packed file lacks the packed weights ", name);
     const Weights& w = it->second;
     const TensorInfo& info = file_.info(name);
-    const bool bf16 = info.dtype == DType::BF16;
-    NEMO_CHECK(info.dtype == DType::F32 || bf16, file_.path(), ": packed weights ", name,
-               " are stored as ", dtype_name(info.dtype), " (F32 or BF16 panels)");
-    const size_t bytes = PackedWeights::storage_bytes(w.n, w.k, bf16);
+    // int8 panels are int8 weights' storage and nothing else's.
+    NEMO_CHECK(info.dtype != DType::F16 &&
+                   (info.dtype == DType::I8) == (w.precision == kernels::Precision::int8),
+               file_.path(), ": packed weights ", name, " (", kernels::precision_name(w.precision),
+               ") are stored as ", dtype_name(info.dtype),
+               " (F32 or BF16 panels; I8 for int8 weights)");
+    const size_t bytes = panel_bytes(w.n, w.k, info.dtype);
     NEMO_CHECK(info.end - info.begin == bytes, file_.path(), ": packed weights ", name, " [", w.n,
                ", ", w.k, "] hold ", info.end - info.begin, " bytes, expected ", bytes);
-    return {file_.data_area().data() + info.begin, bf16};
+    return {file_.data_area().data() + info.begin, info.dtype};
 }
 
 void PrepackedSource::check_panels(const std::vector<std::string>& names,
@@ -161,8 +183,8 @@ void PrepackedSource::check_panels(const std::vector<std::string>& names,
     std::vector<PanelBytes> panels;
     for (size_t i = 0; i < names.size(); ++i) {
         const Weights& w = weights_.at(names[i]);
-        const bool bf16 = file_.info(names[i]).dtype == DType::BF16;
-        panels.push_back({data[i], PackedWeights::storage_bytes(w.n, w.k, bf16), bf16});
+        const DType d = file_.info(names[i]).dtype;
+        panels.push_back({data[i], panel_bytes(w.n, w.k, d), d});
     }
     const auto [which, at] = first_non_finite_bits(panels, mapped ? &file_ : nullptr);
     NEMO_CHECK(which < 0, file_.path(), ": packed weights ", names[size_t(which)],
@@ -174,7 +196,7 @@ void PrepackedSource::check_panels(const std::vector<std::string>& names,
 void PrepackedSource::check_mapped_panels() {
     std::vector<std::pair<const uint8_t*, std::string>> mapped;  // in file order
     for (const auto& [name, w] : weights_) {
-        const auto [p, bf16] = panel(name);
+        const auto [p, dtype] = panel(name);
         if (reinterpret_cast<uintptr_t>(p) % 64 == 0) mapped.emplace_back(p, name);
     }
     std::sort(mapped.begin(), mapped.end());
@@ -206,13 +228,13 @@ std::vector<float> PrepackedSource::floats(const std::string& name, int64_t coun
 }
 
 PackedWeights PrepackedSource::weights(const std::string& name) const {
-    const bool bf16 = panel(name).second;
+    const DType dtype = panel(name).second;
     const Weights& w = weights_.at(name);
-    const size_t bytes = PackedWeights::storage_bytes(w.n, w.k, bf16);
+    const size_t bytes = panel_bytes(w.n, w.k, dtype);
     std::shared_ptr<const uint8_t> data = file_.bytes(name);
     if (!checked_.count(name)) {
         // Not written by `nemo pack` (which aligns every panel): an aligned copy, checked.
-        std::shared_ptr<float[]> copy = allocate_floats(int64_t(bytes / 4));
+        std::shared_ptr<float[]> copy = allocate_floats(int64_t((bytes + 3) / 4));
         std::memcpy(copy.get(), data.get(), bytes);
         data = std::shared_ptr<const uint8_t>(copy, reinterpret_cast<const uint8_t*>(copy.get()));
         check_panels({name}, {data.get()}, false);
@@ -220,7 +242,24 @@ PackedWeights PrepackedSource::weights(const std::string& name) const {
     read_.insert(name);
     // The mapping is private and the kernels only read panels: the const goes for the type.
     auto* p = const_cast<uint8_t*>(data.get());
-    if (bf16)
+    if (dtype == DType::I8) {
+        // Scales and column sums: n floats each beside the panels (sums are integers of
+        // magnitude below 2^24, exact in float).
+        const std::vector<float> scales = floats(name + "@scale", w.n);
+        const std::vector<float> sums = floats(name + "@colsum", w.n);
+        std::vector<int32_t> colsums(sums.size());
+        for (size_t j = 0; j < sums.size(); ++j) {
+            NEMO_CHECK(scales[j] >= 0.0f && sums[j] == std::nearbyint(sums[j]) &&
+                           std::fabs(sums[j]) <= 127.0f * float(w.k),
+                       file_.path(), ": packed weights ", name, ": column ", j, " has scale ",
+                       scales[j], " and sum ", sums[j], " (expected >= 0 and an integer of at most 127 * ",
+                       w.k, ")");
+            colsums[j] = int32_t(sums[j]);
+        }
+        return PackedWeights::from_i8_storage(
+            w.n, w.k, std::shared_ptr<int8_t[]>(data, reinterpret_cast<int8_t*>(p)), scales, colsums);
+    }
+    if (dtype == DType::BF16)
         return PackedWeights::from_storage(
             w.n, w.k, w.precision, nullptr,
             std::shared_ptr<uint16_t[]>(data, reinterpret_cast<uint16_t*>(p)));
@@ -263,15 +302,23 @@ void PackRecorder::write(const SafeTensorsFile& source, const std::set<std::stri
     out.evict_after_write();  // so that its loads map huge pages
     // Panels first: each is a multiple of 128 bytes, so all of them start 64-byte aligned.
     for (const auto& [name, w] : weights_) {
-        const bool bf16 = w.bf16_storage();
+        const DType dtype = w.i8_storage() ? DType::I8 : w.bf16_storage() ? DType::BF16 : DType::F32;
         const size_t bytes = w.bytes();
-        const uint8_t* p = bf16 ? reinterpret_cast<const uint8_t*>(w.data16())
-                                : reinterpret_cast<const uint8_t*>(w.data());
+        const uint8_t* p = w.i8_storage()     ? reinterpret_cast<const uint8_t*>(w.data8())
+                           : w.bf16_storage() ? reinterpret_cast<const uint8_t*>(w.data16())
+                                              : reinterpret_cast<const uint8_t*>(w.data());
         // The recorder's copy of w keeps the storage alive until the write is done.
         std::shared_ptr<const uint8_t> data(std::shared_ptr<const void>(), p);
-        out.add_bytes(name, bf16 ? DType::BF16 : DType::F32, {int64_t(bytes / (bf16 ? 2 : 4))},
-                      data);
+        out.add_bytes(name, dtype, {int64_t(bytes / dtype_size(dtype))}, data);
         record["weights"][name] = {w.n(), w.k(), kernels::precision_name(w.precision())};
+    }
+    for (const auto& [name, w] : weights_) {
+        if (!w.i8_storage()) continue;
+        Tensor scales({w.n()}), sums({w.n()});
+        std::copy(w.scales(), w.scales() + w.n(), scales.data());
+        std::copy(w.colsums(), w.colsums() + w.n(), sums.data());
+        out.add(name + "@scale", scales);
+        out.add(name + "@colsum", sums);
     }
     for (const auto& [name, v] : floats_) {
         Tensor t({int64_t(v.size())});

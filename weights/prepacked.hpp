@@ -42,7 +42,8 @@ public:
     const std::set<std::string>& read() const { return read_; }
 
     // Checks every panel of the record that lies 64-byte aligned in the mapping (what
-    // `nemo pack` writes): present, dtype and size, every value finite, in one pass across
+    // `nemo pack` writes): present, dtype and size, every value finite (int8: in [-127,
+    // 127]), in one pass across
     // the threads that reads the file, not the mapping, so that no panel enters the RSS
     // before a product reads it. weights() then hands them out without a second look; any
     // other panel it checks as it copies it.
@@ -57,11 +58,12 @@ private:
         int64_t n = 0, k = 0;
         kernels::Precision precision = kernels::Precision::f32;
     };
-    // A recorded panel's bytes in the file and whether they are bf16; throws when the
-    // file lacks it or holds it in another dtype or size.
-    std::pair<const uint8_t*, bool> panel(const std::string& name) const;
-    // Throws naming the first panel (in the order given) that holds Inf or NaN; `mapped`:
-    // the data are in the file's mapping, and are read through the file.
+    // A recorded panel's bytes in the file and their dtype (F32, BF16 or I8); throws when
+    // the file lacks it or holds it in another dtype or size.
+    std::pair<const uint8_t*, DType> panel(const std::string& name) const;
+    // Throws naming the first panel (in the order given) that holds Inf or NaN (an int8
+    // one: -128, outside the symmetric range); `mapped`: the data are in the file's
+    // mapping, and are read through the file.
     void check_panels(const std::vector<std::string>& names,
                       const std::vector<const uint8_t*>& data, bool mapped) const;
 

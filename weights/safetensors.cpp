@@ -142,6 +142,7 @@ bool parse_dtype(const std::string& s, DType* d) {
     if (s == "F32") *d = DType::F32;
     else if (s == "F16") *d = DType::F16;
     else if (s == "BF16") *d = DType::BF16;
+    else if (s == "I8") *d = DType::I8;
     else return false;
     return true;
 }
@@ -153,11 +154,12 @@ const char* dtype_name(DType d) {
         case DType::F32: return "F32";
         case DType::F16: return "F16";
         case DType::BF16: return "BF16";
+        case DType::I8: return "I8";
     }
     return "?";
 }
 
-size_t dtype_size(DType d) { return d == DType::F32 ? 4 : 2; }
+size_t dtype_size(DType d) { return d == DType::F32 ? 4 : d == DType::I8 ? 1 : 2; }
 
 struct SafeTensorsFile::Impl {
     std::string path;
@@ -299,7 +301,7 @@ void SafeTensorsFile::Impl::parse_entry(const std::string& name, const json& v) 
                dt.type_name(), ", not a string");
     NEMO_CHECK(parse_dtype(dt.get<std::string>(), &t.dtype), "safetensors file ", P,
                ": tensor ", N, " has unsupported dtype ", dt.get<std::string>(),
-               " (supported: F32, F16, BF16)");
+               " (supported: F32, F16, BF16, I8)");
 
     const json& sh = v["shape"];
     NEMO_CHECK(sh.is_array(), "safetensors file ", P, ": tensor ", N, ": shape is ",
@@ -425,6 +427,8 @@ Tensor SafeTensorsFile::load(const std::string& name) const {
             std::memcpy(&h, src + 2 * i, 2);
             dst[i] = bf16_to_f32(h);
         }
+    } else if (t.dtype == DType::I8) {
+        for (size_t i = 0; i < n; ++i) dst[i] = float(int8_t(src[i]));
     } else {
         const float* table = f16_table();
         for (size_t i = 0; i < n; ++i) {
@@ -555,6 +559,8 @@ std::string digest_hex(std::span<const uint8_t> bytes) { return hex16(hash64(byt
 void SafeTensorsWriter::add(const std::string& name, const Tensor& t, DType dtype) {
     NEMO_CHECK(t.defined(), "SafeTensorsWriter: tensor ", name, " is undefined");
     NEMO_CHECK(name != "__metadata__", "SafeTensorsWriter: __metadata__ is not a tensor name");
+    NEMO_CHECK(dtype != DType::I8, "SafeTensorsWriter: tensor ", name,
+               ": I8 is written from bytes (add_bytes) only");
     for (const Entry& e : entries_)
         NEMO_CHECK(e.name != name, "SafeTensorsWriter: duplicate tensor name ", name);
     entries_.push_back({name, t, dtype, {}, {}});

@@ -14,7 +14,7 @@
 
 namespace nemo::weights {
 
-enum class DType { F32, F16, BF16 };
+enum class DType { F32, F16, BF16, I8 };  // I8: the int8 panels of pre-packed files
 const char* dtype_name(DType d);
 size_t dtype_size(DType d);
 

@@ -62,6 +62,16 @@ float activate(Epilogue act, float v) {
     return v;
 }
 
+// The epilogue of TileArgs on one value v (= AB) of row r, column j.
+float finish(const TileArgs& t, int r, int j, float v) {
+    float* c = t.c + r * t.ldc + j;
+    if (t.accumulate) v += *c * (t.row_scale ? t.row_scale[r] : 1.0f);
+    if (t.bias) v += t.bias[j];
+    v = activate(t.act, v);
+    if (t.residual) v += t.residual[r * t.ldr + j];
+    return v;
+}
+
 // Plain loops over a kGenericMr x kPanel accumulator; the column loop vectorises with
 // whatever SIMD the baseline target has.
 void generic_tile(const TileArgs& t) {
@@ -81,19 +91,50 @@ void generic_tile(const TileArgs& t) {
             for (int j = 0; j < t.n; ++j) acc[r][j] += ar * b[j];
         }
     }
+    for (int r = 0; r < t.m; ++r)
+        for (int j = 0; j < t.n; ++j) t.c[r * t.ldc + j] = finish(t, r, j, acc[r][j]);
+}
+
+}  // namespace
+
+// int32 sums over k groups of 4 (an int8 panel row), A in any I8Rows form; the u8 form's
+// offset is taken off A's values as they are read, so no column-sum correction is needed.
+void generic_tile_i8(const TileArgs& t) {
+    int32_t acc[kGenericMr][kPanel] = {};
+    const int64_t kp = i8_panel_k(t.kc);
+    const int bytes = i8_rows_bytes(t.i8_form);
+    const auto* a8 = static_cast<const uint8_t*>(t.a8);
     for (int r = 0; r < t.m; ++r) {
-        float* c = t.c + r * t.ldc;
-        const float scale = t.row_scale ? t.row_scale[r] : 1.0f;
-        for (int j = 0; j < t.n; ++j) {
-            float v = acc[r][j];
-            if (t.accumulate) v += c[j] * scale;
-            if (t.bias) v += t.bias[j];
-            v = activate(t.act, v);
-            if (t.residual) v += t.residual[r * t.ldr + j];
-            c[j] = v;
+        const uint8_t* row = a8 + r * t.a8_rstride * bytes;
+        for (int64_t p = 0; p < kp; ++p) {
+            int32_t a;
+            if (t.i8_form == I8Rows::s16) a = reinterpret_cast<const int16_t*>(row)[p];
+            else if (t.i8_form == I8Rows::u8) a = int32_t(row[p]) - 128;
+            else a = int8_t(row[p]);
+            const int8_t* b = t.b8 + (p / 4) * 4 * kPanel + p % 4;
+#pragma omp simd
+            for (int j = 0; j < kPanel; ++j) acc[r][j] += a * int32_t(b[4 * j]);
         }
     }
+    for (int r = 0; r < t.m; ++r)
+        for (int j = 0; j < t.n; ++j)
+            t.c[r * t.ldc + j] = finish(t, r, j, float(acc[r][j]) * t.a_scale[r] * t.b_scale[j]);
 }
+
+float generic_quantize_i8(const float* x, int64_t n, int64_t n_pad, void* dst, I8Rows form) {
+    float amax = 0.0f;
+    for (int64_t i = 0; i < n; ++i) amax = std::max(amax, std::fabs(x[i]));
+    const float inv = amax > 0.0f ? 127.0f / amax : 0.0f;
+    for (int64_t i = 0; i < n_pad; ++i) {
+        const int q = i < n ? int(std::clamp(std::nearbyint(x[i] * inv), -127.0f, 127.0f)) : 0;
+        if (form == I8Rows::s16) static_cast<int16_t*>(dst)[i] = int16_t(q);
+        else if (form == I8Rows::u8) static_cast<uint8_t*>(dst)[i] = uint8_t(q + 128);
+        else static_cast<int8_t*>(dst)[i] = int8_t(q);
+    }
+    return amax / 127.0f;
+}
+
+namespace {
 
 void generic_erf(const float* x, float* y, int64_t n) {
 #pragma omp simd
@@ -170,6 +211,10 @@ const IsaKernels& generic_kernels() {
         .winograd_in = winograd_in<Scalar>,
         .winograd_out = winograd_out<Scalar>,
         .weighted_sums = generic_weighted_sums,
+        .mr_i8 = kGenericMr,
+        .i8_rows = I8Rows::s8,
+        .tile_i8 = generic_tile_i8,
+        .quantize_i8 = generic_quantize_i8,
     };
     return k;
 }

@@ -422,6 +422,10 @@ IsaKernels simd_kernels(Isa isa) {
         .winograd_in = winograd_in<V>,
         .winograd_out = winograd_out<V>,
         .weighted_sums = weighted_sums<V>,
+        .mr_i8 = 4,
+        .i8_rows = I8Rows::s8,
+        .tile_i8 = generic_tile_i8,
+        .quantize_i8 = generic_quantize_i8,
     };
 }
 
