@@ -107,28 +107,6 @@ const uint16_t* round_rows_bf16(const float* a, int64_t m, int64_t k, int64_t ld
     return dst;
 }
 
-// A [m, k] (row stride lda) quantized per row into the active ISA's int8 form (rows of
-// i8_panel_k(k) elements) and the rows' scales, in a per-thread scratch buffer.
-struct RowsI8 {
-    const void* data;
-    int64_t ld;  // elements
-    const float* scale;
-};
-
-RowsI8 quantize_rows_i8(const float* a, int64_t m, int64_t k, int64_t lda) {
-    const IsaKernels& K = detail::active_kernels();
-    const int64_t kp = detail::i8_panel_k(k);
-    const int bytes = detail::i8_rows_bytes(K.i8_rows);
-    // The scales first, then the rows from a 64-byte boundary.
-    const int64_t scale_floats = div_up(m, 16) * 16;
-    float* buf = scratch(Scratch::gemm_a8, size_t(scale_floats + div_up(m * kp * bytes, 4)));
-    auto* rows = reinterpret_cast<uint8_t*>(buf + scale_floats);
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < m; ++i)
-        buf[i] = K.quantize_i8(a + i * lda, k, kp, rows + i * kp * bytes, K.i8_rows);
-    return {rows, kp, buf};
-}
-
 // The right operand of run(): f32 panels (f) or bf16 panels (h) of kp rows each.
 struct BPanels {
     const float* f = nullptr;
@@ -208,46 +186,58 @@ void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t 
             }
 }
 
-// C[m, n] (+)= dequantized A B with int8 arithmetic (one int32 sum over the whole k, then
-// the epilogue), A int8 rows in the active ISA's form, w int8 weights.
-void run_i8(int64_t m, const RowsI8& a, const PackedWeights& w, float* c, int64_t ldc,
-            bool accumulate, const Epi& epi) {
+// C[i0 .. i0 + rows, j0 .. j0 + cols] (+)= dequantized A B with int8 arithmetic (one int32
+// sum over the whole k, then the epilogue), on the calling thread: c points at C's row i0,
+// residual at its row i0.
+void tiles_i8(const QuantizedRows& a, int64_t i0, int64_t rows, const PackedWeights& w,
+              int64_t j0, int64_t cols, float* c, int64_t ldc, bool accumulate, const Epi& epi) {
     const IsaKernels& K = detail::active_kernels();
-    const int64_t n = w.n(), kp = detail::i8_panel_k(w.k());
-    const int mr = K.mr_i8, bytes = detail::i8_rows_bytes(K.i8_rows);
-    const int64_t blocks_m = div_up(m, kMcTarget);
-    const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
+    const int64_t kp = detail::i8_panel_k(w.k());
+    TileArgs t;
+    t.kc = w.k();
+    t.a8_rstride = a.ld();
+    t.i8_form = K.i8_rows;
+    t.ldc = ldc;
+    t.accumulate = accumulate;
+    t.act = epi.act;
+    t.ldr = epi.ldr;
+    for (int64_t ii = 0; ii < rows; ii += K.mr_i8) {
+        t.a8 = a.row(i0 + ii);
+        t.a_scale = a.scales() + i0 + ii;
+        t.m = int(std::min<int64_t>(K.mr_i8, rows - ii));
+        for (int64_t jj = 0; jj < cols; jj += kPanel) {
+            const int64_t j = j0 + jj;
+            t.b8 = w.data8() + (j / kPanel) * kp * kPanel;
+            t.b_scale = w.scales() + j;
+            t.b_colsum = w.colsums() + j;
+            t.c = c + ii * ldc + j;
+            t.n = int(std::min<int64_t>(kPanel, w.n() - j));
+            t.bias = epi.bias ? epi.bias + j : nullptr;
+            t.residual = epi.residual ? epi.residual + ii * epi.ldr + j : nullptr;
+            K.tile_i8(t);
+        }
+    }
+}
+
+// Row blocks of about kMcTarget rows, a multiple of the int8 tile's, so threads get similar work.
+int64_t row_block_i8(int64_t m) {
+    const int mr = detail::active_kernels().mr_i8;
+    return div_up(div_up(m, div_up(m, kMcTarget)), mr) * mr;
+}
+
+// C[m, n] (+)= dequantized A B with int8 arithmetic, across the threads.
+void run_i8(const QuantizedRows& a, const PackedWeights& w, float* c, int64_t ldc,
+            bool accumulate, const Epi& epi) {
+    const int64_t m = a.m(), n = w.n(), mc = row_block_i8(m);
     const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
 #pragma omp parallel for collapse(2) schedule(dynamic, 1)
     for (int64_t ti = 0; ti < tiles_m; ++ti)
         for (int64_t tj = 0; tj < tiles_n; ++tj) {
-            const int64_t i0 = ti * mc, rows = std::min(mc, m - i0);
-            const int64_t j0 = tj * kNc, cols = std::min(kNc, n - j0);
-            for (int64_t ii = 0; ii < rows; ii += mr) {
-                const int64_t i = i0 + ii;
-                TileArgs t;
-                t.kc = w.k();
-                t.a8 = static_cast<const uint8_t*>(a.data) + i * a.ld * bytes;
-                t.a8_rstride = a.ld;
-                t.i8_form = K.i8_rows;
-                t.a_scale = a.scale + i;
-                t.ldc = ldc;
-                t.m = int(std::min<int64_t>(mr, rows - ii));
-                t.accumulate = accumulate;
-                t.act = epi.act;
-                t.ldr = epi.ldr;
-                for (int64_t jj = 0; jj < cols; jj += kPanel) {
-                    const int64_t j = j0 + jj;
-                    t.b8 = w.data8() + (j / kPanel) * kp * kPanel;
-                    t.b_scale = w.scales() + j;
-                    t.b_colsum = w.colsums() + j;
-                    t.c = c + i * ldc + j;
-                    t.n = int(std::min<int64_t>(kPanel, n - j));
-                    t.bias = epi.bias ? epi.bias + j : nullptr;
-                    t.residual = epi.residual ? epi.residual + i * epi.ldr + j : nullptr;
-                    K.tile_i8(t);
-                }
-            }
+            const int64_t i0 = ti * mc;
+            Epi e = epi;
+            if (e.residual) e.residual += i0 * e.ldr;
+            tiles_i8(a, i0, std::min(mc, m - i0), w, tj * kNc, std::min(kNc, n - tj * kNc),
+                     c + i0 * ldc, ldc, accumulate, e);
         }
 }
 
@@ -392,6 +382,29 @@ PackedWeights PackedWeights::transposed() const {
     return t;
 }
 
+QuantizedRows::QuantizedRows(int64_t m, int64_t k) : m_(m), k_(k), ld_(detail::i8_panel_k(k)) {
+    NEMO_CHECK(m >= 0 && k > 0 && k <= kMaxI8K, "QuantizedRows: bad shape [", m, ", ", k, "]");
+    const detail::I8Rows form = detail::active_kernels().i8_rows;
+    form_ = int(form);
+    bytes_ = detail::i8_rows_bytes(form);
+    if (m == 0) return;
+    // The scales, then the rows from a 64-byte boundary.
+    const int64_t scale_floats = div_up(m, 16) * 16;
+    buf_ = allocate_floats(scale_floats + div_up(m * ld_ * bytes_, 4));
+    scales_ = buf_.get();
+    data_ = reinterpret_cast<uint8_t*>(buf_.get() + scale_floats);
+}
+
+float QuantizedRows::set_row(int64_t i, const float* x) {
+    return scales_[i] = detail::active_kernels().quantize_i8(x, k_, ld_, data_ + i * ld_ * bytes_,
+                                                             detail::I8Rows(form_));
+}
+
+void QuantizedRows::set_rows(int64_t i0, int64_t count, const float* x, int64_t ldx) {
+#pragma omp parallel for schedule(static) if (count * k_ > 32768)
+    for (int64_t i = 0; i < count; ++i) set_row(i0 + i, x + i * ldx);
+}
+
 bool bf16_dot_available() { return detail::active_kernels().tile_bf16 != nullptr; }
 
 namespace {
@@ -425,7 +438,9 @@ void linear_any(const float* x, int64_t ldx, const uint16_t* a16, int64_t lda16,
         }
     }
     if (w.i8_storage()) {
-        run_i8(m, quantize_rows_i8(x, m, k, ldx), w, y, ldy, accumulate, epi);
+        QuantizedRows q(m, k);
+        q.set_rows(0, m, x, ldx);
+        run_i8(q, w, y, ldy, accumulate, epi);
         return;
     }
     const BPanels bp{w.data(), w.data16(), w.bf16_storage() ? bf16_panel_k(k) : k};
@@ -454,6 +469,42 @@ void linear_bf16(const uint16_t* a16, int64_t m, int64_t lda16, const PackedWeig
     NEMO_CHECK(lda16 >= bf16_panel_k(w.k()) && lda16 % 2 == 0, "linear_bf16: row stride ",
                lda16, " of a16 [", m, ", ", w.k(), "] too small or odd");
     linear_any(nullptr, 0, a16, lda16, m, w, bias, y, ldy, ep, residual, ldr);
+}
+
+namespace {
+
+void check_i8(const QuantizedRows& x, const PackedWeights& w) {
+    NEMO_CHECK(w.i8_storage(), "linear: quantized rows need weights packed with Precision::int8");
+    NEMO_CHECK(x.k() == w.k(), "linear: quantized rows of ", x.k(), " values for weights [",
+               w.n(), ", ", w.k(), "]");
+}
+
+}  // namespace
+
+void linear(const QuantizedRows& x, const PackedWeights& w, const float* bias, float* y,
+            int64_t ldy, Epilogue ep, const float* residual, int64_t ldr) {
+    check_i8(x, w);
+    NEMO_CHECK(ldy >= w.n() && (!residual || ldr >= w.n()), "linear: bad strides for y [",
+               x.m(), ", ", w.n(), "] (ldy ", ldy, "), ldr ", ldr);
+    if (x.empty()) return;
+    // In place without an activation: y holds the residual, so the tiles accumulate onto it.
+    const bool in_place = residual == y && ldr == ldy && ep == Epilogue::none;
+    run_i8(x, w, y, ldy, in_place, Epi{bias, ep, in_place ? nullptr : residual, ldr});
+}
+
+void linear(const QuantizedRows& x, const PackedWeights& w, const float* bias, Epilogue ep,
+            QuantizedRows& y) {
+    check_i8(x, w);
+    NEMO_CHECK(y.m() == x.m() && y.k() == w.n(), "linear: quantized output [", y.m(), ", ",
+               y.k(), "] for a product [", x.m(), ", ", w.n(), "]");
+    const int64_t m = x.m(), n = w.n(), mc = row_block_i8(m);
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int64_t i0 = 0; i0 < m; i0 += mc) {
+        const int64_t rows = std::min(mc, m - i0);
+        float* c = scratch(Scratch::gemm_rows, size_t(mc * n));
+        tiles_i8(x, i0, rows, w, 0, n, c, n, false, Epi{bias, ep, nullptr, 0});
+        for (int64_t i = 0; i < rows; ++i) y.set_row(i0 + i, c + i * n);
+    }
 }
 
 void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alpha,

@@ -10,6 +10,12 @@ void layernorm(const float* x, int64_t ldx, int64_t rows, int64_t cols, const fl
                const float* beta, float eps, float* y, int64_t ldy, float* mean = nullptr,
                float* rstd = nullptr);
 
+class QuantizedRows;
+// The same with each row of y quantized into row i of q (q.k() == cols) for an int8
+// product, in the same pass; y may be null (then only q is written).
+void layernorm(const float* x, int64_t ldx, int64_t rows, int64_t cols, const float* gamma,
+               const float* beta, float eps, float* y, int64_t ldy, QuantizedRows& q);
+
 // dx = VJP of layernorm w.r.t. x given dy (overwritten). gamma/beta gradients are not
 // needed at inference and not computed. dx may alias dy.
 void layernorm_backward(const float* x, int64_t ldx, int64_t rows, int64_t cols,

@@ -67,6 +67,16 @@ void Linear::forward(const float* x, int64_t m, int64_t ldx, float* y, int64_t l
     kernels::linear(x, m, ldx, packed, bias.data(), y, ldy, ep, residual, ldr);
 }
 
+void Linear::forward(const kernels::QuantizedRows& x, float* y, int64_t ldy, kernels::Epilogue ep,
+                     const float* residual, int64_t ldr) const {
+    kernels::linear(x, packed, bias.data(), y, ldy, ep, residual, ldr);
+}
+
+void Linear::forward(const kernels::QuantizedRows& x, kernels::Epilogue ep,
+                     kernels::QuantizedRows& y) const {
+    kernels::linear(x, packed, bias.data(), ep, y);
+}
+
 Tensor Linear::forward(const Tensor& x, kernels::Epilogue ep) const {
     const int64_t m = rows_of(x, in, "Linear input");
     std::vector<int64_t> shape = x.shape();
@@ -98,6 +108,11 @@ LayerNorm LayerNorm::load(weights::Loader& loader, const std::string& prefix, fl
 void LayerNorm::forward(const float* x, int64_t ldx, int64_t rows, float* y, int64_t ldy,
                         float* mean, float* rstd) const {
     kernels::layernorm(x, ldx, rows, dim, gamma.data(), beta.data(), eps, y, ldy, mean, rstd);
+}
+
+void LayerNorm::forward(const float* x, int64_t ldx, int64_t rows, float* y, int64_t ldy,
+                        kernels::QuantizedRows& q) const {
+    kernels::layernorm(x, ldx, rows, dim, gamma.data(), beta.data(), eps, y, ldy, q);
 }
 
 Tensor LayerNorm::forward(const Tensor& x) const {

@@ -45,6 +45,15 @@ struct Linear {
                  const float* residual = nullptr, int64_t ldr = 0) const;
     // Same over a tensor whose last axis is `in`; returns [..., out].
     Tensor forward(const Tensor& x, kernels::Epilogue ep = kernels::Epilogue::none) const;
+    // Weights packed for int8 products (Precision::int8, a layer without a VJP): then the
+    // forwards below take rows their producer quantized (kernels::QuantizedRows).
+    bool int8() const { return packed.i8_storage(); }
+    void forward(const kernels::QuantizedRows& x, float* y, int64_t ldy,
+                 kernels::Epilogue ep = kernels::Epilogue::none,
+                 const float* residual = nullptr, int64_t ldr = 0) const;
+    // y = ep(x W^T + b) quantized per row, for a layer whose output feeds only int8 products.
+    void forward(const kernels::QuantizedRows& x, kernels::Epilogue ep,
+                 kernels::QuantizedRows& y) const;
     // VJP: dx[m, in] = dy[m, out] W, added to dx when accumulate. Needs vjp=true at load.
     void backward(const float* dy, int64_t m, int64_t lddy, float* dx, int64_t lddx,
                   bool accumulate = false) const;
@@ -64,6 +73,9 @@ struct LayerNorm {
     void forward(const float* x, int64_t ldx, int64_t rows, float* y, int64_t ldy,
                  float* mean = nullptr, float* rstd = nullptr) const;
     Tensor forward(const Tensor& x) const;
+    // The same, each row also quantized into q for an int8 product (y may be null).
+    void forward(const float* x, int64_t ldx, int64_t rows, float* y, int64_t ldy,
+                 kernels::QuantizedRows& q) const;
     // VJP w.r.t. x given the forward's input x and statistics. dx may alias dy.
     void backward(const float* x, int64_t ldx, int64_t rows, const float* mean,
                   const float* rstd, const float* dy, int64_t lddy, float* dx,

@@ -61,8 +61,15 @@ void self_attention_forward(const MultiheadAttention& a, const float* x, int64_t
                             int64_t batch, float* qkv, float* o, float* lse, float* y,
                             const float* residual) {
     const int64_t d = a.d, n = rows / batch;
-    a.q_proj.forward(x, rows, d, qkv, 3 * d);
-    a.kv_proj.forward(x, rows, d, qkv + d, 3 * d);
+    if (a.q_proj.int8()) {  // x quantized once for both projections
+        kernels::QuantizedRows xq(rows, d);
+        xq.set_rows(0, rows, x, d);
+        a.q_proj.forward(xq, qkv, 3 * d);
+        a.kv_proj.forward(xq, qkv + d, 3 * d);
+    } else {
+        a.q_proj.forward(x, rows, d, qkv, 3 * d);
+        a.kv_proj.forward(x, rows, d, qkv + d, 3 * d);
+    }
     for (int64_t b = 0; b < batch; ++b) {
         const float* blk = qkv + b * n * 3 * d;
         kernels::attention({blk, 3 * d}, {blk + d, 3 * d}, {blk + 2 * d, 3 * d}, n, n, a.heads,
@@ -134,6 +141,13 @@ void cross_attention_backward(const MultiheadAttention& a, const AttentionSaved&
 // kept when non-null.
 void feed_forward(const Linear& l1, const Linear& l2, const float* x, int64_t rows,
                   float* pre, float* y, const float* residual) {
+    if (!pre && l1.int8() && l2.int8()) {  // GELU's rows reach linear2 quantized
+        kernels::QuantizedRows xq(rows, l1.in), hq(rows, l1.out);
+        xq.set_rows(0, rows, x, l1.in);
+        l1.forward(xq, Epilogue::gelu, hq);
+        l2.forward(hq, y, l2.out, Epilogue::none, residual, l2.out);
+        return;
+    }
     Tensor h = Tensor::empty({rows, l1.out});
     if (pre) {
         l1.forward(x, rows, l1.in, pre, l1.out);

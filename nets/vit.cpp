@@ -182,14 +182,29 @@ Tensor Backbone::vit_tokens(const Tensor& images) const {
         for (int64_t j = D; j < N * D; ++j) xi[j] = pi[j - D] + pos.data()[j];
     }
 
-    Tensor h = Tensor::empty({rows, D});
+    // Under int8 the norms quantize their rows for the next product in the same pass, and
+    // fc1's GELU rows reach fc2 quantized, never as floats.
+    const bool int8 = blocks_.front().qkv.int8();
+    Tensor h, ffn;
+    kernels::QuantizedRows hq, ffq;
+    if (int8) {
+        hq = kernels::QuantizedRows(rows, D);
+        ffq = kernels::QuantizedRows(rows, mlp_);
+    } else {
+        h = Tensor::empty({rows, D});
+        ffn = Tensor::empty({rows, mlp_});
+    }
     Tensor qkv = Tensor::empty({rows, 3 * D});
     Tensor att = Tensor::empty({rows, D});
-    Tensor ffn = Tensor::empty({rows, mlp_});
     const float scale = 1.0f / std::sqrt(float(kHeadDim));
     for (const Block& b : blocks_) {
-        b.norm1.forward(x.data(), D, rows, h.data(), D);
-        b.qkv.forward(h.data(), rows, D, qkv.data(), 3 * D);
+        if (int8) {
+            b.norm1.forward(x.data(), D, rows, nullptr, 0, hq);
+            b.qkv.forward(hq, qkv.data(), 3 * D);
+        } else {
+            b.norm1.forward(x.data(), D, rows, h.data(), D);
+            b.qkv.forward(h.data(), rows, D, qkv.data(), 3 * D);
+        }
         for (int64_t i = 0; i < t; ++i) {
             const float* q = qkv.data() + i * N * 3 * D;
             // The products follow the precision of the block's projections.
@@ -198,9 +213,15 @@ Tensor Backbone::vit_tokens(const Tensor& images) const {
                                b.qkv.packed.precision());
         }
         b.proj.forward(att.data(), rows, D, x.data(), D, kernels::Epilogue::none, x.data(), D);
-        b.norm2.forward(x.data(), D, rows, h.data(), D);
-        b.fc1.forward(h.data(), rows, D, ffn.data(), mlp_, kernels::Epilogue::gelu);
-        b.fc2.forward(ffn.data(), rows, mlp_, x.data(), D, kernels::Epilogue::none, x.data(), D);
+        if (int8) {
+            b.norm2.forward(x.data(), D, rows, nullptr, 0, hq);
+            b.fc1.forward(hq, kernels::Epilogue::gelu, ffq);
+            b.fc2.forward(ffq, x.data(), D, kernels::Epilogue::none, x.data(), D);
+        } else {
+            b.norm2.forward(x.data(), D, rows, h.data(), D);
+            b.fc1.forward(h.data(), rows, D, ffn.data(), mlp_, kernels::Epilogue::gelu);
+            b.fc2.forward(ffn.data(), rows, mlp_, x.data(), D, kernels::Epilogue::none, x.data(), D);
+        }
     }
     Tensor out = Tensor::empty({t, g * g, D});
     for (int64_t i = 0; i < t; ++i)

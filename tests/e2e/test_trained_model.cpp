@@ -84,49 +84,64 @@ double box_iou(const g::Box& a, const g::Box& b) {
     return u > 0 ? ix * iy / u : 0.0;
 }
 
+// The held-out object's encode as scripts/demo, and the amodal IoUs of the held-back
+// template and of the scene's box crop against the ground truth.
+struct HeldOut {
+    nemo::NemoObject obj;
+    Tensor scene;
+    g::Box box;
+    double template_iou = 0, scene_crop_iou = 0;
+};
+
+Tensor demo_image(const std::string& name) {
+    return nemo::image_to_tensor(nemo::load_image(kDemo + "/" + name));
+}
+
+HeldOut held_out(const nemo::Model& m) {
+    HeldOut h;
+    std::vector<Tensor> templates;
+    for (int i = 0; i < 4; ++i)
+        templates.push_back(demo_image("templates/template_" + std::to_string(i) + ".png"));
+    h.obj = m.encode(templates, 1500, 0);  // as scripts/demo
+    h.scene = demo_image("scene.png");
+    const nlohmann::json meta = read_json(kDemo + "/scene.json");
+    const auto& b = meta["box"];
+    h.box = {b[0].get<double>(), b[1].get<double>(), b[2].get<double>(), b[3].get<double>()};
+    const Tensor crop = g::crop_square(h.scene, int(h.box.x0), int(h.box.y0), int(h.box.width()));
+    const nemo::DecodedMaps maps =
+        m.decode(h.obj, std::vector<Tensor>{demo_image("templates/template_4.png"), crop});
+    h.template_iou =
+        mask_iou(maps.mask_full[0], nemo::load_image(kDemo + "/truth/template_4_amodal.png"));
+    const auto truth = crop_truth(nemo::load_image(kDemo + "/truth/scene_amodal.png"), h.box,
+                                  int(maps.mask_full.size(1)));
+    h.scene_crop_iou = mask_iou(maps.mask_full[1], truth);
+    return h;
+}
+
 }  // namespace
 
 TEST_CASE("trained model: segmentation and detection of a held-out object", "[e2e]") {
     const auto m = nemo::Model::load(kWeights);
-    const auto scene_meta = read_json(kDemo + "/scene.json");
-    const auto image = [](const std::string& path) {
-        return nemo::image_to_tensor(nemo::load_image(path));
-    };
-    std::vector<Tensor> templates;
-    for (int i = 0; i < 4; ++i)
-        templates.push_back(image(kDemo + "/templates/template_" + std::to_string(i) + ".png"));
-    const nemo::NemoObject obj = m.encode(templates, 1500, 0);  // as scripts/demo
-    const auto decode = [&](const std::vector<Tensor>& crops) {
-        const nemo::DecodedMaps maps = m.decode(obj, crops);
-        std::vector<g::DecodedMaps> out;
-        for (int64_t i = 0; i < int64_t(crops.size()); ++i)
-            out.push_back({maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]});
-        return out;
-    };
-    const Tensor scene = image(kDemo + "/scene.png");
-    const auto& b = scene_meta["box"];
-    const g::Box box{b[0].get<double>(), b[1].get<double>(), b[2].get<double>(),
-                     b[3].get<double>()};
-
+    const HeldOut h = held_out(m);
     SECTION("amodal mask of the held-back template") {
-        const g::DecodedMaps maps = decode({image(kDemo + "/templates/template_4.png")})[0];
-        const double iou =
-            mask_iou(maps.mask_full, nemo::load_image(kDemo + "/truth/template_4_amodal.png"));
-        INFO("amodal IoU " << iou);
-        CHECK(iou >= kMinTemplateIou);
+        INFO("amodal IoU " << h.template_iou);
+        CHECK(h.template_iou >= kMinTemplateIou);
     }
     SECTION("amodal mask in the scene's box") {
-        const Tensor crop = g::crop_square(scene, int(box.x0), int(box.y0), int(box.width()));
-        const g::DecodedMaps maps = decode({crop})[0];
-        const auto truth = crop_truth(nemo::load_image(kDemo + "/truth/scene_amodal.png"), box,
-                                      int(maps.mask_full.size(0)));
-        const double iou = mask_iou(maps.mask_full, truth);
-        INFO("amodal IoU " << iou);
-        CHECK(iou >= kMinSceneCropIou);
+        INFO("amodal IoU " << h.scene_crop_iou);
+        CHECK(h.scene_crop_iou >= kMinSceneCropIou);
     }
     SECTION("detection in the whole scene") {
-        const auto det = g::detect(scene, decode);
-        const auto& ob = scene_meta["object_bbox"];
+        const auto decode = [&](const std::vector<Tensor>& crops) {
+            const nemo::DecodedMaps maps = m.decode(h.obj, crops);
+            std::vector<g::DecodedMaps> out;
+            for (int64_t i = 0; i < int64_t(crops.size()); ++i)
+                out.push_back({maps.pts3d[i], maps.conf[i], maps.mask[i], maps.mask_full[i]});
+            return out;
+        };
+        const auto det = g::detect(h.scene, decode);
+        const nlohmann::json meta = read_json(kDemo + "/scene.json");
+        const auto& ob = meta["object_bbox"];
         const g::Box truth{ob[0].get<double>(), ob[1].get<double>(), ob[2].get<double>(),
                            ob[3].get<double>()};
         double best = 0;
@@ -164,4 +179,18 @@ TEST_CASE("trained model: bf16 precision keeps the masks", "[e2e][bf16]") {
         INFO(name << ": " << 100 * frac << " % of pixels agree");
         CHECK(frac >= 0.995);
     }
+}
+
+// --precision int8 on the bundled model, encode and decode (docs/performance.md, "int8"):
+// the held-out amodal IoUs stay within 0.02 of f32's (issue 38's target).
+TEST_CASE("trained model: int8 keeps the held-out amodal IoU", "[e2e][int8]") {
+    nemo::LoadOptions opt;
+    opt.precision = nemo::kernels::Precision::int8;
+    const HeldOut f32 = held_out(nemo::Model::load(kWeights)),
+                  int8 = held_out(nemo::Model::load(kWeights, opt));
+    INFO("template_4 amodal IoU f32 " << f32.template_iou << ", int8 " << int8.template_iou);
+    INFO("scene crop amodal IoU f32 " << f32.scene_crop_iou << ", int8 " << int8.scene_crop_iou);
+    CHECK(int8.template_iou >= f32.template_iou - 0.02);
+    CHECK(int8.scene_crop_iou >= f32.scene_crop_iou - 0.02);
+    CHECK(false);  // TEMP: print the values
 }
