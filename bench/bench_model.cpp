@@ -6,7 +6,7 @@
 //                       queries [Q,S,S,3] (preprocessed, channels last), sample_points [n,3],
 //                       and one NeMO (nemo.<key> for the NeMO object's six tensors) that the
 //                       decode benchmarks decode against
-//   NEMO_BENCH_PRECISION f32 (default) or bf16: the load option (LoadOptions::precision)
+//   NEMO_BENCH_PRECISION f32 (default), bf16 or int8: the load option (LoadOptions::precision)
 // Unset, every benchmark stops with SkipWithError. Each benchmark makes one untimed call
 // first (first touch of the activation buffers, the position-table cache), then times
 // one iteration per repetition (bench/compare alternates processes with PyTorch).
@@ -129,8 +129,14 @@ constexpr int64_t kStageTemplates = 4;
 // NEMO_BENCH_PRECISION as the load option.
 LoadOptions bench_options() {
     LoadOptions options;
-    if (const char* prec = env("NEMO_BENCH_PRECISION"); prec && std::string(prec) == "bf16")
-        options.precision = kernels::Precision::bf16;
+    if (const char* prec = env("NEMO_BENCH_PRECISION")) {
+        const std::string p(prec);
+        NEMO_CHECK(p == "f32" || p == "bf16" || p == "int8", "NEMO_BENCH_PRECISION=", p,
+                   ": expected f32, bf16 or int8");
+        options.precision = p == "int8"   ? kernels::Precision::int8
+                            : p == "bf16" ? kernels::Precision::bf16
+                                          : kernels::Precision::f32;
+    }
     return options;
 }
 

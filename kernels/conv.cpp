@@ -64,8 +64,6 @@ PackedConv PackedConv::pack(const float* w_oihw, const float* bias, int64_t cout
                ", ", cin, ", ", kh, ", ", kw, "]");
     NEMO_CHECK(params.stride > 0 && params.pad >= 0, "PackedConv::pack: stride ", params.stride,
                " pad ", params.pad);
-    // Convolutions stay float under int8 (docs/performance.md, "int8": measured error).
-    precision = float_precision(precision);
     PackedConv c;
     c.cout_ = cout;
     c.cin_ = cin;
@@ -75,7 +73,8 @@ PackedConv PackedConv::pack(const float* w_oihw, const float* bias, int64_t cout
     c.has_bias_ = bias != nullptr;
     if (winograd_suits(kh, kw, params)) {
         c.winograd_ = std::make_shared<const Winograd3x3>(
-            Winograd3x3::pack(w_oihw, bias, cout, cin, kWinogradTile, precision));
+            // Winograd's transformed tiles have no int8 form: float under int8.
+            Winograd3x3::pack(w_oihw, bias, cout, cin, kWinogradTile, float_precision(precision)));
         return c;
     }
     const int64_t k = int64_t(kh) * kw * cin;
@@ -219,7 +218,7 @@ PackedConvTranspose PackedConvTranspose::pack(const float* w_iohw, const float* 
     c.cin_ = cin;
     c.cout_ = cout;
     c.k_ = k;
-    c.w_ = PackedWeights::pack(w.data(), rows, cin, float_precision(precision));
+    c.w_ = PackedWeights::pack(w.data(), rows, cin, precision);
     if (bias) c.bias_.assign(bias, bias + cout);
     return c;
 }

@@ -21,9 +21,9 @@ namespace nemo::kernels {
 //   int8: weights quantized symmetrically to int8 per output channel (one scale per row of
 //         W), activations per row (token or pixel) where they enter the product, int32
 //         sums, dequantized (with bias, activation and residual) in the store; on every
-//         ISA (8-bit dot products where the CPU has them). Products the engine keeps in
-//         floats under int8 (attention, convolutions, the VJP layers) take
-//         float_precision(int8) = bf16.
+//         ISA (8-bit dot products where the CPU has them). Products with no int8 form
+//         (attention, Winograd convolutions) and those the model keeps in floats under
+//         int8 (the DPT head, the VJP layers) take float_precision(int8) = bf16.
 enum class Precision { f32, bf16, int8 };
 
 const char* precision_name(Precision p);

@@ -33,8 +33,8 @@ void check_dims(const weights::Loader& l, const std::string& name, int64_t cout,
                "], expected [", want_cout, ", ", want_cin, "]");
 }
 
-// The head's products stay float under int8 (kernels::float_precision; docs/performance.md,
-// "int8", has the measured error that decided it).
+// The head's products stay float under int8 (kernels::float_precision): in int8 they
+// tripled the bundled model's pts3d error against f32 (docs/performance.md, "int8").
 kernels::Precision head_precision(const weights::Loader& l) {
     return kernels::float_precision(l.precision());
 }
