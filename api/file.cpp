@@ -64,7 +64,7 @@ std::map<std::string, std::string> model_values(const weights::SafeTensorsFile& 
                             : "the file fingerprint (no checkpoint_id in the metadata)"},
         {"parameters", parameters},
         {"prepacked", packed ? "1" : "0"},
-        {"packed_precision", packed && packed->precision() == kernels::Precision::bf16 ? "bf16" : "f32"},
+        {"packed_precision", kernels::precision_name(packed ? packed->precision() : kernels::Precision::f32)},
         {"packed_version", std::to_string(weights::kPackedVersion)},
         {"width", std::to_string(dim("point_encoder.skip_mlp.output_layer.weight", 0))},
         {"patch", std::to_string(dim("backbone.patch_embed.proj.weight", 2))},

@@ -189,12 +189,17 @@ float* official_input(const RgbImage& image, int64_t side, const nemo_official_o
     return malloc_copy(image_to_tensor(file_input(image, side)));
 }
 
+// nemo_precision's values (DEFAULT aside) are the engine's, so each converts to the other.
+static_assert(int(kernels::Precision::f32) == NEMO_PRECISION_F32 &&
+              int(kernels::Precision::bf16) == NEMO_PRECISION_BF16 &&
+              int(kernels::Precision::int8) == NEMO_PRECISION_INT8);
+
 // The engine's load options from the caller's (checked); `config_json`: the file's config.
 LoadOptions engine_load_options(const char* path, const nemo_load_options& o,
                                 std::string* config_json) {
     const auto precision = enum_value(o.precision);  // a caller's out-of-range value is not UB
-    if (precision < NEMO_PRECISION_DEFAULT || precision > NEMO_PRECISION_BF16)
-        bad_argument("options.precision is ", precision, " (-1, 0 or 1)");
+    if (precision < NEMO_PRECISION_DEFAULT || precision > NEMO_PRECISION_INT8)
+        bad_argument("options.precision is ", precision, " (-1 default, 0 f32, 1 bf16 or 2 int8)");
     if (o.threads < 0) bad_argument("options.threads is ", o.threads, " (0 = all cores)");
     if (o.cache != 0 && o.cache != 1) bad_argument("options.cache is ", o.cache, " (0 or 1)");
     LoadOptions lo;
@@ -207,9 +212,7 @@ LoadOptions engine_load_options(const char* path, const nemo_load_options& o,
         if (o.precision == NEMO_PRECISION_DEFAULT && weights::is_prepacked(file))
             lo.precision = weights::PrepackedSource(file).precision();
     }
-    if (o.precision != NEMO_PRECISION_DEFAULT)
-        lo.precision = o.precision == NEMO_PRECISION_BF16 ? kernels::Precision::bf16
-                                                          : kernels::Precision::f32;
+    if (o.precision != NEMO_PRECISION_DEFAULT) lo.precision = kernels::Precision(o.precision);
     return lo;
 }
 
@@ -406,8 +409,7 @@ nemo_status nemo_model_get_info(const nemo_model* m, nemo_model_info* info) {
         i.image_size = model.image_size();
         i.token_grid = model.token_grid();
         i.width = model.width();
-        i.precision = model.precision() == kernels::Precision::bf16 ? NEMO_PRECISION_BF16
-                                                                    : NEMO_PRECISION_F32;
+        i.precision = nemo_precision(model.precision());
         i.threads = m->threads->load();
         i.path = model.path().c_str();
         i.identity = model.identity().c_str();

@@ -162,7 +162,11 @@ typedef struct nemo_array {
 typedef enum nemo_precision {
     NEMO_PRECISION_DEFAULT = -1, /* f32, or the precision a pre-packed file was packed with */
     NEMO_PRECISION_F32 = 0,      /* PyTorch's results */
-    NEMO_PRECISION_BF16 = 1      /* bf16 products: faster where the CPU has them, less exact */
+    NEMO_PRECISION_BF16 = 1,     /* bf16 products: faster where the CPU has them, less exact */
+    /* 8-bit weight products (int8 weights per output channel, activations per row, int32
+     * sums): faster on CPUs with 8-bit dot products (VNNI, Arm dotprod), less exact; the
+     * products with no int8 form (convolutions, the DPT head, attention) run as in bf16. Measure it: `nemo-cpp compare-precision`. */
+    NEMO_PRECISION_INT8 = 2
 } nemo_precision;
 
 typedef struct nemo_load_options {
@@ -201,7 +205,7 @@ typedef struct nemo_model_info {
     int64_t image_size;        /* S: query crops are S x S, maps S x S */
     int64_t token_grid;        /* g = S / patch */
     int64_t width;             /* d: the NeMO feature width */
-    nemo_precision precision;  /* f32 or bf16 */
+    nemo_precision precision;  /* f32, bf16 or int8 */
     int threads;               /* as set (0 = all cores) */
     const char* path;          /* strings below live as long as the model */
     const char* identity;      /* what NeMOs encoded with it record (model_identity) */
@@ -229,7 +233,7 @@ size_t nemo_file_tensor_count(const nemo_file* file); /* 0 for a bad handle */
 typedef struct nemo_tensor_info {
     size_t struct_size;
     const char* name;  /* strings live as long as the handle */
-    const char* dtype; /* "F32", "F16", "BF16" */
+    const char* dtype; /* "F32", "F16", "BF16", "I8" (an int8 pre-packed file's panels) */
     int rank;
     int64_t shape[NEMO_MAX_RANK];
 } nemo_tensor_info;
@@ -244,7 +248,8 @@ nemo_status nemo_file_tensor(const nemo_file* file, size_t i, nemo_tensor_info* 
  *   "parameters"        the checkpoint's parameter count (a pre-packed file's folded tensors
  *                       included, its packed parts not)
  *   "prepacked"         "1" for a file of `nemo-cpp pack`, else "0"
- *   "packed_precision"  its panels' precision, "f32" or "bf16"
+ *   "packed_precision"  its panels' precision, "f32", "bf16" or "int8" ("f32" when not
+ *                       pre-packed)
  *   "packed_version"    the pack format this library writes
  *   "width", "patch"    d (the point encoder's output) and the ViT patch, from tensor shapes
  *   "config"            the checkpoint config as the engine reads it: a JSON object of every

@@ -20,9 +20,11 @@
 #include <cstdint>
 #include <cstdlib>
 #include <memory>
+#include <optional>
 #include <span>
 #include <stdexcept>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <vector>
 
@@ -137,6 +139,20 @@ public:
 private:
     nemo_file* h_ = nullptr;
 };
+
+// The precisions by the names the command line and Python use, in nemo_precision's order.
+inline constexpr std::array<std::string_view, 3> kPrecisionNames = {"f32", "bf16", "int8"};
+inline constexpr const char* kPrecisionChoices = "f32, bf16 or int8";  // for messages
+// "f32", "bf16" or "int8"; "default" for NEMO_PRECISION_DEFAULT or another value.
+inline std::string_view precision_name(nemo_precision p) {
+    return p >= 0 && size_t(p) < kPrecisionNames.size() ? kPrecisionNames[size_t(p)] : "default";
+}
+// The precision a name in kPrecisionNames means; none for another name.
+inline std::optional<nemo_precision> precision_named(std::string_view name) {
+    const auto it = std::find(kPrecisionNames.begin(), kPrecisionNames.end(), name);
+    if (it == kPrecisionNames.end()) return std::nullopt;
+    return nemo_precision(it - kPrecisionNames.begin());
+}
 
 // The C structs, filled with their defaults by construction.
 struct LoadOptions : nemo_load_options {
