@@ -242,7 +242,7 @@ int cmd_pack(int argc, char** argv) {
         {"out", "FILE", "the pre-packed weights file"},
     });
     Args a("pack", specs, argc, argv, 2);
-    if (show_help(a, "usage: nemo pack [--weights W] [--precision f32|bf16] --out FILE\n\n"
+    if (show_help(a, "usage: nemo pack [--weights W] [--precision f32|bf16|int8] --out FILE\n\n"
                      "Writes a pre-packed copy of a weights file: what loading computes "
                      "(packed panels, folded LayerScale and BatchNorm, Winograd and fused DPT "
                      "weights) stored 64-byte aligned, so loading the copy maps it instead. "
@@ -260,11 +260,9 @@ int cmd_pack(int argc, char** argv) {
     NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file");
     NEMO_CHECK(std::filesystem::weakly_canonical(path) != std::filesystem::weakly_canonical(out),
                "--out ", out, " is the weights file itself");
-    const bool bf16 = precision_option(a) == NEMO_PRECISION_BF16;
-    r.progress("packing " + path + (bf16 ? " (bf16)" : " (f32)"));
-    api::Model::pack(path, out,
-                     api::LoadOptions(bf16 ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32,
-                                      a.get_int("threads", 0)));
+    const nemo_precision precision = a.get("precision") ? precision_value(a, "precision") : NEMO_PRECISION_F32;
+    r.progress("packing " + path + " (" + std::string(api::precision_name(precision)) + ")");
+    api::Model::pack(path, out, api::LoadOptions(precision, a.get_int("threads", 0)));
     r.summary("pack", path + " -> " + out + " (" +
                           std::to_string(std::filesystem::file_size(out) >> 20) + " MiB)");
     return 0;

@@ -8,6 +8,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <unistd.h>
 
 #include "cli/option_values.hpp"
@@ -30,14 +31,18 @@ void check_writable_parent(const std::string& path) {
 }
 
 std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs) {
-    // A command that loads a model (it has --weights) takes its arithmetic beside it.
-    const auto w = std::find_if(specs.begin(), specs.end(),
-                                [](const OptionSpec& s) { return s.name == "weights"; });
-    if (w != specs.end())
-        specs.insert(w + 1, {"precision", "f32|bf16",
+    // A command that loads a model (it has --weights) takes its arithmetic beside it,
+    // unless it names its own --precision.
+    const auto named = [&](const char* name) {
+        return std::find_if(specs.begin(), specs.end(), [&](const OptionSpec& s) { return s.name == name; });
+    };
+    if (const auto w = named("weights"); w != specs.end() && named("precision") == specs.end())
+        specs.insert(w + 1, {"precision", "f32|bf16|int8",
                              "arithmetic of the weight products (default f32: PyTorch's "
                              "numbers; bf16: weights and, where the CPU has bf16 dot "
-                             "products, activations rounded to bf16, faster)"});
+                             "products, activations rounded to bf16, faster; int8: 8-bit "
+                             "dot products, faster on CPUs with VNNI or Arm dotprod, less "
+                             "exact: measure it with nemo compare-precision)"});
     specs.push_back({"threads", "N", "threads to use (default: all cores)"});
     specs.push_back({"quiet", "", "no progress or timing lines on stderr"});
     return specs;
@@ -79,19 +84,25 @@ std::string weights_path(const Args& args) {
     return std::string(NEMO_SOURCE_DIR) + "/weights/default/model.safetensors";
 }
 
+nemo_precision precision_value(const Args& args, const std::string& name) {
+    const std::string v = args.require(name);
+    const std::optional<nemo_precision> p = api::precision_named(v);
+    NEMO_CHECK(p, "--", name, " must be ", api::kPrecisionChoices, ", got \"", printable(v), "\"");
+    return *p;
+}
+
 nemo_precision precision_option(const Args& args) {
-    const auto p = args.get("precision");
-    if (!p) return NEMO_PRECISION_DEFAULT;
-    NEMO_CHECK(*p == "f32" || *p == "bf16", "--precision must be f32 or bf16, got \"", printable(*p),
-               "\"");
-    return *p == "bf16" ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32;
+    return args.get("precision") ? precision_value(args, "precision") : NEMO_PRECISION_DEFAULT;
 }
 
 const api::Model& open_model(const Args& args, const Reporter& r) {
+    return open_model(args, precision_option(args), r);
+}
+
+const api::Model& open_model(const Args& args, nemo_precision precision, const Reporter& r) {
     const std::string path = weights_path(args);
     NEMO_CHECK(std::filesystem::exists(path), path, ": no such weights file",
                args.get("weights") ? "" : " (the bundled default; pass --weights)");
-    const nemo_precision precision = precision_option(args);
     const int threads = args.get_int("threads", 0);
     // A file replaced since (another size or time) is another model.
     std::error_code ec;
@@ -111,7 +122,7 @@ const api::Model& open_model(const Args& args, const Reporter& r) {
     char line[256];
     std::snprintf(line, sizeof line, "loaded %s (S=%lld, d=%lld, %s) in %.2f s", path.c_str(),
                   (long long)i.image_size, (long long)i.width,
-                  i.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32", w.seconds());
+                  api::precision_name(i.precision).data(), w.seconds());
     r.progress(line);
     return *models.emplace(key, std::move(m)).first->second;
 }

@@ -37,12 +37,17 @@ Reporter start(const Args& args);
 std::filesystem::path executable_dir();
 // --weights, or the bundled default model (weights/default/model.safetensors).
 std::string weights_path(const Args& args);
-// --precision f32|bf16; NEMO_PRECISION_DEFAULT when absent.
+// The precision option --`name` (f32|bf16|int8), which must be given.
+nemo_precision precision_value(const Args& args, const std::string& name);
+// --precision; NEMO_PRECISION_DEFAULT when absent.
 nemo_precision precision_option(const Args& args);
-// The same model through the public API (nemo/nemo.hpp), --threads its thread count. Kept
-// for the process's life: a process that runs several commands (the Python module's Dask
-// workers, nemo_cpp.distributed) loads each weights file once per precision and threads.
+// The --weights model through the public API (nemo/nemo.hpp) in --precision, --threads its
+// thread count. Kept for the process's life: a process that runs several commands (the
+// Python module's Dask workers, nemo_cpp.distributed) loads each weights file once per
+// precision and threads.
 const api::Model& open_model(const Args& args, const Reporter& r);
+// The same in `precision` (NEMO_PRECISION_DEFAULT: f32, or a pre-packed file's).
+const api::Model& open_model(const Args& args, nemo_precision precision, const Reporter& r);
 // Views of images for the API (valid while the tensors live).
 std::vector<api::Image> api_images(const std::vector<Tensor>& images);
 // An array the API owns as a tensor, without a copy: valid while its handle lives.
