@@ -15,5 +15,6 @@ int cmd_merge(int argc, char** argv);
 int cmd_transform(int argc, char** argv);
 int cmd_track(int argc, char** argv);
 int cmd_bop(int argc, char** argv);
+int cmd_compare_precision(int argc, char** argv);
 
 }  // namespace nemo::cli

@@ -15,6 +15,7 @@ struct Command {
     const char* name;
     const char* summary;
     std::function<int(int, char**)> run;
+    int error_status = 1;  // the exit status of an error (compare-precision's 1 is a verdict)
 };
 
 const std::vector<Command>& commands() {
@@ -31,6 +32,8 @@ const std::vector<Command>& commands() {
         {"transform", "rotate, translate and scale a NeMO", cmd_transform},
         {"track", "masks and poses of NeMOs on every frame of a video, camera or image sequence", cmd_track},
         {"bop", "BOP19 results (CSV), 2D detections and failures for a BOP dataset's targets", cmd_bop},
+        {"compare-precision", "what a precision (int8, bf16) changes in the maps, masks and poses of images",
+         cmd_compare_precision, 2},
     };
     return list;
 }
@@ -41,7 +44,7 @@ void usage(FILE* out) {
                  "Installed, this command is nemo-cpp (Debian's file manager owns nemo).\n\n"
                  "NeMO (Neural Memory Objects) inference: templates -> NeMO -> masks, "
                  "pointmap, pose.\n\nCommands:\n");
-    for (const Command& c : commands()) std::fprintf(out, "  %-12s %s\n", c.name, c.summary);
+    for (const Command& c : commands()) std::fprintf(out, "  %-18s %s\n", c.name, c.summary);
     std::fprintf(out, "\nWithout --weights, commands use the bundled default model (random "
                       "weights: it shows the pipeline, not perception).\n");
 }
@@ -69,7 +72,7 @@ int main(int argc, char** argv) {
         } catch (const std::exception& e) {
             std::fprintf(stderr, "nemo %s: error: %s\n", c.name, e.what());
         }
-        return 1;
+        return c.error_status;
     }
     std::fprintf(stderr, "nemo: unknown command '%s' (see nemo --help)\n", name.c_str());
     return 2;
