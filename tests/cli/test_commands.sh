@@ -4,7 +4,7 @@ source "$(dirname "$0")/lib.sh"
 cd "$TMP"
 q="--quiet --threads 2"
 "$NEMO" --help | grep -q "reconstruct" && pass "nemo --help lists commands"
-for c in info pack encode decode pose detect reconstruct merge transform bop; do
+for c in info pack encode decode pose detect reconstruct merge transform bop compare-precision; do
   "$NEMO" $c --help | grep -q "usage: nemo $c" && pass "$c --help" || bad "$c --help"
 done
 # OpenCV's videoio (~240 libraries) would slow every command's start: nemo loads it as a
@@ -26,13 +26,15 @@ cmp -s a.nemo a2.nemo && pass "encode is deterministic" || bad "encode determini
 for f in outputs.safetensors decode.json query0_masks.png query1_conf.png query1_pointmap.png; do
   [ -s dec/$f ] && pass "decode wrote $f" || bad "decode wrote $f"
 done
-# --precision bf16 decodes the same NeMO (no --force) and says so in its progress line.
-"$NEMO" decode --threads 2 --precision bf16 --weights "$W" --nemo a.nemo --out-dir dec16 --no-pictures \
-  "$IMGS/templates/template_3.png" 2> dec16.log
-[ -s dec16/outputs.safetensors ] && grep -q "bf16) in" dec16.log && pass "decode --precision bf16" \
-  || bad "decode --precision bf16"
-"$NEMO" decode --help | grep -q -- "--precision f32|bf16" && pass "decode --help lists --precision" \
-  || bad "decode --help --precision"
+# --precision bf16 and int8 decode the same NeMO (no --force) and say so in their progress line.
+for p in bf16 int8; do
+  "$NEMO" decode --threads 2 --precision $p --weights "$W" --nemo a.nemo --out-dir dec_$p --no-pictures \
+    "$IMGS/templates/template_3.png" 2> dec_$p.log
+  [ -s dec_$p/outputs.safetensors ] && grep -q "$p) in" dec_$p.log && pass "decode --precision $p" \
+    || bad "decode --precision $p"
+done
+"$NEMO" decode --help | grep -q -- "--precision f32|bf16|int8" && "$NEMO" decode --help | grep -q "compare-precision" \
+  && pass "decode --help lists --precision and int8's measure" || bad "decode --help --precision"
 "$NEMO" info dec/outputs.safetensors | grep -q "queries:     2" && pass "outputs hold 2 rows" || bad "outputs rows"
 "$NEMO" pose $q --outputs dec/outputs.safetensors --row 1 --intrinsics 156.2,156.2,80,80 \
   --box 66,76,127,137 --json p1.json

@@ -11,7 +11,7 @@ expect_fail "weights is an image" "template_0.png" "$NEMO" encode --weights "$T/
 expect_fail "NeMO given as weights" "nemo-model|format" "$NEMO" encode --weights a.nemo --num-points 8 --out x.nemo "$T/template_0.png"
 expect_fail "zero templates" "no template images" "$NEMO" encode --weights "$W" --num-points 8 --out x.nemo
 expect_fail "points and num-points" "exactly one of" "$NEMO" encode --weights "$W" --num-points 8 --points p.st --out x.nemo "$T/template_0.png"
-expect_fail "bad precision" "precision must be f32 or bf16" "$NEMO" encode --weights "$W" --precision fp16 --num-points 8 --out x.nemo "$T/template_0.png"
+expect_fail "bad precision" "precision must be f32, bf16 or int8, got \"fp16\"" "$NEMO" encode --weights "$W" --precision fp16 --num-points 8 --out x.nemo "$T/template_0.png"
 expect_fail "bad num-points" "num-points" "$NEMO" encode --weights "$W" --num-points abc --out x.nemo "$T/template_0.png"
 printf 'not an image' > broken.png
 expect_fail "unreadable image" "broken.png" "$NEMO" encode --weights "$W" --num-points 8 --out x.nemo broken.png

@@ -4,7 +4,7 @@
 source "$(dirname "$0")/lib.sh"
 cd "$TMP"
 q="--quiet --threads 2"
-"$NEMO" pack --help | grep -q -- "--out FILE" && "$NEMO" pack --help | grep -q -- "--precision f32|bf16" \
+"$NEMO" pack --help | grep -q -- "--out FILE" && "$NEMO" pack --help | grep -q -- "--precision f32|bf16|int8" \
   && pass "pack --help lists --out and --precision" || bad "pack --help"
 "$NEMO" pack $q --weights "$W2" --out p.safetensors
 "$NEMO" info p.safetensors | grep -q "pre-packed:  f32 panels" && pass "info shows the record" || bad "info pre-packed"
@@ -22,13 +22,20 @@ for w in "$W2" p.safetensors; do
 done
 cmp -s "d_$(basename "$W2")/outputs.safetensors" d_p.safetensors/outputs.safetensors \
   && pass "decode: the same maps" || bad "decode differs"
-# A bf16 copy loads as bf16 without --precision, and refuses another precision.
-"$NEMO" pack $q --weights "$W2" --precision bf16 --out p16.safetensors
-"$NEMO" decode --threads 2 --weights p16.safetensors --nemo p.safetensors.nemo --out-dir d16 --no-pictures \
-  "$IMGS/scene.png" 2> d16.log
-grep -q "bf16) in" d16.log && pass "a bf16 copy loads as bf16" || bad "bf16 copy precision"
-expect_fail "another precision" "pre-packed for precision bf16, loaded with f32" \
-  "$NEMO" decode $q --weights p16.safetensors --precision f32 --nemo p.safetensors.nemo --out-dir dx "$IMGS/scene.png"
+# A bf16 or int8 copy loads in its precision without --precision, gives the maps of a plain
+# load in that precision, and refuses another precision naming the file.
+for p in bf16 int8; do
+  "$NEMO" pack $q --weights "$W2" --precision $p --out p_$p.safetensors
+  "$NEMO" info p_$p.safetensors | grep -q "pre-packed:  $p panels" && pass "info shows a $p copy" || bad "info $p copy"
+  "$NEMO" decode --threads 2 --weights p_$p.safetensors --nemo p.safetensors.nemo --out-dir dp_$p --no-pictures \
+    "$IMGS/scene.png" 2> dp_$p.log
+  grep -q "$p) in" dp_$p.log && pass "a $p copy loads as $p" || bad "$p copy precision"
+  "$NEMO" decode $q --weights "$W2" --precision $p --nemo p.safetensors.nemo --out-dir dw_$p --no-pictures "$IMGS/scene.png"
+  cmp -s dp_$p/outputs.safetensors dw_$p/outputs.safetensors && pass "a $p copy: the maps of a plain $p load" \
+    || bad "$p copy maps differ"
+  expect_fail "a $p copy at another precision" "p_$p.safetensors.*pre-packed for precision $p, loaded with f32" \
+    "$NEMO" decode $q --weights p_$p.safetensors --precision f32 --nemo p.safetensors.nemo --out-dir dx "$IMGS/scene.png"
+done
 expect_fail "pack a packed file" "pre-packed already" "$NEMO" pack $q --weights p.safetensors --out again.safetensors
 [ ! -e again.safetensors ] && pass "no output after a failed pack" || bad "failed pack left a file"
 cp "$W2" w.safetensors
@@ -52,6 +59,18 @@ grep -q "^nemo-cpp: cannot use the cached packing of .*; packing it again" cut.l
 NEMO_CACHE_DIR=$PWD/blocker/c "$NEMO" info --check "$W2" >/dev/null 2>ro.log
 [ "$(wc -l <ro.log)" -eq 1 ] && grep -q "^nemo-cpp: cannot cache the packed weights of .*loaded without the cache" ro.log \
   && pass "an unwritable cache: a plain load, one line" || bad "unwritable cache: $(cat ro.log)"
+# Each precision has its own copy: an int8 load packs one more (one line), a later one maps it.
+rm -rf "$c"
+NEMO_CACHE_DIR=$c "$NEMO" info --check "$W2" >/dev/null 2>/dev/null
+NEMO_CACHE_DIR=$c "$NEMO" decode --threads 2 --precision int8 --weights "$W2" --nemo p.safetensors.nemo \
+  --out-dir dc8 --no-pictures "$IMGS/scene.png" 2>int8.log
+grep -q "^nemo-cpp: packed .* for fast loading, once: $c/.*\.int8\.safetensors" int8.log \
+  && [ "$(ls "$c"/*.safetensors | wc -l)" -eq 2 ] && pass "an int8 load packs its own copy" \
+  || bad "int8 cache: $(cat int8.log; ls "$c")"
+NEMO_CACHE_DIR=$c "$NEMO" decode $q --precision int8 --weights "$W2" --nemo p.safetensors.nemo --out-dir dc8b \
+  --no-pictures "$IMGS/scene.png" 2>int8b.log
+[ ! -s int8b.log ] && cmp -s dc8/outputs.safetensors dc8b/outputs.safetensors && cmp -s dw_int8/outputs.safetensors dc8b/outputs.safetensors \
+  && pass "a later int8 load maps it: silent, the same maps" || bad "int8 cache hit: $(cat int8b.log)"
 NEMO_CACHE_DIR=off "$NEMO" info --check "$W2" >/dev/null 2>off.log
 [ ! -s off.log ] && pass "NEMO_CACHE_DIR=off: no cache" || bad "cache off: $(cat off.log)"
 finish
