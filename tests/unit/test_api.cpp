@@ -762,7 +762,7 @@ TEST_CASE("api: ICP with depth is the engine's", "[api]") {
     std::memcpy(&lo.precision, &seven, sizeof seven);
     nemo_model* none_model = nullptr;
     CHECK(nemo_model_load(kWeights.c_str(), &lo, &none_model) == NEMO_ERROR_ARGUMENT);
-    CHECK(has("options.precision is 7"));
+    CHECK(has("options.precision is 7 (-1 default, 0 f32, 1 bf16 or 2 int8)"));
     bad = ip;
     bad.max_scale_change = 1;
     CHECK(run(&d, &p, &bad) == NEMO_ERROR_ARGUMENT);
@@ -1083,22 +1083,55 @@ TEST_CASE("api: the packing cache: on by default, off, or in a given directory",
     CHECK(std::string(info.path) == kWeights);
     nemo_model_free(m);
     CHECK(files() == 1);
+    // Each precision has its own copy: an int8 load packs a second one (named so), which a
+    // later int8 load maps rather than writes again.
+    o.precision = NEMO_PRECISION_INT8;
+    REQUIRE(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_OK);
+    nemo_model_free(m);
+    REQUIRE(files() == 2);
+    std::vector<fs::path> int8_copies;
+    for (const auto& e : fs::directory_iterator(dir))
+        if (e.path().string().ends_with(".int8.safetensors")) int8_copies.push_back(e.path());
+    REQUIRE(int8_copies.size() == 1);
+    const auto written = fs::last_write_time(int8_copies[0]);
+    REQUIRE(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_OK);
+    REQUIRE(nemo_model_get_info(m, &info) == NEMO_OK);
+    CHECK(info.precision == NEMO_PRECISION_INT8);
+    nemo_model_free(m);
+    CHECK(files() == 2);
+    CHECK(fs::last_write_time(int8_copies[0]) == written);
+    o.precision = NEMO_PRECISION_DEFAULT;
     o.cache = 2;
     CHECK(nemo_model_load(kWeights.c_str(), &o, &m) == NEMO_ERROR_ARGUMENT);
     CHECK(std::string(nemo_last_error()).find("options.cache is 2") != std::string::npos);
 
-    // nemo_model_pack (`nemo pack`): a copy that loads in its precision; a packed input refused.
+    // nemo_model_pack (`nemo pack`): a copy that loads in its precision, which its header
+    // names; a packed input refused.
     const std::string packed = (dir / "p.safetensors").string(), again = (dir / "q.safetensors").string();
-    nemo_load_options_init(&o);
-    o.precision = NEMO_PRECISION_BF16;
-    REQUIRE(nemo_model_pack(kWeights.c_str(), &o, packed.c_str()) == NEMO_OK);
-    REQUIRE(nemo_model_load(packed.c_str(), nullptr, &m) == NEMO_OK);
-    REQUIRE(nemo_model_get_info(m, &info) == NEMO_OK);
-    CHECK(info.precision == NEMO_PRECISION_BF16);
-    nemo_model_free(m);
+    for (const auto& [precision, name] : {std::pair{NEMO_PRECISION_INT8, "int8"}, std::pair{NEMO_PRECISION_BF16, "bf16"}}) {
+        nemo_load_options_init(&o);
+        o.precision = precision;
+        REQUIRE(nemo_model_pack(kWeights.c_str(), &o, packed.c_str()) == NEMO_OK);
+        REQUIRE(nemo_model_load(packed.c_str(), nullptr, &m) == NEMO_OK);
+        REQUIRE(nemo_model_get_info(m, &info) == NEMO_OK);
+        CHECK(info.precision == precision);
+        nemo_model_free(m);
+        CHECK(nemo::api::File::open(packed).model_value("packed_precision") == name);
+    }
     CHECK(nemo_model_pack(packed.c_str(), nullptr, again.c_str()) == NEMO_ERROR_FAILED);
     CHECK(std::string(nemo_last_error()).find("pre-packed already") != std::string::npos);
     CHECK_FALSE(fs::exists(again));
     CHECK(nemo_model_pack(kWeights.c_str(), nullptr, nullptr) == NEMO_ERROR_ARGUMENT);
     fs::remove_all(dir);
+}
+
+TEST_CASE("api: the precisions by name, as the command line and Python take them", "[api]") {
+    using nemo::api::precision_name, nemo::api::precision_named;
+    for (const nemo_precision p : {NEMO_PRECISION_F32, NEMO_PRECISION_BF16, NEMO_PRECISION_INT8})
+        CHECK(precision_named(precision_name(p)) == p);
+    CHECK(precision_name(NEMO_PRECISION_INT8) == "int8");
+    CHECK(precision_name(NEMO_PRECISION_DEFAULT) == "default");
+    CHECK_FALSE(precision_named("fp16"));
+    CHECK_FALSE(precision_named("default"));
+    CHECK_FALSE(precision_named("INT8"));
 }
