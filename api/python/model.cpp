@@ -294,8 +294,9 @@ void bind_model(py::module_& m) {
         .def_static("from_checkpoint", &from_checkpoint, py::arg("path"), py::arg("precision") = "f32",
                     py::arg("threads") = py::none(), py::arg("device") = py::none(),
                     "Loads a weights file (.safetensors, converted or pre-packed). precision: \"f32\" "
-                    "(PyTorch's results) or \"bf16\". threads: this model's thread count (all cores "
-                    "without).")
+                    "(PyTorch's results), \"bf16\" or \"int8\" (8-bit dot products: faster on CPUs "
+                    "with VNNI or Arm dotprod, less exact; measure it with nemo-cpp "
+                    "compare-precision). threads: this model's thread count (all cores without).")
         .def("encode_images", &encode_images, py::arg("images"), py::arg("sample_points") = 1000,
              py::arg("seed") = py::none(),
              "images [b, t, 3, H, W] in [0, 1] (template views, the first the anchor); "
@@ -337,7 +338,7 @@ void bind_model(py::module_& m) {
         .def_property_readonly("identity", [](const Model& m) { return m.info.identity; })
         .def_property_readonly("path", [](const Model& m) { return m.info.path; })
         .def_property_readonly("precision", [](const Model& m) {
-            return m.info.precision == NEMO_PRECISION_BF16 ? "bf16" : "f32";
+            return std::string(api::precision_name(m.info.precision));
         });
 
     py::class_<Stream>(m, "Stream",

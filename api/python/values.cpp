@@ -1,6 +1,7 @@
 #include "values.hpp"
 
 #include <algorithm>
+#include <optional>
 
 namespace nemo_py {
 
@@ -128,9 +129,9 @@ void check_device(py::handle device) {
 }
 
 nemo_precision precision(const std::string& name) {
-    if (name != "f32" && name != "bf16")
-        throw py::value_error("precision must be \"f32\" or \"bf16\", got \"" + name + "\"");
-    return name == "bf16" ? NEMO_PRECISION_BF16 : NEMO_PRECISION_F32;
+    const std::optional<nemo_precision> p = api::precision_named(name);
+    if (!p) throw py::value_error("precision must be \"f32\", \"bf16\" or \"int8\", got \"" + name + "\"");
+    return *p;
 }
 
 }  // namespace nemo_py

@@ -48,7 +48,7 @@ api::Similarity similarity(py::handle rotation, py::handle translation, float sc
 
 // A device argument (a string or torch.device): None or the CPU.
 void check_device(py::handle device);
-// "f32" or "bf16".
+// "f32", "bf16" or "int8".
 nemo_precision precision(const std::string& name);
 
 }  // namespace nemo_py

@@ -103,10 +103,14 @@ def test_threads_and_precision(golden_models, nemo_cpp):
     np.testing.assert_allclose(one.decode_images(queries, f)["pts3d"],
                                golden_models["prenorm_bnout"].decode_images(queries, f)["pts3d"],
                                rtol=0, atol=1e-6)
-    bf16 = nemo_cpp.Model.from_checkpoint(path, precision="bf16")
-    assert bf16.precision == "bf16"
-    out = bf16.decode_images(queries, f)
-    assert out["mask"].shape == (1,) + dec["mask"].shape and np.isfinite(out["mask"]).all()
+    for precision in ("bf16", "int8"):
+        low = nemo_cpp.Model.from_checkpoint(path, precision=precision)
+        assert low.precision == precision
+        out = low.decode_images(queries, f)
+        assert out["mask"].shape == (1,) + dec["mask"].shape and np.isfinite(out["mask"]).all()
+        # The reference's f32 pointmap within the int8 bound (measured 1.0e-2 bf16,
+        # 1.6e-2 int8 on this random-weight model).
+        assert relative_l2(out["pts3d"][0], dec["pts3d"]) <= 5e-2
     with pytest.raises(ValueError, match="threads"):
         nemo_cpp.Model.from_checkpoint(path, threads=0)
     with pytest.raises(ValueError, match="CPU"):
@@ -289,7 +293,7 @@ def test_bad_inputs_raise(golden_models, nemo_cpp, tmp_path):
         model.point_encoder(np.zeros((5, 4), np.float32))
     with pytest.raises(ValueError, match="non-finite"):
         model.point_encoder(np.full((5, 3), np.inf, np.float32))
-    with pytest.raises(ValueError, match="precision"):
+    with pytest.raises(ValueError, match='precision must be "f32", "bf16" or "int8", got "f16"'):
         nemo_cpp.Model.from_checkpoint(BUNDLED, precision="f16")
     with pytest.raises(OSError, match="no_such.safetensors"):
         nemo_cpp.Model.from_checkpoint(str(tmp_path / "no_such.safetensors"))
