@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <nlohmann/json.hpp>
+#include <numbers>
 #include <optional>
 
 #include "cli/commands.hpp"
@@ -61,7 +62,7 @@ void pose_difference(const double (&A)[16], const double (&B)[16], double& degre
         for (int c = 0; c < 3; ++c) trace += A[r * 4 + c] * B[r * 4 + c];
         t += (A[r * 4 + 3] - B[r * 4 + 3]) * (A[r * 4 + 3] - B[r * 4 + 3]);
     }
-    degrees = std::acos(std::clamp((trace - 1) / 2, -1.0, 1.0)) * 180.0 / M_PI;
+    degrees = std::acos(std::clamp((trace - 1) / 2, -1.0, 1.0)) * 180.0 / std::numbers::pi;
     distance = std::sqrt(t);
 }
 
@@ -75,7 +76,7 @@ Difference compare(const api::Outputs& a, const api::Outputs& b, int64_t side) {
     return d;
 }
 
-// "found" poses' difference, or which precision's PnP failed and why.
+// The poses' difference when both were found, else which precision's PnP failed and why.
 std::string pose_text(const Difference& d, const std::string& pa, const std::string& pb) {
     char s[320];
     if (d.pose_a.ok && d.pose_b.ok)
@@ -184,8 +185,7 @@ int cmd_compare_precision(int argc, char** argv) {
                             {"modal_agreement_percent", d.modal},
                             {"amodal_agreement_percent", d.amodal}};
         if (K) {
-            const api::Box box = official ? centre_square(files[i].height, files[i].width, true)
-                                          : mb.crop_box(files[i].height, files[i].width);
+            const api::Box box = frame_box(mb, files[i].height, files[i].width, official);
             d.pose_a = oa.pose(0, box, *K, params);
             d.pose_b = ob.pose(0, box, *K, params);
             if (d.pose_a.ok && d.pose_b.ok) {

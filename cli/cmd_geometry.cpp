@@ -291,7 +291,7 @@ int cmd_reconstruct(int argc, char** argv) {
     const std::vector<Tensor> images = frame_inputs(files, official, S);
     std::vector<api::Box> boxes;
     for (const RgbImage& f : files)
-        boxes.push_back(official ? centre_square(f.height, f.width, true) : m.crop_box(f.height, f.width));
+        boxes.push_back(frame_box(m, f.height, f.width, official));
     // Without intrinsics the views still give points; their poses are not reported.
     std::optional<api::Intrinsics> K;
     if (a.get("intrinsics")) K = parse_intrinsics(a);

@@ -201,6 +201,10 @@ std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool offic
     return inputs(images, official, side, api::OfficialOptions::centre());
 }
 
+api::Box frame_box(const api::Model& m, int64_t h, int64_t w, bool official) {
+    return official ? centre_square(h, w, true) : m.crop_box(h, w);
+}
+
 Tensor box_crop(const RgbImage& image, const api::Box& b, bool official, int64_t side) {
     const int64_t x0 = int64_t(std::floor(b.x0)), y0 = int64_t(std::floor(b.y0)), s = std::lround(b.x1 - b.x0);
     if (official)

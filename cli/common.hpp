@@ -73,6 +73,9 @@ std::vector<Tensor> file_inputs(const std::vector<RgbImage>& images, bool offici
 // Frames as the model's input (reconstruct's views): the official loaders' centre square,
 // or (model) the whole image.
 std::vector<Tensor> frame_inputs(const std::vector<RgbImage>& images, bool official, int64_t side);
+// The square box of an h x w frame that frame_inputs decodes (for PnP): the centre square,
+// or (model) the one the model's transform crops.
+api::Box frame_box(const api::Model& m, int64_t h, int64_t w, bool official);
 // The model input of a square box of an image: the official box input, or (model) the cut
 // in float.
 Tensor box_crop(const RgbImage& image, const api::Box& box, bool official, int64_t side);
