@@ -13,6 +13,7 @@
 #include <cstdlib>
 #include <map>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "core/timer.hpp"
@@ -160,4 +161,48 @@ TEST_CASE("golden full: vitb14 random model, stage by stage and end to end", "[.
     for (const char* m : golden::kMaps)
         golden::check(name, "encode -> decode", m, golden::map_of(from_own, m), dec.load(m),
                       kBound);
+}
+
+// Issue 38's accuracy bounds of the cheaper precisions on the vitb14 model with ordinary
+// f32 weights (`make_golden.py --full-f32 FILE`, named by NEMO_VALIDATE_F32; run by
+// scripts/validate-full when that file exists): the demo's four templates encoded in f32,
+// the held-back template and the scene decoded in each precision, against f32. Measured
+// (2026-12-23, the avx512bf16 path): bf16 pts3d 1.6e-2, modal masks 99.5 %; int8 2.2e-2
+// and 99.3 %.
+TEST_CASE("full f32 weights: bf16 and int8 against f32", "[.][full-f32]") {
+    const char* path = std::getenv("NEMO_VALIDATE_F32");
+    INFO("NEMO_VALIDATE_F32 must name a make_golden.py --full-f32 file (scripts/validate-full)");
+    REQUIRE(path != nullptr);
+    const std::string demo = std::string(NEMO_TESTS_DIR) + "/../weights/default/demo/";
+    const auto image = [&](const std::string& name) {
+        return nemo::image_to_tensor(nemo::load_image(demo + name));
+    };
+    std::vector<Tensor> templates, queries{image("templates/template_4.png"), image("scene.png")};
+    for (int i = 0; i < 4; ++i)
+        templates.push_back(image("templates/template_" + std::to_string(i) + ".png"));
+    const nemo::Model f32 = nemo::Model::load(path);
+    const nemo::NemoObject obj = f32.encode(templates, 1500, 0);
+    const nemo::DecodedMaps ref = f32.decode(obj, queries);
+    // {precision, pts3d relative L2 bound, share of agreeing mask pixels}
+    for (const auto& [precision, max_err, min_agree] :
+         {std::tuple{nemo::kernels::Precision::bf16, 3e-2, 0.99},
+          std::tuple{nemo::kernels::Precision::int8, 5e-2, 0.98}}) {
+        nemo::LoadOptions o;
+        o.precision = precision;
+        const nemo::DecodedMaps maps = nemo::Model::load(path, o).decode(obj, queries);
+        const double err = golden::relative_l2(maps.pts3d, ref.pts3d);
+        std::printf("full-f32 %s: pts3d relative L2 %.3e (bound %.0e)\n",
+                    nemo::kernels::precision_name(precision), err, max_err);
+        CHECK(err <= max_err);
+        for (const auto& [name, a, b] : {std::tuple{"mask", &maps.mask, &ref.mask},
+                                         std::tuple{"mask_full", &maps.mask_full, &ref.mask_full}}) {
+            int64_t agree = 0;
+            for (int64_t i = 0; i < a->numel(); ++i)
+                agree += (a->data()[i] > 0.5f) == (b->data()[i] > 0.5f);
+            const double frac = double(agree) / double(a->numel());
+            std::printf("full-f32 %s: %s agrees on %.2f %% of pixels (bound %.0f %%)\n",
+                        nemo::kernels::precision_name(precision), name, 100 * frac, 100 * min_agree);
+            CHECK(frac >= min_agree);
+        }
+    }
 }
