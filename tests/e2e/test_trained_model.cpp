@@ -182,7 +182,9 @@ TEST_CASE("trained model: bf16 precision keeps the masks", "[e2e][bf16]") {
 }
 
 // --precision int8 on the bundled model, encode and decode (docs/performance.md, "int8"):
-// the held-out amodal IoUs stay within 0.02 of f32's (issue 38's target).
+// the held-out amodal IoUs stay within 0.02 of f32's (issue 38's target). Measured: template_4
+// 0.9492 in both, the scene crop 0.8421 f32 / 0.8427 int8 (the int8 sums are the same on
+// every ISA; the products int8 leaves in floats are bf16 where the CPU has bf16 dot products).
 TEST_CASE("trained model: int8 keeps the held-out amodal IoU", "[e2e][int8]") {
     nemo::LoadOptions opt;
     opt.precision = nemo::kernels::Precision::int8;
@@ -192,5 +194,4 @@ TEST_CASE("trained model: int8 keeps the held-out amodal IoU", "[e2e][int8]") {
     INFO("scene crop amodal IoU f32 " << f32.scene_crop_iou << ", int8 " << int8.scene_crop_iou);
     CHECK(int8.template_iou >= f32.template_iou - 0.02);
     CHECK(int8.scene_crop_iou >= f32.scene_crop_iou - 0.02);
-    CHECK(false);  // TEMP: print the values
 }
