@@ -7,6 +7,10 @@
 #include <cstring>
 #include <string>
 
+#if NEMO_ARM
+#include <sys/auxv.h>  // getauxval, HWCAP_ASIMDDP
+#endif
+
 #include "core/error.hpp"
 #include "kernels/microkernels.hpp"
 
@@ -26,11 +30,17 @@ bool cpu_supports(Isa isa) {
             return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
                    __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512vl") &&
                    __builtin_cpu_supports("fma");
-        case Isa::avx512_bf16:
-            return cpu_supports(Isa::avx512) && __builtin_cpu_supports("avx512bf16");
+        case Isa::avx2_vnni:
+            return cpu_supports(Isa::avx2) && __builtin_cpu_supports("avxvnni");
+        case Isa::avx512_vnni:
+            return cpu_supports(Isa::avx512) && __builtin_cpu_supports("avx512vnni");
+        case Isa::avx512_bf16:  // every CPU with AVX512_BF16 has AVX512-VNNI
+            return cpu_supports(Isa::avx512_vnni) && __builtin_cpu_supports("avx512bf16");
 #endif
 #if NEMO_ARM
         case Isa::neon: return true;  // AArch64 always has Advanced SIMD
+        // Armv8.2's dot product (Cortex-A55/A76 and later; not the A53/A72 class).
+        case Isa::neon_dotprod: return (getauxval(AT_HWCAP) & HWCAP_ASIMDDP) != 0;
 #endif
         default: return false;
     }
@@ -40,11 +50,14 @@ const IsaKernels& table_for(Isa isa) {
     switch (isa) {
 #if NEMO_X86
         case Isa::avx2: return avx2_kernels();
+        case Isa::avx2_vnni: return avx2_vnni_kernels();
         case Isa::avx512: return avx512_kernels();
+        case Isa::avx512_vnni: return avx512_vnni_kernels();
         case Isa::avx512_bf16: return avx512_bf16_kernels();
 #endif
 #if NEMO_ARM
         case Isa::neon: return neon_kernels();
+        case Isa::neon_dotprod: return neon_dotprod_kernels();
 #endif
         default: return generic_kernels();
     }
@@ -80,9 +93,12 @@ const char* isa_name(Isa isa) {
     switch (isa) {
         case Isa::generic: return "generic";
         case Isa::avx2: return "avx2";
+        case Isa::avx2_vnni: return "avxvnni";
         case Isa::avx512: return "avx512";
+        case Isa::avx512_vnni: return "avx512vnni";
         case Isa::avx512_bf16: return "avx512bf16";
         case Isa::neon: return "neon";
+        case Isa::neon_dotprod: return "neondot";
     }
     return "unknown";
 }
@@ -90,7 +106,8 @@ const char* isa_name(Isa isa) {
 // Ordered from least to most capable.
 std::vector<Isa> available_isas() {
     std::vector<Isa> out;
-    for (Isa isa : {Isa::generic, Isa::avx2, Isa::avx512, Isa::avx512_bf16, Isa::neon})
+    for (Isa isa : {Isa::generic, Isa::avx2, Isa::avx2_vnni, Isa::avx512, Isa::avx512_vnni,
+                    Isa::avx512_bf16, Isa::neon, Isa::neon_dotprod})
         if (detail::cpu_supports(isa)) out.push_back(isa);
     return out;
 }

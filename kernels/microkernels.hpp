@@ -153,11 +153,14 @@ const IsaKernels& active_kernels();
 const IsaKernels& generic_kernels();
 #if NEMO_X86
 const IsaKernels& avx2_kernels();
+const IsaKernels& avx2_vnni_kernels();
 const IsaKernels& avx512_kernels();
+const IsaKernels& avx512_vnni_kernels();
 const IsaKernels& avx512_bf16_kernels();
 #endif
 #if NEMO_ARM
 const IsaKernels& neon_kernels();
+const IsaKernels& neon_dotprod_kernels();
 #endif
 
 // Winograd F(m, 3) (Lavin & Gray): B^T [a x a] and A^T [m x a], a = m + 2, row-major;

@@ -58,6 +58,22 @@ struct Neon {
     }
     // a < b ? x : y
     static reg select_lt(reg a, reg b, reg x, reg y) { return vbslq_f32(vcltq_f32(a, b), x, y); }
+    // The first n of integral q in [-127, 255] as bytes (the low byte of each: int8 or
+    // uint8), or q in the int16 range as int16.
+    static void store_i8(uint8_t* p, reg q, int n) {
+        const int16x4_t h = vmovn_s32(vcvtq_s32_f32(q));
+        const uint8x8_t b = vreinterpret_u8_s8(vmovn_s16(vcombine_s16(h, h)));
+        uint8_t t[8];
+        vst1_u8(t, b);
+        for (int i = 0; i < n && i < W; ++i) p[i] = t[i];
+    }
+    static void store_i16(int16_t* p, reg q, int n) {
+        const int16x4_t h = vmovn_s32(vcvtq_s32_f32(q));
+        if (n >= W) return vst1_s16(p, h);
+        int16_t t[W];
+        vst1_s16(t, h);
+        for (int i = 0; i < n; ++i) p[i] = t[i];
+    }
 };
 
 }  // namespace

@@ -62,6 +62,57 @@ struct Avx2 {
     static reg select_lt(reg a, reg b, reg x, reg y) {
         return _mm256_blendv_ps(y, x, _mm256_cmp_ps(a, b, _CMP_LT_OQ));
     }
+    // The first n of integral q in [-127, 255] as bytes (the low byte of each: int8 or
+    // uint8), or q in the int16 range as int16.
+    static void store_i8(uint8_t* p, reg q, int n) {
+        const __m256i low = _mm256_shuffle_epi8(
+            _mm256_cvtps_epi32(q), _mm256_setr_epi8(0, 4, 8, 12, -1, -1, -1, -1, -1, -1, -1, -1, -1,
+                                                    -1, -1, -1, 0, 4, 8, 12, -1, -1, -1, -1, -1,
+                                                    -1, -1, -1, -1, -1, -1, -1));
+        const __m128i b = _mm_unpacklo_epi32(_mm256_castsi256_si128(low),
+                                             _mm256_extracti128_si256(low, 1));
+        if (n >= W) return _mm_storel_epi64(reinterpret_cast<__m128i*>(p), b);
+        uint8_t t[16];
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(t), b);
+        __builtin_memcpy(p, t, size_t(n));
+    }
+    static void store_i16(int16_t* p, reg q, int n) {
+        const __m256i v = _mm256_cvtps_epi32(q);
+        const __m128i h = _mm_packs_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+        if (n >= W) return _mm_storeu_si128(reinterpret_cast<__m128i*>(p), h);
+        int16_t t[8];
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(t), h);
+        __builtin_memcpy(p, t, size_t(n) * 2);
+    }
+};
+
+// int8 products without VNNI (the I8Rows::s16 form, tile_i8_m's ops struct). Not
+// vpmaddubsw: its int16 pair sums saturate (2 * 255 * 127 > 32767). vpmaddwd instead
+// multiplies A's int16 values (4 k broadcast as 64 bits) by B's bytes widened to int16
+// (vpmovsxbw: 4 columns x 4 k) and adds adjacent pairs into int32 lanes, so one
+// accumulator holds 4 columns, two lanes (k pairs) each, added at the store. Exact:
+// |pair sum| <= 2 * 128 * 128 = 32768 fits an int32 lane; vpmaddwd only wraps for two
+// products of -32768 * -32768, which int8 operands cannot produce; the int32 sums over k
+// are bounded by PackedWeights' k limit.
+struct MaddAvx2 {
+    using acc = __m256i;
+    static constexpr int C = 4, P = 2, bytes = 2;
+    static acc zero() { return _mm256_setzero_si256(); }
+    static acc load_b(const int8_t* p) {
+        return _mm256_cvtepi8_epi16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(p)));
+    }
+    static acc bcast_a(const uint8_t* p) {
+        int64_t v;
+        __builtin_memcpy(&v, p, 8);
+        return _mm256_set1_epi64x(v);
+    }
+    static acc dot(acc c, acc a, acc b) { return _mm256_add_epi32(c, _mm256_madd_epi16(a, b)); }
+    // a[0] holds columns 0-3 as lanes (0 0 1 1 | 2 2 3 3), a[1] columns 4-7: vphaddd per
+    // 128-bit half gives (0 1 4 5 | 2 3 6 7), put in order by 64-bit pairs.
+    static __m256 sums(const acc* a, const int32_t*, int, int) {
+        const __m256i h = _mm256_hadd_epi32(a[0], a[1]);
+        return _mm256_cvtepi32_ps(_mm256_permute4x64_epi64(h, _MM_SHUFFLE(3, 1, 2, 0)));
+    }
 };
 
 }  // namespace

@@ -62,6 +62,41 @@ struct Avx512 {
     static reg select_lt(reg a, reg b, reg x, reg y) {
         return _mm512_mask_blend_ps(_mm512_cmp_ps_mask(a, b, _CMP_LT_OQ), y, x);
     }
+    // The first n of integral q in [-127, 255] as bytes (the low byte of each: int8 or
+    // uint8), or q in the int16 range as int16.
+    static void store_i8(uint8_t* p, reg q, int n) {
+        _mm512_mask_cvtepi32_storeu_epi8(p, mask(n), _mm512_cvtps_epi32(q));
+    }
+    static void store_i16(int16_t* p, reg q, int n) {
+        _mm512_mask_cvtepi32_storeu_epi16(p, mask(n), _mm512_cvtps_epi32(q));
+    }
+};
+
+// int8 products without VNNI (the I8Rows::s16 form, tile_i8_m's ops struct): vpmaddwd
+// multiplies A's int16 values by B's bytes widened to int16 and adds adjacent pairs into
+// int32 lanes, so one accumulator holds 8 columns, two lanes (k pairs) each, added at the
+// store. Exact: |pair sum| <= 2 * 128 * 128 = 32768 fits an int32 lane; vpmaddwd only
+// wraps for two products of -32768 * -32768, which int8 operands cannot produce.
+struct MaddAvx512 {
+    using acc = __m512i;
+    static constexpr int C = 8, P = 2, bytes = 2;
+    static acc zero() { return _mm512_setzero_si512(); }
+    static acc load_b(const int8_t* p) {
+        return _mm512_cvtepi8_epi16(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(p)));
+    }
+    static acc bcast_a(const uint8_t* p) {
+        int64_t v;
+        __builtin_memcpy(&v, p, 8);
+        return _mm512_set1_epi64(v);
+    }
+    static acc dot(acc c, acc a, acc b) { return _mm512_add_epi32(c, _mm512_madd_epi16(a, b)); }
+    // Lanes 2j and 2j + 1 of a[0], a[1] (16 columns) are column j's two halves.
+    static __m512 sums(const acc* a, const int32_t*, int, int) {
+        const __m512i even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        const __m512i odd = _mm512_add_epi32(even, _mm512_set1_epi32(1));
+        return _mm512_cvtepi32_ps(_mm512_add_epi32(_mm512_permutex2var_epi32(a[0], even, a[1]),
+                                                   _mm512_permutex2var_epi32(a[0], odd, a[1])));
+    }
 };
 
 }  // namespace

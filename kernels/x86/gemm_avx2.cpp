@@ -1,17 +1,25 @@
 // AVX2 kernels: a 6 x 16 register tile (12 ymm accumulators, 2 for B, 1 broadcast),
-// run over the two halves of each 32-wide panel.
+// run over the two halves of each 32-wide panel. int8 (no VNNI): a 6 x 8 tile of
+// vpmaddwd sums (avx2_ops.hpp's MaddAvx2; 12 accumulators, 2 widened B, 1 broadcast
+// A, 1 product) over the four 8-column slices of a panel.
 #include "kernels/x86/avx2_ops.hpp"
 #include "kernels/x86/simd_kernels.hpp"
 
 namespace nemo::kernels::detail {
 namespace {
 
-constexpr int kMr = 6;
+constexpr int kMr = 6, kMrI8 = 6;
 
 }  // namespace
 
 const IsaKernels& avx2_kernels() {
-    static const IsaKernels k = simd_kernels<Avx2, kMr, 2>(Isa::avx2);
+    static const IsaKernels k = [] {
+        IsaKernels t = simd_kernels<Avx2, kMr, 2>(Isa::avx2);
+        t.mr_i8 = kMrI8;
+        t.i8_rows = I8Rows::s16;
+        t.tile_i8 = tile_i8<Avx2, MaddAvx2, kMrI8, 2>;
+        return t;
+    }();
     return k;
 }
 

@@ -1,7 +1,7 @@
 // AVX-512 BF16 kernels (vdpbf16ps: per float lane, the dot product of two bf16 pairs
 // added to the lane in float). The same 14 x 32 tile as gemm_avx512.cpp: 28 accumulators,
 // each B register 16 columns x one k pair of a bf16 panel, A broadcast one (p, p + 1)
-// pair at a time. Everything else of this ISA's table is the AVX-512 one.
+// pair at a time. Everything else of this ISA's table is the AVX512-VNNI one.
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <cstring>
 
@@ -37,15 +37,10 @@ void tile_bf16_m(const TileArgs& t) {
     store_tile<Avx512, M, 2>(t, acc);
 }
 
-template <size_t... I>
-constexpr auto make_bf16_tiles(std::index_sequence<I...>) {
-    return std::array<void (*)(const TileArgs&), kAvx512Mr>{&tile_bf16_m<int(I) + 1>...};
-}
-
-void tile_bf16(const TileArgs& t) {
-    static constexpr auto tiles = make_bf16_tiles(std::make_index_sequence<kAvx512Mr>());
-    tiles[t.m - 1](t);
-}
+struct Bf16Tile {
+    template <int M>
+    static void run(const TileArgs& t) { tile_bf16_m<M>(t); }
+};
 
 void round_bf16(const float* x, uint16_t* y, int64_t n) {
     int64_t i = 0;
@@ -64,9 +59,9 @@ void round_bf16(const float* x, uint16_t* y, int64_t n) {
 
 const IsaKernels& avx512_bf16_kernels() {
     static const IsaKernels k = [] {
-        IsaKernels t = avx512_kernels();
+        IsaKernels t = avx512_vnni_kernels();
         t.isa = Isa::avx512_bf16;
-        t.tile_bf16 = tile_bf16;
+        t.tile_bf16 = panel_tile<Bf16Tile, kAvx512Mr, kPanel>;
         t.round_bf16 = round_bf16;
         return t;
     }();

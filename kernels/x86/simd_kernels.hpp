@@ -118,32 +118,33 @@ inline void tile_loop_b16(const TileArgs& t, typename V::reg (&acc)[M][NV]) {
     if (t.kc % 2) step(a, even);
 }
 
-// Stores an M x NV-vector tile: columns past t.n are not stored; accumulation, bias,
-// activation and residual as TileArgs says.
+// The epilogue of TileArgs on x = AB for row r, columns col .. col + n - 1 (n <= V::W):
+// accumulation, bias, activation and residual, then the store.
+template <class V>
+inline void finish_store(const TileArgs& t, int r, int col, typename V::reg x, int n) {
+    float* c = t.c + r * t.ldc + col;
+    if (t.accumulate) {
+        const typename V::reg old = V::load_n(c, n);
+        x = t.row_scale ? V::fmadd(old, V::set1(t.row_scale[r]), x) : V::add(old, x);
+    }
+    if (t.bias) x = V::add(x, V::load_n(t.bias + col, n));
+    x = activate<V>(t.act, x);
+    if (t.residual) x = V::add(x, V::load_n(t.residual + r * t.ldr + col, n));
+    V::store_n(c, x, n);
+}
+
+// Stores an M x NV-vector tile: columns past t.n are not stored.
 template <class V, int M, int NV>
 inline void store_tile(const TileArgs& t, typename V::reg (&acc)[M][NV]) {
-    using R = typename V::reg;
     int nv_cols[NV];
     for (int v = 0; v < NV; ++v) nv_cols[v] = std::clamp(t.n - v * V::W, 0, V::W);
 #pragma GCC unroll 16
     for (int r = 0; r < M; ++r) {
-        float* c = t.c + r * t.ldc;
         // Unrolled so acc[r][v] has constant indices: otherwise (NEON's NV = 4) GCC keeps
         // acc in memory and stores it in every k step.
 #pragma GCC unroll 8
-        for (int v = 0; v < NV; ++v) {
-            const int n = nv_cols[v];
-            if (!n) continue;
-            R x = acc[r][v];
-            if (t.accumulate) {
-                const R old = V::load_n(c + v * V::W, n);
-                x = t.row_scale ? V::fmadd(old, V::set1(t.row_scale[r]), x) : V::add(old, x);
-            }
-            if (t.bias) x = V::add(x, V::load_n(t.bias + v * V::W, n));
-            x = activate<V>(t.act, x);
-            if (t.residual) x = V::add(x, V::load_n(t.residual + r * t.ldr + v * V::W, n));
-            V::store_n(c + v * V::W, x, n);
-        }
+        for (int v = 0; v < NV; ++v)
+            if (nv_cols[v]) finish_store<V>(t, r, v * V::W, acc[r][v], nv_cols[v]);
     }
 }
 
@@ -171,30 +172,142 @@ void tile_m(const TileArgs& t) {
     store_tile<V, M, NV>(t, acc);
 }
 
-// tile() for m = 1..MR rows, picked by a table so a tail row block runs no padding rows.
-template <class V, int MR, int NV, size_t... I>
-constexpr auto make_tiles(std::index_sequence<I...>) {
-    return std::array<void (*)(const TileArgs&), MR>{&tile_m<V, int(I) + 1, NV>...};
+// t restricted to the columns j0 .. j0 + width of its panel (and of C, bias, residual).
+inline TileArgs column_slice(const TileArgs& t, int j0, int width) {
+    TileArgs s = t;
+    if (s.b8) {
+        s.b8 += 4 * j0;  // four k per column in an int8 panel row
+        s.b_scale += j0;
+        if (s.b_colsum) s.b_colsum += j0;
+    } else if (s.b16) {
+        s.b16 += 2 * j0;  // two k per column in a bf16 panel row
+    } else {
+        s.b += j0;
+    }
+    s.c += j0;
+    if (s.bias) s.bias += j0;
+    if (s.residual) s.residual += j0;
+    s.n = std::min(width, t.n - j0);
+    return s;
 }
+
+// T::run<m> for m = 1..sizeof...(I), so a tail row block runs no padding rows.
+template <class T, size_t... I>
+constexpr auto row_tiles(std::index_sequence<I...>) {
+    return std::array<void (*)(const TileArgs&), sizeof...(I)>{&T::template run<int(I) + 1>...};
+}
+
+// A tile of up to MR rows and Width columns (T::run<m>) over one panel: a narrower tile
+// walks the panel in column slices.
+template <class T, int MR, int Width>
+void panel_tile(const TileArgs& t) {
+    static constexpr auto tiles = row_tiles<T>(std::make_index_sequence<MR>());
+    if constexpr (Width == kPanel) {
+        tiles[t.m - 1](t);
+    } else {
+        for (int j0 = 0; j0 < t.n; j0 += Width) tiles[t.m - 1](column_slice(t, j0, Width));
+    }
+}
+
+template <class V, int NV>
+struct F32Tile {
+    template <int M>
+    static void run(const TileArgs& t) { tile_m<V, M, NV>(t); }
+};
 
 template <class V, int MR, int NV>
 void tile(const TileArgs& t) {
-    static constexpr auto tiles = make_tiles<V, MR, NV>(std::make_index_sequence<MR>());
-    constexpr int width = NV * V::W;
-    if constexpr (width == kPanel) {
-        tiles[t.m - 1](t);
-    } else {  // a narrower tile walks the panel in column slices
-        for (int j0 = 0; j0 < t.n; j0 += width) {
-            TileArgs s = t;
-            if (s.b16) s.b16 += 2 * j0;  // two k per column in a bf16 panel row
-            else s.b += j0;
-            s.c += j0;
-            if (s.bias) s.bias += j0;
-            if (s.residual) s.residual += j0;
-            s.n = std::min(width, t.n - j0);
-            tiles[t.m - 1](s);
+    panel_tile<F32Tile<V, NV>, MR, NV * V::W>(t);
+}
+
+// The int8 tile (tile_i8) of M rows x NV accumulators over an int8 ops struct I, whose
+// accumulator holds int32 sums of I::C columns: per k group (4 k, an int8 panel row),
+// I::load_b reads 4 * I::C bytes of B, I::bcast_a broadcasts the group of one A row
+// (elements of I::bytes in the ISA's I8Rows form) and I::dot adds their products. At the
+// store, I::sums turns I::P accumulators into n <= V::W floats from column col (the exact
+// int32 sums, corrected for the u8 form's offset with b_colsum), which are scaled as generic_tile_i8 scales them (a_scale[r],
+// then b_scale[j]) and finished as the f32 tiles are.
+template <class V, class I, int M, int NV>
+void tile_i8_m(const TileArgs& t) {
+    using A = typename I::acc;
+    using R = typename V::reg;
+    static_assert(NV * I::C % V::W == 0 && I::P * I::C == V::W);
+    A acc[M][NV];
+#pragma GCC unroll 16
+    for (int r = 0; r < M; ++r)
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v) acc[r][v] = I::zero();
+    const auto* a = static_cast<const uint8_t*>(t.a8);
+    const int64_t rs = t.a8_rstride * I::bytes;
+    const int8_t* b = t.b8;
+    const int64_t groups = i8_panel_k(t.kc) / 4;
+    for (int64_t g = 0; g < groups; ++g) {
+        A bv[NV];
+#pragma GCC unroll 4
+        for (int v = 0; v < NV; ++v) bv[v] = I::load_b(b + v * 4 * I::C);
+#pragma GCC unroll 16
+        for (int r = 0; r < M; ++r) {
+            const A ar = I::bcast_a(a + r * rs + g * 4 * I::bytes);
+#pragma GCC unroll 4
+            for (int v = 0; v < NV; ++v) acc[r][v] = I::dot(acc[r][v], ar, bv[v]);
+        }
+        b += 4 * kPanel;
+    }
+    constexpr int F = NV / I::P;  // float vectors per row
+#pragma GCC unroll 16
+    for (int r = 0; r < M; ++r) {
+        const R sa = V::set1(t.a_scale[r]);
+#pragma GCC unroll 4
+        for (int f = 0; f < F; ++f) {
+            const int col = f * V::W, n = std::clamp(t.n - col, 0, V::W);
+            if (!n) continue;
+            const R x = I::sums(&acc[r][f * I::P], t.b_colsum, col, n);
+            finish_store<V>(t, r, col, V::mul(V::mul(x, sa), V::load_n(t.b_scale + col, n)), n);
         }
     }
+}
+
+template <class V, class I, int NV>
+struct I8Tile {
+    template <int M>
+    static void run(const TileArgs& t) { tile_i8_m<V, I, M, NV>(t); }
+};
+
+template <class V, class I, int MR, int NV>
+void tile_i8(const TileArgs& t) {
+    panel_tile<I8Tile<V, I, NV>, MR, NV * I::C>(t);
+}
+
+// quantize_i8 (kernels/microkernels.hpp) V::W floats at a time: the same products x * inv,
+// rounded to nearest even and clamped, as generic_quantize_i8, so the same q bit for bit.
+// Past n the loads read zeros, so the padding up to n_pad is q = 0 as well.
+template <class V>
+float quantize_i8(const float* x, int64_t n, int64_t n_pad, void* dst, I8Rows form) {
+    using R = typename V::reg;
+    constexpr int W = V::W;
+    R m0 = V::zero(), m1 = V::zero();  // two chains hide max's latency
+    int64_t i = 0;
+    for (; i + 2 * W <= n; i += 2 * W) {
+        m0 = V::max(m0, V::abs(V::load(x + i)));
+        m1 = V::max(m1, V::abs(V::load(x + i + W)));
+    }
+    for (; i < n; i += W) m0 = V::max(m0, V::abs(V::load_n(x + i, int(std::min<int64_t>(W, n - i)))));
+    float lanes[W];
+    V::store(lanes, V::max(m0, m1));
+    float amax = 0.0f;
+    for (float l : lanes) amax = std::max(amax, l);
+    const float inv = amax > 0.0f ? 127.0f / amax : 0.0f;
+    const R vinv = V::set1(inv), lo = V::set1(-127.0f), hi = V::set1(127.0f);
+    const R offset = V::set1(form == I8Rows::u8 ? 128.0f : 0.0f);
+    for (i = 0; i < n_pad; i += W) {
+        const int w = int(std::min<int64_t>(W, n_pad - i));
+        const int valid = int(std::clamp<int64_t>(n - i, 0, W));
+        const R v = valid == W ? V::load(x + i) : V::load_n(x + i, valid);
+        const R q = V::add(V::min(V::max(V::round(V::mul(v, vinv)), lo), hi), offset);
+        if (form == I8Rows::s16) V::store_i16(static_cast<int16_t*>(dst) + i, q, w);
+        else V::store_i8(static_cast<uint8_t*>(dst) + i, q, w);
+    }
+    return amax / 127.0f;
 }
 
 // out[r] = sum_k mat[r * cols + k] in[k] with the coefficients known at compile time:
@@ -409,7 +522,8 @@ void softmax_rows(float* s, int64_t ld, int rows, int cols, float* m, float* l, 
 }
 
 // The table of a SIMD ISA: register tiles of MR rows and NV vectors, the rest written
-// once above. tile_bf16 and round_bf16 stay null (gemm_avx512bf16.cpp adds its own).
+// once above. tile_bf16 and round_bf16 stay null (gemm_avx512bf16.cpp adds its own); the
+// int8 tile is the generic one until the ISA's file sets its own.
 template <class V, int MR, int NV>
 IsaKernels simd_kernels(Isa isa) {
     return {
@@ -425,7 +539,7 @@ IsaKernels simd_kernels(Isa isa) {
         .mr_i8 = 4,
         .i8_rows = I8Rows::s8,
         .tile_i8 = generic_tile_i8,
-        .quantize_i8 = generic_quantize_i8,
+        .quantize_i8 = quantize_i8<V>,
     };
 }
 

@@ -1,0 +1,45 @@
+// AVX512-VNNI kernels: the AVX-512 table with int8 products by vpdpbusd (per int32 lane,
+// the dot product of 4 unsigned by 4 signed bytes added to the lane, without saturation).
+// A 14 x 32 tile as the f32 one: 28 zmm accumulators, each B register 16 columns x one k
+// group of 4 of an int8 panel, A broadcast one group (4 bytes) at a time. vpdpbusd's
+// first operand is unsigned, so A is read as q + 128 (I8Rows::u8) and the store subtracts
+// 128 * the column's sum of B: sum (q + 128) b = sum q b + 128 sum b, exact in int32.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // as gemm_avx512.cpp
+#include "kernels/x86/avx512_ops.hpp"
+#include "kernels/x86/simd_kernels.hpp"
+
+namespace nemo::kernels::detail {
+namespace {
+
+struct Vnni512 {
+    using acc = __m512i;
+    static constexpr int C = 16, P = 1, bytes = 1;
+    static acc zero() { return _mm512_setzero_si512(); }
+    static acc load_b(const int8_t* p) { return _mm512_loadu_si512(p); }
+    static acc bcast_a(const uint8_t* p) {
+        int32_t v;
+        __builtin_memcpy(&v, p, 4);
+        return _mm512_set1_epi32(v);
+    }
+    static acc dot(acc c, acc a, acc b) { return _mm512_dpbusd_epi32(c, a, b); }
+    static __m512 sums(const acc* a, const int32_t* colsum, int col, int n) {
+        const __m512i cs = _mm512_maskz_loadu_epi32(Avx512::mask(n), colsum + col);
+        return _mm512_cvtepi32_ps(_mm512_sub_epi32(a[0], _mm512_slli_epi32(cs, 7)));
+    }
+};
+
+}  // namespace
+
+const IsaKernels& avx512_vnni_kernels() {
+    static const IsaKernels k = [] {
+        IsaKernels t = avx512_kernels();
+        t.isa = Isa::avx512_vnni;
+        t.mr_i8 = kAvx512Mr;
+        t.i8_rows = I8Rows::u8;
+        t.tile_i8 = tile_i8<Avx512, Vnni512, kAvx512Mr, 2>;
+        return t;
+    }();
+    return k;
+}
+
+}  // namespace nemo::kernels::detail
