@@ -31,9 +31,12 @@ void gemm_bench(benchmark::State& state, kernels::Precision p) {
         },
         p);
 }
-// BM_GemmBf16: the same with Precision::bf16 (bf16 panels; fraction of the bf16 peak).
+// BM_GemmBf16: the same with Precision::bf16 (bf16 panels; fraction of the bf16 peak);
+// BM_GemmI8 with Precision::int8 (int8 panels, X quantized per row in the call; fraction
+// of BM_PeakI8, GFLOPS counting int8 ops).
 void BM_Gemm(benchmark::State& state) { gemm_bench(state, kernels::Precision::f32); }
 void BM_GemmBf16(benchmark::State& state) { gemm_bench(state, kernels::Precision::bf16); }
+void BM_GemmI8(benchmark::State& state) { gemm_bench(state, kernels::Precision::int8); }
 void gemm_shapes(benchmark::internal::Benchmark* b) {
     b->Args({256, 768, 3072})
         ->Args({256, 3072, 768})
@@ -53,6 +56,13 @@ void gemm_shapes(benchmark::internal::Benchmark* b) {
 }
 BENCHMARK(BM_Gemm)->Apply(gemm_shapes);
 BENCHMARK(BM_GemmBf16)->Apply(gemm_shapes);
+// The ViT-B backbone's products at 518 px (37 x 37 = 1369 tokens: QKV, projection, MLP)
+// first, then the shapes above.
+void gemm_i8_shapes(benchmark::internal::Benchmark* b) {
+    b->Args({1369, 768, 2304})->Args({1369, 768, 768})->Args({1369, 768, 3072})->Args({1369, 3072, 768});
+    gemm_shapes(b);
+}
+BENCHMARK(BM_GemmI8)->Apply(gemm_i8_shapes);
 
 // gemm() packs B on every call (the backward passes' path).
 void BM_GemmUnpacked(benchmark::State& state) {

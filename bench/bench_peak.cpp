@@ -1,6 +1,7 @@
 // BM_PeakFma: fp32 FMA throughput of the active ISA on all engine threads, the yardstick
 // for every other benchmark's peak_fraction (see bench/peak.hpp); BM_PeakBf16: the same
-// for bf16 dot products (the bf16 benchmarks' yardstick).
+// for bf16 dot products (the bf16 benchmarks' yardstick); BM_PeakI8: for the 8-bit products
+// of the active ISA's int8 tile (int8 ops, 2 per multiply-add).
 #include <omp.h>
 
 #include <algorithm>
@@ -33,22 +34,43 @@ double fma_probe_generic(int64_t rounds, float* sink) {
     return 2.0 * kLanes * double(rounds);
 }
 
+// The generic int8 tile's arithmetic: int32 multiply-adds at the baseline width.
+double i8_probe_generic(int64_t rounds, float* sink) {
+    constexpr int kLanes = 64;
+    int32_t acc[kLanes];
+    for (int i = 0; i < kLanes; ++i) acc[i] = i;
+    for (int64_t r = 0; r < rounds; ++r) {
+#pragma omp simd
+        for (int i = 0; i < kLanes; ++i) acc[i] = acc[i] * 3 + 1;
+    }
+    int32_t sum = 0;
+    for (int32_t a : acc) sum += a;
+    *sink = float(sum);
+    return 2.0 * kLanes * double(rounds);
+}
+
 using Probe = double (*)(int64_t rounds, float* sink);
 
 // The probe of the ISA whose kernels run (the CPU's best, or NEMO_ISA's): its widest f32
-// FMAs, or for bf16 its bf16 dot products, f32 FMAs where it has none.
-Probe probe_for(Isa isa, [[maybe_unused]] Precision p) {
+// FMAs, for bf16 its bf16 dot products (f32 FMAs where it has none), for int8 the
+// instructions of its int8 tile.
+Probe probe_for(Isa isa, Precision p) {
+    const bool i8 = p == Precision::int8;
     switch (isa) {
 #if NEMO_X86
-        case Isa::avx2: return fma_probe_avx2;
-        case Isa::avx512: return fma_probe_avx512;
+        case Isa::avx2: return i8 ? i8_probe_avx2 : fma_probe_avx2;
+        case Isa::avx2_vnni: return i8 ? i8_probe_avxvnni : fma_probe_avx2;
+        case Isa::avx512: return i8 ? i8_probe_avx512 : fma_probe_avx512;
+        case Isa::avx512_vnni: return i8 ? i8_probe_avx512vnni : fma_probe_avx512;
         case Isa::avx512_bf16:
-            return p == Precision::bf16 ? bf16_probe_avx512bf16 : fma_probe_avx512;
+            return i8 ? i8_probe_avx512vnni
+                      : p == Precision::bf16 ? bf16_probe_avx512bf16 : fma_probe_avx512;
 #endif
 #if NEMO_ARM
-        case Isa::neon: return fma_probe_neon;
+        case Isa::neon: return i8 ? i8_probe_generic : fma_probe_neon;  // generic int8 tile
+        case Isa::neon_dotprod: return i8 ? i8_probe_neondot : fma_probe_neon;
 #endif
-        default: return fma_probe_generic;
+        default: return i8 ? i8_probe_generic : fma_probe_generic;
     }
 }
 
@@ -79,8 +101,11 @@ void peak_bench(benchmark::State& state, Precision p) {
 }
 void BM_PeakFma(benchmark::State& state) { peak_bench(state, Precision::f32); }
 void BM_PeakBf16(benchmark::State& state) { peak_bench(state, Precision::bf16); }
+// GFLOPS here counts int8 ops (GOPS).
+void BM_PeakI8(benchmark::State& state) { peak_bench(state, Precision::int8); }
 BENCHMARK(BM_PeakFma)->UseRealTime()->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_PeakBf16)->UseRealTime()->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_PeakI8)->UseRealTime()->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
@@ -97,9 +122,9 @@ namespace {
 // Best of 3 probes after a warm-up (threads and clocks), once per precision and clock:
 // flops per wall second, or per CPU second per thread.
 double measured_peak(Precision p, bool cpu_time) {
-    static double peak[2][2] = {};
-    static std::once_flag once[2][2];
-    const int i = p == Precision::bf16, j = cpu_time;
+    static double peak[3][2] = {};
+    static std::once_flag once[3][2];
+    const int i = int(p), j = cpu_time;
     std::call_once(once[i][j], [&] {
         fma_all_threads(kRounds / 4, p);
         for (int r = 0; r < 3; ++r) {

@@ -16,7 +16,8 @@ namespace nemo::bench {
 
 // Peak GFLOP/s of the active ISA on all engine threads, wall clock, measured once per
 // precision: f32 FMAs, or bf16 dot products (f32 FMAs where the ISA has none, since bf16
-// products then run as f32 arithmetic).
+// products then run as f32 arithmetic), or for int8 the 8-bit products of its int8 tile
+// (GOPS, 2 ops per multiply-add).
 double peak_gflops(kernels::Precision p = kernels::Precision::f32);
 // The same probe per CPU-second per thread, times the thread count; measured once.
 double peak_gflops_cpu_time(kernels::Precision p = kernels::Precision::f32);

@@ -76,5 +76,26 @@ struct Neon {
     }
 };
 
+#if defined(__ARM_FEATURE_DOTPROD)
+// int8 products by SDOT (kernels/arm/gemm_neondot.cpp): per int32 lane, the dot product of
+// 4 signed by 4 signed bytes added to the lane, so A is read as int8 (I8Rows::s8) with no
+// offset; 4 columns per accumulator.
+struct DotNeon {
+    using acc = int32x4_t;
+    static constexpr int C = 4, P = 1, bytes = 1;
+    static acc zero() { return vdupq_n_s32(0); }
+    static acc load_b(const int8_t* p) { return vreinterpretq_s32_s8(vld1q_s8(p)); }
+    static acc bcast_a(const uint8_t* p) {
+        int32_t v;
+        __builtin_memcpy(&v, p, 4);
+        return vdupq_n_s32(v);
+    }
+    static acc dot(acc c, acc a, acc b) {
+        return vdotq_s32(c, vreinterpretq_s8_s32(a), vreinterpretq_s8_s32(b));
+    }
+    static float32x4_t sums(const acc* a, const int32_t*, int, int) { return vcvtq_f32_s32(a[0]); }
+};
+#endif
+
 }  // namespace
 }  // namespace nemo::kernels::detail

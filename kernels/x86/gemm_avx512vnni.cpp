@@ -9,27 +9,6 @@
 #include "kernels/x86/simd_kernels.hpp"
 
 namespace nemo::kernels::detail {
-namespace {
-
-struct Vnni512 {
-    using acc = __m512i;
-    static constexpr int C = 16, P = 1, bytes = 1;
-    static acc zero() { return _mm512_setzero_si512(); }
-    static acc load_b(const int8_t* p) { return _mm512_loadu_si512(p); }
-    static acc bcast_a(const uint8_t* p) {
-        int32_t v;
-        __builtin_memcpy(&v, p, 4);
-        return _mm512_set1_epi32(v);
-    }
-    static acc dot(acc c, acc a, acc b) { return _mm512_dpbusd_epi32(c, a, b); }
-    static __m512 sums(const acc* a, const int32_t* colsum, int col, int n) {
-        const __m512i cs = _mm512_maskz_loadu_epi32(Avx512::mask(n), colsum + col);
-        return _mm512_cvtepi32_ps(_mm512_sub_epi32(a[0], _mm512_slli_epi32(cs, 7)));
-    }
-};
-
-}  // namespace
-
 const IsaKernels& avx512_vnni_kernels() {
     static const IsaKernels k = [] {
         IsaKernels t = avx512_kernels();

@@ -10,25 +10,6 @@ namespace {
 
 constexpr int kMrI8 = 6;
 
-struct Vnni256 {
-    using acc = __m256i;
-    static constexpr int C = 8, P = 1, bytes = 1;
-    static acc zero() { return _mm256_setzero_si256(); }
-    static acc load_b(const int8_t* p) {
-        return _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
-    }
-    static acc bcast_a(const uint8_t* p) {
-        int32_t v;
-        __builtin_memcpy(&v, p, 4);
-        return _mm256_set1_epi32(v);
-    }
-    static acc dot(acc c, acc a, acc b) { return _mm256_dpbusd_avx_epi32(c, a, b); }
-    static __m256 sums(const acc* a, const int32_t* colsum, int col, int n) {
-        const __m256i cs = _mm256_maskload_epi32(colsum + col, Avx2::mask(n));
-        return _mm256_cvtepi32_ps(_mm256_sub_epi32(a[0], _mm256_slli_epi32(cs, 7)));
-    }
-};
-
 }  // namespace
 
 const IsaKernels& avx2_vnni_kernels() {
