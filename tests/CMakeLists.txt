@@ -59,6 +59,17 @@ if(TARGET test_track)  # writes its own test video and runs the nemo binary on i
   target_link_libraries(test_track PRIVATE opencv_videoio)
 endif()
 
+# aarch64 under qemu (scripts/test --aarch64): the suite runs on qemu's default CPU "max",
+# which has Armv8.2 dotprod (neondot); these run the int8 tests (a second or so) with the
+# expectation checked, and again as a Cortex-A53 without dotprod, on the generic int8 path.
+if(CMAKE_CROSSCOMPILING AND CMAKE_SYSTEM_PROCESSOR MATCHES "aarch64|arm64")
+  add_test(NAME int8_with_dotprod COMMAND test_gemm_i8 "[int8]")
+  set_tests_properties(int8_with_dotprod PROPERTIES ENVIRONMENT "QEMU_CPU=max;NEMO_EXPECT_DOTPROD=1")
+  add_test(NAME int8_without_dotprod COMMAND test_gemm_i8 "[int8]")
+  set_tests_properties(int8_without_dotprod PROPERTIES
+                       ENVIRONMENT "QEMU_CPU=cortex-a53;NEMO_EXPECT_DOTPROD=0")
+endif()
+
 # The fuzz targets (tests/fuzz/fuzz_*.cpp) on their committed regression inputs and seed
 # corpora, in every build (sanitized and emulated too): each target linked with a small
 # main instead of libFuzzer, so this needs no clang. scripts/fuzz does the long runs.

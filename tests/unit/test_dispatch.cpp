@@ -2,7 +2,6 @@
 #include <catch2/catch.hpp>
 
 #include <algorithm>
-#include <cstdlib>
 #include <string>
 
 #include "core/error.hpp"
@@ -67,16 +66,13 @@ TEST_CASE("x86 builds detect AVX2/AVX-512 from the CPU", "[dispatch]") {
 }
 
 // Without NEMO_ARM (CMAKE_SYSTEM_PROCESSOR not matched) the kernel tests would test the
-// generic table only. NEMO_EXPECT_DOTPROD (set by the CTest that runs under a CPU model
-// without dotprod, and by scripts/test --aarch64's default "max" model, which has it) says
-// whether the dot-product table must be there.
+// generic table only. (Whether neondot must be there: test_gemm_i8.cpp.)
 TEST_CASE("aarch64 builds have the NEON kernels", "[dispatch]") {
 #if defined(__aarch64__)
     const auto isas = available_isas();
     CHECK(std::find(isas.begin(), isas.end(), Isa::neon) != isas.end());
     const bool dot = std::find(isas.begin(), isas.end(), Isa::neon_dotprod) != isas.end();
     CHECK(isas.back() == (dot ? Isa::neon_dotprod : Isa::neon));
-    if (const char* e = std::getenv("NEMO_EXPECT_DOTPROD")) CHECK(dot == (std::string(e) == "1"));
 #else
     SUCCEED("not an aarch64 build");
 #endif

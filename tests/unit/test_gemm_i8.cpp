@@ -6,7 +6,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
+#include <string>
 #include <random>
 #include <vector>
 
@@ -133,6 +135,20 @@ std::vector<float> random_vec(size_t n, std::mt19937& rng, float lo = -1.0f, flo
 const int64_t kKcs[] = {1, 3, 4, 5, 7, 8, 63, 257, 768, 1021};
 
 }  // namespace
+
+// aarch64 builds run these tests under qemu twice (tests/CMakeLists.txt): with its "max"
+// CPU, which has dotprod, and as a Cortex-A53, which has not; NEMO_EXPECT_DOTPROD says
+// which, so the tests below ran the SDOT kernels, or the generic int8 path, for certain.
+TEST_CASE("int8: the dot-product ISA is there exactly when expected", "[int8]") {
+    const auto isas = available_isas();
+    const bool dot = std::find(isas.begin(), isas.end(), Isa::neon_dotprod) != isas.end();
+#if defined(__aarch64__)
+    if (const char* e = std::getenv("NEMO_EXPECT_DOTPROD")) CHECK(dot == (std::string(e) == "1"));
+    if (!dot) CHECK(available_isas().back() == Isa::neon);
+#else
+    CHECK(!dot);
+#endif
+}
 
 TEST_CASE("int8: tile_i8 of every ISA equals the integer sums and the generic tile", "[int8]") {
     IsaGuard guard;
