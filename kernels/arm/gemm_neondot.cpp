@@ -15,14 +15,8 @@ constexpr int kMrI8 = 6;
 }  // namespace
 
 const IsaKernels& neon_dotprod_kernels() {
-    static const IsaKernels k = [] {
-        IsaKernels t = neon_kernels();
-        t.isa = Isa::neon_dotprod;
-        t.mr_i8 = kMrI8;
-        t.i8_rows = I8Rows::s8;
-        t.tile_i8 = tile_i8<Neon, DotNeon, kMrI8, 4>;
-        return t;
-    }();
+    static const IsaKernels k = with_i8_tile<Neon, DotNeon, kMrI8, 4>(
+        neon_kernels(), Isa::neon_dotprod, I8Rows::s8);
     return k;
 }
 

@@ -13,13 +13,8 @@ constexpr int kMr = 6, kMrI8 = 6;
 }  // namespace
 
 const IsaKernels& avx2_kernels() {
-    static const IsaKernels k = [] {
-        IsaKernels t = simd_kernels<Avx2, kMr, 2>(Isa::avx2);
-        t.mr_i8 = kMrI8;
-        t.i8_rows = I8Rows::s16;
-        t.tile_i8 = tile_i8<Avx2, MaddAvx2, kMrI8, 2>;
-        return t;
-    }();
+    static const IsaKernels k = with_i8_tile<Avx2, MaddAvx2, kMrI8, 2>(
+        simd_kernels<Avx2, kMr, 2>(Isa::avx2), Isa::avx2, I8Rows::s16);
     return k;
 }
 

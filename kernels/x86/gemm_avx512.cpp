@@ -15,13 +15,8 @@ constexpr int kMrI8 = 6;
 }  // namespace
 
 const IsaKernels& avx512_kernels() {
-    static const IsaKernels k = [] {
-        IsaKernels t = simd_kernels<Avx512, kAvx512Mr, 2>(Isa::avx512);
-        t.mr_i8 = kMrI8;
-        t.i8_rows = I8Rows::s16;
-        t.tile_i8 = tile_i8<Avx512, MaddAvx512, kMrI8, 4>;
-        return t;
-    }();
+    static const IsaKernels k = with_i8_tile<Avx512, MaddAvx512, kMrI8, 4>(
+        simd_kernels<Avx512, kAvx512Mr, 2>(Isa::avx512), Isa::avx512, I8Rows::s16);
     return k;
 }
 

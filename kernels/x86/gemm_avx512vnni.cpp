@@ -10,14 +10,8 @@
 
 namespace nemo::kernels::detail {
 const IsaKernels& avx512_vnni_kernels() {
-    static const IsaKernels k = [] {
-        IsaKernels t = avx512_kernels();
-        t.isa = Isa::avx512_vnni;
-        t.mr_i8 = kAvx512Mr;
-        t.i8_rows = I8Rows::u8;
-        t.tile_i8 = tile_i8<Avx512, Vnni512, kAvx512Mr, 2>;
-        return t;
-    }();
+    static const IsaKernels k = with_i8_tile<Avx512, Vnni512, kAvx512Mr, 2>(
+        avx512_kernels(), Isa::avx512_vnni, I8Rows::u8);
     return k;
 }
 

@@ -13,14 +13,8 @@ constexpr int kMrI8 = 6;
 }  // namespace
 
 const IsaKernels& avx2_vnni_kernels() {
-    static const IsaKernels k = [] {
-        IsaKernels t = avx2_kernels();
-        t.isa = Isa::avx2_vnni;
-        t.mr_i8 = kMrI8;
-        t.i8_rows = I8Rows::u8;
-        t.tile_i8 = tile_i8<Avx2, Vnni256, kMrI8, 2>;
-        return t;
-    }();
+    static const IsaKernels k = with_i8_tile<Avx2, Vnni256, kMrI8, 2>(
+        avx2_kernels(), Isa::avx2_vnni, I8Rows::u8);
     return k;
 }
 

@@ -543,5 +543,16 @@ IsaKernels simd_kernels(Isa isa) {
     };
 }
 
+// Table t as ISA isa, with the int8 tile of ops struct I (MR rows x NV accumulators),
+// which reads A in `form`.
+template <class V, class I, int MR, int NV>
+IsaKernels with_i8_tile(IsaKernels t, Isa isa, I8Rows form) {
+    t.isa = isa;
+    t.mr_i8 = MR;
+    t.i8_rows = form;
+    t.tile_i8 = tile_i8<V, I, MR, NV>;
+    return t;
+}
+
 }  // namespace
 }  // namespace nemo::kernels::detail

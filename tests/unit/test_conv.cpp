@@ -19,16 +19,6 @@ using test_util::randn;
 
 namespace {
 
-double apply(Epilogue ep, double v) {
-    switch (ep) {
-        case Epilogue::none: return v;
-        case Epilogue::relu: return v > 0 ? v : 0;
-        case Epilogue::gelu: return 0.5 * v * (1.0 + std::erf(v / std::sqrt(2.0)));
-        case Epilogue::leaky_relu: return v > 0 ? v : 0.01 * v;
-    }
-    return v;
-}
-
 // Reference value and the sum of |terms| (the scale float accumulation error grows with).
 struct Ref {
     std::vector<double> y, mag;
@@ -57,7 +47,7 @@ Ref conv_ref(const std::vector<float>& x, int64_t n, int64_t h, int64_t w, int64
                             }
                         }
                     const size_t at = size_t(((b * ho + oy) * wo + ox) * cout + o);
-                    s = apply(ep, s);
+                    s = test_util::act_ref(ep, s);
                     if (residual) s += residual[at], m += std::fabs(residual[at]);
                     r.y[at] = s;
                     r.mag[at] = m;

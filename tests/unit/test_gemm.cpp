@@ -11,9 +11,11 @@
 #include "kernels/dispatch.hpp"
 #include "kernels/gemm.hpp"
 #include "kernels/microkernels.hpp"
+#include "tests/unit/test_util.hpp"
 #include "kernels/scratch.hpp"
 
 using namespace nemo::kernels;
+using test_util::act_ref;
 
 namespace {
 
@@ -22,16 +24,6 @@ std::vector<float> random_vec(size_t n, std::mt19937& rng, float lo = -1.0f, flo
     std::vector<float> v(n);
     for (float& x : v) x = dist(rng);
     return v;
-}
-
-double act_ref(Epilogue ep, double x) {
-    switch (ep) {
-        case Epilogue::none: return x;
-        case Epilogue::relu: return x > 0 ? x : 0;
-        case Epilogue::gelu: return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0)));
-        case Epilogue::leaky_relu: return x > 0 ? x : 0.01 * x;
-    }
-    return x;
 }
 
 // Each reference entry carries the magnitude of what was summed into it (sum |a b| +

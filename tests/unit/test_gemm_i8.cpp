@@ -8,16 +8,18 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
-#include <string>
 #include <random>
+#include <string>
 #include <vector>
 
 #include "core/error.hpp"
 #include "kernels/dispatch.hpp"
 #include "kernels/gemm.hpp"
 #include "kernels/microkernels.hpp"
+#include "tests/unit/test_util.hpp"
 
 using namespace nemo::kernels;
+using test_util::act_ref;
 using detail::I8Rows;
 using detail::IsaKernels;
 
@@ -239,16 +241,6 @@ float quantize_ref(const float* x, int64_t n, std::vector<int>& q) {
     for (int64_t i = 0; i < n; ++i)
         q[size_t(i)] = int(std::clamp(std::nearbyint(x[i] * inv), -127.0f, 127.0f));
     return amax / 127.0f;
-}
-
-double act_ref(Epilogue ep, double x) {
-    switch (ep) {
-        case Epilogue::none: return x;
-        case Epilogue::relu: return x > 0 ? x : 0;
-        case Epilogue::gelu: return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0)));
-        case Epilogue::leaky_relu: return x > 0 ? x : 0.01 * x;
-    }
-    return x;
 }
 
 }  // namespace

@@ -1,6 +1,7 @@
 #pragma once
 // Small helpers shared by the unit tests.
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
@@ -11,8 +12,21 @@
 #include <vector>
 
 #include "core/error.hpp"
+#include "kernels/types.hpp"
 
 namespace test_util {
+
+// The epilogues of kernels/types.hpp in double, GELU with the exact erf.
+inline double act_ref(nemo::kernels::Epilogue ep, double x) {
+    using nemo::kernels::Epilogue;
+    switch (ep) {
+        case Epilogue::none: return x;
+        case Epilogue::relu: return x > 0 ? x : 0;
+        case Epilogue::gelu: return 0.5 * x * (1.0 + std::erf(x / std::sqrt(2.0)));
+        case Epilogue::leaky_relu: return x > 0 ? x : 0.01 * x;
+    }
+    return x;
+}
 
 // n normal floats from a seeded mt19937.
 inline std::vector<float> randn(size_t n, uint32_t seed, float mean = 0.0f, float sd = 1.0f) {
