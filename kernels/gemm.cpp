@@ -217,12 +217,15 @@ void run_i8(int64_t m, const RowsI8& a, const PackedWeights& w, float* c, int64_
     const int mr = K.mr_i8, bytes = detail::i8_rows_bytes(K.i8_rows);
     const int64_t blocks_m = div_up(m, kMcTarget);
     const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
-    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
+    // Even column blocks too (768 = 2 x 384, not 512 + 256), so threads get similar work.
+    const int64_t blocks_n = div_up(n, kNc);
+    const int64_t nc = div_up(div_up(n, blocks_n), kPanel) * kPanel;
+    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, nc);
 #pragma omp parallel for collapse(2) schedule(dynamic, 1)
     for (int64_t ti = 0; ti < tiles_m; ++ti)
         for (int64_t tj = 0; tj < tiles_n; ++tj) {
             const int64_t i0 = ti * mc, rows = std::min(mc, m - i0);
-            const int64_t j0 = tj * kNc, cols = std::min(kNc, n - j0);
+            const int64_t j0 = tj * nc, cols = std::min(nc, n - j0);
             for (int64_t ii = 0; ii < rows; ii += mr) {
                 const int64_t i = i0 + ii;
                 TileArgs t;
