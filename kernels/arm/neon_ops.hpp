@@ -1,7 +1,8 @@
 #pragma once
 // The Advanced SIMD vector operations of the kernels written once in
-// kernels/x86/simd_kernels.hpp, for gemm_neon.cpp and the benchmarks' NEON peak probe
-// (bench/arm/peak_neon.cpp); internal linkage, as the x86 ones.
+// kernels/x86/simd_kernels.hpp and the SDOT int8 ops struct (DotNeon, where compiled with
+// +dotprod), for gemm_neon.cpp, gemm_neondot.cpp and the benchmarks' peak probes
+// (bench/arm/peak_neon.cpp, peak_neondot.cpp); internal linkage, as the x86 ones.
 #include <arm_neon.h>
 
 #include <cstdint>

@@ -1,7 +1,9 @@
 #pragma once
-// The AVX2 vector operations of the kernels written once in simd_kernels.hpp, for
-// gemm_avx2.cpp and the benchmarks' AVX2 peak probe (bench/x86/peak_avx2.cpp), each
-// compiled with -mavx2 -mfma; internal linkage, so no copy merges with another ISA's.
+// The AVX2 vector operations of the kernels written once in simd_kernels.hpp, and the int8
+// ops structs of AVX2 (MaddAvx2) and AVX-VNNI (Vnni256, where compiled with -mavxvnni), for
+// gemm_avx2.cpp, gemm_avxvnni.cpp and the benchmarks' peak probes (bench/x86/peak_avx2.cpp,
+// peak_avxvnni.cpp), each compiled with its ISA's flags; internal linkage, so no copy
+// merges with another ISA's.
 #include <immintrin.h>
 
 #include <cstdint>

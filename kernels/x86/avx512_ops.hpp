@@ -1,7 +1,9 @@
 #pragma once
-// The AVX-512 vector operations of the kernels written once in simd_kernels.hpp, shared by
-// gemm_avx512.cpp and gemm_avx512bf16.cpp (each compiled with its own flags; internal
-// linkage, so the two copies never merge).
+// The AVX-512 vector operations of the kernels written once in simd_kernels.hpp, and the
+// int8 ops structs of AVX-512 (MaddAvx512) and AVX512-VNNI (Vnni512, where compiled with
+// -mavx512vnni), shared by gemm_avx512.cpp, gemm_avx512vnni.cpp, gemm_avx512bf16.cpp and
+// their peak probes (each compiled with its own flags; internal linkage, so the copies
+// never merge).
 #include <immintrin.h>
 
 #include <cstdint>

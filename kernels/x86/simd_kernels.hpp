@@ -1,6 +1,7 @@
 #pragma once
-// The SIMD kernels written once over a vector-ops struct V (Avx512, Avx2, Neon) and
-// instantiated by kernels/x86/gemm_avx512.cpp, gemm_avx2.cpp and kernels/arm/gemm_neon.cpp,
+// The SIMD kernels written once over a vector-ops struct V (Avx512, Avx2, Neon), the
+// int8 tile also over an int8 ops struct I (MaddAvx2, MaddAvx512, Vnni256, Vnni512,
+// DotNeon), instantiated by the ISA files of kernels/x86/ and kernels/arm/ (gemm_*.cpp),
 // each compiled with its own flags and including its intrinsics header first.
 // Everything here has internal linkage: the instantiations must never be merged by the
 // linker, or AVX-512 code could run on an AVX2-only CPU.
