@@ -229,14 +229,16 @@ int64_t row_block_i8(int64_t m) {
 void run_i8(const QuantizedRows& a, const PackedWeights& w, float* c, int64_t ldc,
             bool accumulate, const Epi& epi) {
     const int64_t m = a.m(), n = w.n(), mc = row_block_i8(m);
-    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
+    // Even column blocks too (768 = 2 x 384, not 512 + 256), so threads get similar work.
+    const int64_t nc = div_up(div_up(n, div_up(n, kNc)), kPanel) * kPanel;
+    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, nc);
 #pragma omp parallel for collapse(2) schedule(dynamic, 1)
     for (int64_t ti = 0; ti < tiles_m; ++ti)
         for (int64_t tj = 0; tj < tiles_n; ++tj) {
             const int64_t i0 = ti * mc;
             Epi e = epi;
             if (e.residual) e.residual += i0 * e.ldr;
-            tiles_i8(a, i0, std::min(mc, m - i0), w, tj * kNc, std::min(kNc, n - tj * kNc),
+            tiles_i8(a, i0, std::min(mc, m - i0), w, tj * nc, std::min(nc, n - tj * nc),
                      c + i0 * ldc, ldc, accumulate, e);
         }
 }

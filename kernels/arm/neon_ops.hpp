@@ -1,7 +1,8 @@
 #pragma once
 // The Advanced SIMD vector operations of the kernels written once in
-// kernels/x86/simd_kernels.hpp, for gemm_neon.cpp and the benchmarks' NEON peak probe
-// (bench/arm/peak_neon.cpp); internal linkage, as the x86 ones.
+// kernels/x86/simd_kernels.hpp and the SDOT int8 ops struct (DotNeon, where compiled with
+// +dotprod), for gemm_neon.cpp, gemm_neondot.cpp and the benchmarks' peak probes
+// (bench/arm/peak_neon.cpp, peak_neondot.cpp); internal linkage, as the x86 ones.
 #include <arm_neon.h>
 
 #include <cstdint>
@@ -58,7 +59,44 @@ struct Neon {
     }
     // a < b ? x : y
     static reg select_lt(reg a, reg b, reg x, reg y) { return vbslq_f32(vcltq_f32(a, b), x, y); }
+    // The first n of integral q in [-127, 255] as bytes (the low byte of each: int8 or
+    // uint8), or q in the int16 range as int16.
+    static void store_i8(uint8_t* p, reg q, int n) {
+        const int16x4_t h = vmovn_s32(vcvtq_s32_f32(q));
+        const uint8x8_t b = vreinterpret_u8_s8(vmovn_s16(vcombine_s16(h, h)));
+        uint8_t t[8];
+        vst1_u8(t, b);
+        for (int i = 0; i < n && i < W; ++i) p[i] = t[i];
+    }
+    static void store_i16(int16_t* p, reg q, int n) {
+        const int16x4_t h = vmovn_s32(vcvtq_s32_f32(q));
+        if (n >= W) return vst1_s16(p, h);
+        int16_t t[W];
+        vst1_s16(t, h);
+        for (int i = 0; i < n; ++i) p[i] = t[i];
+    }
 };
+
+#if defined(__ARM_FEATURE_DOTPROD)
+// int8 products by SDOT (kernels/arm/gemm_neondot.cpp): per int32 lane, the dot product of
+// 4 signed by 4 signed bytes added to the lane, so A is read as int8 (I8Rows::s8) with no
+// offset; 4 columns per accumulator.
+struct DotNeon {
+    using acc = int32x4_t;
+    static constexpr int C = 4, P = 1, bytes = 1;
+    static acc zero() { return vdupq_n_s32(0); }
+    static acc load_b(const int8_t* p) { return vreinterpretq_s32_s8(vld1q_s8(p)); }
+    static acc bcast_a(const uint8_t* p) {
+        int32_t v;
+        __builtin_memcpy(&v, p, 4);
+        return vdupq_n_s32(v);
+    }
+    static acc dot(acc c, acc a, acc b) {
+        return vdotq_s32(c, vreinterpretq_s8_s32(a), vreinterpretq_s8_s32(b));
+    }
+    static float32x4_t sums(const acc* a, const int32_t*, int, int) { return vcvtq_f32_s32(a[0]); }
+};
+#endif
 
 }  // namespace
 }  // namespace nemo::kernels::detail
