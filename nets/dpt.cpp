@@ -33,8 +33,10 @@ void check_dims(const weights::Loader& l, const std::string& name, int64_t cout,
                "], expected [", want_cout, ", ", want_cin, "]");
 }
 
-// The head's products stay float under int8 (kernels::float_precision): in int8 they
-// tripled the bundled model's pts3d error against f32 (docs/performance.md, "int8").
+// The head's products stay float under int8 (kernels::float_precision), but for the fused
+// upsampling convolutions: the bundled model's pts3d error against f32 went from 2.7e-2 to
+// 7.7e-2 with patch_linear in int8, to 3.4e-2 with head.0 / head.2 (docs/performance.md,
+// "int8"); with the fused upsampling convolutions it stayed 2.7e-2.
 kernels::Precision head_precision(const weights::Loader& l) {
     return kernels::float_precision(l.precision());
 }
@@ -247,8 +249,9 @@ DptHead DptHead::load(weights::Loader& l, const std::string& prefix,
         h.fused_up_[size_t(k)] = l.packed<FusedUpConv3x3>(fused, [&] {
             const auto [w, b] = up();
             const Tensor rn = l.take_view(rn_name(k) + ".weight", {f, d, 3, 3});
+            // int8 under int8: the one head product that it costs no accuracy (measured).
             return FusedUpConv3x3::pack(w.data(), b.data(), d, d, s, rn.data(), nullptr, f,
-                                        head_precision(l));
+                                        l.precision());
         });
         check_dims(l, fused, h.fused_up_[size_t(k)].cout(), f, h.fused_up_[size_t(k)].cin(), d);
         NEMO_CHECK(h.prescale_[size_t(k)].up.k() == s && h.fused_up_[size_t(k)].stride() == s,
