@@ -167,8 +167,8 @@ TEST_CASE("golden full: vitb14 random model, stage by stage and end to end", "[.
 // f32 weights (`make_golden.py --full-f32 FILE`, named by NEMO_VALIDATE_F32; run by
 // scripts/validate-full when that file exists): the demo's four templates encoded in f32,
 // the held-back template and the scene decoded in each precision, against f32. Measured
-// (2026-12-23, the avx512bf16 path): bf16 pts3d 1.6e-2, modal masks 99.5 %; int8 2.2e-2
-// and 99.3 %.
+// (2026-12-23, the avx512bf16 path): bf16 pts3d 1.64e-2, modal / amodal masks 99.46 / 99.58 %;
+// int8 2.19e-2 (2.3x margin), 99.31 / 99.40 % (2.9x margin on the disagreeing pixels).
 TEST_CASE("full f32 weights: bf16 and int8 against f32", "[.][full-f32]") {
     const char* path = std::getenv("NEMO_VALIDATE_F32");
     INFO("NEMO_VALIDATE_F32 must name a make_golden.py --full-f32 file (scripts/validate-full)");
