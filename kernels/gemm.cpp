@@ -4,6 +4,8 @@
 // tile kernel, mr rows at a time.
 #include "kernels/gemm.hpp"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <cstring>
 #include <vector>
@@ -91,27 +93,31 @@ void detail::pack_b16(const float* b, int64_t sp, int64_t sj, int64_t k, int64_t
 
 namespace {
 
-// A [m, k] (row stride lda) rounded to bf16 rows of kp = bf16_panel_k(k) values, the
-// last padded with a zero: the A operand of tile_bf16. In a per-thread scratch buffer.
-const uint16_t* round_rows_bf16(const float* a, int64_t m, int64_t k, int64_t lda) {
-    const int64_t kp = bf16_panel_k(k);
-    auto* dst = reinterpret_cast<uint16_t*>(
-        scratch(Scratch::gemm_a16, size_t(div_up(m * kp, 2))));
-    const auto round = detail::active_kernels().round_bf16;
-#pragma omp parallel for schedule(static)
-    for (int64_t i = 0; i < m; ++i) {
-        uint16_t* row = dst + i * kp;
-        round(a + i * lda, row, k);
-        if (kp > k) row[k] = 0;
-    }
-    return dst;
-}
-
-// The right operand of run(): f32 panels (f) or bf16 panels (h) of kp rows each.
+// The right operand of the tiles: f32 panels (f) or bf16 panels (h) of kp rows each.
 struct BPanels {
     const float* f = nullptr;
     const uint16_t* h = nullptr;
     int64_t kp = 0;
+};
+
+BPanels panels_of(const PackedWeights& w) {
+    return {w.data(), w.data16(), w.bf16_storage() ? bf16_panel_k(w.k()) : w.k()};
+}
+
+// The left operand of the f32 and bf16 tiles, read in place (no packing): element (i, p) at
+// f[i * si + p * sp], or bf16 rows h of stride ld16 (a QuantizedRows' bf16 form) for bf16
+// arithmetic with tile_bf16.
+struct ARows {
+    const float* f = nullptr;
+    int64_t si = 0, sp = 1;
+    const uint16_t* h = nullptr;
+    int64_t ld16 = 0;
+    ARows from_row(int64_t i) const {
+        ARows r = *this;
+        if (h) r.h += i * ld16;
+        else r.f += i * si;
+        return r;
+    }
 };
 
 struct Epi {
@@ -119,76 +125,64 @@ struct Epi {
     Epilogue act = Epilogue::none;
     const float* residual = nullptr;
     int64_t ldr = 0;
+    Epi from_row(int64_t i) const {
+        Epi e = *this;
+        if (e.residual) e.residual += i * ldr;
+        return e;
+    }
 };
 
-// C[m, n] (+)= A B with the epilogue applied once, after the last K block; A element
-// (i, p) is a[i * a_si + p * a_sp], read in place by the tile (no packing), B is packed.
-// a16 (bf16 rows of stride lda16, as round_rows_bf16 makes them) instead of a: bf16
-// arithmetic with tile_bf16.
+// C[0 .. rows, j0 .. j0 + cols) (+)= A B over all K blocks, the epilogue applied once, after
+// the last; on the calling thread. a, c and epi.residual start at the block's first row.
 // accumulate: add to the existing C instead of overwriting it.
-void run(int64_t m, int64_t n, int64_t k, const float* a, int64_t a_si, int64_t a_sp,
-         const uint16_t* a16, int64_t lda16, const BPanels& bp, float* c, int64_t ldc,
-         bool accumulate, const Epi& epi) {
+void tiles(const ARows& a, int64_t rows, const BPanels& bp, int64_t n, int64_t k, int64_t j0,
+           int64_t cols, float* c, int64_t ldc, bool accumulate, const Epi& epi) {
     const IsaKernels& K = detail::active_kernels();
-    const auto tile = a16 ? K.tile_bf16 : K.tile;
+    const auto tile = a.h ? K.tile_bf16 : K.tile;
     const int mr = K.mr;
-    // Even row blocks, so threads get similar work.
-    const int64_t blocks_m = div_up(m, kMcTarget);
-    const int64_t mc = div_up(div_up(m, blocks_m), mr) * mr;
-    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
-
-#pragma omp parallel for collapse(2) schedule(dynamic, 1)
-        for (int64_t ti = 0; ti < tiles_m; ++ti)
-            for (int64_t tj = 0; tj < tiles_n; ++tj) {
-                const int64_t i0 = ti * mc, rows = std::min(mc, m - i0);
-                const int64_t j0 = tj * kNc, cols = std::min(kNc, n - j0);
-                for (int64_t p0 = 0;; p0 += kKc) {
-                    const int64_t kc = std::min(kKc, k - p0);
-                    const bool last = p0 + kc >= k;
-                    // One A row block (mr x kc) stays in L1 while the B panels stream
-                    // from L2.
-                    for (int64_t ii = 0; ii < rows; ii += mr) {
-                        const int64_t i = i0 + ii;
-                        TileArgs t;
-                        t.kc = kc;
-                        if (a16) {
-                            t.a16 = a16 + i * lda16 + p0;
-                            t.a16_rstride = lda16;
-                        } else {
-                            t.a = a + i * a_si + p0 * a_sp;
-                            t.a_stride = a_sp;
-                            t.a_rstride = a_si;
-                        }
-                        t.ldc = ldc;
-                        t.m = int(std::min<int64_t>(mr, rows - ii));
-                        t.accumulate = accumulate || p0 > 0;
-                        if (last) {
-                            t.act = epi.act;
-                            t.ldr = epi.ldr;
-                        }
-                        for (int64_t jj = 0; jj < cols; jj += kPanel) {
-                            const int64_t j = j0 + jj;
-                            // p0 is even (kKc is), so the bf16 offset is the same formula.
-                            const int64_t off = (j / kPanel) * bp.kp * kPanel + p0 * kPanel;
-                            if (bp.h) t.b16 = bp.h + off;
-                            else t.b = bp.f + off;
-                            t.c = c + i * ldc + j;
-                            t.n = int(std::min<int64_t>(kPanel, n - j));
-                            if (last) {
-                                t.bias = epi.bias ? epi.bias + j : nullptr;
-                                t.residual = epi.residual ? epi.residual + i * epi.ldr + j : nullptr;
-                            }
-                            tile(t);
-                        }
-                    }
-                    if (last) break;
-                }
+    for (int64_t p0 = 0;; p0 += kKc) {
+        const int64_t kc = std::min(kKc, k - p0);
+        const bool last = p0 + kc >= k;
+        // One A row block (mr x kc) stays in L1 while the B panels stream from L2.
+        for (int64_t ii = 0; ii < rows; ii += mr) {
+            TileArgs t;
+            t.kc = kc;
+            if (a.h) {
+                t.a16 = a.h + ii * a.ld16 + p0;
+                t.a16_rstride = a.ld16;
+            } else {
+                t.a = a.f + ii * a.si + p0 * a.sp;
+                t.a_stride = a.sp;
+                t.a_rstride = a.si;
             }
+            t.ldc = ldc;
+            t.m = int(std::min<int64_t>(mr, rows - ii));
+            t.accumulate = accumulate || p0 > 0;
+            if (last) {
+                t.act = epi.act;
+                t.ldr = epi.ldr;
+            }
+            for (int64_t jj = 0; jj < cols; jj += kPanel) {
+                const int64_t j = j0 + jj;
+                // p0 is even (kKc is), so the bf16 offset is the same formula.
+                const int64_t off = (j / kPanel) * bp.kp * kPanel + p0 * kPanel;
+                if (bp.h) t.b16 = bp.h + off;
+                else t.b = bp.f + off;
+                t.c = c + ii * ldc + j;
+                t.n = int(std::min<int64_t>(kPanel, n - j));
+                if (last) {
+                    t.bias = epi.bias ? epi.bias + j : nullptr;
+                    t.residual = epi.residual ? epi.residual + ii * epi.ldr + j : nullptr;
+                }
+                tile(t);
+            }
+        }
+        if (last) break;
+    }
 }
 
-// C[i0 .. i0 + rows, j0 .. j0 + cols] (+)= dequantized A B with int8 arithmetic (one int32
-// sum over the whole k, then the epilogue), on the calling thread: c points at C's row i0,
-// residual at its row i0.
+// The same with int8 arithmetic (one int32 sum over the whole k, then the epilogue) on
+// rows [i0, i0 + rows) of a; c and epi.residual start at row i0.
 void tiles_i8(const QuantizedRows& a, int64_t i0, int64_t rows, const PackedWeights& w,
               int64_t j0, int64_t cols, float* c, int64_t ldc, bool accumulate, const Epi& epi) {
     const IsaKernels& K = detail::active_kernels();
@@ -219,28 +213,59 @@ void tiles_i8(const QuantizedRows& a, int64_t i0, int64_t rows, const PackedWeig
     }
 }
 
-// Row blocks of about kMcTarget rows, a multiple of the int8 tile's, so threads get similar work.
-int64_t row_block_i8(int64_t m) {
-    const int mr = detail::active_kernels().mr_i8;
-    return div_up(div_up(m, div_up(m, kMcTarget)), mr) * mr;
+// The same on rows [i0, i0 + rows) made by their producer, in their form.
+void tiles_rows(const QuantizedRows& a, int64_t i0, int64_t rows, const PackedWeights& w,
+                int64_t j0, int64_t cols, float* c, int64_t ldc, bool accumulate, const Epi& epi) {
+    if (a.form() == Precision::int8) {
+        tiles_i8(a, i0, rows, w, j0, cols, c, ldc, accumulate, epi);
+        return;
+    }
+    const ARows a16{.h = static_cast<const uint16_t*>(a.row(i0)), .ld16 = a.ld()};
+    tiles(a16, rows, panels_of(w), w.n(), w.k(), j0, cols, c, ldc, accumulate, epi);
 }
 
-// C[m, n] (+)= dequantized A B with int8 arithmetic, across the threads.
-void run_i8(const QuantizedRows& a, const PackedWeights& w, float* c, int64_t ldc,
-            bool accumulate, const Epi& epi) {
-    const int64_t m = a.m(), n = w.n(), mc = row_block_i8(m);
-    // Even column blocks too (768 = 2 x 384, not 512 + 256), so threads get similar work.
-    const int64_t nc = div_up(div_up(n, div_up(n, kNc)), kPanel) * kPanel;
-    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, nc);
+// Row blocks of about kMcTarget rows, a multiple of the tile's mr, in a number of blocks
+// that is a multiple of `split` (so that as many threads get as many blocks).
+int64_t row_block(int64_t m, int mr, int64_t split = 1) {
+    const int64_t blocks = div_up(div_up(m, kMcTarget), split) * split;
+    return div_up(div_up(m, blocks), mr) * mr;
+}
+
+int mr_of(const QuantizedRows& a) {
+    const IsaKernels& K = detail::active_kernels();
+    return a.form() == Precision::int8 ? K.mr_i8 : K.mr;
+}
+
+// fn(i0, rows, j0, cols) over the tiles of C [m, n] (row blocks of mc), across the threads.
+template <class Fn>
+void for_tiles(int64_t m, int64_t n, int64_t mc, const Fn& fn) {
+    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
 #pragma omp parallel for collapse(2) schedule(dynamic, 1)
     for (int64_t ti = 0; ti < tiles_m; ++ti)
         for (int64_t tj = 0; tj < tiles_n; ++tj) {
-            const int64_t i0 = ti * mc;
-            Epi e = epi;
-            if (e.residual) e.residual += i0 * e.ldr;
-            tiles_i8(a, i0, std::min(mc, m - i0), w, tj * nc, std::min(nc, n - tj * nc),
-                     c + i0 * ldc, ldc, accumulate, e);
+            const int64_t i0 = ti * mc, j0 = tj * kNc;
+            fn(i0, std::min(mc, m - i0), j0, std::min(kNc, n - j0));
         }
+}
+
+// C[m, n] (+)= A B, across the threads.
+void run(const ARows& a, int64_t m, int64_t n, int64_t k, const BPanels& bp, float* c,
+         int64_t ldc, bool accumulate, const Epi& epi) {
+    for_tiles(m, n, row_block(m, detail::active_kernels().mr),
+              [&](int64_t i0, int64_t rows, int64_t j0, int64_t cols) {
+                  tiles(a.from_row(i0), rows, bp, n, k, j0, cols, c + i0 * ldc, ldc,
+                        accumulate, epi.from_row(i0));
+              });
+}
+
+// The same from rows made by their producer.
+void run_rows(const QuantizedRows& a, const PackedWeights& w, float* c, int64_t ldc,
+              bool accumulate, const Epi& epi) {
+    for_tiles(a.m(), w.n(), row_block(a.m(), mr_of(a)),
+              [&](int64_t i0, int64_t rows, int64_t j0, int64_t cols) {
+                  tiles_rows(a, i0, rows, w, j0, cols, c + i0 * ldc, ldc, accumulate,
+                             epi.from_row(i0));
+              });
 }
 
 }  // namespace
@@ -384,22 +409,38 @@ PackedWeights PackedWeights::transposed() const {
     return t;
 }
 
-QuantizedRows::QuantizedRows(int64_t m, int64_t k) : m_(m), k_(k), ld_(detail::i8_panel_k(k)) {
+QuantizedRows::QuantizedRows(int64_t m, int64_t k, Precision form) : m_(m), k_(k), form_(form) {
     NEMO_CHECK(m >= 0 && k > 0 && k <= kMaxI8K, "QuantizedRows: bad shape [", m, ", ", k, "]");
-    const detail::I8Rows form = detail::active_kernels().i8_rows;
-    form_ = int(form);
-    bytes_ = detail::i8_rows_bytes(form);
+    NEMO_CHECK(form == Precision::int8 || (form == Precision::bf16 && bf16_dot_available()),
+               "QuantizedRows: no ", precision_name(form), " rows on this CPU");
+    int64_t scale_floats = 0;
+    if (form == Precision::int8) {
+        const detail::I8Rows i8 = detail::active_kernels().i8_rows;
+        i8_form_ = int(i8);
+        bytes_ = detail::i8_rows_bytes(i8);
+        ld_ = detail::i8_panel_k(k);
+        scale_floats = div_up(m, 16) * 16;
+    } else {
+        bytes_ = 2;
+        ld_ = bf16_panel_k(k);
+    }
     if (m == 0) return;
     // The scales, then the rows from a 64-byte boundary.
-    const int64_t scale_floats = div_up(m, 16) * 16;
     buf_ = allocate_floats(scale_floats + div_up(m * ld_ * bytes_, 4));
     scales_ = buf_.get();
     data_ = reinterpret_cast<uint8_t*>(buf_.get() + scale_floats);
 }
 
-float QuantizedRows::set_row(int64_t i, const float* x) {
-    return scales_[i] = detail::active_kernels().quantize_i8(x, k_, ld_, data_ + i * ld_ * bytes_,
-                                                             detail::I8Rows(form_));
+void QuantizedRows::set_row(int64_t i, const float* x) {
+    const IsaKernels& K = detail::active_kernels();
+    void* dst = data_ + i * ld_ * bytes_;
+    if (form_ == Precision::int8) {
+        scales_[i] = K.quantize_i8(x, k_, ld_, dst, detail::I8Rows(i8_form_));
+        return;
+    }
+    auto* row = static_cast<uint16_t*>(dst);
+    K.round_bf16(x, row, k_);
+    if (ld_ > k_) row[k_] = 0;
 }
 
 void QuantizedRows::set_rows(int64_t i0, int64_t count, const float* x, int64_t ldx) {
@@ -409,48 +450,61 @@ void QuantizedRows::set_rows(int64_t i0, int64_t count, const float* x, int64_t 
 
 bool bf16_dot_available() { return detail::active_kernels().tile_bf16 != nullptr; }
 
+Precision rows_form(const PackedWeights& w) {
+    if (w.i8_storage()) return Precision::int8;
+    if (w.precision() == Precision::bf16 && w.bf16_storage() && bf16_dot_available())
+        return Precision::bf16;
+    return Precision::f32;
+}
+
 namespace {
+
+// The epilogue of a product of k into y [m, n]: a residual that is y itself (without an
+// activation) becomes accumulation onto y; one that overlaps y otherwise is copied into
+// `copy` where the product runs in K blocks (k_blocks), whose later blocks would read what
+// earlier ones overwrote (a copy is cheap next to the product).
+Epi epilogue_into(float* y, int64_t ldy, int64_t m, int64_t n, int64_t k, bool k_blocks,
+                  const float* bias, Epilogue ep, const float* residual, int64_t ldr,
+                  bool& accumulate, std::vector<float>& copy) {
+    NEMO_CHECK(m >= 0 && ldy >= n && (!residual || ldr >= n), "linear: bad strides for y [",
+               m, ", ", n, "] (ldy ", ldy, "), ldr ", ldr);
+    Epi epi{bias, ep, residual, ldr};
+    accumulate = false;
+    if (residual == y && ldr == ldy && ep == Epilogue::none) {
+        accumulate = true;
+        epi.residual = nullptr;
+    } else if (residual && m > 0 && k_blocks && k > kKc) {
+        const float* r_end = residual + (m - 1) * ldr + n;
+        const float* y_end = y + (m - 1) * ldy + n;
+        if (residual < y_end && y < r_end) {
+            copy.resize(size_t(m * n));
+            for (int64_t i = 0; i < m; ++i)
+                std::memcpy(copy.data() + i * n, residual + i * ldr, size_t(n) * sizeof(float));
+            epi.residual = copy.data();
+            epi.ldr = n;
+        }
+    }
+    return epi;
+}
 
 // linear() and linear_bf16(): A is x (f32) or a16 (bf16 rows), checked by the callers.
 void linear_any(const float* x, int64_t ldx, const uint16_t* a16, int64_t lda16, int64_t m,
                 const PackedWeights& w, const float* bias, float* y, int64_t ldy, Epilogue ep,
                 const float* residual, int64_t ldr) {
     const int64_t n = w.n(), k = w.k();
-    NEMO_CHECK(m >= 0 && ldy >= n && (!residual || ldr >= n), "linear: bad strides for y [",
-               m, ", ", n, "] (ldy ", ldy, "), ldr ", ldr);
-    if (m == 0) return;
-    Epi epi{bias, ep, residual, ldr};
+    const Precision form = a16 ? Precision::bf16 : rows_form(w);
     bool accumulate = false;
     std::vector<float> res_copy;
-    if (residual == y && ldr == ldy && ep == Epilogue::none) {
-        // In place, no activation: y already holds the residual, so accumulate onto it.
-        accumulate = true;
-        epi.residual = nullptr;
-    } else if (residual && k > kKc && !w.i8_storage()) {
-        // Later K blocks would read a residual that earlier blocks overwrote if it
-        // overlaps y; a copy is cheap next to the product.
-        const float* r_end = residual + (m - 1) * ldr + n;
-        const float* y_end = y + (m - 1) * ldy + n;
-        if (residual < y_end && y < r_end) {
-            res_copy.resize(size_t(m * n));
-            for (int64_t i = 0; i < m; ++i)
-                std::memcpy(res_copy.data() + i * n, residual + i * ldr, size_t(n) * sizeof(float));
-            epi.residual = res_copy.data();
-            epi.ldr = n;
-        }
-    }
-    if (w.i8_storage()) {
-        QuantizedRows q(m, k);
+    const Epi epi = epilogue_into(y, ldy, m, n, k, form != Precision::int8, bias, ep, residual,
+                                  ldr, accumulate, res_copy);
+    if (m == 0) return;
+    if (!a16 && form != Precision::f32) {  // x quantized or rounded for the tile first
+        QuantizedRows q(m, k, form);
         q.set_rows(0, m, x, ldx);
-        run_i8(q, w, y, ldy, accumulate, epi);
+        run_rows(q, w, y, ldy, accumulate, epi);
         return;
     }
-    const BPanels bp{w.data(), w.data16(), w.bf16_storage() ? bf16_panel_k(k) : k};
-    if (!a16 && w.precision() == Precision::bf16 && w.bf16_storage() && bf16_dot_available()) {
-        a16 = round_rows_bf16(x, m, k, ldx);
-        lda16 = bf16_panel_k(k);
-    }
-    run(m, n, k, x, ldx, 1, a16, lda16, bp, y, ldy, accumulate, epi);
+    run(ARows{x, ldx, 1, a16, lda16}, m, n, k, panels_of(w), y, ldy, accumulate, epi);
 }
 
 }  // namespace
@@ -475,36 +529,39 @@ void linear_bf16(const uint16_t* a16, int64_t m, int64_t lda16, const PackedWeig
 
 namespace {
 
-void check_i8(const QuantizedRows& x, const PackedWeights& w) {
-    NEMO_CHECK(w.i8_storage(), "linear: quantized rows need weights packed with Precision::int8");
-    NEMO_CHECK(x.k() == w.k(), "linear: quantized rows of ", x.k(), " values for weights [",
-               w.n(), ", ", w.k(), "]");
+void check_rows(const QuantizedRows& x, const PackedWeights& w) {
+    NEMO_CHECK(!w.empty() && x.form() == rows_form(w), "linear: ", precision_name(x.form()),
+               " rows for weights that take ", precision_name(rows_form(w)), " rows");
+    NEMO_CHECK(x.k() == w.k(), "linear: rows of ", x.k(), " values for weights [", w.n(), ", ",
+               w.k(), "]");
 }
 
 }  // namespace
 
 void linear(const QuantizedRows& x, const PackedWeights& w, const float* bias, float* y,
             int64_t ldy, Epilogue ep, const float* residual, int64_t ldr) {
-    check_i8(x, w);
-    NEMO_CHECK(ldy >= w.n() && (!residual || ldr >= w.n()), "linear: bad strides for y [",
-               x.m(), ", ", w.n(), "] (ldy ", ldy, "), ldr ", ldr);
+    check_rows(x, w);
+    bool accumulate = false;
+    std::vector<float> res_copy;
+    const Epi epi = epilogue_into(y, ldy, x.m(), w.n(), w.k(), x.form() != Precision::int8,
+                                  bias, ep, residual, ldr, accumulate, res_copy);
     if (x.empty()) return;
-    // In place without an activation: y holds the residual, so the tiles accumulate onto it.
-    const bool in_place = residual == y && ldr == ldy && ep == Epilogue::none;
-    run_i8(x, w, y, ldy, in_place, Epi{bias, ep, in_place ? nullptr : residual, ldr});
+    run_rows(x, w, y, ldy, accumulate, epi);
 }
 
 void linear(const QuantizedRows& x, const PackedWeights& w, const float* bias, Epilogue ep,
             QuantizedRows& y) {
-    check_i8(x, w);
-    NEMO_CHECK(y.m() == x.m() && y.k() == w.n(), "linear: quantized output [", y.m(), ", ",
-               y.k(), "] for a product [", x.m(), ", ", w.n(), "]");
-    const int64_t m = x.m(), n = w.n(), mc = row_block_i8(m);
+    check_rows(x, w);
+    NEMO_CHECK(y.m() == x.m() && y.k() == w.n(), "linear: rows [", y.m(), ", ", y.k(),
+               "] for the output of a product [", x.m(), ", ", w.n(), "]");
+    // Whole rows per thread (int8 needs a row's every value for its scale), in as many
+    // blocks per thread.
+    const int64_t m = x.m(), n = w.n(), mc = row_block(m, mr_of(x), omp_get_max_threads());
 #pragma omp parallel for schedule(dynamic, 1)
     for (int64_t i0 = 0; i0 < m; i0 += mc) {
         const int64_t rows = std::min(mc, m - i0);
         float* c = scratch(Scratch::gemm_rows, size_t(mc * n));
-        tiles_i8(x, i0, rows, w, 0, n, c, n, false, Epi{bias, ep, nullptr, 0});
+        tiles_rows(x, i0, rows, w, 0, n, c, n, false, Epi{bias, ep, nullptr, 0});
         for (int64_t i = 0; i < rows; ++i) y.set_row(i0 + i, c + i * n);
     }
 }
@@ -529,8 +586,8 @@ void gemm(bool trans_a, bool trans_b, int64_t m, int64_t n, int64_t k, float alp
     }
     float* bpack = scratch(Scratch::gemm_b, size_t(div_up(n, kPanel) * kPanel * k));
     detail::pack_b(b, trans_b ? 1 : ldb, trans_b ? ldb : 1, k, n, alpha, bpack);
-    run(m, n, k, a, trans_a ? 1 : lda, trans_a ? lda : 1, nullptr, 0, BPanels{bpack, nullptr, k},
-        c, ldc, beta != 0.0f, Epi{});
+    run(ARows{a, trans_a ? 1 : lda, trans_a ? lda : 1}, m, n, k, BPanels{bpack, nullptr, k}, c,
+        ldc, beta != 0.0f, Epi{});
 }
 
 }  // namespace nemo::kernels

@@ -85,32 +85,43 @@ private:
     friend struct PackedAccess;
 };
 
-// Rows quantized for linear() with int8 weights by the producer of the rows (LayerNorm,
-// or a product whose output feeds only int8 products) instead of by a pass of linear()'s
-// own: m rows of k values in the form the active ISA's int8 tile reads, one scale per row
-// (Precision::int8 above). Made for the ISA active at construction.
+// Rows made for linear() by their producer (LayerNorm, or a product whose output feeds only
+// such products) instead of by a pass of linear()'s own, in the form its tile reads
+// (rows_form below): int8, each row quantized for the active ISA's int8 tile with one scale
+// (Precision::int8 above); or bf16, each value rounded to the nearest bf16, rows of even
+// length padded with a zero (the A operand of linear_bf16). Made for the ISA active at
+// construction.
 class QuantizedRows {
 public:
     QuantizedRows() = default;
-    QuantizedRows(int64_t m, int64_t k);  // storage for m rows, uninitialised
+    // Storage for m rows of k values in form int8, or bf16 (needs bf16_dot_available()),
+    // uninitialised.
+    QuantizedRows(int64_t m, int64_t k, Precision form = Precision::int8);
     int64_t m() const { return m_; }
     int64_t k() const { return k_; }
     bool empty() const { return m_ == 0; }
-    // Row i = x [k] quantized; returns its scale. Safe from several threads on other rows.
-    float set_row(int64_t i, const float* x);
+    Precision form() const { return form_; }
+    // Row i = x [k] in the form. Safe from several threads on other rows.
+    void set_row(int64_t i, const float* x);
     // The same for rows [i0, i0 + count) of x (row stride ldx), across the threads.
     void set_rows(int64_t i0, int64_t count, const float* x, int64_t ldx);
-    const uint8_t* row(int64_t i) const { return data_ + i * ld_ * bytes_; }
+    const void* row(int64_t i) const { return data_ + i * ld_ * bytes_; }
     int64_t ld() const { return ld_; }  // elements between rows
-    const float* scales() const { return scales_; }
+    const float* scales() const { return scales_; }  // int8: one per row
 
 private:
     int64_t m_ = 0, k_ = 0, ld_ = 0;
-    int bytes_ = 1, form_ = 0;
+    Precision form_ = Precision::int8;
+    int bytes_ = 1, i8_form_ = 0;
     std::shared_ptr<float[]> buf_;
     float* scales_ = nullptr;
     uint8_t* data_ = nullptr;
 };
+
+// The form in which linear() with weights w takes rows from their producer: int8 for int8
+// weights, bf16 for bf16 weights on a CPU with bf16 dot products (bf16_dot_available());
+// f32 where it takes floats only.
+Precision rows_form(const PackedWeights& w);
 
 // Y = epilogue(X W^T + bias) + residual, in w's precision. bias and residual may be null.
 // residual may alias y (in-place residual add); x must not alias y.
@@ -118,13 +129,14 @@ void linear(const float* x, int64_t m, int64_t ldx, const PackedWeights& w, cons
             float* y, int64_t ldy, Epilogue ep = Epilogue::none, const float* residual = nullptr,
             int64_t ldr = 0);
 
-// linear() on rows quantized by their producer; w packed with Precision::int8.
+// linear() on rows made by their producer, in rows_form(w).
 void linear(const QuantizedRows& x, const PackedWeights& w, const float* bias, float* y,
             int64_t ldy, Epilogue ep = Epilogue::none, const float* residual = nullptr,
             int64_t ldr = 0);
-// y = the rows of epilogue(X W^T + bias) quantized, for a product whose output feeds only
-// int8 products (the MLP's fc1 -> fc2): each thread quantizes the rows it computed while
-// they are in its cache, so the float rows never reach memory. y: [x.m(), w.n()].
+// y = the rows of epilogue(X W^T + bias) in y's form, for a product whose output feeds only
+// products of that form (the MLP's fc1 -> fc2): each thread quantizes or rounds the rows it
+// computed while they are in its cache, so the float rows never reach memory.
+// y: [x.m(), w.n()].
 void linear(const QuantizedRows& x, const PackedWeights& w, const float* bias, Epilogue ep,
             QuantizedRows& y);
 

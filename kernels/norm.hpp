@@ -11,8 +11,9 @@ void layernorm(const float* x, int64_t ldx, int64_t rows, int64_t cols, const fl
                float* rstd = nullptr);
 
 class QuantizedRows;
-// The same with each row of y quantized into row i of q (q.k() == cols) for an int8
-// product, in the same pass; y may be null (then only q is written).
+// The same with each row of y made into row i of q (q.k() == cols) in q's form (quantized
+// to int8 or rounded to bf16) for the next product, in the same pass; y may be null (then
+// only q is written).
 void layernorm(const float* x, int64_t ldx, int64_t rows, int64_t cols, const float* gamma,
                const float* beta, float eps, float* y, int64_t ldy, QuantizedRows& q);
 

@@ -8,9 +8,8 @@ namespace nemo::kernels {
 
 enum class Scratch {
     gemm_b,        // gemm(): B packed per call
-    gemm_a16,      // linear(): A rounded to bf16
-    gemm_rows,     // linear() into quantized rows: one thread's block of float rows
-    norm_row,      // layernorm() into quantized rows: one normalised row
+    gemm_rows,     // linear() into QuantizedRows: one thread's block of float rows
+    norm_row,      // layernorm() into QuantizedRows: one normalised row
     attn_tile,     // attention: a block's scores and accumulators
     attn_kv,       // attention: K and V rounded to bf16
     conv_patches,  // conv2d: im2col patches (per worker thread)

@@ -45,13 +45,13 @@ struct Linear {
                  const float* residual = nullptr, int64_t ldr = 0) const;
     // Same over a tensor whose last axis is `in`; returns [..., out].
     Tensor forward(const Tensor& x, kernels::Epilogue ep = kernels::Epilogue::none) const;
-    // Weights packed for int8 products (Precision::int8, a layer without a VJP): then the
-    // forwards below take rows their producer quantized (kernels::QuantizedRows).
-    bool int8() const { return packed.i8_storage(); }
+    // The form of rows the forwards below take from their producer (kernels::rows_form:
+    // int8, or bf16 on a CPU with bf16 dot products); f32 when the layer takes floats only.
+    kernels::Precision rows_form() const { return kernels::rows_form(packed); }
     void forward(const kernels::QuantizedRows& x, float* y, int64_t ldy,
                  kernels::Epilogue ep = kernels::Epilogue::none,
                  const float* residual = nullptr, int64_t ldr = 0) const;
-    // y = ep(x W^T + b) quantized per row, for a layer whose output feeds only int8 products.
+    // y = ep(x W^T + b) in y's form, for a layer whose output feeds only products of that form.
     void forward(const kernels::QuantizedRows& x, kernels::Epilogue ep,
                  kernels::QuantizedRows& y) const;
     // VJP: dx[m, in] = dy[m, out] W, added to dx when accumulate. Needs vjp=true at load.
@@ -73,7 +73,7 @@ struct LayerNorm {
     void forward(const float* x, int64_t ldx, int64_t rows, float* y, int64_t ldy,
                  float* mean = nullptr, float* rstd = nullptr) const;
     Tensor forward(const Tensor& x) const;
-    // The same, each row also quantized into q for an int8 product (y may be null).
+    // The same, each row also made into q's form for the next product (y may be null).
     void forward(const float* x, int64_t ldx, int64_t rows, float* y, int64_t ldy,
                  kernels::QuantizedRows& q) const;
     // VJP w.r.t. x given the forward's input x and statistics. dx may alias dy.

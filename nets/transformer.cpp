@@ -61,8 +61,10 @@ void self_attention_forward(const MultiheadAttention& a, const float* x, int64_t
                             int64_t batch, float* qkv, float* o, float* lse, float* y,
                             const float* residual) {
     const int64_t d = a.d, n = rows / batch;
-    if (a.q_proj.int8()) {  // x quantized once for both projections
-        kernels::QuantizedRows xq(rows, d);
+    const kernels::Precision form = a.q_proj.rows_form();
+    if (form != kernels::Precision::f32 && a.kv_proj.rows_form() == form) {
+        // x quantized or rounded once for both projections
+        kernels::QuantizedRows xq(rows, d, form);
         xq.set_rows(0, rows, x, d);
         a.q_proj.forward(xq, qkv, 3 * d);
         a.kv_proj.forward(xq, qkv + d, 3 * d);
@@ -141,8 +143,10 @@ void cross_attention_backward(const MultiheadAttention& a, const AttentionSaved&
 // kept when non-null.
 void feed_forward(const Linear& l1, const Linear& l2, const float* x, int64_t rows,
                   float* pre, float* y, const float* residual) {
-    if (!pre && l1.int8() && l2.int8()) {  // GELU's rows reach linear2 quantized
-        kernels::QuantizedRows xq(rows, l1.in), hq(rows, l1.out);
+    if (!pre && l1.rows_form() != kernels::Precision::f32 &&
+        l2.rows_form() != kernels::Precision::f32) {
+        // GELU's rows reach linear2 quantized or rounded, never as floats
+        kernels::QuantizedRows xq(rows, l1.in, l1.rows_form()), hq(rows, l1.out, l2.rows_form());
         xq.set_rows(0, rows, x, l1.in);
         l1.forward(xq, Epilogue::gelu, hq);
         l2.forward(hq, y, l2.out, Epilogue::none, residual, l2.out);

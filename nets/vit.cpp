@@ -182,14 +182,16 @@ Tensor Backbone::vit_tokens(const Tensor& images) const {
         for (int64_t j = D; j < N * D; ++j) xi[j] = pi[j - D] + pos.data()[j];
     }
 
-    // Under int8 the norms quantize their rows for the next product in the same pass, and
-    // fc1's GELU rows reach fc2 quantized, never as floats.
-    const bool int8 = blocks_.front().qkv.int8();
+    // Where the products take rows from their producer (int8, and bf16 on a CPU with bf16
+    // dot products), the norms quantize or round their rows for the next product in the same
+    // pass, and fc1's GELU rows reach fc2 in that form, never as floats.
+    const kernels::Precision form = blocks_.front().qkv.rows_form();
+    const bool fused = form != kernels::Precision::f32;
     Tensor h, ffn;
     kernels::QuantizedRows hq, ffq;
-    if (int8) {
-        hq = kernels::QuantizedRows(rows, D);
-        ffq = kernels::QuantizedRows(rows, mlp_);
+    if (fused) {
+        hq = kernels::QuantizedRows(rows, D, form);
+        ffq = kernels::QuantizedRows(rows, mlp_, form);
     } else {
         h = Tensor::empty({rows, D});
         ffn = Tensor::empty({rows, mlp_});
@@ -198,7 +200,7 @@ Tensor Backbone::vit_tokens(const Tensor& images) const {
     Tensor att = Tensor::empty({rows, D});
     const float scale = 1.0f / std::sqrt(float(kHeadDim));
     for (const Block& b : blocks_) {
-        if (int8) {
+        if (fused) {
             b.norm1.forward(x.data(), D, rows, nullptr, 0, hq);
             b.qkv.forward(hq, qkv.data(), 3 * D);
         } else {
@@ -213,7 +215,7 @@ Tensor Backbone::vit_tokens(const Tensor& images) const {
                                b.qkv.packed.precision());
         }
         b.proj.forward(att.data(), rows, D, x.data(), D, kernels::Epilogue::none, x.data(), D);
-        if (int8) {
+        if (fused) {
             b.norm2.forward(x.data(), D, rows, nullptr, 0, hq);
             b.fc1.forward(hq, kernels::Epilogue::gelu, ffq);
             b.fc2.forward(ffq, x.data(), D, kernels::Epilogue::none, x.data(), D);

@@ -280,6 +280,107 @@ TEST_CASE("linear adds an in-place residual (residual == y)", "[gemm]") {
     }
 }
 
+namespace {
+
+// The bytes of row i of q (its ld() elements, padding included).
+std::vector<uint8_t> row_bytes(const QuantizedRows& q, int64_t i) {
+    const int bytes = q.form() == Precision::bf16
+                          ? 2
+                          : detail::i8_rows_bytes(detail::active_kernels().i8_rows);
+    const auto* p = static_cast<const uint8_t*>(q.row(i));
+    return {p, p + q.ld() * bytes};
+}
+
+// Every row and scale of a and b equal bit for bit.
+void require_same_rows(const QuantizedRows& a, const QuantizedRows& b) {
+    REQUIRE(a.m() == b.m());
+    for (int64_t i = 0; i < a.m(); ++i) {
+        INFO("row " << i);
+        REQUIRE(row_bytes(a, i) == row_bytes(b, i));
+        if (a.form() == Precision::int8)
+            REQUIRE(std::bit_cast<uint32_t>(a.scales()[i]) == std::bit_cast<uint32_t>(b.scales()[i]));
+    }
+}
+
+}  // namespace
+
+TEST_CASE("rows made by their producer give linear()'s own results bit for bit (int8, bf16)",
+          "[gemm][bf16]") {
+    std::mt19937 rng(23);
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        std::vector<Precision> forms{Precision::int8};
+        if (bf16_dot_available()) forms.push_back(Precision::bf16);
+        for (Precision form : forms)
+            // 250 rows: several row blocks; k 801 > 768: the bf16 product runs in K blocks.
+            for (int64_t m : {int64_t(1), int64_t(250)})
+                for (int64_t k : {int64_t(7), int64_t(801)}) {
+                    INFO("isa " << isa_name(isa) << " form " << precision_name(form) << " m " << m
+                                << " k " << k);
+                    const int64_t n = 70, ldx = k + 3, ld = n + 5;
+                    auto x = random_vec(size_t(m * ldx), rng);
+                    auto w = random_vec(size_t(n * k), rng);
+                    auto w2 = random_vec(size_t(33 * n), rng);
+                    auto b = random_vec(size_t(n), rng);
+                    const PackedWeights pw = PackedWeights::pack(w.data(), n, k, form);
+                    const PackedWeights pw2 = PackedWeights::pack(w2.data(), 33, n, form);
+                    REQUIRE(rows_form(pw) == form);
+                    QuantizedRows xq(m, k, form);
+                    xq.set_rows(0, m, x.data(), ldx);
+                    if (form == Precision::bf16)  // the rounding to nearest even, a zero past k
+                        for (int64_t i = 0; i < m; ++i) {
+                            const auto* r = static_cast<const uint16_t*>(xq.row(i));
+                            for (int64_t p = 0; p < k; ++p)
+                                REQUIRE(r[p] == nemo::f32_to_bf16(x[size_t(i * ldx + p)]));
+                            REQUIRE(xq.ld() == (k + 1) / 2 * 2);
+                            if (k % 2) REQUIRE(r[k] == 0);
+                        }
+                    // Into floats, with an in-place residual: as linear() from floats.
+                    auto y0 = random_vec(size_t(m * ld), rng);
+                    std::vector<float> y1 = y0, y2 = y0;
+                    linear(x.data(), m, ldx, pw, b.data(), y1.data(), ld, Epilogue::none,
+                           y1.data(), ld);
+                    linear(xq, pw, b.data(), y2.data(), ld, Epilogue::none, y2.data(), ld);
+                    REQUIRE(y1 == y2);
+                    // Into rows (fc1 -> fc2): the rows of linear()'s GELU output, made by
+                    // set_rows, and the next product from them.
+                    std::vector<float> h(size_t(m * n));
+                    linear(x.data(), m, ldx, pw, b.data(), h.data(), n, Epilogue::gelu);
+                    QuantizedRows want(m, n, form), got(m, n, form);
+                    want.set_rows(0, m, h.data(), n);
+                    linear(xq, pw, b.data(), Epilogue::gelu, got);
+                    require_same_rows(want, got);
+                    std::vector<float> z1(size_t(m * 33)), z2(size_t(m * 33));
+                    linear(h.data(), m, n, pw2, nullptr, z1.data(), 33);
+                    linear(got, pw2, nullptr, z2.data(), 33);
+                    REQUIRE(z1 == z2);
+                }
+    }
+}
+
+TEST_CASE("QuantizedRows refuses weights of another form and a bf16 form without bf16 dot products",
+          "[gemm][bf16]") {
+    std::mt19937 rng(29);
+    auto w = random_vec(size_t(40 * 16), rng);
+    auto x = random_vec(size_t(3 * 16), rng);
+    std::vector<float> y(size_t(3 * 40));
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        INFO("isa " << isa_name(isa));
+        QuantizedRows xq(3, 16, Precision::int8);
+        xq.set_rows(0, 3, x.data(), 16);
+        const PackedWeights f32 = PackedWeights::pack(w.data(), 40, 16);
+        REQUIRE(rows_form(f32) == Precision::f32);
+        REQUIRE_THROWS_WITH(linear(xq, f32, nullptr, y.data(), 40),
+                            Catch::Contains("int8 rows for weights that take f32 rows"));
+        const PackedWeights bf16 = PackedWeights::pack(w.data(), 40, 16, Precision::bf16);
+        REQUIRE(rows_form(bf16) == (bf16_dot_available() ? Precision::bf16 : Precision::f32));
+        if (!bf16_dot_available())
+            REQUIRE_THROWS_WITH(QuantizedRows(3, 16, Precision::bf16),
+                                Catch::Contains("no bf16 rows on this CPU"));
+    }
+}
+
 TEST_CASE("gemm matches a double reference for transposes, strides, alpha and beta",
           "[gemm]") {
     std::mt19937 rng(3);

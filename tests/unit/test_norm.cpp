@@ -2,10 +2,14 @@
 // differences of the double-precision forward.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
 
+#include "kernels/dispatch.hpp"
+#include "kernels/gemm.hpp"
+#include "kernels/microkernels.hpp"
 #include "kernels/norm.hpp"
 #include "tests/unit/test_util.hpp"
 
@@ -68,6 +72,42 @@ TEST_CASE("layernorm in place (y aliases x), many rows (parallel path)", "[norm]
         const auto yd = ln_row(xd.data(), cols, g.data(), b.data(), 1e-6);
         for (int64_t j = 0; j < cols; ++j)
             REQUIRE(x[size_t(r * cols + j)] == Approx(yd[size_t(j)]).margin(1e-4));
+    }
+}
+
+TEST_CASE("layernorm into QuantizedRows: the rows of its float output, with and without y",
+          "[norm]") {
+    for (Isa isa : available_isas()) {
+        set_isa(isa);
+        std::vector<Precision> forms{Precision::int8};
+        if (bf16_dot_available()) forms.push_back(Precision::bf16);
+        for (Precision form : forms)
+            for (int64_t cols : {int64_t(7), int64_t(771)}) {
+                INFO("isa " << isa_name(isa) << " form " << precision_name(form) << " cols " << cols);
+                const int64_t rows = 301, ldx = cols + 3;  // 301 x 771: the parallel path
+                const auto x = randn(size_t(rows * ldx), uint32_t(cols), 3.0f, 2.0f);
+                const auto g = randn(size_t(cols), 2), b = randn(size_t(cols), 3);
+                std::vector<float> y(size_t(rows * cols)), y2(size_t(rows * cols));
+                layernorm(x.data(), ldx, rows, cols, g.data(), b.data(), 1e-6f, y.data(), cols);
+                QuantizedRows want(rows, cols, form), with_y(rows, cols, form),
+                    without_y(rows, cols, form);
+                want.set_rows(0, rows, y.data(), cols);
+                layernorm(x.data(), ldx, rows, cols, g.data(), b.data(), 1e-6f, y2.data(), cols,
+                          with_y);
+                layernorm(x.data(), ldx, rows, cols, g.data(), b.data(), 1e-6f, nullptr, 0,
+                          without_y);
+                REQUIRE(y2 == y);
+                const int bytes = form == Precision::bf16
+                                      ? 2
+                                      : detail::i8_rows_bytes(detail::active_kernels().i8_rows);
+                for (const QuantizedRows* q : {&with_y, &without_y})
+                    for (int64_t r = 0; r < rows; ++r) {
+                        const auto* a = static_cast<const uint8_t*>(want.row(r));
+                        const auto* c = static_cast<const uint8_t*>(q->row(r));
+                        REQUIRE(std::equal(a, a + want.ld() * bytes, c));
+                        if (form == Precision::int8) REQUIRE(want.scales()[r] == q->scales()[r]);
+                    }
+            }
     }
 }
 
