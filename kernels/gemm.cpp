@@ -409,26 +409,45 @@ PackedWeights PackedWeights::transposed() const {
     return t;
 }
 
-QuantizedRows::QuantizedRows(int64_t m, int64_t k, Precision form) : m_(m), k_(k), form_(form) {
+QuantizedRows::QuantizedRows(Layout, int64_t m, int64_t k, Precision form)
+    : m_(m), k_(k), form_(form) {
     NEMO_CHECK(m >= 0 && k > 0 && k <= kMaxI8K, "QuantizedRows: bad shape [", m, ", ", k, "]");
     NEMO_CHECK(form == Precision::int8 || (form == Precision::bf16 && bf16_dot_available()),
                "QuantizedRows: no ", precision_name(form), " rows on this CPU");
-    int64_t scale_floats = 0;
     if (form == Precision::int8) {
         const detail::I8Rows i8 = detail::active_kernels().i8_rows;
         i8_form_ = int(i8);
         bytes_ = detail::i8_rows_bytes(i8);
         ld_ = detail::i8_panel_k(k);
-        scale_floats = div_up(m, 16) * 16;
     } else {
         bytes_ = 2;
         ld_ = bf16_panel_k(k);
     }
+}
+
+// The storage: the scales (int8), then the rows from a 64-byte boundary.
+int64_t QuantizedRows::scale_floats() const {
+    return form_ == Precision::int8 ? div_up(m_, 16) * 16 : 0;
+}
+
+int64_t QuantizedRows::floats() const { return scale_floats() + div_up(m_ * ld_ * bytes_, 4); }
+
+void QuantizedRows::place(float* storage) {
+    scales_ = storage;
+    data_ = reinterpret_cast<uint8_t*>(storage + scale_floats());
+}
+
+QuantizedRows::QuantizedRows(int64_t m, int64_t k, Precision form)
+    : QuantizedRows(Layout{}, m, k, form) {
     if (m == 0) return;
-    // The scales, then the rows from a 64-byte boundary.
-    buf_ = allocate_floats(scale_floats + div_up(m * ld_ * bytes_, 4));
-    scales_ = buf_.get();
-    data_ = reinterpret_cast<uint8_t*>(buf_.get() + scale_floats);
+    buf_ = allocate_floats(floats());
+    place(buf_.get());
+}
+
+QuantizedRows QuantizedRows::in_scratch(int64_t m, int64_t k, Precision form) {
+    QuantizedRows q(Layout{}, m, k, form);
+    if (m > 0) q.place(scratch(Scratch::gemm_input, size_t(q.floats())));
+    return q;
 }
 
 void QuantizedRows::set_row(int64_t i, const float* x) {
@@ -499,7 +518,7 @@ void linear_any(const float* x, int64_t ldx, const uint16_t* a16, int64_t lda16,
                                   ldr, accumulate, res_copy);
     if (m == 0) return;
     if (!a16 && form != Precision::f32) {  // x quantized or rounded for the tile first
-        QuantizedRows q(m, k, form);
+        QuantizedRows q = QuantizedRows::in_scratch(m, k, form);
         q.set_rows(0, m, x, ldx);
         run_rows(q, w, y, ldy, accumulate, epi);
         return;

@@ -97,6 +97,9 @@ public:
     // Storage for m rows of k values in form int8, or bf16 (needs bf16_dot_available()),
     // uninitialised.
     QuantizedRows(int64_t m, int64_t k, Precision form = Precision::int8);
+    // The same in the calling thread's scratch (for linear()'s own pass over its input):
+    // valid until that thread makes another one.
+    static QuantizedRows in_scratch(int64_t m, int64_t k, Precision form);
     int64_t m() const { return m_; }
     int64_t k() const { return k_; }
     bool empty() const { return m_ == 0; }
@@ -110,6 +113,12 @@ public:
     const float* scales() const { return scales_; }  // int8: one per row
 
 private:
+    struct Layout {};
+    QuantizedRows(Layout, int64_t m, int64_t k, Precision form);  // no storage yet
+    int64_t scale_floats() const;
+    int64_t floats() const;
+    void place(float* storage);
+
     int64_t m_ = 0, k_ = 0, ld_ = 0;
     Precision form_ = Precision::int8;
     int bytes_ = 1, i8_form_ = 0;

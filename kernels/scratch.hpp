@@ -8,6 +8,7 @@ namespace nemo::kernels {
 
 enum class Scratch {
     gemm_b,        // gemm(): B packed per call
+    gemm_input,    // linear(): its input quantized or rounded (QuantizedRows::in_scratch)
     gemm_rows,     // linear() into QuantizedRows: one thread's block of float rows
     norm_row,      // layernorm() into QuantizedRows: one normalised row
     attn_tile,     // attention: a block's scores and accumulators
