@@ -239,12 +239,14 @@ int mr_of(const QuantizedRows& a) {
 // fn(i0, rows, j0, cols) over the tiles of C [m, n] (row blocks of mc), across the threads.
 template <class Fn>
 void for_tiles(int64_t m, int64_t n, int64_t mc, const Fn& fn) {
-    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, kNc);
+    // Even column blocks too (768 = 2 x 384, not 512 + 256), so threads get similar work.
+    const int64_t nc = div_up(div_up(n, div_up(n, kNc)), kPanel) * kPanel;
+    const int64_t tiles_m = div_up(m, mc), tiles_n = div_up(n, nc);
 #pragma omp parallel for collapse(2) schedule(dynamic, 1)
     for (int64_t ti = 0; ti < tiles_m; ++ti)
         for (int64_t tj = 0; tj < tiles_n; ++tj) {
-            const int64_t i0 = ti * mc, j0 = tj * kNc;
-            fn(i0, std::min(mc, m - i0), j0, std::min(kNc, n - j0));
+            const int64_t i0 = ti * mc, j0 = tj * nc;
+            fn(i0, std::min(mc, m - i0), j0, std::min(nc, n - j0));
         }
 }
 
