@@ -175,7 +175,7 @@ void attention(ConstMatView q, ConstMatView k, ConstMatView v, int64_t nq, int64
     check_args("attention", nq, nk, heads, head_dim, q.ld, k.ld, v.ld);
     NEMO_CHECK(o.ld >= int64_t(heads) * head_dim, "attention: o.ld ", o.ld, " too small");
     if (nq == 0) return;
-    // Attention has no int8 form: under int8 it takes float_precision(int8) = bf16.
+    // Attention has no int8 form: under int8 it takes float_precision(int8).
     if (float_precision(precision) == Precision::bf16 && bf16_dot_available()) {
         // K and V rounded once per call, in the calling thread's scratch (read by all).
         const KvLayout L(nk, head_dim);

@@ -471,6 +471,11 @@ void QuantizedRows::set_rows(int64_t i0, int64_t count, const float* x, int64_t 
 
 bool bf16_dot_available() { return detail::active_kernels().tile_bf16 != nullptr; }
 
+Precision float_precision(Precision p) {
+    if (p != Precision::int8) return p;
+    return bf16_dot_available() ? Precision::bf16 : Precision::f32;
+}
+
 Precision rows_form(const PackedWeights& w) {
     if (w.i8_storage()) return Precision::int8;
     if (w.precision() == Precision::bf16 && w.bf16_storage() && bf16_dot_available())

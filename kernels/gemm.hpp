@@ -23,14 +23,15 @@ namespace nemo::kernels {
 //         sums, dequantized (with bias, activation and residual) in the store; on every
 //         ISA (8-bit dot products where the CPU has them). Products with no int8 form
 //         (attention, Winograd convolutions) and those the model keeps in floats under
-//         int8 (the DPT head, the VJP layers) take float_precision(int8) = bf16.
+//         int8 (the DPT head, the VJP layers) take float_precision(int8).
 enum class Precision { f32, bf16, int8 };
 
 const char* precision_name(Precision p);
-// The precision of a product that has no int8 form, under the model's precision p.
-inline Precision float_precision(Precision p) {
-    return p == Precision::int8 ? Precision::bf16 : p;
-}
+// The precision of a product that has no int8 form, under the model's precision p: under
+// int8, bf16 where this CPU has bf16 dot products (bf16_dot_available()), else f32 (bf16
+// panels widened in f32 tiles ran the DPT head 1.3x slower than f32 panels with AVX2),
+// decided when the weights are packed; p itself otherwise.
+Precision float_precision(Precision p);
 
 // W [n, k] row-major, rearranged once into the layout the microkernel streams: 32-bit
 // float panels, or 16-bit bf16 panels (half the memory) when the precision is bf16 or

@@ -28,9 +28,13 @@ std::string cache_file(const std::string& dir, const SafeTensorsFile& source,
                        const std::string& identity, kernels::Precision precision) {
     const auto header = source.header_bytes();
     std::string key = "nemo-pack-cache-1";
+    // Under int8 the float products' panels depend on the CPU (kernels::float_precision).
+    std::string packing = kernels::precision_name(precision);
+    if (precision == kernels::Precision::int8)
+        packing += std::string("+") + kernels::precision_name(kernels::float_precision(precision));
     for (const std::string& part :
-         {identity, std::string(header.begin(), header.end()),
-          std::string(kernels::precision_name(precision)), std::to_string(kernels::kPanel)})
+         {identity, std::string(header.begin(), header.end()), packing,
+          std::to_string(kernels::kPanel)})
         key += '\0' + part;
     const std::string digest =
         digest_hex({reinterpret_cast<const uint8_t*>(key.data()), key.size()});
