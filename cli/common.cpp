@@ -42,7 +42,8 @@ std::vector<OptionSpec> with_common(std::vector<OptionSpec> specs) {
                              "numbers; bf16: weights and, where the CPU has bf16 dot "
                              "products, activations rounded to bf16, faster; int8: 8-bit "
                              "dot products, faster on CPUs with VNNI or Arm dotprod, less "
-                             "exact: measure it with nemo compare-precision)"});
+                             "exact (on our vitb14 test model 2e-2 pts3d error, 0.7 % of "
+                             "mask pixels): measure it on yours with nemo compare-precision)"});
     specs.push_back({"threads", "N", "threads to use (default: all cores)"});
     specs.push_back({"quiet", "", "no progress or timing lines on stderr"});
     return specs;
