@@ -188,7 +188,10 @@ void PrepackedSource::check_panels(const std::vector<std::string>& names,
     }
     const auto [which, at] = first_non_finite_bits(panels, mapped ? &file_ : nullptr);
     NEMO_CHECK(which < 0, file_.path(), ": packed weights ", names[size_t(which)],
-               " hold a non-finite value at flat index ", at);
+               panels[size_t(which)].dtype == DType::I8
+                   ? " hold -128 (int8 panels are in [-127, 127]) at flat index "
+                   : " hold a non-finite value at flat index ",
+               at);
 }
 
 // Read through the file: a decode then holds the decoder's panels in its RSS, not the

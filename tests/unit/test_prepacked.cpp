@@ -276,6 +276,52 @@ TEST_CASE("prepacked: damaged or mismatched copies are refused by name", "[prepa
 // The packing cache (weights/pack_cache.hpp): the first load of a plain file writes its
 // packed copy, later loads map it, and a copy that cannot be used or written costs a
 // repack or a plain load, never an error.
+TEST_CASE("prepacked: damaged int8 copies are refused by name", "[prepacked][int8]") {
+    TmpDir tmp;
+    const std::string src = golden::model_file("postnorm_posenc", "model.safetensors");
+    const std::string packed = tmp / "p8.safetensors";
+    nemo::Model::pack(src, packed, {Precision::int8});
+    const SafeTensorsFile f = SafeTensorsFile::open(packed);
+    const auto record = nlohmann::json::parse(*f.metadata("nemo_packed"));
+    std::string some;  // an int8 panel
+    for (const auto& [name, v] : record["weights"].items())
+        if (v[2] == "int8") some = name;
+    REQUIRE(!some.empty());
+    REQUIRE(f.info(some).dtype == nemo::weights::DType::I8);
+    // The file with byte `at` of tensor `name`'s data replaced by the bytes of `value`.
+    const auto with = [&](const std::string& name, size_t at, const void* value, size_t n) {
+        std::vector<uint8_t> b = read_bytes(packed);
+        uint64_t header;
+        std::memcpy(&header, b.data(), 8);
+        std::memcpy(&b[8 + header + f.info(name).begin + at], value, n);
+        const std::string bad = tmp / ("bad-" + std::to_string(at) + ".safetensors");
+        write_bytes(bad, b);
+        return bad;
+    };
+    const auto refused = [&](const std::string& bad, const std::string& what) {
+        const std::string msg = load_error(bad, Precision::int8);
+        INFO(msg);
+        CHECK(msg.find(bad) != std::string::npos);
+        CHECK(msg.find(some) != std::string::npos);
+        CHECK(msg.find(what) != std::string::npos);
+    };
+    REQUIRE(load_error(packed, Precision::int8) == "(no error)");
+    SECTION("-128 in a panel, outside the symmetric range") {
+        const int8_t v = -128;
+        refused(with(some, 5, &v, 1), "hold -128");
+    }
+    SECTION("a negative scale or a column sum that is not an integer") {
+        const float negative = -1.0f, fraction = 0.5f;
+        refused(with(some + "@scale", 0, &negative, 4), "column 0 has scale -1");
+        refused(with(some + "@colsum", 4, &fraction, 4), "column 1 has scale");
+    }
+    SECTION("an int8 panel recorded as f32 weights") {
+        const std::string bad = tmp / "i8-as-f32.safetensors";
+        edit_record(packed, bad, [&](nlohmann::json& r) { r["weights"][some][2] = "f32"; });
+        refused(bad, "stored as I8");
+    }
+}
+
 TEST_CASE("pack cache: packed once, then mapped, the same numbers", "[prepacked][cache]") {
     TmpDir tmp;
     const std::string name = "postnorm_posenc", src = golden::model_file(name, "model.safetensors");
