@@ -413,7 +413,9 @@ PackedWeights PackedWeights::transposed() const {
 
 QuantizedRows::QuantizedRows(Layout, int64_t m, int64_t k, Precision form)
     : m_(m), k_(k), form_(form) {
-    NEMO_CHECK(m >= 0 && k > 0 && k <= kMaxI8K, "QuantizedRows: bad shape [", m, ", ", k, "]");
+    // The int32 bound is int8's; bf16 rows sum in float.
+    NEMO_CHECK(m >= 0 && k > 0 && (form != Precision::int8 || k <= kMaxI8K),
+               "QuantizedRows: bad shape [", m, ", ", k, "]");
     NEMO_CHECK(form == Precision::int8 || (form == Precision::bf16 && bf16_dot_available()),
                "QuantizedRows: no ", precision_name(form), " rows on this CPU");
     if (form == Precision::int8) {

@@ -17,6 +17,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "../golden/golden_compare.hpp"
 #include "core/image.hpp"
 #include "geometry/detect.hpp"
 #include "geometry/pose.hpp"
@@ -172,10 +173,7 @@ TEST_CASE("trained model: bf16 precision keeps the masks", "[e2e][bf16]") {
     const nemo::DecodedMaps a = f32.decode(obj, images), b = bf16.decode(obj, images);
     for (const auto& [name, x, y] : {std::tuple{"mask", &a.mask, &b.mask},
                                      std::tuple{"mask_full", &a.mask_full, &b.mask_full}}) {
-        int64_t agree = 0;
-        for (int64_t i = 0; i < x->numel(); ++i)
-            agree += (x->data()[i] > 0.5f) == (y->data()[i] > 0.5f);
-        const double frac = double(agree) / double(x->numel());
+        const double frac = golden::mask_agreement(*x, *y);
         INFO(name << ": " << 100 * frac << " % of pixels agree");
         CHECK(frac >= 0.995);
     }

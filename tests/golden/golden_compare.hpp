@@ -38,6 +38,13 @@ inline double relative_l2(const nemo::Tensor& got, const nemo::Tensor& want) {
     return den > 0 ? std::sqrt(num / den) : std::sqrt(num);
 }
 
+// The share of values on the same side of 0.5 in a and b (binary masks agreeing).
+inline double mask_agreement(const nemo::Tensor& a, const nemo::Tensor& b) {
+    int64_t agree = 0;
+    for (int64_t i = 0; i < a.numel(); ++i) agree += (a.data()[i] > 0.5f) == (b.data()[i] > 0.5f);
+    return a.numel() ? double(agree) / double(a.numel()) : 1.0;
+}
+
 // Checks got against the reference tensor and prints the measured error either way.
 inline void check(const std::string& model, const std::string& stage, const std::string& tensor,
                   const nemo::Tensor& got, const nemo::Tensor& want, double bound) {

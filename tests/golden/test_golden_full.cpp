@@ -168,7 +168,7 @@ TEST_CASE("golden full: vitb14 random model, stage by stage and end to end", "[.
 // scripts/validate-full when that file exists): the demo's four templates encoded in f32,
 // the held-back template and the scene decoded in each precision, against f32. Measured
 // (2026-12-23, the avx512bf16 path): bf16 pts3d 1.64e-2, modal / amodal masks 99.46 / 99.58 %;
-// int8 2.19e-2 (2.3x margin), 99.31 / 99.40 % (2.9x margin on the disagreeing pixels).
+// int8 2.30e-2 (2.2x margin), 99.28 / 99.37 % (2.8x margin on the disagreeing pixels).
 TEST_CASE("full f32 weights: bf16 and int8 against f32", "[.][full-f32]") {
     const char* path = std::getenv("NEMO_VALIDATE_F32");
     INFO("NEMO_VALIDATE_F32 must name a make_golden.py --full-f32 file (scripts/validate-full)");
@@ -196,10 +196,7 @@ TEST_CASE("full f32 weights: bf16 and int8 against f32", "[.][full-f32]") {
         CHECK(err <= max_err);
         for (const auto& [name, a, b] : {std::tuple{"mask", &maps.mask, &ref.mask},
                                          std::tuple{"mask_full", &maps.mask_full, &ref.mask_full}}) {
-            int64_t agree = 0;
-            for (int64_t i = 0; i < a->numel(); ++i)
-                agree += (a->data()[i] > 0.5f) == (b->data()[i] > 0.5f);
-            const double frac = double(agree) / double(a->numel());
+            const double frac = golden::mask_agreement(*a, *b);
             std::printf("full-f32 %s: %s agrees on %.2f %% of pixels (bound %.0f %%)\n",
                         nemo::kernels::precision_name(precision), name, 100 * frac, 100 * min_agree);
             CHECK(frac >= min_agree);
